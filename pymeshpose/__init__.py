@@ -1,0 +1,32 @@
+"""pymeshpose: 6D object pose from a single RGB image by pose-conditioned mesh reconstruction.
+
+Conventions (BOP toolkit): millimetres; a pose (R, t) maps model to camera, x_cam = R @ x_model + t;
+pixel coordinates (u, v) with the origin at the top-left pixel's top-left corner, pixel centres at
+half-integers; K is the 3x3 pinhole intrinsic matrix.
+"""
+
+import torch  # noqa: F401  (loads torch's libgomp first, so the core shares its OpenMP runtime)
+
+from pymeshpose import _core
+
+__version__ = "0.1.0"
+
+
+def set_num_threads(n: int) -> None:
+    """Sets the number of threads of both torch and the native core.
+
+    Args:
+        n: number of threads, >= 1.
+    """
+    if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+        raise ValueError(f"n: expected an integer >= 1, got {n!r}")
+    torch.set_num_threads(n)
+    _core.set_num_threads(n)
+
+
+def get_num_threads() -> int:
+    """Returns the number of threads the native core uses."""
+    return _core.get_num_threads()
+
+
+__all__ = ["set_num_threads", "get_num_threads", "__version__"]

@@ -1,0 +1,77 @@
+"""Validation of user input shared by every public function.
+
+Each check raises TypeError (wrong type or dtype) or ValueError (wrong shape, values, device) with a
+message naming the argument, the expected and the actual value, e.g.
+``ValueError("R: expected shape (B, 3, 3), got (3, 4)")``.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+
+FLOAT_DTYPES = (torch.float32, torch.float64)
+
+
+def _fmt_shape(shape: Sequence) -> str:
+    items = [str(d) for d in shape]
+    return "(" + ", ".join(items) + ("," if len(items) == 1 else "") + ")"
+
+
+def check_tensor(
+    x,
+    name: str,
+    shape: Sequence[int | str | None] | None = None,
+    dtypes: Sequence[torch.dtype] | None = FLOAT_DTYPES,
+    finite: bool = False,
+) -> torch.Tensor:
+    """Checks that ``x`` is a tensor of an allowed dtype and a given shape; returns it.
+
+    Args:
+        x: the value to check.
+        name: the argument's name, used in the error message.
+        shape: expected shape; an int entry must match exactly, a str or None entry matches any size
+            (a str names the dimension in the message, e.g. ``("B", "N", 3)``).
+        dtypes: the allowed dtypes, None for any.
+        finite: also require every value to be finite (no NaN or inf).
+    """
+    if not isinstance(x, torch.Tensor):
+        raise TypeError(f"{name}: expected a torch.Tensor, got {type(x).__name__}")
+    if dtypes is not None and x.dtype not in dtypes:
+        allowed = " or ".join(str(d).replace("torch.", "") for d in dtypes)
+        raise TypeError(f"{name}: expected dtype {allowed}, got {str(x.dtype).replace('torch.', '')}")
+    if shape is not None:
+        ok = x.dim() == len(shape) and all(
+            not isinstance(s, int) or x.shape[i] == s for i, s in enumerate(shape)
+        )
+        if not ok:
+            expected = _fmt_shape(["*" if s is None else s for s in shape])
+            raise ValueError(f"{name}: expected shape {expected}, got {_fmt_shape(tuple(x.shape))}")
+    if finite and x.is_floating_point() and x.numel() and not bool(torch.isfinite(x).all()):
+        raise ValueError(f"{name}: expected finite values, got NaN or inf")
+    return x
+
+
+def check_same(reference: torch.Tensor, ref_name: str, **others: torch.Tensor) -> None:
+    """Checks that every tensor in ``others`` has the dtype and device of ``reference``."""
+    for name, t in others.items():
+        if t is None:
+            continue
+        if t.dtype != reference.dtype:
+            raise TypeError(
+                f"{name}: expected dtype {str(reference.dtype).replace('torch.', '')} (that of {ref_name}), "
+                f"got {str(t.dtype).replace('torch.', '')}"
+            )
+        if t.device != reference.device:
+            raise ValueError(f"{name}: expected device {reference.device} (that of {ref_name}), got {t.device}")
+
+
+def batched(x: torch.Tensor, ndim: int) -> tuple[torch.Tensor, bool]:
+    """Adds a leading batch dimension when ``x`` has ``ndim - 1`` dimensions.
+
+    Returns the batched tensor and whether a dimension was added (to squeeze results back).
+    """
+    if x.dim() == ndim - 1:
+        return x.unsqueeze(0), True
+    return x, False
