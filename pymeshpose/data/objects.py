@@ -379,6 +379,10 @@ def _load_trimesh(path: Path):
     if not path.is_file():
         raise FileNotFoundError(f"{path}: file not found")
     try:
-        return trimesh.load(str(path), process=False, force="mesh")
+        # not force="mesh": that rebuilds the mesh and drops the normals stored in the file
+        mesh = trimesh.load(str(path), process=False)
+        if isinstance(mesh, trimesh.Scene):
+            mesh = mesh.to_mesh()  # the scene's geometries with their transforms applied, concatenated
     except Exception as e:  # noqa: BLE001 - any parser failure becomes one clear message
         raise ValueError(f"{path}: cannot read the mesh ({type(e).__name__}: {e})") from None
+    return mesh
