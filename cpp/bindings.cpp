@@ -3,6 +3,8 @@
 #include <pybind11/pybind11.h>
 
 #include "common/parallel.hpp"
+#include "graph/laplacian.hpp"
+#include "graph/sparse_mm.hpp"
 
 namespace py = pybind11;
 using namespace pybind11::literals;
@@ -13,6 +15,15 @@ PYBIND11_MODULE(_core, m) {
   m.def("set_num_threads", &set_num_threads, "n"_a);
   m.def("get_num_threads", &get_num_threads);
   // -- graph --
+  m.def("mesh_edges", &mesh_edges, "faces"_a.noconvert(), "num_vertices"_a, "out"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("laplacian_csr", &laplacian_csr<float>, "edges"_a.noconvert(), "num_vertices"_a, "scale"_a, "shift"_a, "indptr"_a.noconvert(), "indices"_a.noconvert(), "values"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("laplacian_csr", &laplacian_csr<double>, "edges"_a.noconvert(), "num_vertices"_a, "scale"_a, "shift"_a, "indptr"_a.noconvert(), "indices"_a.noconvert(), "values"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("csr_largest_eigenvalue", &csr_largest_eigenvalue<float>, "indptr"_a.noconvert(), "indices"_a.noconvert(), "values"_a.noconvert(), "tol"_a, "max_iter"_a, py::call_guard<py::gil_scoped_release>());
+  m.def("csr_largest_eigenvalue", &csr_largest_eigenvalue<double>, "indptr"_a.noconvert(), "indices"_a.noconvert(), "values"_a.noconvert(), "tol"_a, "max_iter"_a, py::call_guard<py::gil_scoped_release>());
+  m.def("sparse_mm_forward", &sparse_mm_forward<float>, "indptr"_a.noconvert(), "indices"_a.noconvert(), "values"_a.noconvert(), "x"_a.noconvert(), "out"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("sparse_mm_forward", &sparse_mm_forward<double>, "indptr"_a.noconvert(), "indices"_a.noconvert(), "values"_a.noconvert(), "x"_a.noconvert(), "out"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("sparse_mm_backward", &sparse_mm_backward<float>, "indptr"_a.noconvert(), "indices"_a.noconvert(), "values"_a.noconvert(), "grad_out"_a.noconvert(), "grad_x"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("sparse_mm_backward", &sparse_mm_backward<double>, "indptr"_a.noconvert(), "indices"_a.noconvert(), "values"_a.noconvert(), "grad_out"_a.noconvert(), "grad_x"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   // -- chebconv --
   // -- procrustes --
   // -- camera --
