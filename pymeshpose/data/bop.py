@@ -444,7 +444,10 @@ def save_models_info(path, models_info: dict[int, dict]) -> None:
     """Saves ``models_info.json`` from a dict like :func:`load_models_info` returns."""
     content = {}
     for obj_id, info in models_info.items():
-        item = {name: float(info[name]) for name in _MODELS_INFO_NUMBERS if name in info}
+        missing = [name for name in _MODELS_INFO_NUMBERS if name not in info]
+        if missing:
+            raise ValueError(f"models_info[{obj_id}]: missing '{missing[0]}' (needed: {', '.join(_MODELS_INFO_NUMBERS)})")
+        item = {name: float(info[name]) for name in _MODELS_INFO_NUMBERS}
         if "symmetries_discrete" in info:
             mats = np.asarray(info["symmetries_discrete"], dtype=np.float64).reshape(-1, 16)
             item["symmetries_discrete"] = [_tolist(m, f"object {obj_id}: symmetries_discrete", (16,), path) for m in mats]

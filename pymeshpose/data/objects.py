@@ -13,7 +13,7 @@ from typing import Sequence
 import numpy as np
 
 from pymeshpose.data.bop import load_models_info, orthonormalize
-from pymeshpose.geometry.hierarchy import clean_mesh, mesh_hash
+from pymeshpose.geometry.hierarchy import DEFAULT_NUM_VERTICES, MeshHierarchy, build_mesh_hierarchy, clean_mesh, mesh_hash
 
 __all__ = ["ObjectModel", "compute_diameter", "symmetry_transforms", "DEFAULT_MAX_SYM_DISC_STEP"]
 
@@ -358,6 +358,13 @@ class ObjectModel:
     def content_hash(self) -> str:
         """SHA-256 of the vertices and faces (what the mesh hierarchy cache is keyed by)."""
         return mesh_hash(self.vertices, self.faces)
+
+    def mesh_hierarchy(self, num_vertices: int = DEFAULT_NUM_VERTICES, num_levels: int = 3, factor: int = 4,
+                       cache_dir=None, use_cache: bool = True) -> MeshHierarchy:
+        """The GraphCNN's mesh hierarchy of this model (:func:`pymeshpose.geometry.hierarchy.build_mesh_hierarchy`,
+        cached on disk)."""
+        return build_mesh_hierarchy(self.vertices, self.faces, num_vertices=num_vertices, num_levels=num_levels,
+                                    factor=factor, cache_dir=cache_dir, use_cache=use_cache)
 
     def to_trimesh(self):
         """A ``trimesh.Trimesh`` of this model (a copy), with vertex colours and normals."""

@@ -42,10 +42,10 @@ __all__ = [
     "DEFAULT_NUM_VERTICES",
 ]
 
-#: Vertices of the output mesh. The GraphCNN's cost and the Procrustes fit grow linearly with it; at ~1000
-#: the decimated LM-O models stay within ~0.5% of the diameter of the full meshes (their bbox within
-#: ~0.1%), far below pose-error thresholds (10% of the diameter for ADD), while a forward pass stays a
-#: few milliseconds on a CPU.
+#: Vertices of the output mesh. The GraphCNN's cost and the Procrustes fit grow linearly with it. At ~1000
+#: the full LM-O meshes lie on average 0.05% of the diameter (at most 0.9%) from the decimated surface and
+#: the bboxes agree within 0.5% of it, far below pose-error thresholds (ADD: 10% of the diameter), while
+#: the GraphCNN stays small enough for a CPU.
 DEFAULT_NUM_VERTICES = 1000
 
 _FORMAT = 1  # bump when the cache layout or the construction changes
@@ -161,7 +161,9 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, num_vertices: int) -> tupl
     """Quadric-error decimation (``fast_simplification``) to about ``num_vertices`` vertices.
 
     fast_simplification targets a face count; the ratio F / V of the input sets the first target, and one
-    corrected second pass is made when the vertex count misses by more than 2%. The output is cleaned
+    corrected second pass is made when the vertex count misses by more than 2%. The count can stay above
+    the target where every further collapse would fold faces (a 64 x 64 capsule stops at 135 vertices when
+    asked for 120). The output is cleaned
     (:func:`clean_mesh`). A mesh with at most ``num_vertices`` vertices is returned cleaned, not decimated.
 
     Args:
@@ -405,7 +407,7 @@ class MeshHierarchy:
         return cls(
             vertices=tuple(torch.from_numpy(v) for v in verts),
             faces=fts,
-            laplacians=tuple(scaled_laplacian(f, len(v)) for f, v in zip(fts, verts)),
+            laplacians=tuple(scaled_laplacian(f, len(v), dtype=torch.float64) for f, v in zip(fts, verts)),
             upsample=tuple(ups), downsample=tuple(downs), key=key, settings=settings)
 
     def __repr__(self) -> str:

@@ -231,6 +231,8 @@ class TestMalformed:
         path.write_text(json.dumps({"3": {"diameter": 1.0}}))
         with pytest.raises(ValueError, match=r"object 3: missing field 'min_x'"):
             load_models_info(path)
+        with pytest.raises(ValueError, match=r"models_info\[3\]: missing 'min_x'"):
+            save_models_info(path, {3: {"diameter": 1.0}})
 
 
 def _write_synthetic(root, rng):

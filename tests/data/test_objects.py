@@ -284,6 +284,12 @@ class TestConstruction:
         with pytest.raises(ValueError, match="units"):
             ObjectModel.from_file(nan, units="inch")
 
+    def test_mesh_hierarchy(self, tmp_path):
+        sphere = trimesh.creation.icosphere(subdivisions=3, radius=50.0)
+        h = ObjectModel(sphere.vertices, sphere.faces).mesh_hierarchy(num_vertices=200, num_levels=2, cache_dir=tmp_path)
+        assert abs(h.num_vertices[0] - 200) <= 10 and abs(h.num_vertices[1] - 50) <= 3
+        assert (tmp_path / "hierarchy" / f"{h.key}.npz").is_file()
+
     def test_from_bop_without_models_info(self, shared_data, tmp_path):
         src = shared_data / "lmo" / "models" / "obj_000011.ply"
         (tmp_path / "obj_000011.ply").write_bytes(src.read_bytes())
