@@ -136,7 +136,9 @@ def _numbers(value, n: int, path, where: str, name: str, integer: bool = False) 
 
 def _number(value, path, where: str, name: str, integer: bool = False) -> float | int:
     if integer:
-        if not (isinstance(value, int) or (isinstance(value, float) and value.is_integer())) or isinstance(value, bool):
+        if not (isinstance(value, int) or (isinstance(value, float) and value.is_integer())) or isinstance(
+            value, bool
+        ):
             raise _err(path, where, f"'{name}' expected an integer, got {value!r}")
         return int(value)
     if not _is_number(value) or not math.isfinite(value):
@@ -169,8 +171,10 @@ def _int_keyed(content, path, what: str) -> dict[int, Any]:
 def _tolist(x, name: str, shape: tuple[int, ...], path=None) -> list:
     a = np.asarray(x, dtype=np.float64)
     if a.size != math.prod(shape):
-        raise ValueError(f"{path}: " * (path is not None) + f"{name}: expected {math.prod(shape)} numbers "
-                         f"(shape {shape}), got shape {a.shape}")
+        raise ValueError(
+            f"{path}: " * (path is not None) + f"{name}: expected {math.prod(shape)} numbers "
+            f"(shape {shape}), got shape {a.shape}"
+        )
     if not np.isfinite(a).all():
         raise ValueError(f"{path}: " * (path is not None) + f"{name}: expected finite values, got NaN or inf")
     return a.reshape(-1).tolist()
@@ -227,7 +231,10 @@ def save_json(path, content) -> None:
         return json.dumps(v, sort_keys=True, allow_nan=False)
 
     if isinstance(content, dict):
-        items = sorted(content.items(), key=lambda kv: (not isinstance(kv[0], int), kv[0] if isinstance(kv[0], int) else str(kv[0])))
+        items = sorted(
+            content.items(),
+            key=lambda kv: (not isinstance(kv[0], int), kv[0] if isinstance(kv[0], int) else str(kv[0])),
+        )
         body = ",\n".join(f"  {json.dumps(str(k))}: {dumps(v)}" for k, v in items)
         text = "{\n" + body + ("\n" if items else "") + "}"
     elif isinstance(content, list):
@@ -265,12 +272,21 @@ def save_camera(path, camera: dict) -> None:
     """Saves ``camera.json`` from a dict like :func:`load_camera` returns (K's skew must be 0)."""
     K = np.asarray(camera["K"], dtype=np.float64)
     if K.shape != (3, 3) or K[0, 1] != 0 or K[1, 0] != 0 or K[2, 0] != 0 or K[2, 1] != 0 or K[2, 2] != 1:
-        raise ValueError(f"K: expected a (3, 3) pinhole matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got {K.tolist()}")
-    save_json(path, {
-        "cx": float(K[0, 2]), "cy": float(K[1, 2]), "fx": float(K[0, 0]), "fy": float(K[1, 1]),
-        "width": int(camera["width"]), "height": int(camera["height"]),
-        "depth_scale": float(camera.get("depth_scale", 1.0)),
-    })
+        raise ValueError(
+            f"K: expected a (3, 3) pinhole matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got {K.tolist()}"
+        )
+    save_json(
+        path,
+        {
+            "cx": float(K[0, 2]),
+            "cy": float(K[1, 2]),
+            "fx": float(K[0, 0]),
+            "fy": float(K[1, 1]),
+            "width": int(camera["width"]),
+            "height": int(camera["height"]),
+            "depth_scale": float(camera.get("depth_scale", 1.0)),
+        },
+    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -297,11 +313,15 @@ def load_scene_gt(path) -> dict[int, list[dict]]:
         items = []
         for k, gt in enumerate(_image_list(gts, path, im_id)):
             where = f"image {im_id}, instance {k}"
-            items.append({
-                "obj_id": _number(_field(gt, "obj_id", path, where), path, where, "obj_id", integer=True),
-                "cam_R_m2c": _numbers(_field(gt, "cam_R_m2c", path, where), 9, path, where, "cam_R_m2c").reshape(3, 3),
-                "cam_t_m2c": _numbers(_field(gt, "cam_t_m2c", path, where), 3, path, where, "cam_t_m2c"),
-            })
+            items.append(
+                {
+                    "obj_id": _number(_field(gt, "obj_id", path, where), path, where, "obj_id", integer=True),
+                    "cam_R_m2c": _numbers(
+                        _field(gt, "cam_R_m2c", path, where), 9, path, where, "cam_R_m2c"
+                    ).reshape(3, 3),
+                    "cam_t_m2c": _numbers(_field(gt, "cam_t_m2c", path, where), 3, path, where, "cam_t_m2c"),
+                }
+            )
         out[im_id] = items
     return out
 
@@ -310,11 +330,14 @@ def save_scene_gt(path, scene_gt: dict[int, Sequence[dict]]) -> None:
     """Saves ``scene_gt.json`` from a dict like :func:`load_scene_gt` returns."""
     content = {}
     for im_id, gts in scene_gt.items():
-        content[int(im_id)] = [{
-            "cam_R_m2c": _tolist(gt["cam_R_m2c"], f"image {im_id}, instance {k}: cam_R_m2c", (3, 3), path),
-            "cam_t_m2c": _tolist(gt["cam_t_m2c"], f"image {im_id}, instance {k}: cam_t_m2c", (3,), path),
-            "obj_id": int(gt["obj_id"]),
-        } for k, gt in enumerate(gts)]
+        content[int(im_id)] = [
+            {
+                "cam_R_m2c": _tolist(gt["cam_R_m2c"], f"image {im_id}, instance {k}: cam_R_m2c", (3, 3), path),
+                "cam_t_m2c": _tolist(gt["cam_t_m2c"], f"image {im_id}, instance {k}: cam_t_m2c", (3,), path),
+                "obj_id": int(gt["obj_id"]),
+            }
+            for k, gt in enumerate(gts)
+        ]
     save_json(path, content)
 
 
@@ -383,14 +406,17 @@ def save_scene_gt_info(path, scene_gt_info: dict[int, Sequence[dict]]) -> None:
     """Saves ``scene_gt_info.json`` from a dict like :func:`load_scene_gt_info` returns."""
     content = {}
     for im_id, infos in scene_gt_info.items():
-        content[int(im_id)] = [{
-            "bbox_obj": [int(x) for x in info["bbox_obj"]],
-            "bbox_visib": [int(x) for x in info["bbox_visib"]],
-            "px_count_all": int(info["px_count_all"]),
-            "px_count_valid": int(info["px_count_valid"]),
-            "px_count_visib": int(info["px_count_visib"]),
-            "visib_fract": float(info["visib_fract"]),
-        } for info in infos]
+        content[int(im_id)] = [
+            {
+                "bbox_obj": [int(x) for x in info["bbox_obj"]],
+                "bbox_visib": [int(x) for x in info["bbox_visib"]],
+                "px_count_all": int(info["px_count_all"]),
+                "px_count_valid": int(info["px_count_valid"]),
+                "px_count_visib": int(info["px_count_visib"]),
+                "visib_fract": float(info["visib_fract"]),
+            }
+            for info in infos
+        ]
     save_json(path, content)
 
 
@@ -417,12 +443,17 @@ def load_models_info(path) -> dict[int, dict]:
             syms = info["symmetries_discrete"]
             if not isinstance(syms, list):
                 raise _err(path, where, f"'symmetries_discrete' expected a list, got {type(syms).__name__}")
-            mats = [_numbers(s, 16, path, f"{where}, discrete symmetry {k}", "symmetries_discrete").reshape(4, 4)
-                    for k, s in enumerate(syms)]
+            mats = [
+                _numbers(s, 16, path, f"{where}, discrete symmetry {k}", "symmetries_discrete").reshape(4, 4)
+                for k, s in enumerate(syms)
+            ]
             for k, m in enumerate(mats):
                 if not np.allclose(m[3], [0, 0, 0, 1]):
-                    raise _err(path, f"{where}, discrete symmetry {k}", f"'symmetries_discrete' expected last row "
-                               f"[0, 0, 0, 1], got {m[3].tolist()}")
+                    raise _err(
+                        path,
+                        f"{where}, discrete symmetry {k}",
+                        f"'symmetries_discrete' expected last row [0, 0, 0, 1], got {m[3].tolist()}",
+                    )
             item["symmetries_discrete"] = np.stack(mats) if mats else np.zeros((0, 4, 4))
         if "symmetries_continuous" in info:
             syms = info["symmetries_continuous"]
@@ -434,7 +465,9 @@ def load_models_info(path) -> dict[int, dict]:
                 axis = _numbers(_field(s, "axis", path, w), 3, path, w, "axis")
                 if np.linalg.norm(axis) == 0:
                     raise _err(path, w, "'axis' expected a non-zero vector, got [0, 0, 0]")
-                conts.append({"axis": axis, "offset": _numbers(_field(s, "offset", path, w), 3, path, w, "offset")})
+                conts.append(
+                    {"axis": axis, "offset": _numbers(_field(s, "offset", path, w), 3, path, w, "offset")}
+                )
             item["symmetries_continuous"] = conts
         out[obj_id] = item
     return out
@@ -446,16 +479,23 @@ def save_models_info(path, models_info: dict[int, dict]) -> None:
     for obj_id, info in models_info.items():
         missing = [name for name in _MODELS_INFO_NUMBERS if name not in info]
         if missing:
-            raise ValueError(f"models_info[{obj_id}]: missing '{missing[0]}' (needed: {', '.join(_MODELS_INFO_NUMBERS)})")
+            raise ValueError(
+                f"models_info[{obj_id}]: missing '{missing[0]}' (needed: {', '.join(_MODELS_INFO_NUMBERS)})"
+            )
         item = {name: float(info[name]) for name in _MODELS_INFO_NUMBERS}
         if "symmetries_discrete" in info:
             mats = np.asarray(info["symmetries_discrete"], dtype=np.float64).reshape(-1, 16)
-            item["symmetries_discrete"] = [_tolist(m, f"object {obj_id}: symmetries_discrete", (16,), path) for m in mats]
+            item["symmetries_discrete"] = [
+                _tolist(m, f"object {obj_id}: symmetries_discrete", (16,), path) for m in mats
+            ]
         if "symmetries_continuous" in info:
             item["symmetries_continuous"] = [
-                {"axis": _tolist(s["axis"], f"object {obj_id}: axis", (3,), path),
-                 "offset": _tolist(s["offset"], f"object {obj_id}: offset", (3,), path)}
-                for s in info["symmetries_continuous"]]
+                {
+                    "axis": _tolist(s["axis"], f"object {obj_id}: axis", (3,), path),
+                    "offset": _tolist(s["offset"], f"object {obj_id}: offset", (3,), path),
+                }
+                for s in info["symmetries_continuous"]
+            ]
         content[int(obj_id)] = item
     save_json(path, content)
 
@@ -473,8 +513,10 @@ def load_targets(path) -> list[dict]:
     out = []
     for k, t in enumerate(content):
         where = f"target {k}"
-        item = {n: _number(_field(t, n, path, where), path, where, n, integer=True)
-                for n in ("scene_id", "im_id", "obj_id", "inst_count")}
+        item = {
+            n: _number(_field(t, n, path, where), path, where, n, integer=True)
+            for n in ("scene_id", "im_id", "obj_id", "inst_count")
+        }
         if item["inst_count"] < 1:
             raise _err(path, where, f"'inst_count' expected >= 1, got {item['inst_count']}")
         out.append(item)
@@ -597,8 +639,10 @@ def save_depth(path, depth: np.ndarray) -> None:
         raise ValueError(f"{path}: depth is saved as 16-bit .png, got {Path(path).suffix!r}")
     d = np.round(d.astype(np.float64))
     if not np.isfinite(d).all() or (d.size and (d.min() < 0 or d.max() > 65535)):
-        raise ValueError("depth: expected finite values in [0, 65535] depth units after rounding, got "
-                         f"[{np.nanmin(d) if d.size else 0}, {np.nanmax(d) if d.size else 0}]")
+        raise ValueError(
+            "depth: expected finite values in [0, 65535] depth units after rounding, got "
+            f"[{np.nanmin(d) if d.size else 0}, {np.nanmax(d) if d.size else 0}]"
+        )
     atomic_write_bytes(path, _imencode(path, d.astype(np.uint16)))
 
 
@@ -646,8 +690,17 @@ def load_bop_results(path) -> list[dict]:
                 raise _err(path, where, f"'t' expected 3 numbers, got {len(t)}")
             if not all(math.isfinite(x) for x in R + t + [score, time]):
                 raise _err(path, where, "expected finite numbers, got NaN or inf")
-            rows.append({"scene_id": ints[0], "im_id": ints[1], "obj_id": ints[2], "score": score,
-                         "R": np.array(R).reshape(3, 3), "t": np.array(t), "time": time})
+            rows.append(
+                {
+                    "scene_id": ints[0],
+                    "im_id": ints[1],
+                    "obj_id": ints[2],
+                    "score": score,
+                    "R": np.array(R).reshape(3, 3),
+                    "t": np.array(t),
+                    "time": time,
+                }
+            )
     return rows
 
 
@@ -665,8 +718,10 @@ def save_bop_results(path, rows: Sequence[dict]) -> None:
         score, time = float(r["score"]), float(r.get("time", -1.0))
         if not (math.isfinite(score) and math.isfinite(time)):
             raise ValueError(f"rows[{k}]: expected a finite score and time, got {score}, {time}")
-        lines.append(f"{int(r['scene_id'])},{int(r['im_id'])},{int(r['obj_id'])},{score!r},"
-                     f"{' '.join(map(repr, R))},{' '.join(map(repr, t))},{time!r}")
+        lines.append(
+            f"{int(r['scene_id'])},{int(r['im_id'])},{int(r['obj_id'])},{score!r},"
+            f"{' '.join(map(repr, R))},{' '.join(map(repr, t))},{time!r}"
+        )
     atomic_write_bytes(path, ("\n".join(lines) + "\n").encode("utf-8"))
 
 
@@ -696,7 +751,9 @@ def gt_info_from_masks(mask: np.ndarray, mask_visib: np.ndarray, depth_valid: np
     """
     mask, mask_visib = np.asarray(mask, dtype=bool), np.asarray(mask_visib, dtype=bool)
     if mask.ndim != 2 or mask.shape != mask_visib.shape:
-        raise ValueError(f"mask, mask_visib: expected two (H, W) arrays of one shape, got {mask.shape}, {mask_visib.shape}")
+        raise ValueError(
+            f"mask, mask_visib: expected two (H, W) arrays of one shape, got {mask.shape}, {mask_visib.shape}"
+        )
     valid = np.ones_like(mask) if depth_valid is None else np.asarray(depth_valid, dtype=bool)
     if valid.shape != mask.shape:
         raise ValueError(f"depth_valid: expected shape {mask.shape}, got {valid.shape}")
@@ -806,8 +863,10 @@ class BopImage:
 
 def _load_rgb(path: Path | None, scene_id: int, im_id: int) -> np.ndarray:
     if path is None:
-        raise FileNotFoundError(f"scene {scene_id}, image {im_id}: no image file rgb/{im_id:06d}.(png|jpg) "
-                                f"or gray/{im_id:06d}.(png|tif) in the scene folder")
+        raise FileNotFoundError(
+            f"scene {scene_id}, image {im_id}: no image file rgb/{im_id:06d}.(png|jpg) "
+            f"or gray/{im_id:06d}.(png|tif) in the scene folder"
+        )
     return load_image(path)
 
 
@@ -857,7 +916,9 @@ class BopDataset:
         models: name of the models folder ("models", "models_eval", "models_cad", ...).
     """
 
-    def __init__(self, root, dataset: str, split: str = "test", targets=None, obj_ids=None, models: str = "models"):
+    def __init__(
+        self, root, dataset: str, split: str = "test", targets=None, obj_ids=None, models: str = "models"
+    ):
         self.dataset_dir = Path(root) / dataset
         self.split_dir = self.dataset_dir / split
         self.models_dir = self.dataset_dir / models
@@ -872,8 +933,10 @@ class BopDataset:
         self._scenes: dict[int, _Scene] = {}
         # per image: (scene_id, im_id) -> (K, depth_scale, first global instance index, instance count)
         self._images: dict[tuple[int, int], tuple[np.ndarray, float, int, int]] = {}
-        cols: dict[str, list] = {k: [] for k in ("scene", "im", "inst", "obj", "R", "t", "bbox_obj", "bbox_visib",
-                                                   "px", "visib", "has_info")}
+        cols: dict[str, list] = {
+            k: []
+            for k in ("scene", "im", "inst", "obj", "R", "t", "bbox_obj", "bbox_visib", "px", "visib", "has_info")
+        }
         for scene_dir in sorted(p for p in self.split_dir.iterdir() if p.is_dir() and p.name.isdigit()):
             self._add_scene(int(scene_dir.name), scene_dir, cols)
         n = len(cols["scene"])
@@ -905,14 +968,21 @@ class BopDataset:
     # -- construction helpers -----------------------------------------------------------------
 
     def _add_scene(self, scene_id: int, scene_dir: Path, cols: dict) -> None:
-        gt_path, cam_path, info_path = (scene_dir / n for n in ("scene_gt.json", "scene_camera.json", "scene_gt_info.json"))
+        gt_path, cam_path, info_path = (
+            scene_dir / n for n in ("scene_gt.json", "scene_camera.json", "scene_gt_info.json")
+        )
         scene_gt = load_scene_gt(gt_path)
         scene_cam = load_scene_camera(cam_path)
         scene_info = load_scene_gt_info(info_path) if info_path.is_file() else None
         rgb = _list_images(scene_dir / "rgb") or _list_images(scene_dir / "gray")
         self._scenes[scene_id] = _Scene(
-            scene_id, scene_dir, rgb, _list_images(scene_dir / "depth"),
-            _list_names(scene_dir / "mask"), _list_names(scene_dir / "mask_visib"))
+            scene_id,
+            scene_dir,
+            rgb,
+            _list_images(scene_dir / "depth"),
+            _list_names(scene_dir / "mask"),
+            _list_names(scene_dir / "mask_visib"),
+        )
         default_scale = self.camera["depth_scale"] if self.camera else 1.0
         for im_id, gts in scene_gt.items():
             if im_id not in scene_cam:
@@ -923,8 +993,15 @@ class BopDataset:
                 infos = scene_info.get(im_id)
                 if infos is None or len(infos) != len(gts):
                     got = "none" if infos is None else len(infos)
-                    raise _err(info_path, f"image {im_id}", f"expected {len(gts)} instances (as scene_gt.json), got {got}")
-            self._images[(scene_id, im_id)] = (cam["cam_K"], cam.get("depth_scale", default_scale), len(cols["scene"]), len(gts))
+                    raise _err(
+                        info_path, f"image {im_id}", f"expected {len(gts)} instances (as scene_gt.json), got {got}"
+                    )
+            self._images[(scene_id, im_id)] = (
+                cam["cam_K"],
+                cam.get("depth_scale", default_scale),
+                len(cols["scene"]),
+                len(gts),
+            )
             for k, gt in enumerate(gts):
                 cols["scene"].append(scene_id)
                 cols["im"].append(im_id)
@@ -936,7 +1013,9 @@ class BopDataset:
                 cols["has_info"].append(info is not None)
                 cols["bbox_obj"].append(info["bbox_obj"] if info else [-1] * 4)
                 cols["bbox_visib"].append(info["bbox_visib"] if info else [-1] * 4)
-                cols["px"].append([info[n] for n in ("px_count_all", "px_count_valid", "px_count_visib")] if info else [-1] * 3)
+                cols["px"].append(
+                    [info[n] for n in ("px_count_all", "px_count_valid", "px_count_visib")] if info else [-1] * 3
+                )
                 cols["visib"].append(info["visib_fract"] if info else np.nan)
 
     def _select_targets(self, path: Path, targets: list[dict]) -> np.ndarray:
@@ -946,10 +1025,14 @@ class BopDataset:
             if key not in self._images:
                 raise _err(path, f"target {k}", f"scene {key[0]}, image {key[1]} is not in {self.split_dir}")
             _, _, start, count = self._images[key]
-            cand = start + np.flatnonzero(self._obj[start:start + count] == t["obj_id"])
+            cand = start + np.flatnonzero(self._obj[start : start + count] == t["obj_id"])
             if len(cand) < t["inst_count"]:
-                raise _err(path, f"target {k}", f"'inst_count' {t['inst_count']} exceeds the {len(cand)} instances of "
-                           f"object {t['obj_id']} in scene {key[0]}, image {key[1]}")
+                raise _err(
+                    path,
+                    f"target {k}",
+                    f"'inst_count' {t['inst_count']} exceeds the {len(cand)} instances of "
+                    f"object {t['obj_id']} in scene {key[0]}, image {key[1]}",
+                )
             if self._has_info[cand].all():
                 cand = cand[np.argsort(-self._visib[cand], kind="stable")]
             selected[cand[: t["inst_count"]]] = True
@@ -980,8 +1063,13 @@ class BopDataset:
         info = bool(self._has_info[j])
         px = self._px[j]
         return BopInstance(
-            scene_id=scene_id, im_id=im_id, inst_id=inst_id, obj_id=int(self._obj[j]),
-            K=K.copy(), R=self._R[j].copy(), t=self._t[j].copy(),
+            scene_id=scene_id,
+            im_id=im_id,
+            inst_id=inst_id,
+            obj_id=int(self._obj[j]),
+            K=K.copy(),
+            R=self._R[j].copy(),
+            t=self._t[j].copy(),
             bbox_obj=self._bbox_obj[j].copy() if info else None,
             bbox_visib=self._bbox_visib[j].copy() if info else None,
             visib_fract=float(self._visib[j]) if info else None,
@@ -1009,9 +1097,16 @@ class BopDataset:
         scene = self._scenes[key[0]]
         instances = tuple(self._instance(j) for j in range(start, start + count))
         chosen = tuple(int(self._inst[j]) for j in range(start, start + count) if self._selected[j])
-        return BopImage(scene_id=key[0], im_id=key[1], K=K.copy(), depth_scale=float(depth_scale),
-                        rgb_path=scene.image_files.get(key[1]), depth_path=scene.depth_files.get(key[1]),
-                        instances=instances, target_inst_ids=chosen)
+        return BopImage(
+            scene_id=key[0],
+            im_id=key[1],
+            K=K.copy(),
+            depth_scale=float(depth_scale),
+            rgb_path=scene.image_files.get(key[1]),
+            depth_path=scene.depth_files.get(key[1]),
+            instances=instances,
+            target_inst_ids=chosen,
+        )
 
     def images(self) -> Iterator[BopImage]:
         """The images holding selected instances, in ``image_keys`` order."""
@@ -1019,8 +1114,10 @@ class BopDataset:
             yield self.image(scene_id, im_id)
 
     def __repr__(self) -> str:
-        return (f"BopDataset({str(self.split_dir)!r}, {len(self)} instances in {len(self.image_keys)} images, "
-                f"{len(self._scenes)} scenes)")
+        return (
+            f"BopDataset({str(self.split_dir)!r}, {len(self)} instances in {len(self.image_keys)} images, "
+            f"{len(self._scenes)} scenes)"
+        )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -1072,10 +1169,19 @@ class BopWriter:
             self._scenes[scene_id] = s
         return self._scenes[scene_id]
 
-    def add_image(self, scene_id: int, im_id: int, image: np.ndarray | None, K: np.ndarray,
-                  gts: Sequence[dict], gt_info: Sequence[dict] | None = None,
-                  masks: Sequence[np.ndarray] | None = None, masks_visib: Sequence[np.ndarray] | None = None,
-                  depth: np.ndarray | None = None, depth_scale: float = 1.0) -> None:
+    def add_image(
+        self,
+        scene_id: int,
+        im_id: int,
+        image: np.ndarray | None,
+        K: np.ndarray,
+        gts: Sequence[dict],
+        gt_info: Sequence[dict] | None = None,
+        masks: Sequence[np.ndarray] | None = None,
+        masks_visib: Sequence[np.ndarray] | None = None,
+        depth: np.ndarray | None = None,
+        depth_scale: float = 1.0,
+    ) -> None:
         """Adds one image with its ground truth.
 
         Args:
@@ -1103,7 +1209,9 @@ class BopWriter:
             R = np.asarray(gt["cam_R_m2c"], dtype=np.float64)
             t = np.asarray(gt["cam_t_m2c"], dtype=np.float64).reshape(-1)
             if R.shape != (3, 3) or t.shape != (3,):
-                raise ValueError(f"gts[{k}]: expected cam_R_m2c (3, 3) and cam_t_m2c (3,), got {R.shape}, {t.shape}")
+                raise ValueError(
+                    f"gts[{k}]: expected cam_R_m2c (3, 3) and cam_t_m2c (3,), got {R.shape}, {t.shape}"
+                )
             entries.append({"obj_id": int(gt["obj_id"]), "cam_R_m2c": R, "cam_t_m2c": t})
         d = self.scene_dir(scene_id)
         if image is not None:
@@ -1134,8 +1242,10 @@ class BopWriter:
             if s["info"]:
                 missing = sorted(set(s["gt"]) - set(s["info"]))
                 if missing:
-                    raise ValueError(f"{d / 'scene_gt_info.json'}: images {missing[:5]} have no gt_info while others "
-                                     "do; give gt_info for every image of a scene or for none")
+                    raise ValueError(
+                        f"{d / 'scene_gt_info.json'}: images {missing[:5]} have no gt_info while others "
+                        "do; give gt_info for every image of a scene or for none"
+                    )
                 save_scene_gt_info(d / "scene_gt_info.json", s["info"])
         self._dirty.clear()
 

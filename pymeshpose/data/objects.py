@@ -13,7 +13,13 @@ from typing import Sequence
 import numpy as np
 
 from pymeshpose.data.bop import load_models_info, orthonormalize
-from pymeshpose.geometry.hierarchy import DEFAULT_NUM_VERTICES, MeshHierarchy, build_mesh_hierarchy, clean_mesh, mesh_hash
+from pymeshpose.geometry.hierarchy import (
+    DEFAULT_NUM_VERTICES,
+    MeshHierarchy,
+    build_mesh_hierarchy,
+    clean_mesh,
+    mesh_hash,
+)
 
 __all__ = ["ObjectModel", "compute_diameter", "symmetry_transforms", "DEFAULT_MAX_SYM_DISC_STEP"]
 
@@ -58,7 +64,9 @@ def compute_diameter(points: np.ndarray) -> float:
         return 0.0
     P = P - 0.5 * (P.min(axis=0) + P.max(axis=0))
     proj = P @ _fibonacci_directions(64).T
-    anchors = np.vstack([P[np.unique(np.concatenate([proj.argmin(axis=0), proj.argmax(axis=0)]))], np.zeros((1, 3))])
+    anchors = np.vstack(
+        [P[np.unique(np.concatenate([proj.argmin(axis=0), proj.argmax(axis=0)]))], np.zeros((1, 3))]
+    )
     D = np.sqrt(((P[None, :, :] - anchors[:, None, :]) ** 2).sum(axis=2))  # (A, N)
     best = float(D.max())
     upper = (D + D.max(axis=1, keepdims=True)).min(axis=0)
@@ -69,7 +77,7 @@ def compute_diameter(points: np.ndarray) -> float:
     best_sq = best * best
     block = max(1, 2_000_000 // len(Q))
     for a in range(0, len(Q), block):
-        g = sq[a:a + block, None] + sq[None, :] - 2.0 * (Q[a:a + block] @ Q.T)
+        g = sq[a : a + block, None] + sq[None, :] - 2.0 * (Q[a : a + block] @ Q.T)
         m = float(g.max())
         if m >= best_sq - tol:
             ii, jj = np.nonzero(g >= max(best_sq, m) - tol)
@@ -153,8 +161,9 @@ def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Area-weighted vertex normals (unit length; (0, 0, 0) where the weighted sum vanishes)."""
     v = vertices[faces]
     fn = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])  # |fn| = 2 * area
-    n = np.stack([np.bincount(faces.reshape(-1), np.repeat(fn[:, k], 3), minlength=len(vertices))
-                  for k in range(3)], axis=1)
+    n = np.stack(
+        [np.bincount(faces.reshape(-1), np.repeat(fn[:, k], 3), minlength=len(vertices)) for k in range(3)], axis=1
+    )
     norm = np.linalg.norm(n, axis=1, keepdims=True)
     return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
 
@@ -205,7 +214,9 @@ class ObjectModel:
         if v.ndim != 2 or v.shape[1] != 3:
             raise ValueError(f"{src}: vertices: expected shape (V, 3), got {v.shape}")
         if f.size == 0:
-            raise ValueError(f"{src}: the mesh has no faces (a point cloud?); an object model needs a triangle mesh")
+            raise ValueError(
+                f"{src}: the mesh has no faces (a point cloud?); an object model needs a triangle mesh"
+            )
         if f.ndim != 2 or f.shape[1] != 3:
             raise ValueError(f"{src}: faces: expected shape (F, 3) (triangles), got {f.shape}")
         if not np.issubdtype(f.dtype, np.integer):
@@ -213,8 +224,10 @@ class ObjectModel:
         f = f.astype(np.int64)
         bad = ~np.isfinite(v).all(axis=1)
         if bad.any():
-            raise ValueError(f"{src}: {int(bad.sum())} of {len(v)} vertices have NaN or inf coordinates "
-                             f"(first: vertex {int(np.flatnonzero(bad)[0])})")
+            raise ValueError(
+                f"{src}: {int(bad.sum())} of {len(v)} vertices have NaN or inf coordinates "
+                f"(first: vertex {int(np.flatnonzero(bad)[0])})"
+            )
         if f.min() < 0 or f.max() >= len(v):
             raise ValueError(f"{src}: faces: expected vertex indices in [0, {len(v)}), got [{f.min()}, {f.max()}]")
         c = None
@@ -242,17 +255,31 @@ class ObjectModel:
         self.bbox_min = v.min(axis=0)
         self.bbox_size = v.max(axis=0) - self.bbox_min
         self.diameter = float(diameter) if diameter is not None else compute_diameter(v)
-        sd = np.zeros((0, 4, 4)) if symmetries_discrete is None else np.array(symmetries_discrete, dtype=np.float64)
+        sd = (
+            np.zeros((0, 4, 4)) if symmetries_discrete is None else np.array(symmetries_discrete, dtype=np.float64)
+        )
         if sd.size and sd.shape[-2:] != (4, 4) and sd.shape[-1] != 16:
             raise ValueError(f"{src}: symmetries_discrete: expected shape (S, 4, 4), got {sd.shape}")
         if not np.isfinite(sd).all():
             raise ValueError(f"{src}: symmetries_discrete: expected finite values, got NaN or inf")
         self.symmetries_discrete = sd.reshape(-1, 4, 4)
         self.symmetries_continuous = tuple(
-            {"axis": np.array(s["axis"], dtype=np.float64).reshape(3), "offset": np.array(s["offset"], dtype=np.float64).reshape(3)}
-            for s in (symmetries_continuous or ()))
-        for a in (self.vertices, self.faces, self.colors, self.normals, self.bbox_min, self.bbox_size,
-                  self.symmetries_discrete, *(x for s in self.symmetries_continuous for x in s.values())):
+            {
+                "axis": np.array(s["axis"], dtype=np.float64).reshape(3),
+                "offset": np.array(s["offset"], dtype=np.float64).reshape(3),
+            }
+            for s in (symmetries_continuous or ())
+        )
+        for a in (
+            self.vertices,
+            self.faces,
+            self.colors,
+            self.normals,
+            self.bbox_min,
+            self.bbox_size,
+            self.symmetries_discrete,
+            *(x for s in self.symmetries_continuous for x in s.values()),
+        ):
             if a is not None:
                 a.setflags(write=False)
         self._symmetries = None
@@ -267,15 +294,27 @@ class ObjectModel:
         info_path = models_dir / "models_info.json"
         info = load_models_info(info_path).get(int(obj_id), {}) if info_path.is_file() else {}
         mesh = _load_trimesh(models_dir / f"obj_{int(obj_id):06d}.ply")
-        return cls._from_trimesh(mesh, obj_id, 1.0, str(models_dir / f"obj_{int(obj_id):06d}.ply"), repair,
-                                 diameter=info.get("diameter"),
-                                 symmetries_discrete=info.get("symmetries_discrete"),
-                                 symmetries_continuous=info.get("symmetries_continuous"))
+        return cls._from_trimesh(
+            mesh,
+            obj_id,
+            1.0,
+            str(models_dir / f"obj_{int(obj_id):06d}.ply"),
+            repair,
+            diameter=info.get("diameter"),
+            symmetries_discrete=info.get("symmetries_discrete"),
+            symmetries_continuous=info.get("symmetries_continuous"),
+        )
 
     @classmethod
-    def from_file(cls, path, obj_id: int | None = None, units: str = "mm", repair: bool = True,
-                  symmetries_discrete: np.ndarray | None = None,
-                  symmetries_continuous: Sequence[dict] | None = None) -> "ObjectModel":
+    def from_file(
+        cls,
+        path,
+        obj_id: int | None = None,
+        units: str = "mm",
+        repair: bool = True,
+        symmetries_discrete: np.ndarray | None = None,
+        symmetries_continuous: Sequence[dict] | None = None,
+    ) -> "ObjectModel":
         """Loads any mesh trimesh reads (PLY, OBJ, STL, GLB, OFF, ...), scaled to millimetres.
 
         Colours: per-vertex colours of the file, or the texture sampled at the vertices, else None.
@@ -291,14 +330,23 @@ class ObjectModel:
         if units not in _UNIT_TO_MM:
             raise ValueError(f"units: expected one of {sorted(_UNIT_TO_MM)}, got {units!r}")
         mesh = _load_trimesh(Path(path))
-        return cls._from_trimesh(mesh, obj_id, _UNIT_TO_MM[units], str(path), repair,
-                                 symmetries_discrete=symmetries_discrete, symmetries_continuous=symmetries_continuous)
+        return cls._from_trimesh(
+            mesh,
+            obj_id,
+            _UNIT_TO_MM[units],
+            str(path),
+            repair,
+            symmetries_discrete=symmetries_discrete,
+            symmetries_continuous=symmetries_continuous,
+        )
 
     @classmethod
     def _from_trimesh(cls, mesh, obj_id, scale, source, repair, **kwargs) -> "ObjectModel":
         faces = getattr(mesh, "faces", None)
         if faces is None or len(faces) == 0:
-            raise ValueError(f"{source}: the mesh has no faces (a point cloud?); an object model needs a triangle mesh")
+            raise ValueError(
+                f"{source}: the mesh has no faces (a point cloud?); an object model needs a triangle mesh"
+            )
         colors = None
         visual = getattr(mesh, "visual", None)
         try:
@@ -312,8 +360,16 @@ class ObjectModel:
             normals = np.asarray(mesh.vertex_normals, dtype=np.float64)
         if normals.shape != mesh.vertices.shape or not np.isfinite(normals).all():
             normals = None
-        return cls(np.asarray(mesh.vertices, dtype=np.float64) * scale, np.asarray(faces), colors=colors,
-                   normals=normals, obj_id=obj_id, source=source, repair=repair, **kwargs)
+        return cls(
+            np.asarray(mesh.vertices, dtype=np.float64) * scale,
+            np.asarray(faces),
+            colors=colors,
+            normals=normals,
+            obj_id=obj_id,
+            source=source,
+            repair=repair,
+            **kwargs,
+        )
 
     # -- derived quantities ---------------------------------------------------------------------
 
@@ -352,32 +408,57 @@ class ObjectModel:
         if len(self.symmetries_discrete):
             info["symmetries_discrete"] = self.symmetries_discrete.copy()
         if self.symmetries_continuous:
-            info["symmetries_continuous"] = [{k: a.copy() for k, a in s.items()} for s in self.symmetries_continuous]
+            info["symmetries_continuous"] = [
+                {k: a.copy() for k, a in s.items()} for s in self.symmetries_continuous
+            ]
         return info
 
     def content_hash(self) -> str:
         """SHA-256 of the vertices and faces (what the mesh hierarchy cache is keyed by)."""
         return mesh_hash(self.vertices, self.faces)
 
-    def mesh_hierarchy(self, num_vertices: int = DEFAULT_NUM_VERTICES, num_levels: int = 3, factor: int = 4,
-                       cache_dir=None, use_cache: bool = True) -> MeshHierarchy:
+    def mesh_hierarchy(
+        self,
+        num_vertices: int = DEFAULT_NUM_VERTICES,
+        num_levels: int = 3,
+        factor: int = 4,
+        cache_dir=None,
+        use_cache: bool = True,
+    ) -> MeshHierarchy:
         """The GraphCNN's mesh hierarchy of this model (:func:`pymeshpose.geometry.hierarchy.build_mesh_hierarchy`,
         cached on disk)."""
-        return build_mesh_hierarchy(self.vertices, self.faces, num_vertices=num_vertices, num_levels=num_levels,
-                                    factor=factor, cache_dir=cache_dir, use_cache=use_cache)
+        return build_mesh_hierarchy(
+            self.vertices,
+            self.faces,
+            num_vertices=num_vertices,
+            num_levels=num_levels,
+            factor=factor,
+            cache_dir=cache_dir,
+            use_cache=use_cache,
+        )
 
     def to_trimesh(self):
         """A ``trimesh.Trimesh`` of this model (a copy), with vertex colours and normals."""
         import trimesh
 
-        colors = None if self.colors is None else np.concatenate(
-            [self.colors, np.full((len(self.colors), 1), 255, np.uint8)], axis=1)
-        return trimesh.Trimesh(self.vertices.copy(), self.faces.copy(), vertex_normals=self.normals.copy(),
-                               vertex_colors=colors, process=False)
+        colors = (
+            None
+            if self.colors is None
+            else np.concatenate([self.colors, np.full((len(self.colors), 1), 255, np.uint8)], axis=1)
+        )
+        return trimesh.Trimesh(
+            self.vertices.copy(),
+            self.faces.copy(),
+            vertex_normals=self.normals.copy(),
+            vertex_colors=colors,
+            process=False,
+        )
 
     def __repr__(self) -> str:
-        return (f"ObjectModel(obj_id={self.obj_id}, {self.num_vertices} vertices, {self.num_faces} faces, "
-                f"diameter={self.diameter:.3f} mm, {len(self.symmetries)} symmetries, source={self.source!r})")
+        return (
+            f"ObjectModel(obj_id={self.obj_id}, {self.num_vertices} vertices, {self.num_faces} faces, "
+            f"diameter={self.diameter:.3f} mm, {len(self.symmetries)} symmetries, source={self.source!r})"
+        )
 
 
 def _load_trimesh(path: Path):

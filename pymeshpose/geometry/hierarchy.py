@@ -57,10 +57,13 @@ _DEGENERATE_AREA = 1e-14
 def _csr(crow: np.ndarray, col: np.ndarray, val: np.ndarray, shape: tuple[int, int]) -> torch.Tensor:
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
-        return torch.sparse_csr_tensor(torch.from_numpy(np.ascontiguousarray(crow, dtype=np.int64)),
-                                       torch.from_numpy(np.ascontiguousarray(col, dtype=np.int64)),
-                                       torch.from_numpy(np.ascontiguousarray(val, dtype=np.float64)),
-                                       size=shape, check_invariants=True)
+        return torch.sparse_csr_tensor(
+            torch.from_numpy(np.ascontiguousarray(crow, dtype=np.int64)),
+            torch.from_numpy(np.ascontiguousarray(col, dtype=np.int64)),
+            torch.from_numpy(np.ascontiguousarray(val, dtype=np.float64)),
+            size=shape,
+            check_invariants=True,
+        )
 
 
 def mesh_hash(vertices: np.ndarray, faces: np.ndarray) -> str:
@@ -102,8 +105,9 @@ def _as_mesh(vertices, faces, name: str = "mesh") -> tuple[np.ndarray, np.ndarra
     return v.astype(np.float64), f.astype(np.int64)
 
 
-def clean_mesh(vertices: np.ndarray, faces: np.ndarray, repair: bool = True, source: str = "mesh"
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, int]]:
+def clean_mesh(
+    vertices: np.ndarray, faces: np.ndarray, repair: bool = True, source: str = "mesh"
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, int]]:
     """Merges duplicate vertices, drops degenerate faces, then unreferenced vertices.
 
     Duplicates are vertices with identical coordinates (the first occurrence is kept, order preserved);
@@ -141,8 +145,10 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray, repair: bool = True, sou
     if degenerate.any():
         counts["degenerate_faces"] = int(degenerate.sum())
         if not repair:
-            raise ValueError(f"{source}: {counts['degenerate_faces']} degenerate faces (repeated vertex or zero "
-                             f"area), first: face {int(np.flatnonzero(degenerate)[0])}")
+            raise ValueError(
+                f"{source}: {counts['degenerate_faces']} degenerate faces (repeated vertex or zero "
+                f"area), first: face {int(np.flatnonzero(degenerate)[0])}"
+            )
         f = f[~degenerate]
         if len(f) == 0:
             raise ValueError(f"{source}: every face is degenerate (zero area); a triangle mesh is needed")
@@ -218,11 +224,11 @@ def _closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.nda
     den = va + vb + vc
     v_in, w_in = ratio(vb, den), ratio(vc, den)
     conds = [
-        (d1 <= 0) & (d2 <= 0),                           # vertex a
-        (d3 >= 0) & (d4 <= d3),                          # vertex b
-        (vc <= 0) & (d1 >= 0) & (d3 <= 0),               # edge ab
-        (d6 >= 0) & (d5 <= d6),                          # vertex c
-        (vb <= 0) & (d2 >= 0) & (d6 <= 0),               # edge ac
+        (d1 <= 0) & (d2 <= 0),  # vertex a
+        (d3 >= 0) & (d4 <= d3),  # vertex b
+        (vc <= 0) & (d1 >= 0) & (d3 <= 0),  # edge ab
+        (d6 >= 0) & (d5 <= d6),  # vertex c
+        (vb <= 0) & (d2 >= 0) & (d6 <= 0),  # edge ac
         (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0),  # edge bc
     ]
     wb = np.select(conds, [zero, one, v_ab, zero, zero, 1 - w_bc], v_in)
@@ -230,8 +236,9 @@ def _closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.nda
     return np.stack([1.0 - wb - wc, wb, wc], axis=-1)
 
 
-def closest_points_on_mesh(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray
-                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def closest_points_on_mesh(
+    points: np.ndarray, vertices: np.ndarray, faces: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For each point, the closest point on a triangle mesh's surface.
 
     Exhaustive over the triangles (blocks of points x all triangles, vectorised): O(N F), fine for the
@@ -255,12 +262,12 @@ def closest_points_on_mesh(points: np.ndarray, vertices: np.ndarray, faces: np.n
     bary = np.empty((len(P), 3))
     block = max(1, 200_000 // len(f))
     for s in range(0, len(P), block):
-        p = P[s:s + block, None, :]
+        p = P[s : s + block, None, :]
         w = _closest_on_triangles(p, a, b, c)  # (n, F, 3)
         q = w[..., 0:1] * a + w[..., 1:2] * b + w[..., 2:3] * c
         k = np.argmin(((q - p) ** 2).sum(-1), axis=1)
-        face[s:s + block] = k
-        bary[s:s + block] = w[np.arange(len(k)), k]
+        face[s : s + block] = k
+        bary[s : s + block] = w[np.arange(len(k)), k]
     bary = np.clip(bary, 0.0, 1.0)
     bary /= bary.sum(axis=1, keepdims=True)
     closest = np.einsum("nk,nkd->nd", bary, tri[face])
@@ -273,8 +280,8 @@ def _nearest(points: np.ndarray, targets: np.ndarray) -> np.ndarray:
     t2 = np.einsum("ij,ij->i", targets, targets)
     block = max(1, 2_000_000 // len(targets))
     for s in range(0, len(points), block):
-        p = points[s:s + block]
-        out[s:s + block] = np.argmin(t2[None, :] - 2.0 * p @ targets.T, axis=1)
+        p = points[s : s + block]
+        out[s : s + block] = np.argmin(t2[None, :] - 2.0 * p @ targets.T, axis=1)
     return out
 
 
@@ -318,6 +325,7 @@ class MeshHierarchy:
     def to(self, device=None, dtype: torch.dtype | None = None) -> "MeshHierarchy":
         """A copy with every tensor on ``device`` and the float ones (vertices, Laplacians, up/down-sampling)
         in ``dtype`` (None keeps them); faces stay int64."""
+
         def conv(x):
             return x.to(device=device, dtype=dtype) if dtype is not None else x.to(device=device)
 
@@ -327,13 +335,19 @@ class MeshHierarchy:
             laplacians=tuple(conv(x) for x in self.laplacians),
             upsample=tuple(conv(x) for x in self.upsample),
             downsample=tuple(conv(x) for x in self.downsample),
-            key=self.key, settings=dict(self.settings))
+            key=self.key,
+            settings=dict(self.settings),
+        )
 
     # -- (de)serialisation ----------------------------------------------------------------------
 
     def _arrays(self) -> dict[str, np.ndarray]:
-        out = {"format": np.array(_FORMAT), "key": np.array(self.key),
-               "settings": np.array(json.dumps(self.settings, sort_keys=True)), "num_levels": np.array(self.num_levels)}
+        out = {
+            "format": np.array(_FORMAT),
+            "key": np.array(self.key),
+            "settings": np.array(json.dumps(self.settings, sort_keys=True)),
+            "num_levels": np.array(self.num_levels),
+        }
         for l in range(self.num_levels):
             out[f"vertices_{l}"] = self.vertices[l].detach().cpu().to(torch.float64).numpy()
             out[f"faces_{l}"] = self.faces[l].cpu().numpy()
@@ -391,8 +405,10 @@ class MeshHierarchy:
             nf, nc = len(verts[l]), len(verts[l + 1])
             cols, w, down = data[f"up_cols_{l}"], data[f"up_weights_{l}"], data[f"down_cols_{l}"]
             if cols.shape != (nf, 3) or w.shape != (nf, 3) or down.shape != (nc,):
-                raise ValueError(f"level {l}: operator shapes {cols.shape}, {w.shape}, {down.shape} do not match "
-                                 f"{nf} and {nc} vertices")
+                raise ValueError(
+                    f"level {l}: operator shapes {cols.shape}, {w.shape}, {down.shape} do not match "
+                    f"{nf} and {nc} vertices"
+                )
             if not (np.isfinite(w).all() and (w >= 0).all() and np.allclose(w.sum(axis=1), 1.0)):
                 raise ValueError(f"level {l}: up-sampling weights are not convex combinations")
             ups.append(_csr(np.arange(0, 3 * nf + 1, 3), cols.reshape(-1), w.reshape(-1), (nf, nc)))
@@ -408,7 +424,11 @@ class MeshHierarchy:
             vertices=tuple(torch.from_numpy(v) for v in verts),
             faces=fts,
             laplacians=tuple(scaled_laplacian(f, len(v), dtype=torch.float64) for f, v in zip(fts, verts)),
-            upsample=tuple(ups), downsample=tuple(downs), key=key, settings=settings)
+            upsample=tuple(ups),
+            downsample=tuple(downs),
+            key=key,
+            settings=settings,
+        )
 
     def __repr__(self) -> str:
         return f"MeshHierarchy(num_vertices={self.num_vertices}, key={self.key[:12]}..., device={self.device})"
@@ -455,15 +475,23 @@ def build_mesh_hierarchy(
         The :class:`MeshHierarchy` (CPU, float64).
     """
     v, f = _as_mesh(vertices, faces)
-    for name, value, low in (("num_vertices", num_vertices, 4), ("num_levels", num_levels, 1), ("factor", factor, 2)):
+    for name, value, low in (
+        ("num_vertices", num_vertices, 4),
+        ("num_levels", num_levels, 1),
+        ("factor", factor, 2),
+    ):
         if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
             raise ValueError(f"{name}: expected an integer >= {low}, got {value!r}")
     targets = [int(round(num_vertices / factor**l)) for l in range(num_levels)]
     if targets[-1] < 4:
-        raise ValueError(f"num_levels: level {num_levels - 1} would have {num_vertices} / {factor}^{num_levels - 1} "
-                         f"= {targets[-1]} < 4 vertices; use fewer levels or more vertices")
+        raise ValueError(
+            f"num_levels: level {num_levels - 1} would have {num_vertices} / {factor}^{num_levels - 1} "
+            f"= {targets[-1]} < 4 vertices; use fewer levels or more vertices"
+        )
     settings = {"num_vertices": int(num_vertices), "num_levels": int(num_levels), "factor": int(factor)}
-    key = hashlib.sha256(f"{_FORMAT}|{json.dumps(settings, sort_keys=True)}|{mesh_hash(v, f)}".encode()).hexdigest()
+    key = hashlib.sha256(
+        f"{_FORMAT}|{json.dumps(settings, sort_keys=True)}|{mesh_hash(v, f)}".encode()
+    ).hexdigest()
     path = Path(cache_dir if cache_dir is not None else default_cache_dir()) / "hierarchy" / f"{key}.npz"
     if use_cache and path.is_file():
         try:

@@ -60,11 +60,13 @@ def _random_rotation(rng):
     q = rng.normal(size=4)
     q /= np.linalg.norm(q)
     w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 class TestLmoReader:
@@ -157,16 +159,27 @@ class TestMalformed:
     def test_short_rotation(self, lmo_copy):
         gt = lmo_copy / "test" / "000002" / "scene_gt.json"
         self._edit(gt, lambda c: c["3"][0]["cam_R_m2c"].pop())
-        with pytest.raises(ValueError, match=r"scene_gt.json: image 3, instance 0: 'cam_R_m2c' expected 9 numbers, got 8"):
+        with pytest.raises(
+            ValueError, match=r"scene_gt.json: image 3, instance 0: 'cam_R_m2c' expected 9 numbers, got 8"
+        ):
             BopDataset(lmo_copy.parent, "lmo")
 
-    @pytest.mark.parametrize("edit,match", [
-        (lambda c: c["36"][1].pop("obj_id"), r"image 36, instance 1: missing field 'obj_id'"),
-        (lambda c: c["36"][1].update(cam_t_m2c=[1, 2, "x"]), r"image 36, instance 1: 'cam_t_m2c' expected numbers, got 'x'"),
-        (lambda c: c["36"][1].update(obj_id=1.5), r"image 36, instance 1: 'obj_id' expected an integer, got 1.5"),
-        (lambda c: c.update(abc=[]), r"expected integer image ids as keys, got 'abc'"),
-        (lambda c: c.update({"3": {}}), r"image 3: expected a list of instances, got dict"),
-    ])
+    @pytest.mark.parametrize(
+        "edit,match",
+        [
+            (lambda c: c["36"][1].pop("obj_id"), r"image 36, instance 1: missing field 'obj_id'"),
+            (
+                lambda c: c["36"][1].update(cam_t_m2c=[1, 2, "x"]),
+                r"image 36, instance 1: 'cam_t_m2c' expected numbers, got 'x'",
+            ),
+            (
+                lambda c: c["36"][1].update(obj_id=1.5),
+                r"image 36, instance 1: 'obj_id' expected an integer, got 1.5",
+            ),
+            (lambda c: c.update(abc=[]), r"expected integer image ids as keys, got 'abc'"),
+            (lambda c: c.update({"3": {}}), r"image 3: expected a list of instances, got dict"),
+        ],
+    )
     def test_bad_scene_gt(self, lmo_copy, edit, match):
         self._edit(lmo_copy / "test" / "000002" / "scene_gt.json", edit)
         with pytest.raises(ValueError, match="scene_gt.json: " + match):
@@ -203,7 +216,9 @@ class TestMalformed:
     def test_bad_targets(self, lmo_copy):
         path = lmo_copy / "test_targets_bop19.json"
         self._edit(path, lambda c: c.append({"scene_id": 2, "im_id": 99999, "obj_id": 1, "inst_count": 1}))
-        with pytest.raises(ValueError, match=r"test_targets_bop19.json: target 365: scene 2, image 99999 is not in"):
+        with pytest.raises(
+            ValueError, match=r"test_targets_bop19.json: target 365: scene 2, image 99999 is not in"
+        ):
             BopDataset(lmo_copy.parent, "lmo", targets="bop19")
         self._edit(path, lambda c: c[-1].update(im_id=3, inst_count=2))
         with pytest.raises(ValueError, match=r"target 365: 'inst_count' 2 exceeds the 1 instances of object 1"):
@@ -218,15 +233,31 @@ class TestMalformed:
         assert x.bbox_obj is None and x.visib_fract is None and x.px_count_all is None
         assert x.rgb_path is None
         with pytest.raises(FileNotFoundError, match=r"scene 2, image 3: no image file rgb/000003"):
-            x.image
+            _ = x.image
         # without visibility, targets take the first instances in scene_gt order
         assert len(BopDataset(lmo_copy.parent, "lmo", targets="bop19")) == 365
 
     def test_bad_models_info(self, tmp_path):
         path = tmp_path / "models_info.json"
-        path.write_text(json.dumps({"3": {"diameter": 1.0, "min_x": 0, "min_y": 0, "min_z": 0, "size_x": 1,
-                                          "size_y": 1, "size_z": 1, "symmetries_discrete": [[1, 0, 0]]}}))
-        with pytest.raises(ValueError, match=r"object 3, discrete symmetry 0: 'symmetries_discrete' expected 16 numbers, got 3"):
+        path.write_text(
+            json.dumps(
+                {
+                    "3": {
+                        "diameter": 1.0,
+                        "min_x": 0,
+                        "min_y": 0,
+                        "min_z": 0,
+                        "size_x": 1,
+                        "size_y": 1,
+                        "size_z": 1,
+                        "symmetries_discrete": [[1, 0, 0]],
+                    }
+                }
+            )
+        )
+        with pytest.raises(
+            ValueError, match=r"object 3, discrete symmetry 0: 'symmetries_discrete' expected 16 numbers, got 3"
+        ):
             load_models_info(path)
         path.write_text(json.dumps({"3": {"diameter": 1.0}}))
         with pytest.raises(ValueError, match=r"object 3: missing field 'min_x'"):
@@ -243,8 +274,14 @@ def _write_synthetic(root, rng):
         for scene_id in (0, 7):
             for im_id in (0, 1, 12):
                 n = int(rng.integers(1, 4))
-                gts = [{"obj_id": int(rng.integers(1, 9)), "cam_R_m2c": _random_rotation(rng),
-                        "cam_t_m2c": rng.normal(size=3) * 100 + [0, 0, 800]} for _ in range(n)]
+                gts = [
+                    {
+                        "obj_id": int(rng.integers(1, 9)),
+                        "cam_R_m2c": _random_rotation(rng),
+                        "cam_t_m2c": rng.normal(size=3) * 100 + [0, 0, 800],
+                    }
+                    for _ in range(n)
+                ]
                 masks = [rng.random((h, w)) > 0.5 for _ in range(n)]
                 visib = [m & (rng.random((h, w)) > 0.3) for m in masks]
                 infos = [gt_info_from_masks(m, v) for m, v in zip(masks, visib)]
@@ -252,8 +289,9 @@ def _write_synthetic(root, rng):
                 depth = rng.integers(0, 3000, (h, w)).astype(np.float64) * 0.1
                 K = np.array([[500.0 + im_id, 0, 16.5], [0, 501.0, 12.25], [0, 0, 1]])
                 writer.add_image(scene_id, im_id, image, K, gts, infos, masks, visib, depth=depth, depth_scale=0.1)
-                written[(scene_id, im_id)] = dict(gts=gts, masks=masks, visib=visib, infos=infos, image=image,
-                                                  depth=depth, K=K)
+                written[(scene_id, im_id)] = dict(
+                    gts=gts, masks=masks, visib=visib, infos=infos, image=image, depth=depth, K=K
+                )
     return written
 
 
@@ -317,15 +355,25 @@ class TestWriterRoundTrip:
 
     def test_json_round_trips(self, tmp_path):
         rng = np.random.default_rng(3)
-        scene_gt = {i: [{"obj_id": 2, "cam_R_m2c": _random_rotation(rng), "cam_t_m2c": rng.normal(size=3)}] for i in (0, 3, 10)}
+        scene_gt = {
+            i: [{"obj_id": 2, "cam_R_m2c": _random_rotation(rng), "cam_t_m2c": rng.normal(size=3)}]
+            for i in (0, 3, 10)
+        }
         save_scene_gt(tmp_path / "gt.json", scene_gt)
         back = load_scene_gt(tmp_path / "gt.json")
         assert list(back) == [0, 3, 10]
         for i in scene_gt:
             np.testing.assert_array_equal(back[i][0]["cam_R_m2c"], scene_gt[i][0]["cam_R_m2c"])
             np.testing.assert_array_equal(back[i][0]["cam_t_m2c"], scene_gt[i][0]["cam_t_m2c"])
-        cams = {0: {"cam_K": rng.normal(size=(3, 3)), "depth_scale": 0.25, "cam_R_w2c": _random_rotation(rng),
-                    "cam_t_w2c": rng.normal(size=3)}, 4: {"cam_K": np.eye(3)}}
+        cams = {
+            0: {
+                "cam_K": rng.normal(size=(3, 3)),
+                "depth_scale": 0.25,
+                "cam_R_w2c": _random_rotation(rng),
+                "cam_t_w2c": rng.normal(size=3),
+            },
+            4: {"cam_K": np.eye(3)},
+        }
         save_scene_camera(tmp_path / "cam.json", cams)
         back = load_scene_camera(tmp_path / "cam.json")
         assert back.keys() == cams.keys() and back[4].keys() == {"cam_K"}
@@ -336,8 +384,12 @@ class TestWriterRoundTrip:
         back = load_scene_gt_info(tmp_path / "info.json")
         for k, v in infos[1][0].items():
             np.testing.assert_array_equal(back[1][0][k], v)
-        camera = {"K": np.array([[600.5, 0, 320.25], [0, 601.0, 240.0], [0, 0, 1]]), "width": 640, "height": 480,
-                  "depth_scale": 0.1}
+        camera = {
+            "K": np.array([[600.5, 0, 320.25], [0, 601.0, 240.0], [0, 0, 1]]),
+            "width": 640,
+            "height": 480,
+            "depth_scale": 0.1,
+        }
         save_camera(tmp_path / "camera.json", camera)
         back = load_camera(tmp_path / "camera.json")
         np.testing.assert_array_equal(back.pop("K"), camera.pop("K"))
@@ -345,8 +397,18 @@ class TestWriterRoundTrip:
         targets = [{"scene_id": 1, "im_id": 2, "obj_id": 3, "inst_count": 4}]
         save_targets(tmp_path / "targets.json", targets)
         assert load_targets(tmp_path / "targets.json") == targets
-        info = {5: {"diameter": 1.5, "min_x": -1, "min_y": -2, "min_z": -3, "size_x": 2, "size_y": 4, "size_z": 6,
-                    "symmetries_continuous": [{"axis": np.array([0, 0, 1.0]), "offset": np.array([0, 0, 0.5])}]}}
+        info = {
+            5: {
+                "diameter": 1.5,
+                "min_x": -1,
+                "min_y": -2,
+                "min_z": -3,
+                "size_x": 2,
+                "size_y": 4,
+                "size_z": 6,
+                "symmetries_continuous": [{"axis": np.array([0, 0, 1.0]), "offset": np.array([0, 0, 0.5])}],
+            }
+        }
         save_models_info(tmp_path / "models_info.json", info)
         back = load_models_info(tmp_path / "models_info.json")
         np.testing.assert_array_equal(back[5]["symmetries_continuous"][0]["offset"], [0, 0, 0.5])
@@ -354,16 +416,19 @@ class TestWriterRoundTrip:
 
     def test_lmo_files_round_trip(self, shared_data, tmp_path):
         src = shared_data / "lmo" / "test" / "000002"
-        for load, save, name in ((load_scene_gt, save_scene_gt, "scene_gt.json"),
-                                 (load_scene_camera, save_scene_camera, "scene_camera.json"),
-                                 (load_scene_gt_info, save_scene_gt_info, "scene_gt_info.json")):
+        for load, save, name in (
+            (load_scene_gt, save_scene_gt, "scene_gt.json"),
+            (load_scene_camera, save_scene_camera, "scene_camera.json"),
+            (load_scene_gt_info, save_scene_gt_info, "scene_gt_info.json"),
+        ):
             a = load(src / name)
             save(tmp_path / name, a)
             assert json.loads((tmp_path / name).read_text()) == json.loads((src / name).read_text())
         info = load_models_info(shared_data / "lmo" / "models" / "models_info.json")
         save_models_info(tmp_path / "models_info.json", info)
-        assert (json.loads((tmp_path / "models_info.json").read_text())
-                == json.loads((shared_data / "lmo" / "models" / "models_info.json").read_text()))
+        assert json.loads((tmp_path / "models_info.json").read_text()) == json.loads(
+            (shared_data / "lmo" / "models" / "models_info.json").read_text()
+        )
 
     def test_saved_json_is_bop_layout(self, tmp_path):
         save_json(tmp_path / "a.json", {10: [1], 2: {"b": 1, "a": 2}})
@@ -434,9 +499,18 @@ class TestImages:
 class TestResults:
     def test_round_trip(self, tmp_path):
         rng = np.random.default_rng(0)
-        rows = [{"scene_id": int(rng.integers(0, 50)), "im_id": int(rng.integers(0, 1000)), "obj_id": 5,
-                 "score": float(rng.random()), "R": _random_rotation(rng), "t": rng.normal(size=3) * 300,
-                 "time": 0.125} for _ in range(20)]
+        rows = [
+            {
+                "scene_id": int(rng.integers(0, 50)),
+                "im_id": int(rng.integers(0, 1000)),
+                "obj_id": 5,
+                "score": float(rng.random()),
+                "R": _random_rotation(rng),
+                "t": rng.normal(size=3) * 300,
+                "time": 0.125,
+            }
+            for _ in range(20)
+        ]
         rows.append({"scene_id": 1, "im_id": 2, "obj_id": 3, "score": 1.0, "R": np.eye(3), "t": np.zeros(3)})
         save_bop_results(tmp_path / "r.csv", rows)
         back = load_bop_results(tmp_path / "r.csv")
@@ -453,21 +527,26 @@ class TestResults:
 
     def test_reads_bop_toolkit_output(self, tmp_path):
         # as bop_toolkit's save_bop_results writes it: header, no trailing newline
-        text = ("scene_id,im_id,obj_id,score,R,t,time\n"
-                "2,3,1,0.9,1.0 0.0 0.0 0.0 1.0 0.0 0.0 0.0 1.0,10.5 -3.25 900.0,0.05\n"
-                "2,3,5,0.8,0 1 0 -1 0 0 0 0 1,1 2 3,0.05")
+        text = (
+            "scene_id,im_id,obj_id,score,R,t,time\n"
+            "2,3,1,0.9,1.0 0.0 0.0 0.0 1.0 0.0 0.0 0.0 1.0,10.5 -3.25 900.0,0.05\n"
+            "2,3,5,0.8,0 1 0 -1 0 0 0 0 1,1 2 3,0.05"
+        )
         (tmp_path / "r.csv").write_text(text)
         back = load_bop_results(tmp_path / "r.csv")
         assert [r["obj_id"] for r in back] == [1, 5]
         np.testing.assert_array_equal(back[1]["R"], [[0, 1, 0], [-1, 0, 0], [0, 0, 1]])
         np.testing.assert_array_equal(back[0]["t"], [10.5, -3.25, 900.0])
 
-    @pytest.mark.parametrize("line,match", [
-        ("2,3,1,0.9,1 0 0 0 1 0 0 0,1 2 3,0.1", r"line 2: 'R' expected 9 numbers, got 8"),
-        ("2,3,1,0.9,1 0 0 0 1 0 0 0 1,1 2,0.1", r"line 2: 't' expected 3 numbers, got 2"),
-        ("2,3,1,0.9,1 0 0 0 1 0 0 0 1,1 2 3", r"line 2: expected 7 comma-separated fields"),
-        ("2,x,1,0.9,1 0 0 0 1 0 0 0 1,1 2 3,0.1", r"line 2: cannot parse a number"),
-    ])
+    @pytest.mark.parametrize(
+        "line,match",
+        [
+            ("2,3,1,0.9,1 0 0 0 1 0 0 0,1 2 3,0.1", r"line 2: 'R' expected 9 numbers, got 8"),
+            ("2,3,1,0.9,1 0 0 0 1 0 0 0 1,1 2,0.1", r"line 2: 't' expected 3 numbers, got 2"),
+            ("2,3,1,0.9,1 0 0 0 1 0 0 0 1,1 2 3", r"line 2: expected 7 comma-separated fields"),
+            ("2,x,1,0.9,1 0 0 0 1 0 0 0 1,1 2 3,0.1", r"line 2: cannot parse a number"),
+        ],
+    )
     def test_malformed(self, tmp_path, line, match):
         (tmp_path / "r.csv").write_text("scene_id,im_id,obj_id,score,R,t,time\n" + line + "\n")
         with pytest.raises(ValueError, match=r"r.csv: " + match):

@@ -205,7 +205,11 @@ class TestConstruction:
         assert m.diameter == pytest.approx(10 * math.sqrt(2))
         assert m.colors is None
         # outward area-weighted normal of the corner (1, 0, 0): faces [0,1,3] (-y), [0,2,1] (-z), [1,2,3]
-        n = np.array([0.0, -1.0, 0.0]) * 0.5 + np.array([0.0, 0.0, -1.0]) * 0.5 + np.ones(3) / math.sqrt(3) * math.sqrt(3) / 2
+        n = (
+            np.array([0.0, -1.0, 0.0]) * 0.5
+            + np.array([0.0, 0.0, -1.0]) * 0.5
+            + np.ones(3) / math.sqrt(3) * math.sqrt(3) / 2
+        )
         np.testing.assert_allclose(m.normals[1], n / np.linalg.norm(n), atol=1e-12)
 
     @pytest.mark.parametrize("units,scale", [("mm", 1.0), ("cm", 10.0), ("m", 1000.0)])
@@ -236,11 +240,26 @@ class TestConstruction:
         np.testing.assert_array_equal(m.faces, _tetra()[1][[0, 1, 2, 3]])
         np.testing.assert_array_equal(m.colors, colors[:4])
 
-    @pytest.mark.parametrize("v,f,match", [
-        (np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 0, 0]]), np.array([[0, 1, 2], [0, 3, 2]]), "1 duplicate vertices"),
-        (np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [2, 0, 0]]), np.array([[0, 1, 2], [0, 1, 3]]), "1 degenerate faces"),
-        (np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [2, 2, 2]]), np.array([[0, 1, 2]]), "1 vertices are used by no face"),
-    ])
+    @pytest.mark.parametrize(
+        "v,f,match",
+        [
+            (
+                np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 0, 0]]),
+                np.array([[0, 1, 2], [0, 3, 2]]),
+                "1 duplicate vertices",
+            ),
+            (
+                np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [2, 0, 0]]),
+                np.array([[0, 1, 2], [0, 1, 3]]),
+                "1 degenerate faces",
+            ),
+            (
+                np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [2, 2, 2]]),
+                np.array([[0, 1, 2]]),
+                "1 vertices are used by no face",
+            ),
+        ],
+    )
     def test_repair_false_raises(self, v, f, match):
         with pytest.raises(ValueError, match=f"array: {match}"):
             ObjectModel(v, f, repair=False)
@@ -286,7 +305,9 @@ class TestConstruction:
 
     def test_mesh_hierarchy(self, tmp_path):
         sphere = trimesh.creation.icosphere(subdivisions=3, radius=50.0)
-        h = ObjectModel(sphere.vertices, sphere.faces).mesh_hierarchy(num_vertices=200, num_levels=2, cache_dir=tmp_path)
+        h = ObjectModel(sphere.vertices, sphere.faces).mesh_hierarchy(
+            num_vertices=200, num_levels=2, cache_dir=tmp_path
+        )
         assert abs(h.num_vertices[0] - 200) <= 10 and abs(h.num_vertices[1] - 50) <= 3
         assert (tmp_path / "hierarchy" / f"{h.key}.npz").is_file()
 

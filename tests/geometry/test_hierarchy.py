@@ -82,8 +82,9 @@ class TestLmoHierarchy:
                 np.testing.assert_array_equal(D.values().numpy(), 1.0)
                 fine, coarse = h.vertices[l].numpy(), h.vertices[l + 1].numpy()
                 dist = np.linalg.norm(coarse[:, None] - fine[None], axis=2)
-                np.testing.assert_allclose(dist[np.arange(len(coarse)), D.col_indices().numpy()], dist.min(axis=1),
-                                           atol=1e-9)
+                np.testing.assert_allclose(
+                    dist[np.arange(len(coarse)), D.col_indices().numpy()], dist.min(axis=1), atol=1e-9
+                )
 
     def test_frame_and_scale_preserved(self, hierarchies, models):
         for i, h in hierarchies.items():
@@ -91,8 +92,11 @@ class TestLmoHierarchy:
             v = h.vertices[0].numpy()
             np.testing.assert_allclose(v.min(axis=0), m.bbox_min, atol=0.01 * m.diameter)
             np.testing.assert_allclose(v.max(axis=0) - v.min(axis=0), m.bbox_size, atol=0.01 * m.diameter)
-            np.testing.assert_allclose(_surface_centroid(v, h.faces[0].numpy()), _surface_centroid(m.vertices, m.faces),
-                                       atol=0.005 * m.diameter)
+            np.testing.assert_allclose(
+                _surface_centroid(v, h.faces[0].numpy()),
+                _surface_centroid(m.vertices, m.faces),
+                atol=0.005 * m.diameter,
+            )
             full = trimesh.Trimesh(v, h.faces[0].numpy(), process=False)
             _, dist, _ = trimesh.proximity.closest_point(full, m.vertices[::7])
             assert dist.mean() < 0.002 * m.diameter
@@ -212,8 +216,9 @@ class TestSmallAndBadInput:
 
     def test_torch_input(self):
         m = trimesh.creation.icosphere(subdivisions=2)
-        h = build_mesh_hierarchy(torch.tensor(m.vertices), torch.tensor(m.faces), num_vertices=100, num_levels=2,
-                                 use_cache=False)
+        h = build_mesh_hierarchy(
+            torch.tensor(m.vertices), torch.tensor(m.faces), num_vertices=100, num_levels=2, use_cache=False
+        )
         assert abs(h.num_vertices[0] - 100) <= 5
 
     def test_bad_input(self):
@@ -262,7 +267,9 @@ class TestClosestPoints:
         closest, face, bary = closest_points_on_mesh(pts, mesh.vertices, mesh.faces)
         _, dist, _ = trimesh.proximity.closest_point(mesh, pts)
         np.testing.assert_allclose(np.linalg.norm(closest - pts, axis=1), dist, atol=1e-9)
-        np.testing.assert_allclose(np.einsum("nk,nkd->nd", bary, mesh.vertices[mesh.faces[face]]), closest, atol=1e-12)
+        np.testing.assert_allclose(
+            np.einsum("nk,nkd->nd", bary, mesh.vertices[mesh.faces[face]]), closest, atol=1e-12
+        )
         assert (bary >= 0).all()
         np.testing.assert_allclose(bary.sum(axis=1), 1.0)
 
@@ -270,9 +277,9 @@ class TestClosestPoints:
         tri = np.array([[0.0, 0, 0], [4, 0, 0], [0, 3, 0]])
         f = np.array([[0, 1, 2]])
         cases = {  # point -> expected barycentric weights
-            (-1.0, -1.0, 2.0): (1, 0, 0),   # vertex a
-            (6.0, -1.0, -1.0): (0, 1, 0),   # vertex b
-            (-1.0, 5.0, 0.5): (0, 0, 1),    # vertex c
+            (-1.0, -1.0, 2.0): (1, 0, 0),  # vertex a
+            (6.0, -1.0, -1.0): (0, 1, 0),  # vertex b
+            (-1.0, 5.0, 0.5): (0, 0, 1),  # vertex c
             (2.0, -2.0, 1.0): (0.5, 0.5, 0),  # edge ab
             (-2.0, 1.5, 0.0): (0.5, 0, 0.5),  # edge ac
             (1.0, 1.0, 5.0): (1 - 1 / 4 - 1 / 3, 1 / 4, 1 / 3),  # interior: projects to (1, 1, 0)
