@@ -181,7 +181,7 @@ class ObjectModel:
     Attributes (all arrays read-only):
         obj_id: int or None.
         vertices: (V, 3) float64, mm, model frame.
-        faces: (F, 3) int64, counter-clockwise seen from outside (as in the file).
+        faces: (F, 3) int64, corner order as in the source (BOP: counter-clockwise seen from outside).
         colors: (V, 3) uint8 RGB per vertex, or None.
         normals: (V, 3) float64 unit vertex normals (given, or area-weighted from the faces).
         diameter: float mm, largest distance between two vertices (from models_info.json when loaded
@@ -270,6 +270,14 @@ class ObjectModel:
             }
             for s in (symmetries_continuous or ())
         )
+        for k, s in enumerate(self.symmetries_continuous):
+            if not (
+                np.isfinite(s["axis"]).all() and np.isfinite(s["offset"]).all() and np.linalg.norm(s["axis"]) > 0
+            ):
+                raise ValueError(
+                    f"{src}: symmetries_continuous[{k}]: expected a finite non-zero axis and a finite offset, "
+                    f"got axis {s['axis'].tolist()}, offset {s['offset'].tolist()}"
+                )
         for a in (
             self.vertices,
             self.faces,

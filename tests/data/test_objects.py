@@ -282,6 +282,10 @@ class TestConstruction:
             ObjectModel(v[:, :2], f)
         with pytest.raises(ValueError, match="colors: expected shape"):
             ObjectModel(v, f, colors=np.zeros((3, 3), np.uint8))
+        with pytest.raises(ValueError, match=r"symmetries_continuous\[0\]: expected a finite non-zero axis"):
+            ObjectModel(v, f, symmetries_continuous=[{"axis": [0, 0, 0], "offset": [0, 0, 0]}])
+        with pytest.raises(ValueError, match=r"symmetries_discrete: expected shape \(S, 4, 4\)"):
+            ObjectModel(v, f, symmetries_discrete=np.eye(3))
         with pytest.raises(ValueError, match="every face is degenerate"):
             ObjectModel(np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]]), np.array([[0, 1, 2]]))
 
