@@ -3,6 +3,7 @@
 #include <pybind11/pybind11.h>
 
 #include "common/parallel.hpp"
+#include "geometry/procrustes.hpp"
 
 namespace py = pybind11;
 using namespace pybind11::literals;
@@ -15,6 +16,10 @@ PYBIND11_MODULE(_core, m) {
   // -- graph --
   // -- chebconv --
   // -- procrustes --
+  m.def("procrustes_forward", &procrustes_forward<float>, "src"_a.noconvert(), "dst"_a.noconvert(), "weights"_a.noconvert(), "rot"_a.noconvert(), "aux"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("procrustes_forward", &procrustes_forward<double>, "src"_a.noconvert(), "dst"_a.noconvert(), "weights"_a.noconvert(), "rot"_a.noconvert(), "aux"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("procrustes_backward", &procrustes_backward<float>, "src"_a.noconvert(), "dst"_a.noconvert(), "weights"_a.noconvert(), "aux"_a.noconvert(), "grad_rot"_a.noconvert(), "grad_src"_a.noconvert(), "grad_dst"_a.noconvert(), "grad_weights"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("procrustes_backward", &procrustes_backward<double>, "src"_a.noconvert(), "dst"_a.noconvert(), "weights"_a.noconvert(), "aux"_a.noconvert(), "grad_rot"_a.noconvert(), "grad_src"_a.noconvert(), "grad_dst"_a.noconvert(), "grad_weights"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   // -- camera --
   // -- metrics --
   // -- render --

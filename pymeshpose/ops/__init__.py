@@ -1,0 +1,1 @@
+from pymeshpose.ops.procrustes import procrustes  # noqa: F401

@@ -1,0 +1,217 @@
+"""Differentiable weighted orthogonal Procrustes (Kabsch): the rotation aligning two 3D point sets.
+
+CPU tensors run the C++ kernel (cpp/geometry/procrustes.cpp, batched and threaded over B); other
+devices run an equivalent PyTorch path with the same analytic backward.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from pymeshpose import _core
+from pymeshpose._checks import FLOAT_DTYPES, batched, check_same, check_tensor
+
+# Relative floor of the backward's denominators s'_i + s'_j (equals kProcrustesDamping in C++).
+DAMPING = 1e-6
+_AUX = 28  # kProcrustesAux in cpp/geometry/procrustes.hpp
+
+
+def procrustes(src: torch.Tensor, dst: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
+    r"""Proper rotation best aligning ``src`` to ``dst`` in the weighted least-squares sense.
+
+    Solves, for each batch item, with weights :math:`w_i \ge 0`, :math:`W = \sum_i w_i` and the
+    weighted centroids :math:`c = \sum_i w_i p_i / W`:
+
+    .. math::
+        R = \arg\min_{R \in SO(3)} \sum_i w_i \| R (src_i - c_{src}) - (dst_i - c_{dst}) \|^2 .
+
+    With :math:`x_i = src_i - c_{src}`, :math:`y_i = dst_i - c_{dst}`:
+
+    .. math::
+        M = \sum_i w_i y_i x_i^T = U S V^T, \quad d = \det(U V^T), \quad
+        R = U \,\mathrm{diag}(1, 1, d)\, V^T, \quad s' = (s_1, s_2, d\, s_3),
+
+    so ``dst ~ src @ R.mT + t`` with ``t = c_dst - R c_src`` (the optimal translation).
+
+    Backward (analytic; the derivative of the special polar factor of :math:`M`). Writing
+    :math:`dR = R\,\Omega` with :math:`\Omega` skew, :math:`M = R P`, :math:`P = V \mathrm{diag}(s') V^T`
+    gives :math:`(V^T \Omega V)_{ij} (s'_i + s'_j) = (V^T (R^T dM - dM^T R) V)_{ij}`, hence for
+    :math:`G = \partial L / \partial R`:
+
+    .. math::
+        B = V^T R^T G V, \quad
+        K_{ij} = \frac{B_{ij} - B_{ji}}{\max(s'_i + s'_j,\ \epsilon\, s'_1)}, \quad
+        \frac{\partial L}{\partial M} = R V K V^T,
+
+        \frac{\partial L}{\partial dst_i} = w_i \frac{\partial L}{\partial M} x_i, \quad
+        \frac{\partial L}{\partial src_i} = w_i \Big(\frac{\partial L}{\partial M}\Big)^T y_i, \quad
+        \frac{\partial L}{\partial w_i} = y_i^T \frac{\partial L}{\partial M} x_i
+
+    (the centroid terms vanish because :math:`\sum_i w_i x_i = \sum_i w_i y_i = 0`). Only sums
+    :math:`s'_i + s'_j` appear, never the differences :math:`s_i - s_j` of autograd through
+    ``torch.linalg.svd``, so the gradient is exact and finite for repeated singular values (identical
+    or isotropic point sets), a zero singular value (planar points) and reflections (:math:`d = -1`).
+    Since :math:`s'_1 \ge s'_2 \ge |s'_3|`, the sums vanish only where the rotation is not unique
+    (collinear points; or :math:`d = -1` with :math:`s_2 = s_3`); there the damping
+    :math:`\epsilon` = ``DAMPING`` = 1e-6 (relative to :math:`s_1`) floors the denominator, so the
+    gradient stays finite (but large).
+
+    The CPU kernel computes in float64 whatever the input dtype (float32 results are rounded once at
+    the end); the PyTorch path (non-CPU devices) forms :math:`M` in the input dtype and does the 3x3
+    SVD and the backward algebra in float64.
+
+    Degenerate input: fewer than 3 points raise ValueError. An item whose total weight is 0 or whose
+    points coincide (:math:`s_1` at the rounding level of the centred covariance) gets
+    :math:`R = I` and zero gradients. Collinear points give one of the minimising rotations (any
+    rotation about the line can be added) with finite, damped gradients.
+
+    Args:
+        src: (B, N, 3) or (N, 3) float32/float64, source points (e.g. canonical mesh vertices, model
+            frame, mm); N >= 3.
+        dst: same shape, dtype and device as ``src``: the corresponding target points.
+        weights: optional (B, N) or (N,) (shared by the batch) non-negative finite per-point weights,
+            same dtype and device; None means w_i = 1.
+
+    Returns:
+        R: (B, 3, 3) (or (3, 3) for (N, 3) input), same dtype and device as ``src``, det(R) = +1.
+
+    Raises:
+        TypeError: a non-tensor or non-float argument, or mismatched dtypes.
+        ValueError: wrong shapes, N < 3, NaN/inf, negative weights, mismatched devices.
+    """
+    src, dst, weights, squeeze = _prepare(src, dst, weights)
+    if src.device.type == "cpu":
+        rot = _ProcrustesCore.apply(src, dst, weights)
+    else:
+        rot = _ProcrustesTorch.apply(src, dst, weights)
+    return rot.squeeze(0) if squeeze else rot
+
+
+def _procrustes_torch(src: torch.Tensor, dst: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
+    """The PyTorch path of :func:`procrustes` on any device (used on non-CPU devices; tests call it on CPU)."""
+    src, dst, weights, squeeze = _prepare(src, dst, weights)
+    rot = _ProcrustesTorch.apply(src, dst, weights)
+    return rot.squeeze(0) if squeeze else rot
+
+
+def _prepare(src, dst, weights):
+    check_tensor(src, "src", dtypes=FLOAT_DTYPES)
+    if src.dim() == 2:
+        check_tensor(src, "src", shape=("N", 3), finite=True)
+    else:
+        check_tensor(src, "src", shape=("B", "N", 3), finite=True)
+    check_tensor(dst, "dst", dtypes=FLOAT_DTYPES)
+    check_same(src, "src", dst=dst)
+    if dst.shape != src.shape:
+        raise ValueError(f"dst: expected shape {tuple(src.shape)} (that of src), got {tuple(dst.shape)}")
+    check_tensor(dst, "dst", finite=True)
+    n = src.shape[-2]
+    if n < 3:
+        raise ValueError(f"src: expected N >= 3 points (fewer give no unique rotation), got N = {n}")
+    src, squeeze = batched(src, 3)
+    dst, _ = batched(dst, 3)
+    b = src.shape[0]
+    if weights is not None:
+        check_tensor(weights, "weights", dtypes=FLOAT_DTYPES)
+        check_same(src, "src", weights=weights)
+        if weights.dim() == 1:
+            check_tensor(weights, "weights", shape=(n,))
+            weights = weights.expand(b, n)
+        else:
+            check_tensor(weights, "weights", shape=(b, n))
+        check_tensor(weights, "weights", finite=True)
+        if weights.numel() and bool((weights < 0).any()):
+            raise ValueError(f"weights: expected values >= 0, got min {weights.min().item():g}")
+        weights = weights.contiguous()
+    return src.contiguous(), dst.contiguous(), weights, squeeze
+
+
+_EMPTY = {dt: torch.empty(0, dtype=dt) for dt in FLOAT_DTYPES}
+
+
+def _np(t: torch.Tensor | None, dtype: torch.dtype):
+    return (_EMPTY[dtype] if t is None else t.detach()).numpy()
+
+
+class _ProcrustesCore(torch.autograd.Function):
+    """C++ forward and backward on CPU tensors (no copies: ``tensor.numpy()`` shares memory)."""
+
+    @staticmethod
+    def forward(ctx, src, dst, weights):
+        b = src.shape[0]
+        rot = torch.empty(b, 3, 3, dtype=src.dtype)
+        aux = torch.empty(b, _AUX, dtype=torch.float64)
+        _core.procrustes_forward(_np(src, src.dtype), _np(dst, src.dtype), _np(weights, src.dtype), rot.numpy(), aux.numpy())
+        ctx.save_for_backward(src, dst, weights, aux)
+        ctx.mark_non_differentiable(aux)
+        return rot
+
+    @staticmethod
+    def backward(ctx, grad_rot):
+        src, dst, weights, aux = ctx.saved_tensors
+        dt = src.dtype
+        need_src, need_dst, need_w = ctx.needs_input_grad
+        need_w = need_w and weights is not None
+        grads = [torch.empty_like(src) if need_src else None, torch.empty_like(dst) if need_dst else None,
+                 torch.empty_like(weights) if need_w else None]
+        _core.procrustes_backward(_np(src, dt), _np(dst, dt), _np(weights, dt), aux.numpy(),
+                                  grad_rot.contiguous().numpy(), *(_np(g, dt) for g in grads))
+        return tuple(grads)
+
+
+class _ProcrustesTorch(torch.autograd.Function):
+    """The same forward and analytic backward in PyTorch (any device)."""
+
+    @staticmethod
+    def forward(ctx, src, dst, weights):
+        w = torch.ones(src.shape[:2], dtype=src.dtype, device=src.device) if weights is None else weights
+        total = w.sum(1)
+        positive = total > 0
+        safe_total = torch.where(positive, total, torch.ones_like(total))[:, None, None]
+        wc = w.unsqueeze(-1)
+        c_src = (wc * src).sum(1, keepdim=True) / safe_total
+        c_dst = (wc * dst).sum(1, keepdim=True) / safe_total
+        x, y = src - c_src, dst - c_dst
+        cov = ((wc * y).mT @ x).double()
+        u, s, vh = torch.linalg.svd(cov)
+        d = torch.sign(torch.linalg.det(u) * torch.linalg.det(vh))
+        u = torch.cat([u[..., :2], u[..., 2:] * d[:, None, None]], -1)
+        s = torch.cat([s[:, :2], s[:, 2:] * d[:, None]], -1)
+        # s_1 below the rounding level of the centring: coincident points (see the C++ kernel).
+        ss = (w * src.square().sum(-1)).sum(1).double()
+        sd = (w * dst.square().sum(-1)).sum(1).double()
+        tol = 32 * torch.finfo(src.dtype).eps * torch.sqrt(ss * sd)
+        degenerate = ~(positive & (s[:, 0] > tol))
+        eye = torch.eye(3, dtype=torch.float64, device=src.device).expand_as(cov)
+        rot = torch.where(degenerate[:, None, None], eye, u @ vh)
+        v = vh.mT
+        ctx.save_for_backward(x, y, weights, rot, v, s, degenerate)
+        return rot.to(src.dtype)
+
+    @staticmethod
+    def backward(ctx, grad_rot):
+        x, y, weights, rot, v, s, degenerate = ctx.saved_tensors
+        gm = _grad_covariance(rot, v, s, degenerate, grad_rot.double()).to(x.dtype)
+        need_src, need_dst, need_w = ctx.needs_input_grad
+        gx = x @ gm.mT  # row i: (dL/dM) x_i
+        w = None if weights is None else weights.unsqueeze(-1)
+        grad_src = grad_dst = grad_w = None
+        if need_dst:
+            grad_dst = gx if w is None else w * gx
+        if need_src:
+            gy = y @ gm  # row i: (dL/dM)^T y_i
+            grad_src = gy if w is None else w * gy
+        if need_w and weights is not None:
+            grad_w = (y * gx).sum(-1)
+        return grad_src, grad_dst, grad_w
+
+
+def _grad_covariance(rot, v, s, degenerate, grad_rot):
+    """dL/dM = R V K V^T with K_ij = (B_ij - B_ji) / max(s'_i + s'_j, DAMPING s'_1), B = V^T R^T G V."""
+    b = v.mT @ rot.mT @ grad_rot @ v
+    denom = torch.maximum(s[:, :, None] + s[:, None, :], DAMPING * s[:, :1, None])
+    # the diagonal of the numerator is 0; a floor of 1 there avoids 0/0 when s = 0
+    denom = torch.where(torch.eye(3, dtype=torch.bool, device=s.device), torch.ones_like(denom), denom)
+    k = (b - b.mT) / denom
+    gm = rot @ v @ k @ v.mT
+    return torch.where(degenerate[:, None, None], torch.zeros_like(gm), gm)
