@@ -159,59 +159,59 @@ class _ProcrustesCore(torch.autograd.Function):
         return tuple(grads)
 
 
-class _ProcrustesTorch(torch.autograd.Function):
-    """The same forward and analytic backward in PyTorch (any device)."""
+class _ProcrustesTorch:
+    """The same computation in PyTorch (any device): autograd through the centred covariance, the
+    analytic backward of :class:`_SpecialPolar` for the 3x3 SVD."""
 
     @staticmethod
-    def forward(ctx, src, dst, weights):
+    def apply(src, dst, weights):
         w = torch.ones(src.shape[:2], dtype=src.dtype, device=src.device) if weights is None else weights
         total = w.sum(1)
-        positive = total > 0
-        safe_total = torch.where(positive, total, torch.ones_like(total))[:, None, None]
+        safe_total = torch.where(total > 0, total, torch.ones_like(total))[:, None, None]
         wc = w.unsqueeze(-1)
-        c_src = (wc * src).sum(1, keepdim=True) / safe_total
-        c_dst = (wc * dst).sum(1, keepdim=True) / safe_total
-        x, y = src - c_src, dst - c_dst
-        cov = ((wc * y).mT @ x).double()
-        u, s, vh = torch.linalg.svd(cov)
+        x = src - (wc * src).sum(1, keepdim=True) / safe_total
+        y = dst - (wc * dst).sum(1, keepdim=True) / safe_total
+        cov = (wc * y).mT @ x
+        with torch.no_grad():
+            # s_1 below this is rounding noise of the centring (coincident points; see the C++ kernel)
+            ss = (w * src.square().sum(-1)).sum(1).double()
+            sd = (w * dst.square().sum(-1)).sum(1).double()
+            tol = 32 * torch.finfo(src.dtype).eps * torch.sqrt(ss * sd)
+        return _SpecialPolar.apply(cov, tol)
+
+
+class _SpecialPolar(torch.autograd.Function):
+    """R = U diag(1, 1, det(U V^T)) V^T for M = U S V^T (B, 3, 3), in float64, with the backward of
+    :func:`procrustes`; items with s_1 <= tol (B,) get R = I and a zero gradient."""
+
+    @staticmethod
+    def forward(ctx, m, tol):
+        u, s, vh = torch.linalg.svd(m.double())
         d = torch.sign(torch.linalg.det(u) * torch.linalg.det(vh))
         u = torch.cat([u[..., :2], u[..., 2:] * d[:, None, None]], -1)
         s = torch.cat([s[:, :2], s[:, 2:] * d[:, None]], -1)
-        # s_1 below the rounding level of the centring: coincident points (see the C++ kernel).
-        ss = (w * src.square().sum(-1)).sum(1).double()
-        sd = (w * dst.square().sum(-1)).sum(1).double()
-        tol = 32 * torch.finfo(src.dtype).eps * torch.sqrt(ss * sd)
-        degenerate = ~(positive & (s[:, 0] > tol))
-        eye = torch.eye(3, dtype=torch.float64, device=src.device).expand_as(cov)
+        degenerate = ~(s[:, 0] > tol) | ~torch.isfinite(s[:, 0])
+        eye = torch.eye(3, dtype=torch.float64, device=m.device).expand_as(u)
         rot = torch.where(degenerate[:, None, None], eye, u @ vh)
-        v = vh.mT
-        ctx.save_for_backward(x, y, weights, rot, v, s, degenerate)
-        return rot.to(src.dtype)
+        ctx.save_for_backward(rot, vh.mT, s, degenerate)
+        ctx.dtype = m.dtype
+        return rot.to(m.dtype)
 
     @staticmethod
     def backward(ctx, grad_rot):
-        x, y, weights, rot, v, s, degenerate = ctx.saved_tensors
-        gm = _grad_covariance(rot, v, s, degenerate, grad_rot.double()).to(x.dtype)
-        need_src, need_dst, need_w = ctx.needs_input_grad
-        gx = x @ gm.mT  # row i: (dL/dM) x_i
-        w = None if weights is None else weights.unsqueeze(-1)
-        grad_src = grad_dst = grad_w = None
-        if need_dst:
-            grad_dst = gx if w is None else w * gx
-        if need_src:
-            gy = y @ gm  # row i: (dL/dM)^T y_i
-            grad_src = gy if w is None else w * gy
-        if need_w and weights is not None:
-            grad_w = (y * gx).sum(-1)
-        return grad_src, grad_dst, grad_w
+        rot, v, s, degenerate = ctx.saved_tensors
+        # dL/dM = R V K V^T, K_ij = (B_ij - B_ji) / max(s'_i + s'_j, DAMPING s'_1), B = V^T R^T G V
+        b = v.mT @ rot.mT @ grad_rot.double() @ v
+        denom = torch.maximum(s[:, :, None] + s[:, None, :], DAMPING * s[:, :1, None])
+        # the numerator's diagonal is 0; a denominator of 1 there avoids 0/0 when s = 0
+        denom = torch.where(torch.eye(3, dtype=torch.bool, device=s.device), torch.ones_like(denom), denom)
+        gm = rot @ v @ ((b - b.mT) / denom) @ v.mT
+        gm = torch.where(degenerate[:, None, None], torch.zeros_like(gm), gm)
+        return gm.to(ctx.dtype), None
 
 
-def _grad_covariance(rot, v, s, degenerate, grad_rot):
-    """dL/dM = R V K V^T with K_ij = (B_ij - B_ji) / max(s'_i + s'_j, DAMPING s'_1), B = V^T R^T G V."""
-    b = v.mT @ rot.mT @ grad_rot @ v
-    denom = torch.maximum(s[:, :, None] + s[:, None, :], DAMPING * s[:, :1, None])
-    # the diagonal of the numerator is 0; a floor of 1 there avoids 0/0 when s = 0
-    denom = torch.where(torch.eye(3, dtype=torch.bool, device=s.device), torch.ones_like(denom), denom)
-    k = (b - b.mT) / denom
-    gm = rot @ v @ k @ v.mT
-    return torch.where(degenerate[:, None, None], torch.zeros_like(gm), gm)
+def _special_polar(m: torch.Tensor, tol: torch.Tensor | None = None) -> torch.Tensor:
+    """Nearest rotation to each (B, 3, 3) matrix (see :class:`_SpecialPolar`); tol None means 0."""
+    if tol is None:
+        tol = torch.zeros(m.shape[0], dtype=torch.float64, device=m.device)
+    return _SpecialPolar.apply(m, tol)
