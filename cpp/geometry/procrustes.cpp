@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <stdexcept>
 
 
 namespace pymeshpose {
@@ -36,44 +37,72 @@ T* optional_out(const Array<T>& a, const char* name, std::initializer_list<py::s
   return out_ptr(a, name, shape);
 }
 
-// One item of the forward: centroids, covariance, SVD with the determinant fix.
-template <typename T>
-void forward_item(const T* s, const T* d, const T* w, py::ssize_t N, T* rot, double* aux) {
-  double W = 0, ss = 0, sd = 0;
-  Vec3 cs = Vec3::Zero(), cd = Vec3::Zero();
+enum Status : int { kOk = 0, kBadWeights, kNegativeWeights, kBadSrc, kBadDst };
+
+// Weighted sums over one item's points, relative to its first point (x'_i = src_i - src_0,
+// y'_i = dst_i - dst_0): W, sum w x', sum w y', sum w y' x'^T, and min w.
+struct Moments {
+  double W = 0, wmin = 0, cs[3] = {0, 0, 0}, cd[3] = {0, 0, 0}, m[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0};
+};
+
+// The hot loop: scalar accumulators that `omp simd` may reorder into vector lanes.
+template <typename T, bool Weighted>
+Moments accumulate(const T* s, const T* d, const T* w, py::ssize_t N) {
+  Moments r;
+  if (N == 0) return r;
+  const double s0 = s[0], s1 = s[1], s2 = s[2], d0 = d[0], d1 = d[1], d2 = d[2];
+  double W = 0, wmin = 0, c0 = 0, c1 = 0, c2 = 0, e0 = 0, e1 = 0, e2 = 0;
+  double m0 = 0, m1 = 0, m2 = 0, m3 = 0, m4 = 0, m5 = 0, m6 = 0, m7 = 0, m8 = 0;
+#pragma omp simd reduction(+ : W, c0, c1, c2, e0, e1, e2, m0, m1, m2, m3, m4, m5, m6, m7, m8) reduction(min : wmin)
   for (py::ssize_t i = 0; i < N; ++i) {
-    const double wi = w ? static_cast<double>(w[i]) : 1.0;
-    const Vec3 p(s[3 * i], s[3 * i + 1], s[3 * i + 2]);
-    const Vec3 q(d[3 * i], d[3 * i + 1], d[3 * i + 2]);
+    const double wi = Weighted ? static_cast<double>(w[i]) : 1.0;
+    const double x0 = s[3 * i] - s0, x1 = s[3 * i + 1] - s1, x2 = s[3 * i + 2] - s2;
+    const double y0 = wi * (d[3 * i] - d0), y1 = wi * (d[3 * i + 1] - d1), y2 = wi * (d[3 * i + 2] - d2);
     W += wi;
-    cs += wi * p;
-    cd += wi * q;
-    ss += wi * p.squaredNorm();
-    sd += wi * q.squaredNorm();
+    wmin = wi < wmin ? wi : wmin;
+    c0 += wi * x0; c1 += wi * x1; c2 += wi * x2;
+    e0 += y0; e1 += y1; e2 += y2;
+    m0 += y0 * x0; m1 += y0 * x1; m2 += y0 * x2;
+    m3 += y1 * x0; m4 += y1 * x1; m5 += y1 * x2;
+    m6 += y2 * x0; m7 += y2 * x1; m8 += y2 * x2;
   }
+  r.W = Weighted ? W : static_cast<double>(N);
+  r.wmin = wmin;
+  r.cs[0] = c0, r.cs[1] = c1, r.cs[2] = c2, r.cd[0] = e0, r.cd[1] = e1, r.cd[2] = e2;
+  const double mm[9] = {m0, m1, m2, m3, m4, m5, m6, m7, m8};
+  std::copy(mm, mm + 9, r.m);
+  return r;
+}
+
+// One item of the forward: centroids, covariance, SVD with the determinant fix. Returns a Status.
+// In the shifted coordinates the single pass M = sum_i w_i y'_i x'_i^T - W c'_dst c'_src^T loses no
+// accuracy to cancellation (the values are of the size of the point spread, not of the offset
+// from the origin), and coincident points give M = 0 exactly: an item is degenerate iff s_1 = 0
+// (coincident src or dst points, or W = 0). NaN/inf anywhere make the sums non-finite, which is
+// how the values are validated without another pass.
+template <typename T>
+int forward_item(const T* s, const T* d, const T* w, py::ssize_t N, T* rot, double* aux) {
+  const Moments mo = w ? accumulate<T, true>(s, d, w, N) : accumulate<T, false>(s, d, w, N);
+  const double W = mo.W;
+  if (!std::isfinite(W)) return kBadWeights;
+  if (mo.wmin < 0) return kNegativeWeights;
+  const bool ref_ok = N == 0 || (std::isfinite(static_cast<double>(s[0]) + s[1] + s[2]));
+  if (!ref_ok || !std::isfinite(mo.cs[0] + mo.cs[1] + mo.cs[2])) return kBadSrc;
+  if (N && !std::isfinite(static_cast<double>(d[0]) + d[1] + d[2])) return kBadDst;
+  if (!std::isfinite(mo.cd[0] + mo.cd[1] + mo.cd[2] + mo.m[0] + mo.m[1] + mo.m[2] + mo.m[3] + mo.m[4] +
+                     mo.m[5] + mo.m[6] + mo.m[7] + mo.m[8]))
+    return kBadDst;
+  Vec3 cs(mo.cs[0], mo.cs[1], mo.cs[2]), cd(mo.cd[0], mo.cd[1], mo.cd[2]);
   Mat3 R = Mat3::Identity(), V = Mat3::Identity();
   Vec3 sv = Vec3::Zero();
   bool degenerate = !(W > 0);
   if (!degenerate) {
     cs /= W;
     cd /= W;
-    // Two passes (centre, then accumulate) keep the covariance accurate far from the origin; the
-    // item's points are still in cache for the second pass.
-    double m[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0};
-    for (py::ssize_t i = 0; i < N; ++i) {
-      const double wi = w ? static_cast<double>(w[i]) : 1.0;
-      const double x0 = s[3 * i] - cs[0], x1 = s[3 * i + 1] - cs[1], x2 = s[3 * i + 2] - cs[2];
-      const double y0 = wi * (d[3 * i] - cd[0]), y1 = wi * (d[3 * i + 1] - cd[1]), y2 = wi * (d[3 * i + 2] - cd[2]);
-      m[0] += y0 * x0; m[1] += y0 * x1; m[2] += y0 * x2;
-      m[3] += y1 * x0; m[4] += y1 * x1; m[5] += y1 * x2;
-      m[6] += y2 * x0; m[7] += y2 * x1; m[8] += y2 * x2;
-    }
-    const Mat3 M = Eigen::Map<const Mat3>(m);
+    const Mat3 M = Eigen::Map<const Mat3>(mo.m) - W * cd * cs.transpose();
     Eigen::JacobiSVD<Eigen::Matrix3d> svd(M, Eigen::ComputeFullU | Eigen::ComputeFullV);
     sv = svd.singularValues();
-    // Below this, s_1 is rounding noise of the centring (|M| <= sqrt(ss sd) by Cauchy-Schwarz).
-    const double tol = 32 * std::numeric_limits<double>::epsilon() * std::sqrt(ss * sd);
-    degenerate = !(sv[0] > tol) || !std::isfinite(sv[0]);
+    degenerate = !(sv[0] > 0);
     if (!degenerate) {
       Mat3 U = svd.matrixU();
       V = svd.matrixV();
@@ -90,6 +119,17 @@ void forward_item(const T* s, const T* d, const T* w, py::ssize_t N, T* rot, dou
   for (int k = 0; k < 3; ++k) aux[k] = cs[k], aux[3 + k] = cd[k], aux[24 + k] = sv[k];
   for (int k = 0; k < 9; ++k) aux[6 + k] = R.data()[k], aux[15 + k] = V.data()[k];
   aux[27] = degenerate ? 1.0 : 0.0;
+  return kOk;
+}
+
+void throw_status(int status) {
+  switch (status) {
+    case kBadWeights: throw std::invalid_argument("weights: expected finite values, got NaN or inf");
+    case kNegativeWeights: throw std::invalid_argument("weights: expected values >= 0, got a negative value");
+    case kBadSrc: throw std::invalid_argument("src: expected finite values, got NaN or inf");
+    case kBadDst: throw std::invalid_argument("dst: expected finite values, got NaN or inf");
+    default: return;
+  }
 }
 
 // dL/dM for one item from G = dL/dR (formula in the header).
@@ -122,9 +162,61 @@ void procrustes_forward(const Array<T>& src, const Array<T>& dst, const Array<T>
   const T* s = src.data();
   const T* d = dst.data();
   const T* w = in.weighted ? weights.data() : nullptr;
+  // the first error in batch order is reported, whatever the thread count
+  py::ssize_t first_bad = B;
+  int bad_status = kOk;
 #pragma omp parallel for schedule(static)
-  for (py::ssize_t b = 0; b < B; ++b)
-    forward_item(s + b * N * 3, d + b * N * 3, w ? w + b * N : nullptr, N, r + b * 9, a + b * kProcrustesAux);
+  for (py::ssize_t b = 0; b < B; ++b) {
+    const int status =
+        forward_item(s + b * N * 3, d + b * N * 3, w ? w + b * N : nullptr, N, r + b * 9, a + b * kProcrustesAux);
+    if (status != kOk) {
+#pragma omp critical(procrustes_status)
+      if (b < first_bad) first_bad = b, bad_status = status;
+    }
+  }
+  throw_status(bad_status);
+}
+
+// The backward's point loop for one item; `o` = (src_0 + c'_src, dst_0 + c'_dst), the centroids.
+template <typename T, bool Weighted, bool GS, bool GD, bool GW>
+void backward_points(const T* s, const T* d, const T* w, py::ssize_t N, const Mat3& GM, const double* o,
+                     T* gs, T* gd, T* gw) {
+  const double g0 = GM(0, 0), g1 = GM(0, 1), g2 = GM(0, 2), g3 = GM(1, 0), g4 = GM(1, 1), g5 = GM(1, 2),
+               g6 = GM(2, 0), g7 = GM(2, 1), g8 = GM(2, 2);
+#pragma omp simd
+  for (py::ssize_t i = 0; i < N; ++i) {
+    const double x0 = s[3 * i] - o[0], x1 = s[3 * i + 1] - o[1], x2 = s[3 * i + 2] - o[2];
+    const double y0 = d[3 * i] - o[3], y1 = d[3 * i + 1] - o[4], y2 = d[3 * i + 2] - o[5];
+    const double wi = Weighted ? static_cast<double>(w[i]) : 1.0;
+    // (dL/dM) x_i and (dL/dM)^T y_i
+    const double a0 = g0 * x0 + g1 * x1 + g2 * x2, a1 = g3 * x0 + g4 * x1 + g5 * x2, a2 = g6 * x0 + g7 * x1 + g8 * x2;
+    if (GD) {
+      gd[3 * i] = static_cast<T>(wi * a0), gd[3 * i + 1] = static_cast<T>(wi * a1);
+      gd[3 * i + 2] = static_cast<T>(wi * a2);
+    }
+    if (GS) {
+      gs[3 * i] = static_cast<T>(wi * (g0 * y0 + g3 * y1 + g6 * y2));
+      gs[3 * i + 1] = static_cast<T>(wi * (g1 * y0 + g4 * y1 + g7 * y2));
+      gs[3 * i + 2] = static_cast<T>(wi * (g2 * y0 + g5 * y1 + g8 * y2));
+    }
+    if (GW) gw[i] = static_cast<T>(y0 * a0 + y1 * a1 + y2 * a2);
+  }
+}
+
+template <typename T, bool Weighted>
+void backward_dispatch(const T* s, const T* d, const T* w, py::ssize_t N, const Mat3& GM, const double* o, T* gs,
+                       T* gd, T* gw) {
+  const int which = (gs ? 1 : 0) | (gd ? 2 : 0) | (Weighted && gw ? 4 : 0);
+  switch (which) {
+    case 1: return backward_points<T, Weighted, true, false, false>(s, d, w, N, GM, o, gs, gd, gw);
+    case 2: return backward_points<T, Weighted, false, true, false>(s, d, w, N, GM, o, gs, gd, gw);
+    case 3: return backward_points<T, Weighted, true, true, false>(s, d, w, N, GM, o, gs, gd, gw);
+    case 4: return backward_points<T, Weighted, false, false, Weighted>(s, d, w, N, GM, o, gs, gd, gw);
+    case 5: return backward_points<T, Weighted, true, false, Weighted>(s, d, w, N, GM, o, gs, gd, gw);
+    case 6: return backward_points<T, Weighted, false, true, Weighted>(s, d, w, N, GM, o, gs, gd, gw);
+    case 7: return backward_points<T, Weighted, true, true, Weighted>(s, d, w, N, GM, o, gs, gd, gw);
+    default: return;
+  }
 }
 
 template <typename T>
@@ -148,24 +240,17 @@ void procrustes_backward(const Array<T>& src, const Array<T>& dst, const Array<T
     Mat3 G;
     for (int k = 0; k < 9; ++k) G.data()[k] = static_cast<double>(g[b * 9 + k]);
     const Mat3 GM = grad_covariance(ab, G);
-    const Mat3 GMt = GM.transpose();
-    const Vec3 cs(ab[0], ab[1], ab[2]), cd(ab[3], ab[4], ab[5]);
     const T* s = s0 + b * N * 3;
     const T* d = d0 + b * N * 3;
-    const T* w = w0 ? w0 + b * N : nullptr;
-    for (py::ssize_t i = 0; i < N; ++i) {
-      const Vec3 x = Vec3(s[3 * i], s[3 * i + 1], s[3 * i + 2]) - cs;
-      const Vec3 y = Vec3(d[3 * i], d[3 * i + 1], d[3 * i + 2]) - cd;
-      const Vec3 gx = GM * x;  // dL/ddst_i / w_i
-      const double wi = w ? static_cast<double>(w[i]) : 1.0;
-      if (gd)
-        for (int k = 0; k < 3; ++k) gd[(b * N + i) * 3 + k] = static_cast<T>(wi * gx[k]);
-      if (gs) {
-        const Vec3 gy = GMt * y;
-        for (int k = 0; k < 3; ++k) gs[(b * N + i) * 3 + k] = static_cast<T>(wi * gy[k]);
-      }
-      if (gw) gw[b * N + i] = static_cast<T>(y.dot(gx));
-    }
+    double o[6] = {0, 0, 0, 0, 0, 0};
+    for (int k = 0; N && k < 3; ++k) o[k] = s[k] + ab[k], o[3 + k] = d[k] + ab[3 + k];
+    const py::ssize_t off = b * N;
+    if (w0)
+      backward_dispatch<T, true>(s, d, w0 + off, N, GM, o, gs ? gs + 3 * off : nullptr, gd ? gd + 3 * off : nullptr,
+                                 gw ? gw + off : nullptr);
+    else
+      backward_dispatch<T, false>(s, d, nullptr, N, GM, o, gs ? gs + 3 * off : nullptr,
+                                  gd ? gd + 3 * off : nullptr, nullptr);
   }
 }
 

@@ -8,8 +8,11 @@
 // Backward, for G = dL/dR:
 //   B = V^T R^T G V,  K_ij = (B_ij - B_ji) / max(s'_i + s'_j, kDamping * s'_1),  dL/dM = R V K V^T,
 //   dL/ddst_i = w_i (dL/dM) x_i,  dL/dsrc_i = w_i (dL/dM)^T y_i,  dL/dw_i = y_i^T (dL/dM) x_i.
-// Computation is in double whatever the input type. Degenerate items (W = 0, or s_1 below the
-// rounding level of the centred covariance: coincident points) give R = I and zero gradients.
+// Computation is in double whatever the input type, on coordinates relative to each item's first
+// point (exact for coincident points, no cancellation far from the origin). Degenerate items (W = 0,
+// or s_1 below the rounding level of M: coincident points) give R = I and zero gradients.
+// The forward also validates the values (NaN/inf, negative weights) in its single pass and throws
+// std::invalid_argument (ValueError) naming the argument.
 #pragma once
 
 #include "common/array.hpp"
@@ -19,7 +22,7 @@ namespace pymeshpose {
 // Relative floor of the denominators s'_i + s'_j of the backward (see above).
 constexpr double kProcrustesDamping = 1e-6;
 // Per-item auxiliary values saved by the forward for the backward (double, row-major):
-// [0,3) c_src, [3,6) c_dst, [6,15) R, [15,24) V, [24,27) s', [27] 1 if degenerate else 0.
+// [0,3) c_src - src_0, [3,6) c_dst - dst_0 (centroids relative to the first point), [6,15) R, [15,24) V, [24,27) s', [27] 1 if degenerate else 0.
 constexpr py::ssize_t kProcrustesAux = 28;
 
 // src, dst: (B, N, 3); weights: (B, N), or shape (0,) for uniform weights w_i = 1.

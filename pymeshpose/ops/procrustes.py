@@ -56,13 +56,13 @@ def procrustes(src: torch.Tensor, dst: torch.Tensor, weights: torch.Tensor | Non
     :math:`\epsilon` = ``DAMPING`` = 1e-6 (relative to :math:`s_1`) floors the denominator, so the
     gradient stays finite (but large).
 
-    The CPU kernel computes in float64 whatever the input dtype (float32 results are rounded once at
-    the end); the PyTorch path (non-CPU devices) forms :math:`M` in the input dtype and does the 3x3
-    SVD and the backward algebra in float64.
+    Both paths work on coordinates relative to each item's first point (no loss of accuracy far from
+    the origin). The CPU kernel computes in float64 whatever the input dtype (float32 results are
+    rounded once at the end); the PyTorch path (non-CPU devices) forms :math:`M` in the input dtype
+    and does the 3x3 SVD and the backward algebra in float64.
 
-    Degenerate input: fewer than 3 points raise ValueError. An item whose total weight is 0 or whose
-    points coincide (:math:`s_1` at the rounding level of the centred covariance) gets
-    :math:`R = I` and zero gradients. Collinear points give one of the minimising rotations (any
+    Degenerate input: fewer than 3 points raise ValueError. An item with :math:`M = 0` (total weight
+    0, or all its src or all its dst points equal) gets :math:`R = I` and zero gradients. Collinear points give one of the minimising rotations (any
     rotation about the line can be added) with finite, damped gradients.
 
     Args:
@@ -79,8 +79,10 @@ def procrustes(src: torch.Tensor, dst: torch.Tensor, weights: torch.Tensor | Non
         TypeError: a non-tensor or non-float argument, or mismatched dtypes.
         ValueError: wrong shapes, N < 3, NaN/inf, negative weights, mismatched devices.
     """
-    src, dst, weights, squeeze = _prepare(src, dst, weights)
-    if src.device.type == "cpu":
+    on_cpu = isinstance(src, torch.Tensor) and src.device.type == "cpu"
+    # the C++ kernel validates the values (NaN/inf, negative weights) in its own pass
+    src, dst, weights, squeeze = _prepare(src, dst, weights, check_values=not on_cpu)
+    if on_cpu:
         rot = _ProcrustesCore.apply(src, dst, weights)
     else:
         rot = _ProcrustesTorch.apply(src, dst, weights)
@@ -94,17 +96,17 @@ def _procrustes_torch(src: torch.Tensor, dst: torch.Tensor, weights: torch.Tenso
     return rot.squeeze(0) if squeeze else rot
 
 
-def _prepare(src, dst, weights):
+def _prepare(src, dst, weights, check_values: bool = True):
     check_tensor(src, "src", dtypes=FLOAT_DTYPES)
     if src.dim() == 2:
-        check_tensor(src, "src", shape=("N", 3), finite=True)
+        check_tensor(src, "src", shape=("N", 3), finite=check_values)
     else:
-        check_tensor(src, "src", shape=("B", "N", 3), finite=True)
+        check_tensor(src, "src", shape=("B", "N", 3), finite=check_values)
     check_tensor(dst, "dst", dtypes=FLOAT_DTYPES)
     check_same(src, "src", dst=dst)
     if dst.shape != src.shape:
         raise ValueError(f"dst: expected shape {tuple(src.shape)} (that of src), got {tuple(dst.shape)}")
-    check_tensor(dst, "dst", finite=True)
+    check_tensor(dst, "dst", finite=check_values)
     n = src.shape[-2]
     if n < 3:
         raise ValueError(f"src: expected N >= 3 points (fewer give no unique rotation), got N = {n}")
@@ -119,9 +121,10 @@ def _prepare(src, dst, weights):
             weights = weights.expand(b, n)
         else:
             check_tensor(weights, "weights", shape=(b, n))
-        check_tensor(weights, "weights", finite=True)
-        if weights.numel() and bool((weights < 0).any()):
-            raise ValueError(f"weights: expected values >= 0, got min {weights.min().item():g}")
+        if check_values:
+            check_tensor(weights, "weights", finite=True)
+            if weights.numel() and bool((weights < 0).any()):
+                raise ValueError(f"weights: expected values >= 0, got min {weights.min().item():g}")
         weights = weights.contiguous()
     return src.contiguous(), dst.contiguous(), weights, squeeze
 
@@ -169,28 +172,26 @@ class _ProcrustesTorch:
         total = w.sum(1)
         safe_total = torch.where(total > 0, total, torch.ones_like(total))[:, None, None]
         wc = w.unsqueeze(-1)
+        # relative to the first point, as in the C++ kernel: accurate far from the origin, and
+        # exactly M = 0 for coincident points
+        src = src - src[:, :1]
+        dst = dst - dst[:, :1]
         x = src - (wc * src).sum(1, keepdim=True) / safe_total
         y = dst - (wc * dst).sum(1, keepdim=True) / safe_total
-        cov = (wc * y).mT @ x
-        with torch.no_grad():
-            # s_1 below this is rounding noise of the centring (coincident points; see the C++ kernel)
-            ss = (w * src.square().sum(-1)).sum(1).double()
-            sd = (w * dst.square().sum(-1)).sum(1).double()
-            tol = 32 * torch.finfo(src.dtype).eps * torch.sqrt(ss * sd)
-        return _SpecialPolar.apply(cov, tol)
+        return _SpecialPolar.apply((wc * y).mT @ x)
 
 
 class _SpecialPolar(torch.autograd.Function):
     """R = U diag(1, 1, det(U V^T)) V^T for M = U S V^T (B, 3, 3), in float64, with the backward of
-    :func:`procrustes`; items with s_1 <= tol (B,) get R = I and a zero gradient."""
+    :func:`procrustes`; zero matrices (s_1 = 0) get R = I and a zero gradient."""
 
     @staticmethod
-    def forward(ctx, m, tol):
+    def forward(ctx, m):
         u, s, vh = torch.linalg.svd(m.double())
         d = torch.sign(torch.linalg.det(u) * torch.linalg.det(vh))
         u = torch.cat([u[..., :2], u[..., 2:] * d[:, None, None]], -1)
         s = torch.cat([s[:, :2], s[:, 2:] * d[:, None]], -1)
-        degenerate = ~(s[:, 0] > tol) | ~torch.isfinite(s[:, 0])
+        degenerate = ~(s[:, 0] > 0)
         eye = torch.eye(3, dtype=torch.float64, device=m.device).expand_as(u)
         rot = torch.where(degenerate[:, None, None], eye, u @ vh)
         ctx.save_for_backward(rot, vh.mT, s, degenerate)
@@ -207,11 +208,9 @@ class _SpecialPolar(torch.autograd.Function):
         denom = torch.where(torch.eye(3, dtype=torch.bool, device=s.device), torch.ones_like(denom), denom)
         gm = rot @ v @ ((b - b.mT) / denom) @ v.mT
         gm = torch.where(degenerate[:, None, None], torch.zeros_like(gm), gm)
-        return gm.to(ctx.dtype), None
+        return gm.to(ctx.dtype)
 
 
-def _special_polar(m: torch.Tensor, tol: torch.Tensor | None = None) -> torch.Tensor:
-    """Nearest rotation to each (B, 3, 3) matrix (see :class:`_SpecialPolar`); tol None means 0."""
-    if tol is None:
-        tol = torch.zeros(m.shape[0], dtype=torch.float64, device=m.device)
-    return _SpecialPolar.apply(m, tol)
+def _special_polar(m: torch.Tensor) -> torch.Tensor:
+    """Nearest rotation to each (B, 3, 3) matrix, with the finite backward (see :class:`_SpecialPolar`)."""
+    return _SpecialPolar.apply(m)

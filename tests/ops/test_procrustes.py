@@ -207,7 +207,7 @@ class TestProcrustes:
             fn(x, bad)
         with pytest.raises(ValueError, match="src: expected finite values"):
             fn(bad * float("inf"), x)
-        with pytest.raises(ValueError, match="weights: expected values >= 0, got min -1"):
+        with pytest.raises(ValueError, match="weights: expected values >= 0"):
             fn(x, x, -torch.ones(2, 5, dtype=F64))
         with pytest.raises(ValueError, match=r"weights: expected shape \(2, 5\), got \(3, 5\)"):
             fn(x, x, torch.ones(3, 5, dtype=F64))
