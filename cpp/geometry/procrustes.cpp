@@ -6,6 +6,10 @@
 #include <cmath>
 #include <limits>
 #include <stdexcept>
+#include <type_traits>
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 
 namespace pymeshpose {
@@ -40,38 +44,135 @@ T* optional_out(const Array<T>& a, const char* name, std::initializer_list<py::s
 enum Status : int { kOk = 0, kBadWeights, kNegativeWeights, kBadSrc, kBadDst };
 
 // Weighted sums over one item's points, relative to its first point (x'_i = src_i - src_0,
-// y'_i = dst_i - dst_0): W, sum w x', sum w y', sum w y' x'^T, and min w.
+// y'_i = dst_i - dst_0): W, sum w x', sum w y', sum w y' x'^T (row-major), and min w.
 struct Moments {
   double W = 0, wmin = 0, cs[3] = {0, 0, 0}, cd[3] = {0, 0, 0}, m[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0};
 };
 
-// The hot loop: scalar accumulators that `omp simd` may reorder into vector lanes.
+// The products and partial sums are in T: for float input over blocks of kFloatBlock points (the
+// block sums then go to double), which keeps the relative error of M near float32's own rounding
+// (~1e-7) at twice the speed of double lanes; double input is one block.
+constexpr py::ssize_t kFloatBlock = 64;
+
+// Below this many points in the batch (~0.1 ms of work) a parallel region costs more than it saves,
+// and far more when other processes keep the cores busy.
+constexpr py::ssize_t kParallelPoints = 32768;
+
+// Adds points [begin, end) to `mo`; scalar accumulators that `omp simd` reorders into vector lanes.
+template <typename T, bool Weighted>
+void accumulate_range(const T* s, const T* d, const T* w, py::ssize_t begin, py::ssize_t end, Moments& mo) {
+  constexpr py::ssize_t block = std::is_same<T, float>::value ? kFloatBlock : std::numeric_limits<py::ssize_t>::max();
+  const T s0 = s[0], s1 = s[1], s2 = s[2], d0 = d[0], d1 = d[1], d2 = d[2];
+  while (begin < end) {
+    const py::ssize_t stop = begin + std::min(block, end - begin);
+    T w_sum = 0, w_min = 0, c0 = 0, c1 = 0, c2 = 0, e0 = 0, e1 = 0, e2 = 0;
+    T m0 = 0, m1 = 0, m2 = 0, m3 = 0, m4 = 0, m5 = 0, m6 = 0, m7 = 0, m8 = 0;
+#pragma omp simd reduction(+ : w_sum, c0, c1, c2, e0, e1, e2, m0, m1, m2, m3, m4, m5, m6, m7, m8) reduction(min : w_min)
+    for (py::ssize_t i = begin; i < stop; ++i) {
+      const T wi = Weighted ? w[i] : T(1);
+      const T x0 = s[3 * i] - s0, x1 = s[3 * i + 1] - s1, x2 = s[3 * i + 2] - s2;
+      const T y0 = wi * (d[3 * i] - d0), y1 = wi * (d[3 * i + 1] - d1), y2 = wi * (d[3 * i + 2] - d2);
+      w_sum += wi;
+      w_min = wi < w_min ? wi : w_min;
+      c0 += wi * x0; c1 += wi * x1; c2 += wi * x2;
+      e0 += y0; e1 += y1; e2 += y2;
+      m0 += y0 * x0; m1 += y0 * x1; m2 += y0 * x2;
+      m3 += y1 * x0; m4 += y1 * x1; m5 += y1 * x2;
+      m6 += y2 * x0; m7 += y2 * x1; m8 += y2 * x2;
+    }
+    const T c[3] = {c0, c1, c2}, e[3] = {e0, e1, e2}, m[9] = {m0, m1, m2, m3, m4, m5, m6, m7, m8};
+    for (int k = 0; k < 3; ++k) mo.cs[k] += c[k], mo.cd[k] += e[k];
+    for (int k = 0; k < 9; ++k) mo.m[k] += m[k];
+    mo.W += w_sum;
+    mo.wmin = std::min(mo.wmin, static_cast<double>(w_min));
+    begin = stop;
+  }
+}
+
+#if defined(__SSE2__)
+// Four points (12 floats, x0 y0 z0 x1 | y1 z1 x2 y2 | z2 x3 y3 z3) to lanes x = (x0..x3), y, z.
+inline void load_xyz4(const float* p, __m128& x, __m128& y, __m128& z) {
+  const __m128 a = _mm_loadu_ps(p), b = _mm_loadu_ps(p + 4), c = _mm_loadu_ps(p + 8);
+  x = _mm_shuffle_ps(_mm_shuffle_ps(a, a, _MM_SHUFFLE(3, 3, 0, 0)), _mm_shuffle_ps(b, c, _MM_SHUFFLE(1, 1, 2, 2)),
+                     _MM_SHUFFLE(2, 0, 2, 0));
+  y = _mm_shuffle_ps(_mm_shuffle_ps(a, b, _MM_SHUFFLE(0, 0, 1, 1)), _mm_shuffle_ps(b, c, _MM_SHUFFLE(2, 2, 3, 3)),
+                     _MM_SHUFFLE(2, 0, 2, 0));
+  z = _mm_shuffle_ps(_mm_shuffle_ps(a, b, _MM_SHUFFLE(1, 1, 2, 2)), _mm_shuffle_ps(c, c, _MM_SHUFFLE(3, 3, 0, 0)),
+                     _MM_SHUFFLE(2, 0, 2, 0));
+}
+
+inline double lane_sum(__m128 v) {
+  alignas(16) float t[4];
+  _mm_store_ps(t, v);
+  return (static_cast<double>(t[0]) + t[1]) + (static_cast<double>(t[2]) + t[3]);
+}
+
+// The float hot loop by hand: the compiler's strided-load code for the loop above is about twice
+// as slow. Same arithmetic (float lanes, blocks of kFloatBlock points flushed to double); returns
+// the number of points done (a multiple of 4), the caller adds the rest with accumulate_range.
+template <bool Weighted>
+py::ssize_t accumulate_sse(const float* s, const float* d, const float* w, py::ssize_t N, Moments& mo) {
+  const __m128 s0 = _mm_set1_ps(s[0]), s1 = _mm_set1_ps(s[1]), s2 = _mm_set1_ps(s[2]);
+  const __m128 d0 = _mm_set1_ps(d[0]), d1 = _mm_set1_ps(d[1]), d2 = _mm_set1_ps(d[2]);
+  const py::ssize_t n4 = N - N % 4;
+  py::ssize_t i = 0;
+  while (i < n4) {
+    const py::ssize_t stop = i + std::min(kFloatBlock, n4 - i);
+    __m128 acc[15], w_sum = _mm_setzero_ps(), w_min = _mm_setzero_ps();
+    for (auto& v : acc) v = _mm_setzero_ps();
+    for (; i < stop; i += 4) {
+      __m128 x0, x1, x2, y0, y1, y2;
+      load_xyz4(s + 3 * i, x0, x1, x2);
+      load_xyz4(d + 3 * i, y0, y1, y2);
+      x0 = _mm_sub_ps(x0, s0), x1 = _mm_sub_ps(x1, s1), x2 = _mm_sub_ps(x2, s2);
+      y0 = _mm_sub_ps(y0, d0), y1 = _mm_sub_ps(y1, d1), y2 = _mm_sub_ps(y2, d2);
+      if (Weighted) {
+        const __m128 wi = _mm_loadu_ps(w + i);
+        w_sum = _mm_add_ps(w_sum, wi);
+        w_min = _mm_min_ps(w_min, wi);
+        y0 = _mm_mul_ps(wi, y0), y1 = _mm_mul_ps(wi, y1), y2 = _mm_mul_ps(wi, y2);
+        acc[0] = _mm_add_ps(acc[0], _mm_mul_ps(wi, x0));
+        acc[1] = _mm_add_ps(acc[1], _mm_mul_ps(wi, x1));
+        acc[2] = _mm_add_ps(acc[2], _mm_mul_ps(wi, x2));
+      } else {
+        acc[0] = _mm_add_ps(acc[0], x0), acc[1] = _mm_add_ps(acc[1], x1), acc[2] = _mm_add_ps(acc[2], x2);
+      }
+      acc[3] = _mm_add_ps(acc[3], y0), acc[4] = _mm_add_ps(acc[4], y1), acc[5] = _mm_add_ps(acc[5], y2);
+      acc[6] = _mm_add_ps(acc[6], _mm_mul_ps(y0, x0));
+      acc[7] = _mm_add_ps(acc[7], _mm_mul_ps(y0, x1));
+      acc[8] = _mm_add_ps(acc[8], _mm_mul_ps(y0, x2));
+      acc[9] = _mm_add_ps(acc[9], _mm_mul_ps(y1, x0));
+      acc[10] = _mm_add_ps(acc[10], _mm_mul_ps(y1, x1));
+      acc[11] = _mm_add_ps(acc[11], _mm_mul_ps(y1, x2));
+      acc[12] = _mm_add_ps(acc[12], _mm_mul_ps(y2, x0));
+      acc[13] = _mm_add_ps(acc[13], _mm_mul_ps(y2, x1));
+      acc[14] = _mm_add_ps(acc[14], _mm_mul_ps(y2, x2));
+    }
+    for (int k = 0; k < 3; ++k) mo.cs[k] += lane_sum(acc[k]), mo.cd[k] += lane_sum(acc[3 + k]);
+    for (int k = 0; k < 9; ++k) mo.m[k] += lane_sum(acc[6 + k]);
+    if (Weighted) {
+      alignas(16) float t[4];
+      _mm_store_ps(t, w_min);
+      mo.W += lane_sum(w_sum);
+      mo.wmin = std::min({mo.wmin, static_cast<double>(t[0]), static_cast<double>(t[1]), static_cast<double>(t[2]),
+                          static_cast<double>(t[3])});
+    }
+  }
+  return n4;
+}
+#endif
+
 template <typename T, bool Weighted>
 Moments accumulate(const T* s, const T* d, const T* w, py::ssize_t N) {
-  Moments r;
-  if (N == 0) return r;
-  const double s0 = s[0], s1 = s[1], s2 = s[2], d0 = d[0], d1 = d[1], d2 = d[2];
-  double W = 0, wmin = 0, c0 = 0, c1 = 0, c2 = 0, e0 = 0, e1 = 0, e2 = 0;
-  double m0 = 0, m1 = 0, m2 = 0, m3 = 0, m4 = 0, m5 = 0, m6 = 0, m7 = 0, m8 = 0;
-#pragma omp simd reduction(+ : W, c0, c1, c2, e0, e1, e2, m0, m1, m2, m3, m4, m5, m6, m7, m8) reduction(min : wmin)
-  for (py::ssize_t i = 0; i < N; ++i) {
-    const double wi = Weighted ? static_cast<double>(w[i]) : 1.0;
-    const double x0 = s[3 * i] - s0, x1 = s[3 * i + 1] - s1, x2 = s[3 * i + 2] - s2;
-    const double y0 = wi * (d[3 * i] - d0), y1 = wi * (d[3 * i + 1] - d1), y2 = wi * (d[3 * i + 2] - d2);
-    W += wi;
-    wmin = wi < wmin ? wi : wmin;
-    c0 += wi * x0; c1 += wi * x1; c2 += wi * x2;
-    e0 += y0; e1 += y1; e2 += y2;
-    m0 += y0 * x0; m1 += y0 * x1; m2 += y0 * x2;
-    m3 += y1 * x0; m4 += y1 * x1; m5 += y1 * x2;
-    m6 += y2 * x0; m7 += y2 * x1; m8 += y2 * x2;
-  }
-  r.W = Weighted ? W : static_cast<double>(N);
-  r.wmin = wmin;
-  r.cs[0] = c0, r.cs[1] = c1, r.cs[2] = c2, r.cd[0] = e0, r.cd[1] = e1, r.cd[2] = e2;
-  const double mm[9] = {m0, m1, m2, m3, m4, m5, m6, m7, m8};
-  std::copy(mm, mm + 9, r.m);
-  return r;
+  Moments mo;
+  if (N == 0) return mo;
+  py::ssize_t done = 0;
+#if defined(__SSE2__)
+  if constexpr (std::is_same<T, float>::value) done = accumulate_sse<Weighted>(s, d, w, N, mo);
+#endif
+  accumulate_range<T, Weighted>(s, d, w, done, N, mo);
+  if (!Weighted) mo.W = static_cast<double>(N);
+  return mo;
 }
 
 // One item of the forward: centroids, covariance, SVD with the determinant fix. Returns a Status.
@@ -165,7 +266,7 @@ void procrustes_forward(const Array<T>& src, const Array<T>& dst, const Array<T>
   // the first error in batch order is reported, whatever the thread count
   py::ssize_t first_bad = B;
   int bad_status = kOk;
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(static) if (B > 1 && B * N >= kParallelPoints)
   for (py::ssize_t b = 0; b < B; ++b) {
     const int status =
         forward_item(s + b * N * 3, d + b * N * 3, w ? w + b * N : nullptr, N, r + b * 9, a + b * kProcrustesAux);
@@ -177,29 +278,33 @@ void procrustes_forward(const Array<T>& src, const Array<T>& dst, const Array<T>
   throw_status(bad_status);
 }
 
-// The backward's point loop for one item; `o` = (src_0 + c'_src, dst_0 + c'_dst), the centroids.
+// The backward's point loop for one item; `c` = (c'_src, c'_dst), the centroids relative to the
+// first points.
+// In T (float lanes for float input: each output is a 3-term dot product, so its error stays at the
+// output's own rounding level). x_i = (src_i - src_0) - c'_src, as in the forward; likewise y_i.
 template <typename T, bool Weighted, bool GS, bool GD, bool GW>
-void backward_points(const T* s, const T* d, const T* w, py::ssize_t N, const Mat3& GM, const double* o,
+void backward_points(const T* s, const T* d, const T* w, py::ssize_t N, const Mat3& GM, const double* c,
                      T* gs, T* gd, T* gw) {
-  const double g0 = GM(0, 0), g1 = GM(0, 1), g2 = GM(0, 2), g3 = GM(1, 0), g4 = GM(1, 1), g5 = GM(1, 2),
-               g6 = GM(2, 0), g7 = GM(2, 1), g8 = GM(2, 2);
+  const T g0 = GM(0, 0), g1 = GM(0, 1), g2 = GM(0, 2), g3 = GM(1, 0), g4 = GM(1, 1), g5 = GM(1, 2), g6 = GM(2, 0),
+          g7 = GM(2, 1), g8 = GM(2, 2);
+  const T s0 = s[0], s1 = s[1], s2 = s[2], d0 = d[0], d1 = d[1], d2 = d[2];
+  const T c0 = c[0], c1 = c[1], c2 = c[2], c3 = c[3], c4 = c[4], c5 = c[5];
 #pragma omp simd
   for (py::ssize_t i = 0; i < N; ++i) {
-    const double x0 = s[3 * i] - o[0], x1 = s[3 * i + 1] - o[1], x2 = s[3 * i + 2] - o[2];
-    const double y0 = d[3 * i] - o[3], y1 = d[3 * i + 1] - o[4], y2 = d[3 * i + 2] - o[5];
-    const double wi = Weighted ? static_cast<double>(w[i]) : 1.0;
+    const T x0 = (s[3 * i] - s0) - c0, x1 = (s[3 * i + 1] - s1) - c1, x2 = (s[3 * i + 2] - s2) - c2;
+    const T y0 = (d[3 * i] - d0) - c3, y1 = (d[3 * i + 1] - d1) - c4, y2 = (d[3 * i + 2] - d2) - c5;
+    const T wi = Weighted ? w[i] : T(1);
     // (dL/dM) x_i and (dL/dM)^T y_i
-    const double a0 = g0 * x0 + g1 * x1 + g2 * x2, a1 = g3 * x0 + g4 * x1 + g5 * x2, a2 = g6 * x0 + g7 * x1 + g8 * x2;
+    const T a0 = g0 * x0 + g1 * x1 + g2 * x2, a1 = g3 * x0 + g4 * x1 + g5 * x2, a2 = g6 * x0 + g7 * x1 + g8 * x2;
     if (GD) {
-      gd[3 * i] = static_cast<T>(wi * a0), gd[3 * i + 1] = static_cast<T>(wi * a1);
-      gd[3 * i + 2] = static_cast<T>(wi * a2);
+      gd[3 * i] = wi * a0, gd[3 * i + 1] = wi * a1, gd[3 * i + 2] = wi * a2;
     }
     if (GS) {
-      gs[3 * i] = static_cast<T>(wi * (g0 * y0 + g3 * y1 + g6 * y2));
-      gs[3 * i + 1] = static_cast<T>(wi * (g1 * y0 + g4 * y1 + g7 * y2));
-      gs[3 * i + 2] = static_cast<T>(wi * (g2 * y0 + g5 * y1 + g8 * y2));
+      gs[3 * i] = wi * (g0 * y0 + g3 * y1 + g6 * y2);
+      gs[3 * i + 1] = wi * (g1 * y0 + g4 * y1 + g7 * y2);
+      gs[3 * i + 2] = wi * (g2 * y0 + g5 * y1 + g8 * y2);
     }
-    if (GW) gw[i] = static_cast<T>(y0 * a0 + y1 * a1 + y2 * a2);
+    if (GW) gw[i] = y0 * a0 + y1 * a1 + y2 * a2;
   }
 }
 
@@ -234,7 +339,7 @@ void procrustes_backward(const Array<T>& src, const Array<T>& dst, const Array<T
   const T* s0 = src.data();
   const T* d0 = dst.data();
   const T* w0 = in.weighted ? weights.data() : nullptr;
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(static) if (B > 1 && B * N >= kParallelPoints)
   for (py::ssize_t b = 0; b < B; ++b) {
     const double* ab = a + b * kProcrustesAux;
     Mat3 G;
@@ -242,8 +347,8 @@ void procrustes_backward(const Array<T>& src, const Array<T>& dst, const Array<T
     const Mat3 GM = grad_covariance(ab, G);
     const T* s = s0 + b * N * 3;
     const T* d = d0 + b * N * 3;
-    double o[6] = {0, 0, 0, 0, 0, 0};
-    for (int k = 0; N && k < 3; ++k) o[k] = s[k] + ab[k], o[3 + k] = d[k] + ab[3 + k];
+    if (N == 0) continue;
+    const double* o = ab;  // c'_src, c'_dst
     const py::ssize_t off = b * N;
     if (w0)
       backward_dispatch<T, true>(s, d, w0 + off, N, GM, o, gs ? gs + 3 * off : nullptr, gd ? gd + 3 * off : nullptr,

@@ -97,12 +97,9 @@ def _procrustes_torch(src: torch.Tensor, dst: torch.Tensor, weights: torch.Tenso
 
 
 def _prepare(src, dst, weights, check_values: bool = True):
-    check_tensor(src, "src", dtypes=FLOAT_DTYPES)
-    if src.dim() == 2:
-        check_tensor(src, "src", shape=("N", 3), finite=check_values)
-    else:
-        check_tensor(src, "src", shape=("B", "N", 3), finite=check_values)
-    check_tensor(dst, "dst", dtypes=FLOAT_DTYPES)
+    unbatched = isinstance(src, torch.Tensor) and src.dim() == 2
+    check_tensor(src, "src", shape=("N", 3) if unbatched else ("B", "N", 3), finite=check_values)
+    check_tensor(dst, "dst")
     check_same(src, "src", dst=dst)
     if dst.shape != src.shape:
         raise ValueError(f"dst: expected shape {tuple(src.shape)} (that of src), got {tuple(dst.shape)}")
@@ -129,11 +126,14 @@ def _prepare(src, dst, weights, check_values: bool = True):
     return src.contiguous(), dst.contiguous(), weights, squeeze
 
 
-_EMPTY = {dt: torch.empty(0, dtype=dt) for dt in FLOAT_DTYPES}
+# shape (0,) tells the kernel "uniform weights" / "gradient not needed"
+_EMPTY = {dt: torch.empty(0, dtype=dt).numpy() for dt in FLOAT_DTYPES}
 
 
 def _np(t: torch.Tensor | None, dtype: torch.dtype):
-    return (_EMPTY[dtype] if t is None else t.detach()).numpy()
+    if t is None:
+        return _EMPTY[dtype]
+    return (t.detach() if t.requires_grad else t).numpy()
 
 
 class _ProcrustesCore(torch.autograd.Function):
@@ -141,12 +141,11 @@ class _ProcrustesCore(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, src, dst, weights):
-        b = src.shape[0]
-        rot = torch.empty(b, 3, 3, dtype=src.dtype)
+        b, dt = src.shape[0], src.dtype
+        rot = torch.empty(b, 3, 3, dtype=dt)
         aux = torch.empty(b, _AUX, dtype=torch.float64)
-        _core.procrustes_forward(_np(src, src.dtype), _np(dst, src.dtype), _np(weights, src.dtype), rot.numpy(), aux.numpy())
+        _core.procrustes_forward(_np(src, dt), _np(dst, dt), _np(weights, dt), rot.numpy(), aux.numpy())
         ctx.save_for_backward(src, dst, weights, aux)
-        ctx.mark_non_differentiable(aux)
         return rot
 
     @staticmethod
@@ -154,12 +153,11 @@ class _ProcrustesCore(torch.autograd.Function):
         src, dst, weights, aux = ctx.saved_tensors
         dt = src.dtype
         need_src, need_dst, need_w = ctx.needs_input_grad
-        need_w = need_w and weights is not None
-        grads = [torch.empty_like(src) if need_src else None, torch.empty_like(dst) if need_dst else None,
-                 torch.empty_like(weights) if need_w else None]
+        grads = (torch.empty_like(src) if need_src else None, torch.empty_like(dst) if need_dst else None,
+                 torch.empty_like(weights) if need_w and weights is not None else None)
         _core.procrustes_backward(_np(src, dt), _np(dst, dt), _np(weights, dt), aux.numpy(),
-                                  grad_rot.contiguous().numpy(), *(_np(g, dt) for g in grads))
-        return tuple(grads)
+                                  _np(grad_rot.contiguous(), dt), *(_np(g, dt) for g in grads))
+        return grads
 
 
 class _ProcrustesTorch:

@@ -301,3 +301,31 @@ def test_core_entry_points_validate_shapes():
         _core.procrustes_backward(x, x, empty, aux, rot, empty, empty, np.zeros((2, 5)))
     with pytest.raises(TypeError):  # no silent float32 -> float64 conversion
         _core.procrustes_forward(x.astype(np.float32), x, empty, rot, aux)
+
+
+@pytest.mark.parametrize("n", [3, 4, 5, 7, 64, 67, 130, 259])
+def test_float32_kernel_matches_float64_for_every_block_and_tail_length(n):
+    # the float32 kernel runs 4-point vector steps in 64-point blocks plus a scalar tail
+    src, dst = noisy_pair(3, n, 30 + n)
+    w = torch.rand(3, n, generator=gen(31), dtype=F64)
+    for weights in (None, w):
+        R64 = procrustes(src.float().double(), dst.float().double(), None if weights is None else weights.float().double())
+        R32 = procrustes(src.float(), dst.float(), None if weights is None else weights.float())
+        assert_close(R32.double(), R64, atol=2e-6, rtol=0)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("index", [0, 5, 66])
+def test_kernel_detects_bad_values_at_any_position(dtype, index):
+    src, dst = noisy_pair(2, 67, 32, dtype=dtype)
+    w = torch.ones(2, 67, dtype=dtype)
+    for name, tensor, value in (("src", src, float("nan")), ("dst", dst, float("inf")), ("weights", w, float("nan"))):
+        bad = tensor.clone()
+        bad[1, index] = value
+        args = {"src": src, "dst": dst, "weights": w, name: bad}
+        with pytest.raises(ValueError, match=f"{name}: expected finite values"):
+            procrustes(**args)
+    bad = w.clone()
+    bad[1, index] = -0.5
+    with pytest.raises(ValueError, match="weights: expected values >= 0"):
+        procrustes(src, dst, bad)
