@@ -3,6 +3,7 @@
 #include <pybind11/pybind11.h>
 
 #include "common/parallel.hpp"
+#include "geometry/camera.hpp"
 #include "geometry/procrustes.hpp"
 
 namespace py = pybind11;
@@ -21,6 +22,12 @@ PYBIND11_MODULE(_core, m) {
   m.def("procrustes_backward", &procrustes_backward<float>, "src"_a.noconvert(), "dst"_a.noconvert(), "weights"_a.noconvert(), "aux"_a.noconvert(), "grad_rot"_a.noconvert(), "grad_src"_a.noconvert(), "grad_dst"_a.noconvert(), "grad_weights"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   m.def("procrustes_backward", &procrustes_backward<double>, "src"_a.noconvert(), "dst"_a.noconvert(), "weights"_a.noconvert(), "aux"_a.noconvert(), "grad_rot"_a.noconvert(), "grad_src"_a.noconvert(), "grad_dst"_a.noconvert(), "grad_weights"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   // -- camera --
+  m.def("ray_rotation_forward", &ray_rotation_forward<float>, "uv"_a.noconvert(), "K"_a.noconvert(), "rays"_a.noconvert(), "rot"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("ray_rotation_forward", &ray_rotation_forward<double>, "uv"_a.noconvert(), "K"_a.noconvert(), "rays"_a.noconvert(), "rot"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("ray_rotation_backward", &ray_rotation_backward<float>, "uv"_a.noconvert(), "K"_a.noconvert(), "grad_rays"_a.noconvert(), "grad_rot"_a.noconvert(), "grad_uv"_a.noconvert(), "grad_K"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("ray_rotation_backward", &ray_rotation_backward<double>, "uv"_a.noconvert(), "K"_a.noconvert(), "grad_rays"_a.noconvert(), "grad_rot"_a.noconvert(), "grad_uv"_a.noconvert(), "grad_K"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("project_points", &project_points<float>, "points"_a.noconvert(), "K"_a.noconvert(), "R"_a.noconvert(), "t"_a.noconvert(), "uv"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("project_points", &project_points<double>, "points"_a.noconvert(), "K"_a.noconvert(), "R"_a.noconvert(), "t"_a.noconvert(), "uv"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   // -- metrics --
   // -- render --
 }

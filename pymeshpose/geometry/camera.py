@@ -19,24 +19,35 @@ Conventions (BOP / OpenCV), written once here:
   ``R = R_c R_a``, ``t = R_c (0, 0, d) = d r`` for a centroid at distance d (mm) from the camera
   centre along the ray r.
 
-All functions are differentiable (autograd) and take (B, ...) batches or single items; a single
-K (3, 3) is shared by the batch.
+All functions are differentiable and take (B, ...) batches or single items; a single K (3, 3) is
+shared by the batch. On CPU, the rays and R_c (forward and analytic backward) and gradient-free
+projection run in C++ (cpp/geometry/camera.cpp); other devices use the same formulas in PyTorch.
 """
 
 from __future__ import annotations
 
 import torch
 
+from pymeshpose import _core
 from pymeshpose._checks import FLOAT_DTYPES, check_same, check_tensor
 from pymeshpose.geometry.rotations import _skew
 
 
 def _check_intrinsics(K, ref: torch.Tensor, ref_name: str) -> torch.Tensor:
-    """Validates K (3, 3) or (B, 3, 3): finite, pinhole (last row (0, 0, 1)), invertible."""
+    """Validates K (3, 3) or (B, 3, 3): finite, pinhole (last row (0, 0, 1)), invertible.
+
+    On CPU the values are checked by the C++ kernels (same messages), here only type and shape.
+    """
     check_tensor(K, "K", dtypes=FLOAT_DTYPES)
     if K.dim() not in (2, 3) or K.shape[-2:] != (3, 3):
         raise ValueError(f"K: expected shape (3, 3) or (B, 3, 3), got {tuple(K.shape)}")
     check_same(ref, ref_name, K=K)
+    if K.device.type == "cpu":
+        return K
+    return _check_intrinsic_values(K)
+
+
+def _check_intrinsic_values(K: torch.Tensor) -> torch.Tensor:
     check_tensor(K, "K", finite=True)
     if K.numel() == 0:
         return K
@@ -83,10 +94,22 @@ def pixel_rays(uv: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     _check_pixels(uv)
     _check_intrinsics(K, uv, "uv")
     _batch_size({"uv": (uv, 1), "K": (K, 2)})
-    return _rays(uv, K)
+    return _ray_frame(uv, K)[0]
 
 
-def _rays(uv: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+def _ray_frame(uv: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(r, R_c) for checked uv (B, 2) / (2,) and K (3, 3) / (B, 3, 3): C++ on CPU, torch elsewhere."""
+    if uv.device.type != "cpu":
+        return _ray_frame_torch(uv, K)
+    batched = uv.dim() == 2 or K.dim() == 3
+    u, k = (uv if uv.dim() == 2 else uv[None]), (K if K.dim() == 3 else K[None])
+    if u.shape[0] == 1 and k.shape[0] > 1:
+        u = u.expand(k.shape[0], 2)
+    rays, rot = _RayRotationCore.apply(u.contiguous(), k.contiguous())
+    return (rays, rot) if batched else (rays[0], rot[0])
+
+
+def _ray_frame_torch(uv: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     p = torch.cat([uv, torch.ones_like(uv[..., :1])], -1)
     if K.dim() == 3 or uv.dim() == 2:
         Kb = K if K.dim() == 3 else K.expand(uv.shape[0], 3, 3)
@@ -94,7 +117,44 @@ def _rays(uv: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
         d = torch.linalg.solve(Kb, pb)
     else:
         d = torch.linalg.solve(K, p)
-    return d / d.norm(dim=-1, keepdim=True)
+    r = d / d.norm(dim=-1, keepdim=True)
+    return r, _rotation_onto_ray(r)
+
+
+def _ray_rotation_torch(uv: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """The PyTorch path of :func:`ray_rotation` on any device (tests call it on CPU)."""
+    _check_pixels(uv)
+    _check_intrinsics(K, uv, "uv")
+    _check_intrinsic_values(K)
+    _batch_size({"uv": (uv, 1), "K": (K, 2)})
+    return _ray_frame_torch(uv, K)[1]
+
+
+def _empty_like_none(t: torch.Tensor | None, ref: torch.Tensor):
+    return (torch.empty(0, dtype=ref.dtype) if t is None else t).numpy()
+
+
+class _RayRotationCore(torch.autograd.Function):
+    """C++ forward and analytic backward (cpp/geometry/camera.hpp) of (r, R_c) on CPU tensors."""
+
+    @staticmethod
+    def forward(ctx, uv, K):
+        b = uv.shape[0]
+        rays = torch.empty(b, 3, dtype=uv.dtype)
+        rot = torch.empty(b, 3, 3, dtype=uv.dtype)
+        _core.ray_rotation_forward(uv.detach().numpy(), K.detach().numpy(), rays.numpy(), rot.numpy())
+        ctx.save_for_backward(uv, K)
+        return rays, rot
+
+    @staticmethod
+    def backward(ctx, grad_rays, grad_rot):
+        uv, K = ctx.saved_tensors
+        need_uv, need_K = ctx.needs_input_grad
+        g_uv = torch.empty_like(uv) if need_uv else None
+        g_K = torch.empty_like(K) if need_K else None
+        _core.ray_rotation_backward(uv.detach().numpy(), K.detach().numpy(), grad_rays.contiguous().numpy(),
+                                    grad_rot.contiguous().numpy(), _empty_like_none(g_uv, uv), _empty_like_none(g_K, uv))
+        return g_uv, g_K
 
 
 def _rotation_onto_ray(r: torch.Tensor) -> torch.Tensor:
@@ -124,7 +184,10 @@ def ray_rotation(uv: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
         ValueError: wrong shapes, NaN/inf, K singular or not of the pinhole form, mismatched batch
             sizes or devices.
     """
-    return _rotation_onto_ray(pixel_rays(uv, K))
+    _check_pixels(uv)
+    _check_intrinsics(K, uv, "uv")
+    _batch_size({"uv": (uv, 1), "K": (K, 2)})
+    return _ray_frame(uv, K)[1]
 
 
 def lift_pose(R_allo: torch.Tensor, uv: torch.Tensor, distance: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -155,11 +218,10 @@ def lift_pose(R_allo: torch.Tensor, uv: torch.Tensor, distance: torch.Tensor, K:
         raise ValueError(f"distance: expected values > 0 (mm, in front of the camera), got min {distance.min().item():g}")
     _check_intrinsics(K, R_allo, "R_allo")
     b, is_batched = _batch_size({"R_allo": (R_allo, 2), "uv": (uv, 1), "distance": (distance, 0), "K": (K, 2)})
-    r = _rays(uv, K)
+    r, Rc = _ray_frame(uv, K)
     if is_batched:
-        r = r.expand(b, 3)
-    R = _rotation_onto_ray(r) @ R_allo
-    return R, distance[..., None] * r
+        r, Rc = r.expand(b, 3), Rc.expand(b, 3, 3)
+    return Rc @ R_allo, distance[..., None] * r
 
 
 def allo_to_ego(R_allo: torch.Tensor, uv_or_t: torch.Tensor, K: torch.Tensor | None = None) -> torch.Tensor:
@@ -182,17 +244,13 @@ def allo_to_ego(R_allo: torch.Tensor, uv_or_t: torch.Tensor, K: torch.Tensor | N
             raise ValueError("K: expected the (3, 3) intrinsics when uv_or_t holds pixels (last dimension 2), got None")
         _check_pixels(uv_or_t, "uv_or_t")
         _check_intrinsics(K, R_allo, "R_allo")
-        b, is_batched = _batch_size({"R_allo": (R_allo, 2), "uv_or_t": (uv_or_t, 1), "K": (K, 2)})
-        r = _rays(uv_or_t, K)
+        _batch_size({"R_allo": (R_allo, 2), "uv_or_t": (uv_or_t, 1), "K": (K, 2)})
+        return _ray_frame(uv_or_t, K)[1] @ R_allo
     elif uv_or_t.dim() in (1, 2) and uv_or_t.shape[-1] == 3:
         _check_translations(uv_or_t, "uv_or_t")
-        b, is_batched = _batch_size({"R_allo": (R_allo, 2), "uv_or_t": (uv_or_t, 1)})
-        r = uv_or_t / uv_or_t.norm(dim=-1, keepdim=True)
-    else:
-        raise ValueError(f"uv_or_t: expected shape (B, 2) / (2,) (pixels) or (B, 3) / (3,) (t), got {tuple(uv_or_t.shape)}")
-    if is_batched:
-        r = r.expand(b, 3)
-    return _rotation_onto_ray(r) @ R_allo
+        _batch_size({"R_allo": (R_allo, 2), "uv_or_t": (uv_or_t, 1)})
+        return _rotation_onto_ray(uv_or_t / uv_or_t.norm(dim=-1, keepdim=True)) @ R_allo
+    raise ValueError(f"uv_or_t: expected shape (B, 2) / (2,) (pixels) or (B, 3) / (3,) (t), got {tuple(uv_or_t.shape)}")
 
 
 def ego_to_allo(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
@@ -208,11 +266,8 @@ def ego_to_allo(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     _check_rotations(R, "R")
     _check_translations(t, "t")
     check_same(R, "R", t=t)
-    b, is_batched = _batch_size({"R": (R, 2), "t": (t, 1)})
-    r = t / t.norm(dim=-1, keepdim=True)
-    if is_batched:
-        r = r.expand(b, 3)
-    return _rotation_onto_ray(r).mT @ R
+    _batch_size({"R": (R, 2), "t": (t, 1)})
+    return _rotation_onto_ray(t / t.norm(dim=-1, keepdim=True)).mT @ R
 
 
 def project(points: torch.Tensor, K: torch.Tensor, R: torch.Tensor | None = None, t: torch.Tensor | None = None) -> torch.Tensor:
@@ -233,22 +288,64 @@ def project(points: torch.Tensor, K: torch.Tensor, R: torch.Tensor | None = None
 
     Returns:
         uv: (N, 2), or (B, N, 2) if any input is batched; pixels, same dtype and device.
+
+    On CPU, when no gradient is needed, this is one fused C++ pass over the points (K and the pose
+    folded into one 3x4 map); otherwise a differentiable PyTorch computation.
     """
+    _check_projection(points, K, R, t)
+    needs_grad = torch.is_grad_enabled() and any(x is not None and x.requires_grad for x in (points, K, R, t))
+    if points.device.type == "cpu" and not needs_grad:
+        return _project_core(points, K, R, t)
+    return _project_values_checked(points, K, R, t)
+
+
+def _project_torch(points, K, R=None, t=None) -> torch.Tensor:
+    """The PyTorch path of :func:`project` (any device, differentiable; tests call it on CPU)."""
+    _check_projection(points, K, R, t)
+    return _project_values_checked(points, K, R, t)
+
+
+def _check_projection(points, K, R, t) -> None:
     check_tensor(points, "points", dtypes=FLOAT_DTYPES)
     if points.dim() not in (2, 3) or points.shape[-1] != 3:
         raise ValueError(f"points: expected shape (N, 3) or (B, N, 3), got {tuple(points.shape)}")
-    check_tensor(points, "points", finite=True)
     _check_intrinsics(K, points, "points")
     if R is not None:
-        _check_rotations(R, "R")
+        check_tensor(R, "R", dtypes=FLOAT_DTYPES)
+        if R.dim() not in (2, 3) or R.shape[-2:] != (3, 3):
+            raise ValueError(f"R: expected shape (3, 3) or (B, 3, 3), got {tuple(R.shape)}")
         check_same(points, "points", R=R)
     if t is not None:
         check_tensor(t, "t", dtypes=FLOAT_DTYPES)
         if t.dim() not in (1, 2) or t.shape[-1] != 3:
             raise ValueError(f"t: expected shape (3,) or (B, 3), got {tuple(t.shape)}")
         check_same(points, "points", t=t)
-        check_tensor(t, "t", finite=True)
     _batch_size({"points": (points, 2), "K": (K, 2), "R": (R, 2), "t": (t, 1)})
+
+
+def _project_core(points, K, R, t) -> torch.Tensor:
+    """One fused C++ pass (no autograd): uv = (K (R x + t))_{0,1} / z_cam, NaN where z_cam <= 0."""
+    dt = points.dtype
+    args = [
+        points if points.dim() == 3 else points[None],
+        K if K.dim() == 3 else K[None],
+        torch.eye(3, dtype=dt)[None] if R is None else R if R.dim() == 3 else R[None],
+        torch.zeros(1, 3, dtype=dt) if t is None else t if t.dim() == 2 else t[None],
+    ]
+    b = next((a.shape[0] for a in args if a.shape[0] != 1), 1)
+    batched = points.dim() == 3 or K.dim() == 3 or (R is not None and R.dim() == 3) or (t is not None and t.dim() == 2)
+    uv = torch.empty(b, points.shape[-2], 2, dtype=dt)
+    _core.project_points(*(a.detach().contiguous().numpy() for a in args), uv.numpy())
+    return uv if batched else uv[0]
+
+
+def _project_values_checked(points, K, R, t) -> torch.Tensor:
+    check_tensor(points, "points", finite=True)
+    _check_intrinsic_values(K)
+    if R is not None:
+        check_tensor(R, "R", finite=True)
+    if t is not None:
+        check_tensor(t, "t", finite=True)
     x = points
     if R is not None:
         x = x @ R.mT

@@ -8,7 +8,12 @@ from scipy.spatial.transform import Rotation
 from torch.autograd import gradcheck
 from torch.testing import assert_close
 
+from pymeshpose import _core
 from pymeshpose.geometry import allo_to_ego, ego_to_allo, lift_pose, pixel_rays, project, ray_rotation
+from pymeshpose.geometry.camera import _project_torch, _ray_rotation_torch
+
+RAY_PATHS = {"core": ray_rotation, "torch": _ray_rotation_torch}
+PROJECT_PATHS = {"core": project, "torch": _project_torch}
 
 F64 = torch.float64
 # LINEMOD / LM-O intrinsics (pixels)
@@ -56,7 +61,7 @@ class TestRayRotation:
     def test_identity_at_the_principal_point(self):
         Rc = ray_rotation(K[:2, 2].clone(), K)
         assert Rc.shape == (3, 3)
-        assert_close(Rc, torch.eye(3, dtype=F64), atol=0, rtol=0)
+        assert_close(Rc, torch.eye(3, dtype=F64), atol=1e-15, rtol=0)
 
     def test_batched_intrinsics_and_unbatched_pixel(self):
         Ks = K.expand(4, 3, 3).clone()
@@ -73,12 +78,44 @@ class TestRayRotation:
         assert Rc.dtype == torch.float32
         assert_close(Rc.double(), ray_rotation(uv, K), atol=1e-6, rtol=0)
 
-    def test_gradcheck(self):
+    @pytest.mark.parametrize("path", RAY_PATHS)
+    def test_gradcheck(self, path):
         uv = pixels(3, 4).requires_grad_()
+        fn = RAY_PATHS[path]
         # the last row of K is fixed at (0, 0, 1); the other two rows are the parameters
-        assert gradcheck(lambda uv, top: ray_rotation(uv, torch.cat([top, K[2:]])), (uv, K[:2].clone().requires_grad_()))
+        assert gradcheck(lambda uv, top: fn(uv, torch.cat([top, K[2:]])), (uv, K[:2].clone().requires_grad_()))
+        Ks = K.expand(3, 3, 3).clone()
+        Ks[:, 0, 1] = torch.tensor([0.0, 1.5, -2.0], dtype=F64)  # skew
+        assert gradcheck(lambda uv, top: fn(uv, torch.cat([top, Ks[:, 2:]], 1)), (uv, Ks[:, :2].clone().requires_grad_()))
 
-    def test_bad_input(self):
+    def test_core_equals_torch_path(self):
+        uv = pixels(16, 30)
+        for Kx in (K, K.expand(16, 3, 3) * torch.tensor([[1.1], [0.9], [1.0]], dtype=F64)):
+            G = torch.randn(16, 3, 3, generator=gen(31), dtype=F64)
+            out = []
+            for fn in RAY_PATHS.values():
+                a, k = uv.clone().requires_grad_(), Kx.clone().requires_grad_()
+                R = fn(a, k)
+                (R * G).sum().backward()
+                out.append((R, a.grad, k.grad))
+            for x, y in zip(*out):
+                assert_close(x, y, atol=1e-12, rtol=1e-10)
+
+    def test_lift_pose_gradient_through_the_ray(self):
+        # t = d r uses the rays output of the C++ Function: compare with the torch path
+        uv = pixels(4, 32)
+        d = torch.full((4,), 700.0, dtype=F64)
+        a = uv.clone().requires_grad_()
+        _, t = lift_pose(torch.eye(3, dtype=F64), a, d, K)
+        t.sum().backward()
+        b = uv.clone().requires_grad_()
+        r = _ray_rotation_torch(b, K) @ torch.tensor([0.0, 0.0, 1.0], dtype=F64)
+        (700.0 * r).sum().backward()
+        assert_close(a.grad, b.grad, atol=1e-12, rtol=1e-10)
+
+    @pytest.mark.parametrize("path", RAY_PATHS)
+    def test_bad_input(self, path):
+        ray_rotation = RAY_PATHS[path]
         uv = pixels(2, 5)
         singular = K.clone()
         singular[0, 0] = 0
@@ -193,6 +230,23 @@ class TestProject:
     def test_principal_point_is_the_optical_axis(self):
         assert_close(project(torch.tensor([[0.0, 0.0, 123.0]], dtype=F64), K)[0], K[:2, 2])
 
+    def test_core_equals_torch_path(self):
+        pts = torch.randn(2, 501, 3, generator=gen(33), dtype=F64) * 50
+        R, t = rotations(2, 34), torch.tensor([[0.0, 0, 500], [10, 10, 700]], dtype=F64)
+        Ks = K.expand(2, 3, 3).clone()
+        Ks[1, 0, 1] = 2.0
+        for args in ((pts, K, R, t), (pts[0], Ks, R, t), (pts, K, None, t), (pts[0] + t[0], K, None, None)):
+            assert_close(project(*args), _project_torch(*args), atol=1e-9, rtol=0)
+        for dtype in (torch.float32, torch.float64):
+            a = [x.to(dtype) for x in (pts, Ks, R, t)]
+            assert_close(project(*a), _project_torch(*a))
+
+    def test_points_behind_the_camera_are_nan_without_gradient_too(self):
+        pts = torch.tensor([[0.0, 0.0, 100.0], [1.0, 2.0, 0.0], [1.0, 2.0, -50.0]], dtype=F64)
+        for fn in PROJECT_PATHS.values():
+            uv = fn(pts, K)
+            assert torch.isfinite(uv[0]).all() and torch.isnan(uv[1:]).all()
+
     def test_points_behind_the_camera_are_nan_with_zero_gradient(self):
         pts = torch.tensor([[0.0, 0.0, 100.0], [1.0, 2.0, 0.0], [1.0, 2.0, -50.0]], dtype=F64, requires_grad=True)
         uv = project(pts, K)
@@ -207,7 +261,9 @@ class TestProject:
         top = K[:2].clone().requires_grad_()
         assert gradcheck(lambda p, top, R, t: project(p, torch.cat([top, K[2:]]), R, t), (pts, top, R, t))
 
-    def test_bad_input(self):
+    @pytest.mark.parametrize("path", PROJECT_PATHS)
+    def test_bad_input(self, path):
+        project = PROJECT_PATHS[path]
         pts = torch.zeros(4, 3, dtype=F64)
         with pytest.raises(ValueError, match=r"points: expected shape \(N, 3\) or \(B, N, 3\), got \(4, 2\)"):
             project(torch.zeros(4, 2, dtype=F64), K)
@@ -219,6 +275,24 @@ class TestProject:
             project(torch.zeros(2, 4, 3, dtype=F64), K, R=rotations(3, 26))
         with pytest.raises(ValueError, match="points: expected finite values"):
             project(torch.full((4, 3), float("nan"), dtype=F64), K)
+        with pytest.raises(ValueError, match="t: expected finite values"):
+            project(pts, K, t=torch.tensor([0.0, float("inf"), 1.0], dtype=F64))
+        with pytest.raises(ValueError, match="K: expected an invertible matrix"):
+            project(pts, K * torch.tensor([[0.0], [1.0], [1.0]], dtype=F64))
+
+
+def test_core_entry_points_validate_shapes():
+    uv, k = np.zeros((2, 2)), np.tile(K.numpy(), (3, 1, 1))
+    with pytest.raises(ValueError, match="K: expected leading size 1 or 2, got 3"):
+        _core.ray_rotation_forward(uv, k, np.zeros((2, 3)), np.zeros((2, 3, 3)))
+    with pytest.raises(ValueError, match=r"rot: expected shape \(2, 3, 3\)"):
+        _core.ray_rotation_forward(uv, k[:1], np.zeros((2, 3)), np.zeros((1, 3, 3)))
+    with pytest.raises(ValueError, match=r"grad_K: expected shape \(1, 3, 3\)"):
+        _core.ray_rotation_backward(uv, k[:1], np.zeros(0), np.zeros((2, 3, 3)), np.zeros(0), np.zeros((2, 3, 3)))
+    with pytest.raises(ValueError, match=r"points: expected shape \(\*, 4, 3\)"):
+        _core.project_points(np.zeros((1, 5, 3)), k[:1], np.zeros((1, 3, 3)), np.zeros((1, 3)), np.zeros((1, 4, 2)))
+    with pytest.raises(TypeError):  # no silent float32 -> float64 conversion
+        _core.project_points(np.zeros((1, 4, 3), np.float32), k[:1], np.zeros((1, 3, 3)), np.zeros((1, 3)), np.zeros((1, 4, 2)))
 
     def test_empty(self):
         assert project(torch.zeros(0, 3, dtype=F64), K).shape == (0, 2)
