@@ -4,8 +4,8 @@ torch a user would write: batched centring, one bmm, batched SVD, the determinan
 from __future__ import annotations
 
 import torch
-
 from _timing import median_ms, row
+
 from pymeshpose.ops import procrustes
 
 N_POINTS = 1000

@@ -11,7 +11,6 @@
 #include <emmintrin.h>
 #endif
 
-
 namespace pymeshpose {
 
 namespace {
@@ -279,9 +278,8 @@ void procrustes_forward(const Array<T>& src, const Array<T>& dst, const Array<T>
 }
 
 // The backward's point loop for one item; `c` = (c'_src, c'_dst), the centroids relative to the
-// first points.
-// In T (float lanes for float input: each output is a 3-term dot product, so its error stays at the
-// output's own rounding level). x_i = (src_i - src_0) - c'_src, as in the forward; likewise y_i.
+// first points, so x_i = (src_i - src_0) - c'_src as in the forward, likewise y_i. In T (float lanes
+// for float input: each output is a 3-term dot product, its error stays at the output's rounding).
 template <typename T, bool Weighted, bool GS, bool GD, bool GW>
 void backward_points(const T* s, const T* d, const T* w, py::ssize_t N, const Mat3& GM, const double* c,
                      T* gs, T* gd, T* gw) {

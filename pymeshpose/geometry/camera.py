@@ -152,8 +152,14 @@ class _RayRotationCore(torch.autograd.Function):
         need_uv, need_K = ctx.needs_input_grad
         g_uv = torch.empty_like(uv) if need_uv else None
         g_K = torch.empty_like(K) if need_K else None
-        _core.ray_rotation_backward(uv.detach().numpy(), K.detach().numpy(), grad_rays.contiguous().numpy(),
-                                    grad_rot.contiguous().numpy(), _empty_like_none(g_uv, uv), _empty_like_none(g_K, uv))
+        _core.ray_rotation_backward(
+            uv.detach().numpy(),
+            K.detach().numpy(),
+            grad_rays.contiguous().numpy(),
+            grad_rot.contiguous().numpy(),
+            _empty_like_none(g_uv, uv),
+            _empty_like_none(g_K, uv),
+        )
         return g_uv, g_K
 
 
@@ -190,7 +196,9 @@ def ray_rotation(uv: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     return _ray_frame(uv, K)[1]
 
 
-def lift_pose(R_allo: torch.Tensor, uv: torch.Tensor, distance: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def lift_pose(
+    R_allo: torch.Tensor, uv: torch.Tensor, distance: torch.Tensor, K: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Egocentric pose from an allocentric rotation, the centroid's pixel and its distance.
 
     ``R = R_c R_a``, ``t = R_c (0, 0, d) = d r`` with R_c = :func:`ray_rotation` (uv, K).
@@ -215,7 +223,9 @@ def lift_pose(R_allo: torch.Tensor, uv: torch.Tensor, distance: torch.Tensor, K:
     check_same(R_allo, "R_allo", uv=uv, distance=distance)
     check_tensor(distance, "distance", finite=True)
     if distance.numel() and not bool((distance > 0).all()):
-        raise ValueError(f"distance: expected values > 0 (mm, in front of the camera), got min {distance.min().item():g}")
+        raise ValueError(
+            f"distance: expected values > 0 (mm, in front of the camera), got min {distance.min().item():g}"
+        )
     _check_intrinsics(K, R_allo, "R_allo")
     b, is_batched = _batch_size({"R_allo": (R_allo, 2), "uv": (uv, 1), "distance": (distance, 0), "K": (K, 2)})
     r, Rc = _ray_frame(uv, K)
@@ -270,7 +280,9 @@ def ego_to_allo(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     return _rotation_onto_ray(t / t.norm(dim=-1, keepdim=True)).mT @ R
 
 
-def project(points: torch.Tensor, K: torch.Tensor, R: torch.Tensor | None = None, t: torch.Tensor | None = None) -> torch.Tensor:
+def project(
+    points: torch.Tensor, K: torch.Tensor, R: torch.Tensor | None = None, t: torch.Tensor | None = None
+) -> torch.Tensor:
     """Pixel coordinates of 3D points: ``x_cam = R @ x + t``, ``(u, v) = (K x_cam)_{0,1} / z_cam``.
 
     With K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]]: ``u = fx x/z + s y/z + cx``, ``v = fy y/z + cy``;

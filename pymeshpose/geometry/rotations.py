@@ -203,4 +203,3 @@ def random_rotations(
     k = _skew(q[:, 1:])
     eye = torch.eye(3, dtype=q.dtype, device=device)
     return (eye + 2 * q[:, :1, None] * k + 2 * (k @ k)).to(dtype)
-

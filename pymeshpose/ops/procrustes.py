@@ -31,7 +31,9 @@ def procrustes(src: torch.Tensor, dst: torch.Tensor, weights: torch.Tensor | Non
         M = \sum_i w_i y_i x_i^T = U S V^T, \quad d = \det(U V^T), \quad
         R = U \,\mathrm{diag}(1, 1, d)\, V^T, \quad s' = (s_1, s_2, d\, s_3),
 
-    so ``dst ~ src @ R.mT + t`` with ``t = c_dst - R c_src`` (the optimal translation).
+    so ``dst ~ src @ R.mT + t`` with ``t = c_dst - R c_src`` (the optimal translation). The
+    paper's allocentric rotation (:math:`\hat V = R_a V_{can}`) is
+    ``procrustes(canonical_vertices, reconstructed_vertices)``.
 
     Backward (analytic; the derivative of the special polar factor of :math:`M`). Writing
     :math:`dR = R\,\Omega` with :math:`\Omega` skew, :math:`M = R P`, :math:`P = V \mathrm{diag}(s') V^T`
@@ -48,7 +50,7 @@ def procrustes(src: torch.Tensor, dst: torch.Tensor, weights: torch.Tensor | Non
         \frac{\partial L}{\partial w_i} = y_i^T \frac{\partial L}{\partial M} x_i
 
     (the centroid terms vanish because :math:`\sum_i w_i x_i = \sum_i w_i y_i = 0`). Only sums
-    :math:`s'_i + s'_j` appear, never the differences :math:`s_i - s_j` of autograd through
+    :math:`s'_i + s'_j` appear, never the :math:`1 / (s_i^2 - s_j^2)` of autograd through
     ``torch.linalg.svd``, so the gradient is exact and finite for repeated singular values (identical
     or isotropic point sets), a zero singular value (planar points) and reflections (:math:`d = -1`).
     Since :math:`s'_1 \ge s'_2 \ge |s'_3|`, the sums vanish only where the rotation is not unique
@@ -56,14 +58,18 @@ def procrustes(src: torch.Tensor, dst: torch.Tensor, weights: torch.Tensor | Non
     :math:`\epsilon` = ``DAMPING`` = 1e-6 (relative to :math:`s_1`) floors the denominator, so the
     gradient stays finite (but large).
 
-    Both paths work on coordinates relative to each item's first point (no loss of accuracy far from
-    the origin). The CPU kernel computes in float64 whatever the input dtype (float32 results are
-    rounded once at the end); the PyTorch path (non-CPU devices) forms :math:`M` in the input dtype
-    and does the 3x3 SVD and the backward algebra in float64.
+    Precision: both paths work on coordinates relative to each item's first point (no loss of
+    accuracy far from the origin). The 3x3 SVD and the backward's 3x3 algebra are float64 for every
+    input dtype. The CPU kernel forms :math:`M` in float64 for float64 input; for float32 input it
+    forms the per-point products and 64-point partial sums in float32 and the rest in float64, so
+    the error of R stays at float32 rounding (~1e-7) for any N. The PyTorch path (non-CPU devices)
+    forms :math:`M` with a float32 ``bmm`` for float32 input, whose error grows with N (~4e-6 at
+    N = 1e5); pass float64 where that matters.
 
-    Degenerate input: fewer than 3 points raise ValueError. An item with :math:`M = 0` (total weight
-    0, or all its src or all its dst points equal) gets :math:`R = I` and zero gradients. Collinear points give one of the minimising rotations (any
-    rotation about the line can be added) with finite, damped gradients.
+    Degenerate input: fewer than 3 points raise ValueError. An item with :math:`M = 0` (total
+    weight 0, or all its src or all its dst points equal) gets :math:`R = I` and zero gradients.
+    Collinear points give one of the minimising rotations (any rotation about the line can be
+    added) with finite, damped gradients.
 
     Args:
         src: (B, N, 3) or (N, 3) float32/float64, source points (e.g. canonical mesh vertices, model
@@ -153,10 +159,19 @@ class _ProcrustesCore(torch.autograd.Function):
         src, dst, weights, aux = ctx.saved_tensors
         dt = src.dtype
         need_src, need_dst, need_w = ctx.needs_input_grad
-        grads = (torch.empty_like(src) if need_src else None, torch.empty_like(dst) if need_dst else None,
-                 torch.empty_like(weights) if need_w and weights is not None else None)
-        _core.procrustes_backward(_np(src, dt), _np(dst, dt), _np(weights, dt), aux.numpy(),
-                                  _np(grad_rot.contiguous(), dt), *(_np(g, dt) for g in grads))
+        grads = (
+            torch.empty_like(src) if need_src else None,
+            torch.empty_like(dst) if need_dst else None,
+            torch.empty_like(weights) if need_w and weights is not None else None,
+        )
+        _core.procrustes_backward(
+            _np(src, dt),
+            _np(dst, dt),
+            _np(weights, dt),
+            aux.numpy(),
+            _np(grad_rot.contiguous(), dt),
+            *(_np(g, dt) for g in grads),
+        )
         return grads
 
 

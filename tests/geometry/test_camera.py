@@ -86,7 +86,9 @@ class TestRayRotation:
         assert gradcheck(lambda uv, top: fn(uv, torch.cat([top, K[2:]])), (uv, K[:2].clone().requires_grad_()))
         Ks = K.expand(3, 3, 3).clone()
         Ks[:, 0, 1] = torch.tensor([0.0, 1.5, -2.0], dtype=F64)  # skew
-        assert gradcheck(lambda uv, top: fn(uv, torch.cat([top, Ks[:, 2:]], 1)), (uv, Ks[:, :2].clone().requires_grad_()))
+        assert gradcheck(
+            lambda uv, top: fn(uv, torch.cat([top, Ks[:, 2:]], 1)), (uv, Ks[:, :2].clone().requires_grad_())
+        )
 
     def test_core_equals_torch_path(self):
         uv = pixels(16, 30)
@@ -292,7 +294,9 @@ def test_core_entry_points_validate_shapes():
     with pytest.raises(ValueError, match=r"points: expected shape \(\*, 4, 3\)"):
         _core.project_points(np.zeros((1, 5, 3)), k[:1], np.zeros((1, 3, 3)), np.zeros((1, 3)), np.zeros((1, 4, 2)))
     with pytest.raises(TypeError):  # no silent float32 -> float64 conversion
-        _core.project_points(np.zeros((1, 4, 3), np.float32), k[:1], np.zeros((1, 3, 3)), np.zeros((1, 3)), np.zeros((1, 4, 2)))
+        _core.project_points(
+            np.zeros((1, 4, 3), np.float32), k[:1], np.zeros((1, 3, 3)), np.zeros((1, 3)), np.zeros((1, 4, 2))
+        )
 
     def test_empty(self):
         assert project(torch.zeros(0, 3, dtype=F64), K).shape == (0, 2)

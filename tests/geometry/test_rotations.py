@@ -138,7 +138,9 @@ class TestAxisAngle:
     def test_round_trip_over_the_angle_range(self, angle, dtype):
         omega = rotvec_with_angle(angle, 15)
         R = torch.from_numpy(Rotation.from_rotvec(omega.numpy()).as_matrix())
-        assert_close(axis_angle_to_matrix(omega.to(dtype)).double(), R, atol=1e-6 if dtype == torch.float32 else 1e-14, rtol=0)
+        assert_close(
+            axis_angle_to_matrix(omega.to(dtype)).double(), R, atol=1e-6 if dtype == torch.float32 else 1e-14, rtol=0
+        )
         back = matrix_to_axis_angle(R.to(dtype)).double()
         tol = 1e-5 if dtype == torch.float32 else 1e-7 if angle > 3 else 1e-13
         # near pi, omega and -omega are the same rotation
@@ -151,7 +153,14 @@ class TestAxisAngle:
         assert matrix_to_axis_angle(R).shape == (2, 5, 3)
 
     def test_gradcheck_including_zero_and_large_angles(self):
-        omega = torch.stack([torch.zeros(3, dtype=F64), rotvec_with_angle(1e-4, 17), rotvec_with_angle(1.0, 18), rotvec_with_angle(2.8, 19)])
+        omega = torch.stack(
+            [
+                torch.zeros(3, dtype=F64),
+                rotvec_with_angle(1e-4, 17),
+                rotvec_with_angle(1.0, 18),
+                rotvec_with_angle(2.8, 19),
+            ]
+        )
         assert gradcheck(axis_angle_to_matrix, (omega.requires_grad_(),))
         R = axis_angle_to_matrix(omega.detach()[1:])
         assert gradcheck(lambda m: matrix_to_axis_angle(orthonormalize(m)), (R.requires_grad_(),))

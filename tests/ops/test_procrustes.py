@@ -1,3 +1,5 @@
+from __future__ import annotations
+
 import numpy as np
 import pytest
 import torch
@@ -117,7 +119,11 @@ class TestProcrustes:
         w = torch.rand(3, 9, generator=gen(11), dtype=F64) + 0.1
         args = (src.requires_grad_(), dst.requires_grad_(), w.requires_grad_())
         assert gradcheck(PATHS[path], args, fast_mode=True)
-        small = (src[:2, :4].detach().requires_grad_(), dst[:2, :4].detach().requires_grad_(), w[:2, :4].detach().requires_grad_())
+        small = (
+            src[:2, :4].detach().requires_grad_(),
+            dst[:2, :4].detach().requires_grad_(),
+            w[:2, :4].detach().requires_grad_(),
+        )
         assert gradcheck(PATHS[path], small)  # full Jacobian on a small input
         assert gradcheck(PATHS[path], small[:2])
 
@@ -309,7 +315,9 @@ def test_float32_kernel_matches_float64_for_every_block_and_tail_length(n):
     src, dst = noisy_pair(3, n, 30 + n)
     w = torch.rand(3, n, generator=gen(31), dtype=F64)
     for weights in (None, w):
-        R64 = procrustes(src.float().double(), dst.float().double(), None if weights is None else weights.float().double())
+        R64 = procrustes(
+            src.float().double(), dst.float().double(), None if weights is None else weights.float().double()
+        )
         R32 = procrustes(src.float(), dst.float(), None if weights is None else weights.float())
         assert_close(R32.double(), R64, atol=2e-6, rtol=0)
 
