@@ -1,8 +1,8 @@
 """pymeshpose: 6D object pose from a single RGB image by pose-conditioned mesh reconstruction.
 
 Conventions (BOP toolkit): millimetres; a pose (R, t) maps model to camera, x_cam = R @ x_model + t;
-pixel coordinates (u, v) with the origin at the top-left pixel's top-left corner, pixel centres at
-half-integers; K is the 3x3 pinhole intrinsic matrix.
+pixel coordinates (u, v) as in OpenCV: u = fx x / z + cx, v = fy y / z + cy, u right, v down, and
+the pixel in row i, column j has its centre at (u, v) = (j, i); K is the 3x3 pinhole intrinsic matrix.
 """
 
 import torch  # noqa: F401  (loads torch's libgomp first, so the core shares its OpenMP runtime)
