@@ -1,0 +1,205 @@
+"""Checkpoint files: atomic writes and weights-only loading.
+
+A checkpoint is a ``torch.save`` of a dict holding only tensors, dicts, lists, tuples, numbers,
+strings, booleans and None, so that ``torch.load(..., weights_only=True)`` reads it and no pickled
+object is ever executed. Keys written by the training loop:
+
+    format_version  int, :data:`FORMAT_VERSION`
+    obj_id          int, BOP object id the model was trained for
+    fingerprint     str, fingerprint of the object's mesh hierarchy (the graph the model is built on)
+    config          dict, :meth:`pymeshpose.train.TrainConfig.to_dict`
+    epoch           int, completed epochs
+    epoch_step      int, optimiser steps done in the current (incomplete) epoch, 0 at an epoch's end
+    step            int, optimiser steps done in total
+    model           dict, the model's state_dict
+    optimizer       dict, the optimizer's state_dict
+    rng             list, one :func:`rng_state` per process of the run (rank order)
+    history         list of dicts, one log row per completed epoch
+    best            dict or None, the log row of the best epoch so far
+    epoch_sums      dict, running loss sums of the current epoch (for a mid-epoch resume)
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import random
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+
+FORMAT_VERSION = 1
+REQUIRED_KEYS = ("format_version", "obj_id", "fingerprint", "config", "epoch", "epoch_step", "step",
+                 "model", "optimizer", "rng", "history", "best", "epoch_sums")
+
+
+class CheckpointError(Exception):
+    """A checkpoint file that cannot be used: unreadable, truncated, unsafe, or of another run."""
+
+
+def atomic_write_bytes(path: str | os.PathLike, write) -> None:
+    """Creates ``path`` atomically: ``write(f)`` fills a temporary file in the same folder, then rename.
+
+    A crash (or an exception from ``write``) at any point leaves either the previous file or the
+    new complete one, never a partial file; the temporary file is removed on failure.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    _fsync_dir(path.parent)
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Writes ``text`` (UTF-8) to ``path`` atomically, like :func:`atomic_write_bytes`."""
+    atomic_write_bytes(path, lambda f: f.write(text.encode("utf-8")))
+
+
+def save_checkpoint(path: str | os.PathLike, state: Mapping[str, Any]) -> None:
+    """Writes ``state`` (plus ``format_version``) to ``path`` atomically.
+
+    Args:
+        path: destination file, e.g. ``RUN_DIR/last.pt``.
+        state: the keys listed in this module's docstring (``format_version`` is added); values must
+            be weights-only types (tensors, containers, numbers, strings, None).
+
+    Raises:
+        TypeError: a value that ``weights_only`` loading would refuse.
+    """
+    payload = {"format_version": FORMAT_VERSION, **state}
+    _check_plain(payload, "state")
+    atomic_write_bytes(path, lambda f: torch.save(payload, f))
+
+
+def load_checkpoint(
+    path: str | os.PathLike,
+    *,
+    obj_id: int | None = None,
+    fingerprint: str | None = None,
+    map_location: str | torch.device = "cpu",
+) -> dict[str, Any]:
+    """Reads a checkpoint written by :func:`save_checkpoint`, with ``torch.load(weights_only=True)``.
+
+    Args:
+        path: the checkpoint file.
+        obj_id: when given, the object id the checkpoint must have been trained for.
+        fingerprint: when given, the mesh-hierarchy fingerprint it must carry.
+        map_location: where tensors are loaded.
+
+    Returns:
+        The checkpoint dict (keys in this module's docstring).
+
+    Raises:
+        CheckpointError: the file is missing, truncated or corrupt, holds pickled objects
+            (refused, never executed), has another format version, lacks keys, or belongs to
+            another object or mesh hierarchy. The message names the file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as e:
+        raise CheckpointError(
+            f"{path}: refused, the file holds pickled objects that weights-only loading does not allow "
+            f"(not a pymeshpose checkpoint, or an unsafe one): {_first_line(e)}") from None
+    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as e:
+        raise CheckpointError(f"{path}: truncated or corrupt checkpoint ({_first_line(e)})") from None
+    if not isinstance(state, dict) or "format_version" not in state:
+        raise CheckpointError(f"{path}: not a pymeshpose checkpoint (no format_version)")
+    version = state["format_version"]
+    if version != FORMAT_VERSION:
+        raise CheckpointError(f"{path}: checkpoint format version {version!r}, this pymeshpose reads "
+                              f"version {FORMAT_VERSION}")
+    missing = [k for k in REQUIRED_KEYS if k not in state]
+    if missing:
+        raise CheckpointError(f"{path}: checkpoint lacks {', '.join(missing)}")
+    if obj_id is not None and state["obj_id"] != obj_id:
+        raise CheckpointError(f"{path}: checkpoint is for object {state['obj_id']}, expected object {obj_id}")
+    if fingerprint is not None and state["fingerprint"] != fingerprint:
+        raise CheckpointError(f"{path}: checkpoint was trained on mesh hierarchy {state['fingerprint']!r}, "
+                              f"the object's hierarchy now is {fingerprint!r}")
+    return state
+
+
+def rng_state() -> dict[str, Any]:
+    """The states of torch's (CPU and CUDA), numpy's legacy and Python's random generators, as plain data."""
+    np_state = np.random.get_state()
+    py_version, py_state, py_gauss = random.getstate()
+    state = {
+        "torch": torch.get_rng_state(),
+        "numpy": {"keys": torch.from_numpy(np_state[1].astype(np.int64)), "pos": int(np_state[2]),
+                  "has_gauss": int(np_state[3]), "cached_gaussian": float(np_state[4])},
+        "python": {"version": py_version, "state": list(py_state), "gauss_next": py_gauss},
+        "cuda": [],
+    }
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        state["cuda"] = [s.cpu() for s in torch.cuda.get_rng_state_all()]
+    return state
+
+
+def set_rng_state(state: Mapping[str, Any]) -> None:
+    """Restores the generators from :func:`rng_state`'s output."""
+    torch.set_rng_state(state["torch"].cpu())
+    n = state["numpy"]
+    np.random.set_state(("MT19937", n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"],
+                         n["cached_gaussian"]))
+    p = state["python"]
+    random.setstate((p["version"], tuple(p["state"]), p["gauss_next"]))
+    if state["cuda"] and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+_PLAIN = (bool, int, float, str, type(None), torch.Tensor, torch.dtype, torch.Size)
+
+
+def _check_plain(value: Any, where: str) -> None:
+    if isinstance(value, _PLAIN):
+        return
+    if isinstance(value, dict):
+        for k, v in value.items():
+            if not isinstance(k, (str, int)):
+                raise TypeError(f"{where}: expected str or int keys, got {type(k).__name__}")
+            _check_plain(v, f"{where}[{k!r}]")
+        return
+    if isinstance(value, (list, tuple)):
+        for i, v in enumerate(value):
+            _check_plain(v, f"{where}[{i}]")
+        return
+    raise TypeError(f"{where}: expected tensors, containers, numbers or strings (weights-only), "
+                    f"got {type(value).__name__}")
+
+
+def _first_line(e: BaseException) -> str:
+    lines = str(e).strip().splitlines()
+    return lines[0] if lines else type(e).__name__
+
+
+def _fsync_dir(folder: Path) -> None:
+    # The rename itself is durable only once the folder's entry is on disk (POSIX); Windows has no
+    # directory handles to sync, which is harmless: os.replace is still atomic there.
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)

@@ -1,0 +1,185 @@
+"""The training configuration: one frozen dataclass, saved in every checkpoint and in RUN_DIR/config.json.
+
+Defaults follow the paper (section 4, implementation details): Adam, learning rate 1e-3, batch 8,
+20 epochs, loss weights lambda_s = lambda_g = 1 and 5 for the allocentric-rotation loss (the paper
+prints it as "lambda_l = 5.0"; the only weight left in L = lambda_s L_s + lambda_g L_g + lambda_p L_a
+is lambda_p), lambda_v = lambda_e = lambda_l = 1 inside L_g.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any, Mapping
+
+# Fields that describe where and how a run executes rather than what it trains: a resumed run may
+# change them (a longer schedule, another machine, a moved dataset) without changing the model.
+RUNTIME_FIELDS = frozenset({"bop_root", "epochs", "device", "workers", "checkpoint_every", "progress"})
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a training run depends on.
+
+    Attributes:
+        bop_root: folder holding BOP datasets (``<bop_root>/<dataset>/...``).
+        dataset: BOP dataset name, e.g. ``"lmo"``.
+        obj_id: BOP object id to train for (one network per object, as in the paper).
+        split: training split folder, e.g. ``"train_synth"``.
+        val_split: validation split folder; None takes ``val_fraction`` of the training split's
+            images, chosen deterministically by image id from ``seed``.
+        val_fraction: fraction of the training images held out for validation when ``val_split``
+            is None, in [0, 1); 0 disables validation.
+        epochs: number of passes over the training set.
+        batch_size: samples per optimiser step, summed over all processes of a distributed run.
+        lr: Adam learning rate.
+        weight_decay: Adam's L2 penalty.
+        lr_step, lr_gamma: the learning rate of epoch e (from 0) is lr * lr_gamma ** (e // lr_step);
+            lr_step = 0 keeps it constant (the paper gives only the initial rate).
+        grad_clip: maximum global gradient norm; 0 disables clipping.
+        lambda_s, lambda_g, lambda_p: weights of the localisation, mesh and rotation losses,
+            L = lambda_s L_s + lambda_g L_g + lambda_p L_a.
+        lambda_m, lambda_c: mask and centroid weights inside L_s.
+        lambda_v, lambda_e, lambda_l: vertex, edge and Laplacian weights inside L_g.
+        roi_size: side of the square ROI crop fed to the network, pixels.
+        mesh_vertices: vertex counts of the mesh hierarchy, coarsest first; the last level is the
+            mesh the network reconstructs.
+        augment: colour/noise augmentation of the training crops.
+        add_threshold: ADD(-S) correctness threshold as a fraction of the object diameter.
+        proj_threshold: 2D projection correctness threshold, pixels.
+        seed: seeds model initialisation, data order, augmentation and the validation split.
+        checkpoint_every: also write last.pt every this many optimiser steps; 0: once per epoch.
+        device: ``"cpu"`` or ``"cuda"``.
+        workers: data-loading worker processes per training process.
+        progress: show a progress bar (rank 0 only).
+    """
+
+    bop_root: str = "."
+    dataset: str = "lmo"
+    obj_id: int = 1
+    split: str = "train_synth"
+    val_split: str | None = None
+    val_fraction: float = 0.1
+    epochs: int = 20
+    batch_size: int = 8
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    lr_step: int = 0
+    lr_gamma: float = 0.1
+    grad_clip: float = 0.0
+    lambda_s: float = 1.0
+    lambda_g: float = 1.0
+    lambda_p: float = 5.0
+    lambda_m: float = 1.0
+    lambda_c: float = 1.0
+    lambda_v: float = 1.0
+    lambda_e: float = 1.0
+    lambda_l: float = 1.0
+    roi_size: int = 128
+    mesh_vertices: tuple[int, ...] = (64, 256, 1024)
+    augment: bool = True
+    add_threshold: float = 0.1
+    proj_threshold: float = 5.0
+    seed: int = 0
+    checkpoint_every: int = 0
+    device: str = "cpu"
+    workers: int = 0
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            expected = _TYPES[f.name]
+            if f.name == "mesh_vertices":
+                if isinstance(value, list):
+                    object.__setattr__(self, f.name, tuple(value))
+                    value = self.mesh_vertices
+                ok = isinstance(value, tuple) and len(value) > 0 and all(_is_int(v) and v >= 4 for v in value)
+                if not ok or list(value) != sorted(value):
+                    raise ValueError(f"mesh_vertices: expected increasing vertex counts >= 4, got {value!r}")
+                continue
+            if expected is float and _is_int(value):
+                object.__setattr__(self, f.name, float(value))
+                value = float(value)
+            if value is None and f.name == "val_split":
+                continue
+            if not _has_type(value, expected):
+                raise TypeError(f"{f.name}: expected {expected.__name__}, got {type(value).__name__} {value!r}")
+            if expected is float and not math.isfinite(value):
+                raise ValueError(f"{f.name}: expected a finite number, got {value!r}")
+        positive = ("epochs", "batch_size", "roi_size", "lr")
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name}: expected a value > 0, got {getattr(self, name)!r}")
+        non_negative = ("weight_decay", "lr_step", "lr_gamma", "grad_clip", "checkpoint_every", "workers", "obj_id",
+                        "lambda_s", "lambda_g", "lambda_p", "lambda_m", "lambda_c", "lambda_v", "lambda_e",
+                        "lambda_l", "add_threshold", "proj_threshold", "seed")
+        for name in non_negative:
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}: expected a value >= 0, got {getattr(self, name)!r}")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ValueError(f"val_fraction: expected a value in [0, 1), got {self.val_fraction!r}")
+        if self.device.split(":")[0] not in ("cpu", "cuda"):
+            raise ValueError(f"device: expected 'cpu' or 'cuda', got {self.device!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The config as a plain dict of str, int, float, bool, None and lists (JSON and weights_only safe)."""
+        d = dataclasses.asdict(self)
+        d["mesh_vertices"] = list(self.mesh_vertices)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "TrainConfig":
+        """Inverse of :meth:`to_dict`; unknown keys raise ValueError, missing keys take defaults."""
+        unknown = sorted(set(d) - set(_TYPES))
+        if unknown:
+            raise ValueError(f"config: unknown field(s) {', '.join(unknown)}")
+        return cls(**dict(d))
+
+    def replace(self, **changes: Any) -> "TrainConfig":
+        """A copy with some fields changed (validated like a new config)."""
+        return dataclasses.replace(self, **changes)
+
+    def training_differences(self, other: "TrainConfig") -> list[str]:
+        """Names of the fields, other than the runtime ones, whose values differ from ``other``'s."""
+        return [f.name for f in fields(self)
+                if f.name not in RUNTIME_FIELDS and getattr(self, f.name) != getattr(other, f.name)]
+
+
+def save_config(config: TrainConfig, path: str | Path) -> None:
+    """Writes the config as JSON, atomically (temporary file in the same folder, then rename)."""
+    from pymeshpose.train.checkpoint import atomic_write_text
+
+    atomic_write_text(path, json.dumps(config.to_dict(), indent=1) + "\n")
+
+
+def load_config(path: str | Path) -> TrainConfig:
+    """Reads a config written by :func:`save_config`."""
+    path = Path(path)
+    try:
+        d = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: not a readable config file ({e})") from None
+    if not isinstance(d, dict):
+        raise ValueError(f"{path}: expected a JSON object, got {type(d).__name__}")
+    return TrainConfig.from_dict(d)
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _has_type(v: Any, expected: type) -> bool:
+    if expected is int:
+        return _is_int(v)
+    return isinstance(v, expected)
+
+
+_TYPES: dict[str, type] = {
+    f.name: {"str": str, "int": int, "float": float, "bool": bool, "str | None": str,
+             "tuple[int, ...]": tuple}[f.type]
+    for f in fields(TrainConfig)
+}

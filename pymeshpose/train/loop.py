@@ -1,0 +1,412 @@
+"""The resumable, seeded, optionally distributed training loop.
+
+:func:`fit` trains any :class:`TrainTask` (a model, its datasets, a loss and a per-sample evaluation)
+and owns everything a run needs besides the model: the Adam optimiser, the data order, the
+checkpoints, the logs and the process group.
+
+Reproducibility. With the same seed a run is a function of its config alone:
+
+* the data order of epoch e is ``DistributedSampler(seed=seed).set_epoch(e)``'s permutation; rank r
+  of W takes the entries r, r + W, ... of it, so W processes with batch B / W see, step by step,
+  the same samples as one process with batch B;
+* sample i of epoch e is drawn with ``numpy.random.default_rng([seed, e, i])`` and a torch generator
+  seeded from it (see :class:`EpochSeeded`), independent of the number of loader workers;
+* the global torch / numpy / Python generators (dropout, ...) are seeded once and their states are
+  saved in every checkpoint, so ``resume`` continues exactly where the run stopped.
+
+Run directory (written by rank 0 only, every file atomically: temporary file + rename):
+
+    RUN_DIR/config.json   the TrainConfig
+    RUN_DIR/last.pt       the latest checkpoint (each epoch, and every ``checkpoint_every`` steps)
+    RUN_DIR/best.pt       the checkpoint of the best epoch (``TrainTask.best_metric``)
+    RUN_DIR/log.csv       one row per epoch: epoch, step, lr, train_<loss>..., val_<metric>..., time_s
+    RUN_DIR/log.json      {"config": ..., "epochs": [rows], "best": row}
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import random
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator, Mapping, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
+from tqdm.auto import tqdm
+
+from pymeshpose.train import distributed as D
+from pymeshpose.train.checkpoint import (
+    CheckpointError,
+    atomic_write_text,
+    load_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
+from pymeshpose.train.config import TrainConfig, save_config
+
+LossFn = Callable[[nn.Module, Any], Mapping[str, torch.Tensor]]
+EvalFn = Callable[[nn.Module, Any], Mapping[str, torch.Tensor]]
+
+
+@dataclass
+class TrainTask:
+    """What :func:`fit` trains.
+
+    Attributes:
+        model: the network, built (and initialised) by the caller; :func:`fit` moves it to the device.
+        train_set: training samples. A dataset with a method ``sample(index, rng)`` gets a
+            ``numpy.random.Generator`` per sample and epoch (for augmentation); otherwise
+            ``train_set[index]`` is used.
+        losses: ``losses(model, batch) -> {name: scalar tensor}`` with a ``"total"`` entry to
+            minimise; ``model`` may be a DDP wrapper, so call it (``model(...)``) for the forward pass.
+            Each entry is a mean over the batch.
+        val_set: validation samples (``val_set[index]``), or None.
+        evaluate: ``evaluate(model, batch) -> {name: (B,) tensor}`` per-sample values (e.g. 0/1
+            correctness, errors) whose means over the validation set are logged as ``val_<name>``;
+            runs under ``torch.no_grad()`` with the model in eval mode.
+        collate: the DataLoader's ``collate_fn`` (None: torch's default).
+        obj_id: BOP object id, stored in checkpoints and checked on resume.
+        fingerprint: fingerprint of the model's mesh hierarchy, stored and checked likewise.
+        best_metric: log column that selects best.pt, e.g. ``"val_add_recall"``; when the row has
+            no such column (no validation), ``"train_total"`` is used, lower being better.
+        best_higher: whether a larger ``best_metric`` is better.
+    """
+
+    model: nn.Module
+    train_set: Dataset
+    losses: LossFn
+    val_set: Dataset | None = None
+    evaluate: EvalFn | None = None
+    collate: Callable[[list], Any] | None = None
+    obj_id: int = 0
+    fingerprint: str = ""
+    best_metric: str = "val_add_recall"
+    best_higher: bool = True
+
+
+@dataclass
+class FitResult:
+    """What a finished :func:`fit` returns (on every rank).
+
+    Attributes:
+        history: one log row per completed epoch.
+        best: the best row (or None when no epoch ran).
+        run_dir: the run folder.
+        model: the trained model (unwrapped, on the training device).
+    """
+
+    history: list[dict[str, Any]]
+    best: dict[str, Any] | None
+    run_dir: Path
+    model: nn.Module = field(repr=False)
+
+
+class EpochSeeded(Dataset):
+    """Wraps a dataset so that sample i of epoch e is drawn with its own generators.
+
+    ``dataset.sample(i, rng)`` receives ``rng = numpy.random.default_rng([seed, epoch, i])`` and
+    runs with torch's global generator seeded from the same numbers (restored afterwards), so any
+    randomness in loading depends on (seed, epoch, i) only: not on the worker that loads it, the
+    number of workers, or the order in which workers run.
+    """
+
+    def __init__(self, dataset: Dataset, seed: int) -> None:
+        self.dataset = dataset
+        self.seed = seed
+        self.epoch = 0
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, index: int) -> Any:
+        seq = np.random.SeedSequence([self.seed, self.epoch, int(index)])
+        rng = np.random.default_rng(seq)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(int(seq.generate_state(1, np.uint64)[0] >> np.uint64(1)))
+            if hasattr(self.dataset, "sample"):
+                return self.dataset.sample(index, rng)
+            return self.dataset[index]
+
+
+class _ListSampler(Sampler[int]):
+    def __init__(self, indices: Sequence[int]) -> None:
+        self.indices = list(indices)
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self.indices)
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+
+def epoch_indices(n: int, epoch: int, seed: int, rank: int = 0, world_size: int = 1) -> list[int]:
+    """The sample indices rank ``rank`` of ``world_size`` visits in epoch ``epoch``, in order.
+
+    DistributedSampler's shuffled permutation of range(n) for (seed, epoch), padded by wrapping
+    around to a multiple of ``world_size``, every ``world_size``-th entry from ``rank``.
+    """
+    sampler = DistributedSampler(range(n), num_replicas=world_size, rank=rank, shuffle=True, seed=seed)
+    sampler.set_epoch(epoch)
+    return list(sampler)
+
+
+def epoch_lr(config: TrainConfig, epoch: int) -> float:
+    """Learning rate of epoch ``epoch`` (from 0): lr * lr_gamma ** (epoch // lr_step), or lr if lr_step = 0."""
+    if config.lr_step == 0:
+        return config.lr
+    return config.lr * config.lr_gamma ** (epoch // config.lr_step)
+
+
+def fit(
+    task: TrainTask,
+    config: TrainConfig,
+    run_dir: str | Path,
+    *,
+    resume: bool = False,
+    ctx: D.DistContext | None = None,
+) -> FitResult:
+    """Trains ``task.model`` for ``config.epochs`` epochs, writing checkpoints and logs to ``run_dir``.
+
+    Args:
+        task: the model, data, loss and evaluation.
+        config: the run's configuration (optimiser, batch size, epochs, seed, ...).
+        run_dir: output folder (created). A folder that already holds last.pt is only accepted
+            with ``resume``.
+        resume: continue from ``run_dir/last.pt``: model, optimiser, data position and generator
+            states are restored, so the result equals that of an uninterrupted run. ``config`` may
+            differ from the saved one only in runtime fields (epochs, device, workers, ...).
+        ctx: the process's place in a distributed run (:func:`distributed.init_distributed`);
+            None: one process on ``config.device``.
+
+    Returns:
+        The log rows, the best row and the trained model.
+
+    Raises:
+        CheckpointError: resuming from a missing, corrupt or incompatible checkpoint.
+        FileExistsError: ``run_dir`` holds a run and ``resume`` is False.
+        ValueError: ``batch_size`` not divisible by the number of processes, an empty training set.
+    """
+    ctx = ctx or D.init_distributed(config.device, rank=0, world_size=1, local_rank=0)
+    run_dir = Path(run_dir)
+    last_path, best_path = run_dir / "last.pt", run_dir / "best.pt"
+    if config.batch_size % ctx.world_size:
+        raise ValueError(f"batch_size: expected a multiple of the {ctx.world_size} processes, "
+                         f"got {config.batch_size}")
+    if len(task.train_set) == 0:
+        raise ValueError("train_set: expected at least one sample, got an empty dataset")
+    per_rank = config.batch_size // ctx.world_size
+
+    model = task.model.to(ctx.device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    start_epoch, epoch_step, step = 0, 0, 0
+    history: list[dict[str, Any]] = []
+    best: dict[str, Any] | None = None
+    epoch_sums: dict[str, float] = {}
+
+    if resume:
+        state = _load_for_resume(last_path, task, config, ctx)
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        start_epoch, epoch_step, step = state["epoch"], state["epoch_step"], state["step"]
+        history, best, epoch_sums = list(state["history"]), state["best"], dict(state["epoch_sums"])
+        if len(state["rng"]) == ctx.world_size:
+            set_rng_state(state["rng"][ctx.rank])
+        else:
+            # Another process count than the interrupted run: the weights and the data order carry
+            # over exactly, the dropout streams cannot; derive fresh ones deterministically.
+            _seed_all(config.seed * 1_000_003 + start_epoch * 1009 + ctx.rank)
+    else:
+        if D.broadcast_object(ctx.is_main and last_path.exists(), ctx):
+            raise FileExistsError(f"{run_dir}: already holds a run (last.pt); resume it or choose another folder")
+        _seed_all(config.seed + ctx.rank)
+    if ctx.is_main:
+        save_config(config, run_dir / "config.json")
+    D.barrier(ctx)
+
+    ddp_model = D.wrap_model(model, ctx)
+    train_set = EpochSeeded(task.train_set, config.seed)
+    n_train = len(train_set)
+
+    def checkpoint_state(epoch: int) -> dict[str, Any]:
+        rngs = D.gather_objects(rng_state(), ctx)
+        return {"obj_id": task.obj_id, "fingerprint": task.fingerprint, "config": config.to_dict(),
+                "epoch": epoch, "epoch_step": epoch_step, "step": step, "model": model.state_dict(),
+                "optimizer": optimizer.state_dict(), "rng": rngs, "history": history, "best": best,
+                "epoch_sums": dict(epoch_sums)}
+
+    for epoch in range(start_epoch, config.epochs):
+        t0 = time.perf_counter()
+        lr = epoch_lr(config, epoch)
+        for group in optimizer.param_groups:
+            group["lr"] = lr
+        indices = epoch_indices(n_train, epoch, config.seed, ctx.rank, ctx.world_size)
+        steps_per_epoch = math.ceil(len(indices) / per_rank)
+        train_set.epoch = epoch
+        loader = DataLoader(
+            train_set, batch_size=per_rank, sampler=_ListSampler(indices[epoch_step * per_rank:]),
+            num_workers=config.workers, collate_fn=task.collate, pin_memory=ctx.device.type == "cuda",
+            generator=torch.Generator().manual_seed(config.seed * 7919 + epoch))
+        model.train()
+        bar = tqdm(total=steps_per_epoch, initial=epoch_step, desc=f"epoch {epoch + 1}/{config.epochs}",
+                   disable=not (config.progress and ctx.is_main), dynamic_ncols=True, leave=True)
+        if epoch_step == 0:
+            epoch_sums = {}
+        for batch in loader:
+            batch = _to_device(batch, ctx.device)
+            losses = task.losses(ddp_model, batch)
+            if "total" not in losses:
+                raise KeyError(f"losses: expected a 'total' entry, got {sorted(losses)}")
+            optimizer.zero_grad(set_to_none=True)
+            losses["total"].backward()
+            if config.grad_clip > 0:
+                nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+            optimizer.step()
+            step += 1
+            epoch_step += 1
+            for name, value in losses.items():
+                epoch_sums[name] = epoch_sums.get(name, 0.0) + float(value.detach())
+            epoch_sums["_steps"] = epoch_sums.get("_steps", 0.0) + 1.0
+            bar.update(1)
+            bar.set_postfix({k: f"{v / epoch_sums['_steps']:.4g}" for k, v in epoch_sums.items() if k != "_steps"},
+                            refresh=False)
+            if config.checkpoint_every and step % config.checkpoint_every == 0 and epoch_step < steps_per_epoch:
+                state = checkpoint_state(epoch)
+                if ctx.is_main:
+                    save_checkpoint(last_path, state)
+        bar.close()
+
+        row: dict[str, Any] = {"epoch": epoch + 1, "step": step, "lr": lr}
+        row.update(_mean_losses(epoch_sums, ctx))
+        if task.val_set is not None and task.evaluate is not None and len(task.val_set) > 0:
+            row.update(validate(task, model, ctx, per_rank, config.workers))
+        row["time_s"] = time.perf_counter() - t0
+        history.append(row)
+        is_best = _is_better(row, best, task)
+        if is_best:
+            best = row
+        epoch_step = 0
+        epoch_sums = {}
+        state = checkpoint_state(epoch + 1)
+        if ctx.is_main:
+            save_checkpoint(last_path, state)
+            if is_best:
+                save_checkpoint(best_path, state)
+            write_logs(run_dir, config, history, best)
+            if config.progress:
+                tqdm.write(_summary(row))
+        D.barrier(ctx)
+
+    if ctx.is_main and not history:
+        write_logs(run_dir, config, history, best)
+    return FitResult(history=history, best=best, run_dir=run_dir, model=model)
+
+
+@torch.no_grad()
+def validate(task: TrainTask, model: nn.Module, ctx: D.DistContext, batch_size: int,
+             workers: int = 0) -> dict[str, float]:
+    """Means of ``task.evaluate``'s per-sample values over ``task.val_set``, as ``val_<name>``.
+
+    Each process evaluates the samples rank, rank + W, ... (no padding, so no sample counts twice);
+    the sums are added over processes.
+    """
+    if task.val_set is None or task.evaluate is None:
+        raise ValueError("task: validation needs both val_set and evaluate")
+    was_training = model.training
+    model.eval()
+    indices = list(range(ctx.rank, len(task.val_set), ctx.world_size))
+    loader = DataLoader(task.val_set, batch_size=batch_size, sampler=_ListSampler(indices),
+                        num_workers=workers, collate_fn=task.collate)
+    sums: dict[str, float] = {}
+    for batch in loader:
+        values = task.evaluate(model, _to_device(batch, ctx.device))
+        for name, v in values.items():
+            sums[name] = sums.get(name, 0.0) + float(v.detach().double().sum())
+    names = sorted(D.gather_objects(sorted(sums), ctx)[0])
+    totals = D.all_reduce_sum(torch.tensor([sums.get(k, 0.0) for k in names] + [float(len(indices))],
+                                           dtype=torch.float64), ctx)
+    model.train(was_training)
+    count = float(totals[-1])
+    return {f"val_{k}": float(totals[i]) / count for i, k in enumerate(names)}
+
+
+def write_logs(run_dir: str | Path, config: TrainConfig, history: list[dict[str, Any]],
+               best: dict[str, Any] | None) -> None:
+    """Rewrites RUN_DIR/log.csv and RUN_DIR/log.json from the full history (atomically each)."""
+    run_dir = Path(run_dir)
+    columns: list[str] = []
+    for row in history:
+        columns += [k for k in row if k not in columns]
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(history)
+    atomic_write_text(run_dir / "log.csv", buf.getvalue())
+    atomic_write_text(run_dir / "log.json",
+                      json.dumps({"config": config.to_dict(), "epochs": history, "best": best}, indent=1) + "\n")
+
+
+def _load_for_resume(path: Path, task: TrainTask, config: TrainConfig, ctx: D.DistContext) -> dict[str, Any]:
+    # Rank 0 reads the file (on several machines only it may have the run folder) and sends it on.
+    state, error = None, None
+    if ctx.is_main:
+        try:
+            state = load_checkpoint(path, obj_id=task.obj_id, fingerprint=task.fingerprint,
+                                    map_location="cpu")
+            saved = TrainConfig.from_dict(state["config"])
+            diffs = config.training_differences(saved)
+            if diffs:
+                detail = ", ".join(f"{k}: saved {getattr(saved, k)!r}, now {getattr(config, k)!r}" for k in diffs)
+                raise CheckpointError(f"{path}: the run was trained with another configuration ({detail})")
+        except CheckpointError as e:
+            error = str(e)
+    state, error = D.broadcast_object((state, error), ctx)
+    if error is not None:
+        raise CheckpointError(error)
+    return state
+
+
+def _mean_losses(sums: dict[str, float], ctx: D.DistContext) -> dict[str, float]:
+    names = sorted(k for k in sums if k != "_steps")
+    totals = D.all_reduce_sum(torch.tensor([sums[k] for k in names] + [sums.get("_steps", 0.0)],
+                                           dtype=torch.float64), ctx)
+    steps = max(float(totals[-1]), 1.0)
+    return {f"train_{k}": float(totals[i]) / steps for i, k in enumerate(names)}
+
+
+def _is_better(row: dict[str, Any], best: dict[str, Any] | None, task: TrainTask) -> bool:
+    key, higher = (task.best_metric, task.best_higher) if task.best_metric in row else ("train_total", False)
+    if key not in row or not math.isfinite(row[key]):
+        return best is None
+    if best is None or key not in best:
+        return True
+    return row[key] > best[key] if higher else row[key] < best[key]
+
+
+def _summary(row: dict[str, Any]) -> str:
+    parts = [f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()]
+    return " ".join(parts)
+
+
+def _seed_all(seed: int) -> None:
+    torch.manual_seed(seed)
+    np.random.seed(seed % 2**32)
+    random.seed(seed)
+
+
+def _to_device(batch: Any, device: torch.device) -> Any:
+    if isinstance(batch, torch.Tensor):
+        return batch.to(device, non_blocking=True)
+    if isinstance(batch, Mapping):
+        return {k: _to_device(v, device) for k, v in batch.items()}
+    if isinstance(batch, (list, tuple)):
+        return type(batch)(_to_device(v, device) for v in batch) if not hasattr(batch, "_fields") \
+            else type(batch)(*(_to_device(v, device) for v in batch))
+    return batch

@@ -1,0 +1,140 @@
+import csv
+import json
+
+import pytest
+import torch
+
+from pymeshpose.train import CheckpointError, fit, load_checkpoint
+from pymeshpose.train.loop import EpochSeeded, epoch_indices, epoch_lr
+
+
+def _assert_same_weights(a: dict, b: dict):
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+
+
+def test_losses_go_down_and_run_dir_layout(tmp_path, tiny_task, tiny_cfg):
+    result = fit(tiny_task(n_train=64), tiny_cfg(epochs=4), tmp_path / "run")
+    run = tmp_path / "run"
+    assert sorted(p.name for p in run.iterdir()) == ["best.pt", "config.json", "last.pt", "log.csv", "log.json"]
+    first, last = result.history[0], result.history[-1]
+    for name in ("train_total", "train_mse", "train_l1", "val_err"):
+        assert last[name] < first[name], name
+    rows = list(csv.DictReader((run / "log.csv").open()))
+    assert [int(r["epoch"]) for r in rows] == [1, 2, 3, 4]
+    assert float(rows[-1]["train_total"]) == pytest.approx(last["train_total"])
+    log = json.loads((run / "log.json").read_text())
+    assert log["epochs"] == result.history and log["config"]["epochs"] == 4
+    state = load_checkpoint(run / "last.pt", obj_id=1, fingerprint="tiny-v1")
+    assert (state["epoch"], state["step"], state["epoch_step"]) == (4, 32, 0)
+    assert state["config"] == tiny_cfg(epochs=4).to_dict()
+    best = max(result.history, key=lambda r: (r["val_add_recall"], -r["epoch"]))
+    assert result.best == best == load_checkpoint(run / "best.pt")["history"][-1]
+
+
+def test_resume_equals_uninterrupted(tmp_path, tiny_task, tiny_cfg):
+    # Dropout and the augmentation noise both draw random numbers: resuming must restore them.
+    full = fit(tiny_task(dropout=0.3), tiny_cfg(epochs=2), tmp_path / "full")
+    fit(tiny_task(dropout=0.3), tiny_cfg(epochs=1), tmp_path / "cut")
+    resumed = fit(tiny_task(dropout=0.3, seed=99), tiny_cfg(epochs=2), tmp_path / "cut", resume=True)
+    _assert_same_weights(full.model.state_dict(), resumed.model.state_dict())
+    a = load_checkpoint(tmp_path / "full" / "last.pt")
+    b = load_checkpoint(tmp_path / "cut" / "last.pt")
+    _assert_same_weights(a["model"], b["model"])
+    assert [r["train_total"] for r in a["history"]] == [r["train_total"] for r in b["history"]]
+    assert len(b["history"]) == 2
+
+
+def test_resume_mid_epoch_equals_uninterrupted(tmp_path, tiny_task, tiny_cfg, monkeypatch):
+    full = fit(tiny_task(dropout=0.3), tiny_cfg(epochs=2, checkpoint_every=2), tmp_path / "full")
+
+    # Interrupt the run at its 5th step (epoch 2, after the step-4 checkpoint) like a crash would.
+    task = tiny_task(dropout=0.3)
+    calls = {"n": 0}
+    losses = task.losses
+
+    def crashing(model, batch):
+        calls["n"] += 1
+        if calls["n"] == 5:
+            raise KeyboardInterrupt
+        return losses(model, batch)
+
+    task.losses = crashing
+    with pytest.raises(KeyboardInterrupt):
+        fit(task, tiny_cfg(epochs=2, checkpoint_every=2), tmp_path / "cut")
+    state = load_checkpoint(tmp_path / "cut" / "last.pt")
+    assert (state["epoch"], state["epoch_step"], state["step"]) == (1, 1, 4)
+    resumed = fit(tiny_task(dropout=0.3), tiny_cfg(epochs=2, checkpoint_every=2), tmp_path / "cut", resume=True)
+    _assert_same_weights(full.model.state_dict(), resumed.model.state_dict())
+    assert [r["train_total"] for r in full.history] == pytest.approx([r["train_total"] for r in resumed.history])
+
+
+def test_loader_workers_do_not_change_the_result(tmp_path, tiny_task, tiny_cfg):
+    a = fit(tiny_task(), tiny_cfg(epochs=1, workers=0), tmp_path / "a")
+    b = fit(tiny_task(), tiny_cfg(epochs=1, workers=2), tmp_path / "b")
+    _assert_same_weights(a.model.state_dict(), b.model.state_dict())
+
+
+def test_existing_run_needs_resume(tmp_path, tiny_task, tiny_cfg):
+    fit(tiny_task(), tiny_cfg(epochs=1), tmp_path / "run")
+    with pytest.raises(FileExistsError, match="already holds a run"):
+        fit(tiny_task(), tiny_cfg(epochs=1), tmp_path / "run")
+
+
+def test_resume_with_another_config_or_object_raises(tmp_path, tiny_task, tiny_cfg):
+    fit(tiny_task(), tiny_cfg(epochs=1), tmp_path / "run")
+    with pytest.raises(CheckpointError, match=r"last\.pt: the run was trained with another configuration "
+                                              r"\(lr: saved 0.01, now 0.5\)"):
+        fit(tiny_task(), tiny_cfg(epochs=2, lr=0.5), tmp_path / "run", resume=True)
+    other = tiny_task()
+    other.obj_id = 3
+    with pytest.raises(CheckpointError, match="checkpoint is for object 1, expected object 3"):
+        fit(other, tiny_cfg(epochs=2), tmp_path / "run", resume=True)
+    with pytest.raises(CheckpointError, match=r"empty[/\\]last\.pt: no such checkpoint"):
+        fit(tiny_task(), tiny_cfg(epochs=2), tmp_path / "empty", resume=True)
+
+
+def test_resume_of_a_finished_run_does_nothing(tmp_path, tiny_task, tiny_cfg):
+    done = fit(tiny_task(), tiny_cfg(epochs=1), tmp_path / "run")
+    again = fit(tiny_task(), tiny_cfg(epochs=1), tmp_path / "run", resume=True)
+    assert again.history == done.history
+    _assert_same_weights(done.model.state_dict(), again.model.state_dict())
+
+
+def test_batch_must_split_over_processes(tmp_path, tiny_task, tiny_cfg):
+    from pymeshpose.train.distributed import DistContext
+
+    with pytest.raises(ValueError, match="batch_size: expected a multiple of the 3 processes, got 8"):
+        fit(tiny_task(), tiny_cfg(), tmp_path, ctx=DistContext(rank=0, world_size=3))
+
+
+def test_epoch_indices_shard_the_single_process_order():
+    one = epoch_indices(20, epoch=3, seed=5)
+    assert sorted(one) == list(range(20))
+    assert one != epoch_indices(20, epoch=4, seed=5) and one == epoch_indices(20, epoch=3, seed=5)
+    r0, r1 = epoch_indices(20, 3, 5, 0, 2), epoch_indices(20, 3, 5, 1, 2)
+    assert r0 == one[0::2] and r1 == one[1::2]
+    # batch 4 on each of 2 ranks holds, step by step, the samples of batch 8 on one rank
+    for s in range(3):
+        assert sorted(r0[4 * s:4 * s + 4] + r1[4 * s:4 * s + 4]) == sorted(one[8 * s:8 * s + 8])
+
+
+def test_epoch_seeded_depends_on_seed_epoch_index_only(tiny_task):
+    data = tiny_task().train_set
+    ds = EpochSeeded(data, seed=1)
+    a = ds[3]["x"]
+    torch.rand(10)
+    assert torch.equal(ds[3]["x"], a)
+    before = torch.get_rng_state()
+    ds[5]
+    assert torch.equal(torch.get_rng_state(), before)
+    ds.epoch = 1
+    assert not torch.equal(ds[3]["x"], a)
+    assert not torch.equal(EpochSeeded(data, seed=2)[3]["x"], a)
+
+
+def test_epoch_lr(tiny_cfg):
+    assert epoch_lr(tiny_cfg(lr=0.1), 7) == 0.1
+    cfg = tiny_cfg(lr=0.1, lr_step=2, lr_gamma=0.5)
+    assert [epoch_lr(cfg, e) for e in range(5)] == [0.1, 0.1, 0.05, 0.05, 0.025]
