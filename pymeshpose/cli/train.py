@@ -1,0 +1,98 @@
+"""``pymeshpose train``: trains the pose network for one object of a BOP dataset.
+
+    pymeshpose train --bop-root ROOT --dataset lmo --obj 1 --out runs/lmo-1
+    pymeshpose train --out runs/lmo-1 --resume              # continue an interrupted run
+    torchrun --nproc_per_node 4 -m pymeshpose.cli.main train ...   # data parallel, batch split over processes
+
+Checkpoints and logs go to the run folder (see :mod:`pymeshpose.train.loop`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+# flag -> TrainConfig field (the flags every command shares come first)
+_FIELDS = {
+    "bop_root": "bop_root", "dataset": "dataset", "obj": "obj_id", "split": "split", "val_split": "val_split",
+    "val_fraction": "val_fraction", "epochs": "epochs", "batch_size": "batch_size", "lr": "lr",
+    "seed": "seed", "device": "device", "workers": "workers", "roi_size": "roi_size",
+    "checkpoint_every": "checkpoint_every", "augment": "augment", "progress": "progress",
+}
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="pymeshpose train",
+        description="Train the pose network (localizer + GraphCNN mesh reconstruction + Procrustes) for one "
+                    "object of a BOP dataset; writes checkpoints (last.pt, best.pt) and logs to --out.",
+        argument_default=argparse.SUPPRESS)
+    d = p.add_argument_group("data")
+    d.add_argument("--bop-root", metavar="ROOT", help="folder holding BOP datasets (ROOT/NAME/...)")
+    d.add_argument("--dataset", metavar="NAME", help="BOP dataset name, e.g. lmo (default lmo)")
+    d.add_argument("--obj", type=int, metavar="ID", help="BOP object id (default 1)")
+    d.add_argument("--split", help="training split folder (default train_synth)")
+    d.add_argument("--val-split", metavar="SPLIT",
+                   help="validation split folder (default: hold out --val-fraction of the training images)")
+    d.add_argument("--val-fraction", type=float, metavar="F",
+                   help="fraction of the training images held out when no --val-split (default 0.1)")
+    t = p.add_argument_group("training")
+    t.add_argument("--out", required=True, metavar="RUN_DIR", help="run folder for checkpoints and logs")
+    t.add_argument("--resume", action="store_true", default=False,
+                   help="continue the run in RUN_DIR from last.pt (its saved config is used; --epochs may extend it)")
+    t.add_argument("--epochs", type=int, help="epochs (default 20)")
+    t.add_argument("--batch-size", type=int, metavar="B", help="batch size over all processes (default 8)")
+    t.add_argument("--lr", type=float, help="Adam learning rate (default 1e-3)")
+    t.add_argument("--seed", type=int, help="random seed (default 0)")
+    t.add_argument("--roi-size", type=int, metavar="S", help="ROI crop side in pixels (default 128)")
+    t.add_argument("--checkpoint-every", type=int, metavar="N",
+                   help="also write last.pt every N steps (default 0: once per epoch)")
+    t.add_argument("--no-augment", dest="augment", action="store_false", help="no colour/noise augmentation")
+    r = p.add_argument_group("runtime")
+    r.add_argument("--device", choices=("cpu", "cuda"), help="compute device (default cpu)")
+    r.add_argument("--workers", type=int, metavar="N", help="data-loading worker processes (default 0)")
+    r.add_argument("--threads", type=int, metavar="N", help="torch and native-core threads per process")
+    r.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    # Imported here: --help and usage errors stay fast and need no torch.
+    import pymeshpose
+    from pymeshpose.train import CheckpointError, TrainConfig, load_config
+    from pymeshpose.train.task import DatasetError, train
+
+    run_dir = Path(args.out)
+    given = {_FIELDS[k]: v for k, v in vars(args).items() if k in _FIELDS}
+    try:
+        if args.resume:
+            saved = run_dir / "config.json"
+            if not saved.is_file():
+                return _fail(f"--resume: {saved} not found; nothing to resume in {run_dir}")
+            config = load_config(saved).replace(**given)
+        else:
+            config = TrainConfig(**given)
+        if "threads" in args:
+            pymeshpose.set_num_threads(args.threads)
+    except (ValueError, TypeError) as e:
+        return _fail(str(e))
+    try:
+        train(config, run_dir, resume=args.resume)
+    except (DatasetError, CheckpointError, FileExistsError) as e:
+        return _fail(str(e))
+    except KeyboardInterrupt:
+        print(f"pymeshpose train: interrupted; continue with: pymeshpose train --out {run_dir} --resume",
+              file=sys.stderr)
+        return 130
+    return 0
+
+
+def _fail(message: str) -> int:
+    print(f"pymeshpose train: error: {message}", file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,116 @@
+"""From the network's ROI outputs to a 6D pose (paper section 3.3), as validation needs it.
+
+Everything happens in the ROI's own camera ``K_roi = A K`` (A: image pixels -> ROI pixels, see
+:mod:`pymeshpose.data.crops`): a ray through an ROI pixel under K_roi is the ray through the
+corresponding image pixel under K, so the centroid and the mask box are used in ROI pixels as the
+network predicts them.
+
+Distance (SSD-6D, as in the paper): the object, turned by its predicted allocentric rotation and
+placed at a reference distance d on the centroid's ray, projects to a box of diagonal l; the
+predicted mask's box has diagonal l^, so
+
+    d^ = l d / l^,      R = R_c R_a,      t = d^ r
+
+with r the centroid's unit ray and R_c the rotation of the optical axis onto it
+(:func:`pymeshpose.geometry.lift_pose`). The model's projected box is that of its vertices (the
+silhouette of a mesh reaches its box at vertices, so this is the rendered box without a render).
+
+l is not exactly proportional to 1 / d (perspective: a near object's depth extent changes its box
+more), so one step from a far reference distance is off by a few percent for near objects. The
+fixed-point iteration ``d_{k+1} = d_k l(d_k) / l^`` from d_0 = d removes that: after it, the model
+placed at d^ projects to a box of diagonal l^ (to ~1e-4 relative after 3 steps).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from pymeshpose._checks import check_tensor
+from pymeshpose.geometry import lift_pose, project
+
+
+def mask_box_diagonal(mask: torch.Tensor, threshold: float = 0.5) -> torch.Tensor:
+    """Diagonal of the bounding box of each mask's pixels above ``threshold``, in pixels.
+
+    A box spanning columns j0..j1 and rows i0..i1 (pixel centres) covers
+    [j0 - 0.5, j1 + 0.5] x [i0 - 0.5, i1 + 0.5]: its diagonal is
+    sqrt((j1 - j0 + 1)^2 + (i1 - i0 + 1)^2). An empty mask has diagonal 0.
+
+    Args:
+        mask: (B, H, W) or (B, 1, H, W) float, mask probabilities (or any score).
+        threshold: pixels with ``mask > threshold`` belong to the object.
+
+    Returns:
+        (B,) float, same dtype and device as ``mask``.
+    """
+    check_tensor(mask, "mask")
+    if mask.dim() == 4 and mask.shape[1] == 1:
+        mask = mask[:, 0]
+    if mask.dim() != 3:
+        raise ValueError(f"mask: expected shape (B, H, W) or (B, 1, H, W), got {tuple(mask.shape)}")
+    on = mask > threshold
+    rows, cols = on.any(2), on.any(1)
+
+    def extent(hit: torch.Tensor) -> torch.Tensor:
+        idx = torch.arange(hit.shape[1], device=hit.device, dtype=mask.dtype).expand_as(hit)
+        lo = torch.where(hit, idx, torch.full_like(idx, float("inf"))).amin(1)
+        hi = torch.where(hit, idx, torch.full_like(idx, -float("inf"))).amax(1)
+        return torch.where(hit.any(1), hi - lo + 1, torch.zeros_like(lo))
+
+    return torch.hypot(extent(cols), extent(rows))
+
+
+def projected_box_diagonal(points: torch.Tensor, R: torch.Tensor, t: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """Diagonal (pixels) of the box of the model's points projected with pose (R, t) and intrinsics K.
+
+    Args:
+        points: (N, 3) float, model frame, mm.
+        R: (B, 3, 3), t: (B, 3) mm, K: (3, 3) or (B, 3, 3); x_cam = R @ x_model + t.
+
+    Returns:
+        (B,) float, pixels.
+    """
+    uv = project(points, K, R, t)
+    extent = uv.amax(-2) - uv.amin(-2)
+    return extent.norm(dim=-1)
+
+
+def lift_from_mask_box(
+    R_allo: torch.Tensor,
+    uv: torch.Tensor,
+    box_diagonal: torch.Tensor,
+    K: torch.Tensor,
+    points: torch.Tensor,
+    reference_distance: float = 1000.0,
+    iterations: int = 3,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """6D pose from the allocentric rotation, the centroid pixel and the mask box's diagonal.
+
+    ``d^ = l d / l^`` (module docstring), ``R = R_c R_a``, ``t = d^ r``.
+
+    Args:
+        R_allo: (B, 3, 3) float, allocentric rotation R_a.
+        uv: (B, 2), the centroid's pixel under K (integer coordinates are pixel centres).
+        box_diagonal: (B,) > 0, diagonal l^ of the object's box in pixels of the same image as uv
+            (clamped below at 1 pixel, so an empty mask gives a far, finite pose).
+        K: (3, 3) or (B, 3, 3) pinhole intrinsics of that image (e.g. the ROI's K_roi).
+        points: (N, 3) model points (mm, model frame), e.g. the mesh vertices.
+        reference_distance: d, mm, where the model is placed to measure l.
+        iterations: number of steps d_{k+1} = d_k l(d_k) / l^ (1: the paper's single step).
+        All tensors the same dtype and device.
+
+    Returns:
+        R: (B, 3, 3) and t: (B, 3) mm, camera frame; x_cam = R @ x_model + t.
+    """
+    check_tensor(box_diagonal, "box_diagonal", shape=("B",))
+    if not (isinstance(iterations, int) and iterations >= 1):
+        raise ValueError(f"iterations: expected an integer >= 1, got {iterations!r}")
+    if not reference_distance > 0:
+        raise ValueError(f"reference_distance: expected a distance > 0 (mm), got {reference_distance!r}")
+    target = box_diagonal.clamp(min=1.0)
+    distance = torch.full_like(box_diagonal, float(reference_distance))
+    R, t = lift_pose(R_allo, uv, distance, K)
+    ray = t / distance[:, None]
+    for _ in range(iterations):
+        distance = distance * projected_box_diagonal(points, R, distance[:, None] * ray, K) / target
+    return R, distance[:, None] * ray

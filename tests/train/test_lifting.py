@@ -1,0 +1,105 @@
+import numpy as np
+import pytest
+import torch
+
+from pymeshpose.geometry import ego_to_allo, project, random_rotations
+from pymeshpose.train.lifting import lift_from_mask_box, mask_box_diagonal, projected_box_diagonal
+
+K = torch.tensor([[572.4, 0.0, 325.3], [0.0, 573.6, 242.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+
+
+def _scene(b=5, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    points = torch.randn(300, 3, generator=g, dtype=torch.float64) * torch.tensor([50.0, 30.0, 20.0], dtype=torch.float64)
+    R = random_rotations(b, generator=g, dtype=torch.float64)
+    t = torch.stack([torch.empty(b).uniform_(-150, 150, generator=g), torch.empty(b).uniform_(-100, 100, generator=g),
+                     torch.empty(b).uniform_(400, 1500, generator=g)], 1).double()
+    return points, R, t
+
+
+def _numpy_box_diagonal(mask: np.ndarray) -> float:
+    rows, cols = np.nonzero(mask)
+    if len(rows) == 0:
+        return 0.0
+    return float(np.hypot(cols.max() - cols.min() + 1, rows.max() - rows.min() + 1))
+
+
+def test_mask_box_diagonal_matches_numpy():
+    rng = np.random.default_rng(0)
+    masks = rng.random((6, 17, 23)) ** 8
+    masks[2] = 0.0
+    got = mask_box_diagonal(torch.from_numpy(masks), threshold=0.5)
+    np.testing.assert_allclose(got.numpy(), [_numpy_box_diagonal(m > 0.5) for m in masks])
+    assert got[2] == 0
+    assert torch.equal(mask_box_diagonal(torch.from_numpy(masks)[:, None]), got)
+
+
+def test_projected_box_diagonal_matches_numpy():
+    points, R, t = _scene()
+    got = projected_box_diagonal(points, R, t, K)
+    x = np.einsum("bij,nj->bni", R.numpy(), points.numpy()) + t.numpy()[:, None]
+    uv = x[..., :2] / x[..., 2:] * np.diag(K.numpy())[:2] + K.numpy()[:2, 2]
+    np.testing.assert_allclose(got.numpy(), np.linalg.norm(uv.max(1) - uv.min(1), axis=1))
+
+
+@pytest.mark.parametrize("reference_distance", [300.0, 1000.0, 5000.0])
+def test_recovers_the_pose_from_exact_cues(reference_distance):
+    points, R, t = _scene()
+    uv = project(torch.zeros(1, 3, dtype=torch.float64), K, R, t)[:, 0]
+    R2, t2 = lift_from_mask_box(ego_to_allo(R, t), uv, projected_box_diagonal(points, R, t, K), K, points,
+                                reference_distance=reference_distance, iterations=6)
+    torch.testing.assert_close(R2, R, atol=1e-9, rtol=0)
+    torch.testing.assert_close(t2, t, atol=0.05, rtol=0)
+
+
+def test_one_step_is_the_papers_ratio():
+    points, R, t = _scene()
+    uv = project(torch.zeros(1, 3, dtype=torch.float64), K, R, t)[:, 0]
+    R_a = ego_to_allo(R, t)
+    box = projected_box_diagonal(points, R, t, K)
+    _, t1 = lift_from_mask_box(R_a, uv, box, K, points, reference_distance=800.0, iterations=1)
+    ray = t / t.norm(dim=1, keepdim=True)
+    l_ref = projected_box_diagonal(points, R, 800.0 * ray, K)
+    torch.testing.assert_close(t1, (800.0 * l_ref / box)[:, None] * ray)
+
+
+def test_scaled_box_scales_the_distance():
+    # a box twice as large (far object) halves the distance, to first order exactly for a far object
+    points, R, t = _scene()
+    t = t * torch.tensor([1.0, 1.0, 20.0], dtype=torch.float64)
+    uv = project(torch.zeros(1, 3, dtype=torch.float64), K, R, t)[:, 0]
+    box = projected_box_diagonal(points, R, t, K)
+    _, t_far = lift_from_mask_box(ego_to_allo(R, t), uv, box, K, points)
+    _, t_near = lift_from_mask_box(ego_to_allo(R, t), uv, 2 * box, K, points)
+    torch.testing.assert_close(t_near.norm(dim=1) / t_far.norm(dim=1), torch.full((5,), 0.5, dtype=torch.float64),
+                               atol=1e-3, rtol=0)
+
+
+def test_gradcheck():
+    points, R, t = _scene(b=2)
+    uv = project(torch.zeros(1, 3, dtype=torch.float64), K, R, t)[:, 0].requires_grad_()
+    box = projected_box_diagonal(points, R, t, K).requires_grad_()
+    R_a = ego_to_allo(R, t).requires_grad_()
+    torch.autograd.gradcheck(lambda a, u, b: lift_from_mask_box(a, u, b, K, points[:20]), (R_a, uv, box))
+
+
+def test_empty_mask_gives_a_finite_pose():
+    points, R, t = _scene(b=2)
+    uv = project(torch.zeros(1, 3, dtype=torch.float64), K, R, t)[:, 0]
+    _, t2 = lift_from_mask_box(ego_to_allo(R, t), uv, torch.zeros(2, dtype=torch.float64), K, points)
+    assert torch.isfinite(t2).all() and (t2[:, 2] > 0).all()
+
+
+def test_bad_input():
+    points, R, t = _scene(b=2)
+    uv = torch.zeros(2, 2, dtype=torch.float64) + 300
+    with pytest.raises(ValueError, match=r"box_diagonal: expected shape \(B,\)"):
+        lift_from_mask_box(R, uv, torch.ones(2, 1, dtype=torch.float64), K, points)
+    with pytest.raises(ValueError, match="iterations: expected an integer >= 1, got 0"):
+        lift_from_mask_box(R, uv, torch.ones(2, dtype=torch.float64), K, points, iterations=0)
+    with pytest.raises(ValueError, match="reference_distance: expected a distance > 0"):
+        lift_from_mask_box(R, uv, torch.ones(2, dtype=torch.float64), K, points, reference_distance=-1.0)
+    with pytest.raises(ValueError, match=r"mask: expected shape \(B, H, W\) or \(B, 1, H, W\), got \(4, 4\)"):
+        mask_box_diagonal(torch.zeros(4, 4))
+    with pytest.raises(TypeError, match="mask: expected dtype"):
+        mask_box_diagonal(torch.zeros(1, 4, 4, dtype=torch.int64))
