@@ -1,0 +1,214 @@
+"""Fine object localization in the ROI: the object's mask and the heatmap of its projected centroid.
+
+Paper section 3.1. An encoder-decoder predicts, at 3 scales (index i = 0, 1, 2 for the ROI size S,
+S/2, S/4), a mask logit and a centroid heatmap; scale 0 is used at inference. The target heatmap is
+a 2D Gaussian of peak 1 centred on the centroid's projection, sigma = 5 px at scale 0 and
+sigma / 2^i at scale i.
+
+ROI pixel coordinates follow OpenCV/BOP: u right, v down, the pixel in row i, column j has its
+centre at (u, v) = (j, i). Scale i samples the same ROI with pixels 2^i times larger, so a point
+(u, v) at scale 0 is at
+
+    u_i = (u + 0.5) / 2^i - 0.5,    v_i = (v + 0.5) / 2^i - 0.5
+
+at scale i (the geometry of 2^i x 2^i average pooling).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from pymeshpose._checks import batched, check_tensor
+from pymeshpose.models._blocks import conv_bn_relu, fuse_batchnorm, separable_block
+
+_MEAN = (0.485, 0.456, 0.406)
+_STD = (0.229, 0.224, 0.225)
+NUM_SCALES = 3
+
+
+class Localizer(nn.Module):
+    """Small U-Net: mask logits and centroid heatmaps at the ROI size, 1/2 and 1/4.
+
+    Encoder: a full-resolution 3x3 conv, then strides 2, 4, 8, 16 (a plain 3x3 conv at stride 2,
+    depthwise-separable blocks below). Decoder: at each finer level, a 1x1 projection of the coarser
+    map is upsampled (bilinear) and added to the encoder's map of that level (a U-Net skip), then
+    refined by one block; 1x1 heads at strides 4, 2, 1 give (mask logit, heatmap) per pixel.
+
+    Args:
+        in_size: ROI side S in pixels, a multiple of 16.
+        widths: channels at strides 1, 2, 4, 8, 16.
+    """
+
+    def __init__(self, in_size: int = 128, widths: tuple[int, int, int, int, int] = (8, 16, 32, 64, 96)):
+        super().__init__()
+        if int(in_size) <= 0 or int(in_size) % 16:
+            raise ValueError(f"in_size: expected a positive multiple of 16, got {in_size}")
+        if len(widths) != 5:
+            raise ValueError(f"widths: expected 5 channel counts (strides 1..16), got {widths}")
+        self.in_size = int(in_size)
+        self.register_buffer("mean", torch.tensor(_MEAN).reshape(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(_STD).reshape(1, 3, 1, 1), persistent=False)
+        w1, w2, w4, w8, w16 = widths
+        self.enc1 = conv_bn_relu(3, w1)
+        self.enc2 = nn.Sequential(conv_bn_relu(w1, w2, 3, 2), separable_block(w2, w2))
+        self.enc4 = nn.Sequential(separable_block(w2, w4, 2), separable_block(w4, w4))
+        self.enc8 = nn.Sequential(separable_block(w4, w8, 2), separable_block(w8, w8))
+        self.enc16 = nn.Sequential(separable_block(w8, w16, 2), separable_block(w16, w16), separable_block(w16, w16))
+        self.proj8 = nn.Conv2d(w16, w8, 1)
+        self.proj4 = nn.Conv2d(w8, w4, 1)
+        self.proj2 = nn.Conv2d(w4, w2, 1)
+        self.proj1 = nn.Conv2d(w2, w1, 1)
+        self.dec8 = separable_block(w8, w8)
+        self.dec4 = separable_block(w4, w4)
+        self.dec2 = separable_block(w2, w2)
+        self.dec1 = conv_bn_relu(w1, w1)
+        self.head4 = nn.Conv2d(w4, 2, 1)
+        self.head2 = nn.Conv2d(w2, 2, 1)
+        self.head1 = nn.Conv2d(w1, 2, 1)
+
+    @staticmethod
+    def _up_add(coarse: torch.Tensor, fine: torch.Tensor) -> torch.Tensor:
+        return fine + F.interpolate(coarse, size=fine.shape[-2:], mode="bilinear", align_corners=False)
+
+    def forward(self, images: torch.Tensor) -> dict[str, list[torch.Tensor]]:
+        """Mask logits and centroid heatmaps at 3 scales.
+
+        Args:
+            images: (B, 3, S, S) float RGB in [0, 1], the ROI crops.
+
+        Returns:
+            dict with "masks" (mask logits) and "heatmaps", each a list of 3 tensors
+            (B, 1, S / 2^i, S / 2^i), i = 0, 1, 2 (index 0: full resolution, used at inference).
+        """
+        check_tensor(images, "images", shape=("B", 3, self.in_size, self.in_size))
+        x = (images - self.mean) / self.std
+        e1 = self.enc1(x)
+        e2 = self.enc2(e1)
+        e4 = self.enc4(e2)
+        e8 = self.enc8(e4)
+        e16 = self.enc16(e8)
+        d8 = self.dec8(self._up_add(self.proj8(e16), e8))
+        d4 = self.dec4(self._up_add(self.proj4(d8), e4))
+        d2 = self.dec2(self._up_add(self.proj2(d4), e2))
+        d1 = self.dec1(self._up_add(self.proj1(d2), e1))
+        outs = [self.head1(d1), self.head2(d2), self.head4(d4)]
+        return {"masks": [o[:, :1] for o in outs], "heatmaps": [o[:, 1:] for o in outs]}
+
+    def fuse_batchnorm(self) -> "Localizer":
+        """Folds BatchNorm into the convolutions for inference (in place; the result is not trainable)."""
+        self.eval()
+        fuse_batchnorm(self)
+        return self
+
+
+def gaussian_heatmap(uv: torch.Tensor, size: int | tuple[int, int], sigma: float) -> torch.Tensor:
+    """Gaussian heatmaps of peak 1: H(v, u) = exp(-((u - u0)^2 + (v - v0)^2) / (2 sigma^2)).
+
+    Args:
+        uv: (B, 2) or (2,) float, the centres (u0, v0) in pixels (pixel centres at integers).
+        size: the heatmap side, or (height, width), pixels.
+        sigma: the standard deviation in pixels, > 0.
+
+    Returns:
+        (B, 1, height, width) (or (1, height, width) for unbatched ``uv``), dtype and device of ``uv``.
+    """
+    uv, squeeze = batched(uv, 2)
+    check_tensor(uv, "uv", shape=("B", 2), finite=True)
+    if not sigma > 0:
+        raise ValueError(f"sigma: expected > 0, got {sigma}")
+    height, width = (size, size) if isinstance(size, int) else size
+    if height < 1 or width < 1:
+        raise ValueError(f"size: expected positive sides, got {size}")
+    us = torch.arange(width, dtype=uv.dtype, device=uv.device).reshape(1, 1, width)
+    vs = torch.arange(height, dtype=uv.dtype, device=uv.device).reshape(1, height, 1)
+    d2 = (us - uv[:, 0, None, None]) ** 2 + (vs - uv[:, 1, None, None]) ** 2
+    out = torch.exp(-d2 / (2 * sigma**2)).unsqueeze(1)
+    return out[0] if squeeze else out
+
+
+def localizer_targets(
+    mask: torch.Tensor, uv: torch.Tensor, scales: int = NUM_SCALES, sigma: float = 5.0
+) -> dict[str, list[torch.Tensor]]:
+    """Multi-scale targets of the localizer from a full-resolution mask and the centroid projection.
+
+    Scale i: the mask averaged over 2^i x 2^i blocks (the fraction of object pixels, a soft BCE
+    target) and :func:`gaussian_heatmap` at (u_i, v_i) (module docstring) with sigma / 2^i.
+
+    Args:
+        mask: (B, 1, S, S) or (1, S, S), bool or float in [0, 1]; S divisible by 2^(scales - 1).
+        uv: (B, 2) or (2,) float, the centroid's projection in ROI pixels at scale 0 (it may lie
+            outside the ROI).
+        scales: number of scales.
+        sigma: the Gaussian's sigma at scale 0, pixels.
+
+    Returns:
+        dict with "masks" and "heatmaps", each a list of ``scales`` tensors (B, 1, S / 2^i, S / 2^i)
+        (no batch dimension for unbatched input), in the dtype of ``uv``.
+    """
+    mask, squeeze = batched(mask, 4)
+    uv, squeeze_uv = batched(uv, 2)
+    if squeeze != squeeze_uv:
+        raise ValueError(f"mask, uv: expected both batched or both unbatched, got {mask.dim()}-D and {uv.dim()}-D")
+    check_tensor(uv, "uv", shape=("B", 2), finite=True)
+    check_tensor(mask, "mask", shape=(uv.shape[0], 1, "S", "S"), dtypes=None)
+    if not isinstance(scales, int) or scales < 1:
+        raise ValueError(f"scales: expected an integer >= 1, got {scales!r}")
+    side = mask.shape[-1]
+    if side % (2 ** (scales - 1)):
+        raise ValueError(f"mask: expected a side divisible by {2 ** (scales - 1)}, got {side}")
+    m = mask.to(uv.dtype)
+    masks, heatmaps = [], []
+    for i in range(scales):
+        f = 2**i
+        masks.append(F.avg_pool2d(m, f) if f > 1 else m)
+        heatmaps.append(gaussian_heatmap((uv + 0.5) / f - 0.5, side // f, sigma / f))
+    if squeeze:
+        masks, heatmaps = [t[0] for t in masks], [t[0] for t in heatmaps]
+    return {"masks": masks, "heatmaps": heatmaps}
+
+
+def decode_centroid(heatmap: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sub-pixel peak of a centroid heatmap: argmax, then a Gaussian fit on its 3x3 neighbourhood.
+
+    Along each axis, with l, c, r the logarithms of the heatmap left of, at and right of the
+    argmax, the peak is at argmax + (l - r) / (2 (l - 2c + r)): exact for a sampled Gaussian,
+    the offset clamped to [-0.5, 0.5] (0 where the log-values are not concave). Values are clamped
+    below at 1e-6 times the peak first.
+
+    Args:
+        heatmap: (B, 1, H, W) float (or (1, H, W)).
+
+    Returns:
+        ``(uv, peak)``: (B, 2) (u, v) in pixels of ``heatmap`` (pixel centres at integers) and (B,)
+        the heatmap's maximum (a confidence).
+    """
+    heatmap, squeeze = batched(heatmap, 4)
+    check_tensor(heatmap, "heatmap", shape=("B", 1, "H", "W"))
+    b, _, h, w = heatmap.shape
+    if h * w == 0:
+        raise ValueError(f"heatmap: expected a non-empty map, got {h}x{w}")
+    flat = heatmap.reshape(b, -1)
+    peak, index = flat.max(dim=1)
+    row, col = index // w, index % w
+    # replicate padding: at the border the missing side equals the centre, which pulls the fit inwards
+    padded = F.pad(heatmap, (1, 1, 1, 1), mode="replicate")[:, 0]
+    batch = torch.arange(b, device=heatmap.device)
+
+    def at(dr: int, dc: int) -> torch.Tensor:
+        return padded[batch, row + 1 + dr, col + 1 + dc]
+
+    floor = (peak.abs() * 1e-6).clamp(min=torch.finfo(heatmap.dtype).tiny)
+    logs = [torch.log(torch.maximum(at(dr, dc), floor)) for dr, dc in ((0, -1), (0, 0), (0, 1), (-1, 0), (1, 0))]
+    left, centre, right, up, down = logs
+
+    def offset(lo: torch.Tensor, c: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
+        curvature = lo - 2 * c + hi
+        safe = torch.where(curvature < 0, curvature, -torch.ones_like(curvature))
+        return torch.where(curvature < 0, (lo - hi) / (2 * safe), torch.zeros_like(curvature)).clamp(-0.5, 0.5)
+
+    uv = torch.stack([col.to(heatmap.dtype) + offset(left, centre, right), row.to(heatmap.dtype) + offset(up, centre, down)], 1)
+    if squeeze:
+        return uv[0], peak[0]
+    return uv, peak
