@@ -169,16 +169,20 @@ def localizer_targets(
     return {"masks": masks, "heatmaps": heatmaps}
 
 
-def decode_centroid(heatmap: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Sub-pixel peak of a centroid heatmap: argmax, then a Gaussian fit on its 3x3 neighbourhood.
+def decode_centroid(heatmap: torch.Tensor, radius: int = 4) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sub-pixel peak of a centroid heatmap: argmax, then a weighted Gaussian fit around it.
 
-    Along each axis, with l, c, r the logarithms of the heatmap left of, at and right of the
-    argmax, the peak is at argmax + (l - r) / (2 (l - 2c + r)): exact for a sampled Gaussian,
-    the offset clamped to [-0.5, 0.5] (0 where the log-values are not concave). Values are clamped
-    below at 1e-6 times the peak first.
+    In the (2 radius + 1)^2 window centred on the argmax (pixels inside the map with a positive
+    value), ln h(u, v) is fitted by a + b u + c v + d u^2 + e v^2 in the least-squares sense with
+    weights h^2 (Guo's weighting, which evens out the noise of the logarithm); the peak is
+    (-b / 2d, -c / 2e). The fit is exact on a sampled isotropic Gaussian and uses ~80 pixels, so it
+    is robust to noise. Where the fit is not a maximum (d or e >= 0) or the window holds fewer than
+    5 usable pixels, the argmax itself is returned; the offset from the argmax is clamped to
+    [-radius, radius].
 
     Args:
         heatmap: (B, 1, H, W) float (or (1, H, W)).
+        radius: the window's half side, pixels (about sigma of the target Gaussian).
 
     Returns:
         ``(uv, peak)``: (B, 2) (u, v) in pixels of ``heatmap`` (pixel centres at integers) and (B,)
@@ -186,29 +190,37 @@ def decode_centroid(heatmap: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """
     heatmap, squeeze = batched(heatmap, 4)
     check_tensor(heatmap, "heatmap", shape=("B", 1, "H", "W"))
+    if not isinstance(radius, int) or radius < 1:
+        raise ValueError(f"radius: expected an integer >= 1, got {radius!r}")
     b, _, h, w = heatmap.shape
     if h * w == 0:
         raise ValueError(f"heatmap: expected a non-empty map, got {h}x{w}")
-    flat = heatmap.reshape(b, -1)
-    peak, index = flat.max(dim=1)
+    dtype, device = heatmap.dtype, heatmap.device
+    peak, index = heatmap.reshape(b, -1).max(dim=1)
     row, col = index // w, index % w
-    # replicate padding: at the border the missing side equals the centre, which pulls the fit inwards
-    padded = F.pad(heatmap, (1, 1, 1, 1), mode="replicate")[:, 0]
-    batch = torch.arange(b, device=heatmap.device)
-
-    def at(dr: int, dc: int) -> torch.Tensor:
-        return padded[batch, row + 1 + dr, col + 1 + dc]
-
-    floor = (peak.abs() * 1e-6).clamp(min=torch.finfo(heatmap.dtype).tiny)
-    logs = [torch.log(torch.maximum(at(dr, dc), floor)) for dr, dc in ((0, -1), (0, 0), (0, 1), (-1, 0), (1, 0))]
-    left, centre, right, up, down = logs
-
-    def offset(lo: torch.Tensor, c: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
-        curvature = lo - 2 * c + hi
-        safe = torch.where(curvature < 0, curvature, -torch.ones_like(curvature))
-        return torch.where(curvature < 0, (lo - hi) / (2 * safe), torch.zeros_like(curvature)).clamp(-0.5, 0.5)
-
-    uv = torch.stack([col.to(heatmap.dtype) + offset(left, centre, right), row.to(heatmap.dtype) + offset(up, centre, down)], 1)
+    steps = torch.arange(-radius, radius + 1, device=device)
+    dv, du = torch.meshgrid(steps, steps, indexing="ij")
+    du, dv = du.reshape(1, -1), dv.reshape(1, -1)
+    rows, cols = row.reshape(-1, 1) + dv, col.reshape(-1, 1) + du
+    inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+    values = heatmap.reshape(b, -1).gather(1, (rows.clamp(0, h - 1) * w + cols.clamp(0, w - 1)))
+    usable = inside & (values > 0)
+    weight = torch.where(usable, values, torch.zeros_like(values)) ** 2
+    logs = torch.log(torch.where(usable, values, torch.ones_like(values)))
+    x, y = du.to(dtype).expand(b, -1), dv.to(dtype).expand(b, -1)
+    basis = torch.stack([torch.ones_like(x), x, y, x * x, y * y], dim=2)  # (B, P, 5)
+    normal = basis.mT @ (weight.unsqueeze(2) * basis)
+    rhs = basis.mT @ (weight * logs).unsqueeze(2)
+    # a tiny ridge keeps degenerate windows solvable; they are rejected below
+    ridge = 1e-9 * normal.diagonal(dim1=1, dim2=2).amax(1).clamp(min=1e-30)
+    coef = torch.linalg.solve(normal + ridge.reshape(-1, 1, 1) * torch.eye(5, dtype=dtype, device=device), rhs)[..., 0]
+    d, e = coef[:, 3], coef[:, 4]
+    ok = (d < 0) & (e < 0) & (usable.sum(1) >= 5)
+    safe_d = torch.where(ok, d, -torch.ones_like(d))
+    safe_e = torch.where(ok, e, -torch.ones_like(e))
+    offset = torch.stack([-coef[:, 1] / (2 * safe_d), -coef[:, 2] / (2 * safe_e)], dim=1)
+    offset = torch.where(ok.unsqueeze(1), offset, torch.zeros_like(offset)).clamp(-radius, radius)
+    uv = torch.stack([col, row], dim=1).to(dtype) + offset
     if squeeze:
         return uv[0], peak[0]
     return uv, peak
