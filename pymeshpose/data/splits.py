@@ -15,8 +15,8 @@ pi/12", and tests on the rest. The paper gives no algorithm; :func:`select_train
      what is chosen. Only the greedy ones then satisfy the constraint; :func:`min_pairwise_angle`
      says how far the result is from it.
 
-The rotation angle between R1 and R2 is ``theta = arccos((trace(R1^T R2) - 1) / 2)`` in [0, pi]
-(the geodesic distance on SO(3)); object symmetries are not taken into account (as in BB8).
+The rotation angle between R1 and R2 is the geodesic angle of ``R1^T R2`` in [0, pi]
+(:func:`pymeshpose.geometry.rotation_angle`); object symmetries are not taken into account (as in BB8).
 """
 
 from __future__ import annotations
@@ -27,6 +27,9 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import torch
+
+from pymeshpose.geometry import rotation_angle
 
 __all__ = [
     "load_split",
@@ -49,21 +52,23 @@ def _check_rotations(R, name: str) -> np.ndarray:
 
 
 def rotation_angles(R1: np.ndarray, R2: np.ndarray) -> np.ndarray:
-    """Pairwise rotation angles ``theta[i, j] = arccos((trace(R1[i]^T R2[j]) - 1) / 2)``.
+    """Pairwise rotation angles ``theta[i, j]`` = the angle of ``R1[i]^T R2[j]``.
 
     Args:
         R1: (N, 3, 3) rotation matrices.
         R2: (M, 3, 3) rotation matrices.
 
     Returns:
-        (N, M) float64 angles in radians, in [0, pi] (the cosine is clipped to [-1, 1], so slightly
-        non-orthonormal inputs, e.g. LINEMOD's GT, give valid angles).
+        (N, M) float64 angles in radians, in [0, pi] (slightly non-orthonormal inputs, e.g.
+        LINEMOD's GT, are tolerated; see :func:`pymeshpose.geometry.rotation_angle`).
     """
-    a = _check_rotations(R1, "R1").reshape(-1, 9)
-    b = _check_rotations(R2, "R2").reshape(-1, 9)
-    # trace(A^T B) = sum_ij A_ij B_ij
-    cos = (a @ b.T - 1.0) / 2.0
-    return np.arccos(np.clip(cos, -1.0, 1.0))
+    a = torch.from_numpy(np.ascontiguousarray(_check_rotations(R1, "R1")))
+    b = torch.from_numpy(np.ascontiguousarray(_check_rotations(R2, "R2")))
+    out = np.empty((len(a), len(b)))
+    rows = max(1, 2**20 // max(1, len(b)))  # bounds the (rows, M, 3, 3) temporaries to ~100 MB
+    for i in range(0, len(a), rows):
+        out[i : i + rows] = rotation_angle(a[i : i + rows, None], b[None]).numpy()
+    return out
 
 
 def min_pairwise_angle(R: np.ndarray) -> float:
