@@ -163,21 +163,22 @@ class Backgrounds:
             self._cache[i] = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
         return self._cache[i]
 
-    def sample(self, rng: np.random.Generator) -> np.ndarray:
-        """One random background, (height, width, 3) uint8 RGB."""
+    def sample(self, rng: np.random.Generator, size: tuple[int, int] | None = None) -> np.ndarray:
+        """One random background, (height, width, 3) uint8 RGB; ``size`` = (width, height) overrides the default."""
+        width, height = (self.width, self.height) if size is None else (int(size[0]), int(size[1]))
         if not self.files:
-            return procedural_texture(rng, self.width, self.height)
+            return procedural_texture(rng, width, height)
         img = self._load(int(rng.integers(len(self.files))))
         h, w = img.shape[:2]
-        aspect = self.width / self.height
+        aspect = width / height
         cw_max, ch_max = (w, w / aspect) if w / h < aspect else (h * aspect, h)
         s = rng.uniform(0.5, 1.0)
         cw, ch = max(1, int(cw_max * s)), max(1, int(ch_max * s))
         x0 = int(rng.integers(0, w - cw + 1))
         y0 = int(rng.integers(0, h - ch + 1))
         crop = img[y0 : y0 + ch, x0 : x0 + cw]
-        interp = cv2.INTER_AREA if cw > self.width else cv2.INTER_LINEAR
-        out = cv2.resize(crop, (self.width, self.height), interpolation=interp)
+        interp = cv2.INTER_AREA if cw > width else cv2.INTER_LINEAR
+        out = cv2.resize(crop, (width, height), interpolation=interp)
         if rng.random() < 0.5:
             out = out[:, ::-1]
         return np.ascontiguousarray(out)
@@ -333,3 +334,300 @@ def sample_pose(
         torch.as_tensor(np.asarray(K, dtype=np.float64)),
     )
     return R.numpy(), t.numpy()
+
+
+def _check_count(value, name: str) -> tuple[int, int]:
+    lo, hi = _check_pair(value, name, 0)
+    if lo != int(lo) or hi != int(hi):
+        raise ValueError(f"{name}: expected a (min, max) pair of integers, got {value!r}")
+    return int(lo), int(hi)
+
+
+@dataclass(frozen=True)
+class Occlusion:
+    """Occluders placed in front of the targets, as in LINEMOD-OCCLUSION: other objects and 2D shapes.
+
+    Each occluder picks a target (uniformly) and sits in front of it: its centroid projects at
+    ``uv_target + o * r_px * (cos phi, sin phi)`` (phi uniform, o drawn from the offset range, r_px
+    the target's projected bounding radius), so it covers part of the target. Occluding objects are
+    other objects of the dataset (each at most once per image, never a target), uniformly rotated,
+    at ``f * d_target`` (f from ``object_distance``; at least their radius + 50 mm from the camera);
+    they are annotated like any other instance. Shapes (:func:`random_shape_mask`, filled with a
+    random colour, a procedural texture or a crop of a background photograph) are drawn on top of
+    everything, are not annotated, and are removed from every visible mask.
+
+    Attributes:
+        objects: (min, max) number of occluding objects per image (uniform integer; capped by the
+            number of non-target objects of the dataset).
+        object_distance: (min, max) of f, the occluder's distance over its target's.
+        object_offset: (min, max) of o for occluding objects.
+        shapes: (min, max) number of random 2D shapes per image.
+        shape_size: (min, max) shape diameter in units of the target's projected diameter 2 r_px.
+        shape_offset: (min, max) of o for shapes.
+    """
+
+    objects: tuple[int, int] = (0, 2)
+    object_distance: tuple[float, float] = (0.45, 0.8)
+    object_offset: tuple[float, float] = (0.4, 1.2)
+    shapes: tuple[int, int] = (0, 2)
+    shape_size: tuple[float, float] = (0.3, 0.7)
+    shape_offset: tuple[float, float] = (0.4, 1.0)
+
+    def __post_init__(self):
+        object.__setattr__(self, "objects", _check_count(self.objects, "objects"))
+        object.__setattr__(self, "shapes", _check_count(self.shapes, "shapes"))
+        object.__setattr__(self, "object_distance", _check_pair(self.object_distance, "object_distance", 0.05, 1.0))
+        for name in ("object_offset", "shape_size", "shape_offset"):
+            object.__setattr__(self, name, _check_pair(getattr(self, name), name, 0.0))
+
+
+@dataclass(frozen=True)
+class Lighting:
+    """Lighting jitter at render time (the renderer's ``shade = ambient + diffuse * |n . l|``).
+
+    Per image: ambient and diffuse uniform in their ranges; the direction towards the light makes an
+    angle ``theta ~ U[0, cone_deg]`` with the direction back to the camera (0, 0, -1), at a uniform
+    azimuth about it.
+
+    Attributes:
+        ambient: (min, max) ambient weight, >= 0.
+        diffuse: (min, max) diffuse weight, >= 0.
+        cone_deg: largest angle between the light and the camera direction, in [0, 90] degrees.
+    """
+
+    ambient: tuple[float, float] = (0.2, 0.5)
+    diffuse: tuple[float, float] = (0.5, 0.9)
+    cone_deg: float = 60.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "ambient", _check_pair(self.ambient, "ambient", 0.0))
+        object.__setattr__(self, "diffuse", _check_pair(self.diffuse, "diffuse", 0.0))
+        if not (0.0 <= self.cone_deg <= 90.0):
+            raise ValueError(f"cone_deg: expected an angle in [0, 90] degrees, got {self.cone_deg}")
+
+    def sample(self, rng: np.random.Generator) -> dict:
+        """Keyword arguments ``light``, ``ambient``, ``diffuse`` of :func:`pymeshpose.render.render`."""
+        theta = np.radians(rng.uniform(0.0, self.cone_deg))
+        phi = rng.uniform(0.0, 2 * np.pi)
+        light = (np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), -np.cos(theta))
+        return {"light": light, "ambient": rng.uniform(*self.ambient), "diffuse": rng.uniform(*self.diffuse)}
+
+
+@dataclass(frozen=True, eq=False)
+class SynthInstance:
+    """One annotated object instance of a synthetic image.
+
+    Attributes:
+        obj_id: the object.
+        R: (3, 3) float64, model to camera. t: (3,) float64, mm; ``x_cam = R @ x_model + t``.
+        mask: (H, W) bool, full silhouette inside the image (occluded parts included).
+        mask_visib: (H, W) bool, visible part (other objects and 2D shapes removed).
+        gt_info: its BOP ``scene_gt_info`` entry (bbox_obj and px_count_all over BOP's enlarged
+            canvas, as :class:`pymeshpose.render.Masks`; bbox_visib, px_count_visib, visib_fract
+            from ``mask_visib``; px_count_valid = full-mask pixels inside the image, no depth).
+    """
+
+    obj_id: int
+    R: np.ndarray
+    t: np.ndarray
+    mask: np.ndarray
+    mask_visib: np.ndarray
+    gt_info: dict
+
+
+@dataclass(frozen=True, eq=False)
+class SynthImage:
+    """A synthetic image with its annotations: rgb (H, W, 3) uint8 RGB, K (3, 3) float64, instances."""
+
+    rgb: np.ndarray
+    K: np.ndarray
+    instances: tuple[SynthInstance, ...]
+
+
+def image_rng(seed: int, index: int) -> np.random.Generator:
+    """The generator of image ``index`` of a run seeded ``seed``: independent streams per image, so an
+    image does not depend on the others, on the order they are made in, or on the number of workers."""
+    return np.random.default_rng(np.random.SeedSequence(entropy=int(seed), spawn_key=(int(index),)))
+
+
+class _Mesh:
+    """An object's arrays in the renderer's layout, converted once."""
+
+    def __init__(self, obj):
+        self.obj_id = int(obj.obj_id)
+        self.vertices = np.ascontiguousarray(obj.vertices, dtype=np.float32)
+        self.faces = np.ascontiguousarray(obj.faces, dtype=np.int64)
+        self.colors = None if obj.colors is None else np.ascontiguousarray(obj.colors)
+        self.normals = None if obj.normals is None else np.ascontiguousarray(obj.normals, dtype=np.float32)
+        #: mm, radius of the bounding sphere about the model origin
+        self.radius = float(np.linalg.norm(np.asarray(obj.vertices, dtype=np.float64), axis=1).max())
+
+    def posed(self, R: np.ndarray, t: np.ndarray):
+        from pymeshpose.render import RenderObject
+
+        return RenderObject(self.vertices, self.faces, R, t, colors=self.colors, normals=self.normals)
+
+
+def _project(K: np.ndarray, t: np.ndarray) -> np.ndarray:
+    p = K @ t
+    return p[:2] / p[2]
+
+
+def _shape_fill(rng: np.random.Generator, backgrounds: Backgrounds, width: int, height: int) -> np.ndarray:
+    """A fill for an occluding shape: a random colour, a procedural texture or a background crop."""
+    kind = int(rng.integers(3))
+    if kind == 0:
+        return np.broadcast_to(rng.integers(0, 256, 3, dtype=np.uint8), (height, width, 3))
+    if kind == 1 or not len(backgrounds):
+        return procedural_texture(rng, width, height)
+    return backgrounds.sample(rng, (width, height))
+
+
+def _soften_edges(image: np.ndarray, labels: np.ndarray, sigma: float = 0.7) -> np.ndarray:
+    """Blurs the image on the 1-pixel band around label boundaries (hides the aliased paste edges).
+
+    Args:
+        image: (H, W, 3) uint8. labels: (H, W) integer layer of each pixel (-1 background).
+    """
+    edge = np.zeros(labels.shape, bool)
+    edge[:, 1:] |= labels[:, 1:] != labels[:, :-1]
+    edge[1:, :] |= labels[1:, :] != labels[:-1, :]
+    if not edge.any():
+        return image
+    band = cv2.dilate(edge.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    blurred = cv2.GaussianBlur(image, (5, 5), sigmaX=sigma, sigmaY=sigma)
+    out = image.copy()
+    out[band] = blurred[band]
+    return out
+
+
+def _finish(
+    image: np.ndarray, K: np.ndarray, meshes: list[_Mesh], poses: list[tuple[np.ndarray, np.ndarray]],
+    ids: np.ndarray, visible: list[np.ndarray], targets: list[int], occlusion: Occlusion,
+    backgrounds: Backgrounds, rng: np.random.Generator,
+) -> SynthImage:
+    """Draws the occluding shapes over ``image`` and builds the annotations of every instance.
+
+    ``ids`` (H, W) int: the instance drawn at each pixel (-1 background); ``visible`` its visible mask
+    per instance (before shapes); ``targets``: indices of the instances the shapes may cover.
+    """
+    from pymeshpose.data.bop import gt_info_from_masks
+    from pymeshpose.render import render_masks
+
+    height, width = image.shape[:2]
+    labels = ids.astype(np.int32, copy=True)
+    shapes = np.zeros((height, width), bool)
+    n_shapes = int(rng.integers(occlusion.shapes[0], occlusion.shapes[1] + 1)) if targets else 0
+    for s in range(n_shapes):
+        k = targets[int(rng.integers(len(targets)))]
+        R, t = poses[k]
+        r_px = float(K[0, 0]) * meshes[k].radius / float(np.linalg.norm(t))
+        phi = rng.uniform(0, 2 * np.pi)
+        centre = _project(K, t) + rng.uniform(*occlusion.shape_offset) * r_px * np.array([np.cos(phi), np.sin(phi)])
+        m = random_shape_mask(rng, width, height, centre, rng.uniform(*occlusion.shape_size) * 2 * r_px)
+        fill = _shape_fill(rng, backgrounds, width, height)
+        image[m] = fill[m]
+        labels[m] = len(meshes) + s
+        shapes |= m
+    image = _soften_edges(image, labels)
+    full = render_masks([m.posed(R, t) for m, (R, t) in zip(meshes, poses)], K, height, width)
+    instances = []
+    for k, (mesh, (R, t)) in enumerate(zip(meshes, poses)):
+        vis = visible[k] & full.full[k] & ~shapes
+        info = gt_info_from_masks(full.full[k], vis)
+        info["bbox_obj"] = full.bbox_obj[k].copy()
+        info["px_count_all"] = int(full.px_count_all[k])
+        info["visib_fract"] = info["px_count_visib"] / info["px_count_all"] if info["px_count_all"] else 0.0
+        instances.append(SynthInstance(mesh.obj_id, R, t, full.full[k], vis, info))
+    return SynthImage(image, np.asarray(K, dtype=np.float64), tuple(instances))
+
+
+class RenderedScenes:
+    """Images of rendered objects on random backgrounds, with occluders (the ``render`` mode).
+
+    Image ``index`` (a pure function of ``seed`` and ``index``, see :func:`image_rng`): a background
+    (:class:`Backgrounds`); every target object once, in a pose from :func:`sample_pose` or, with
+    ``source_poses``, the targets' poses in a randomly chosen source image; occluding objects and
+    shapes (:class:`Occlusion`); one render of all objects with random lighting (:class:`Lighting`)
+    composited over the background (exact masks from the renderer's instance map); edges softened.
+
+    Args:
+        objects: obj_id -> object model (``pymeshpose.data.objects.ObjectModel`` or anything with
+            obj_id, vertices (V, 3) mm, faces (F, 3), colors (V, 3) uint8 or None, normals (V, 3) or
+            None): the targets and the candidate occluders.
+        targets: obj_ids rendered in every image (each once).
+        K: (3, 3) intrinsics. width, height: image size in pixels.
+        backgrounds: the background source (its size must be width x height).
+        poses: :class:`PoseRanges` of the random target poses.
+        occlusion: :class:`Occlusion`. lighting: :class:`Lighting`.
+        source_poses: None, or a sequence of source images, each a sequence of (obj_id, R (3, 3),
+            t (3,) mm) of target objects (e.g. a BOP split's GT); each image then uses one of them.
+        seed: the run's seed.
+    """
+
+    def __init__(self, objects, targets, K, width: int, height: int, backgrounds: Backgrounds, *,
+                 poses: PoseRanges = PoseRanges(), occlusion: Occlusion = Occlusion(), lighting: Lighting = Lighting(),
+                 source_poses=None, seed: int = 0):
+        self.targets = [int(o) for o in targets]
+        if not self.targets:
+            raise ValueError("targets: expected at least one obj_id, got none")
+        if len(set(self.targets)) != len(self.targets):
+            raise ValueError(f"targets: expected distinct obj_ids, got {self.targets}")
+        missing = [o for o in self.targets if o not in objects]
+        if missing:
+            raise ValueError(f"targets: obj_ids {missing} are not among the objects given ({sorted(objects)})")
+        self.meshes = {int(o): _Mesh(m) for o, m in objects.items()}
+        self.occluders = [o for o in sorted(self.meshes) if o not in self.targets]
+        self.K = np.asarray(K, dtype=np.float64)
+        self.width, self.height = int(width), int(height)
+        if (backgrounds.width, backgrounds.height) != (self.width, self.height):
+            raise ValueError(f"backgrounds: expected size {self.width}x{self.height}, got "
+                             f"{backgrounds.width}x{backgrounds.height}")
+        self.backgrounds = backgrounds
+        self.poses, self.occlusion, self.lighting = poses, occlusion, lighting
+        self.source_poses = None
+        if source_poses is not None:
+            kept = [[(int(o), np.asarray(R, np.float64), np.asarray(t, np.float64)) for o, R, t in img if int(o) in self.targets]
+                    for img in source_poses]
+            self.source_poses = [img for img in kept if img]
+            if not self.source_poses:
+                raise ValueError(f"source_poses: no source image holds any of the targets {self.targets}")
+        self.seed = int(seed)
+
+    def __call__(self, index: int) -> SynthImage:
+        from pymeshpose.render import render
+
+        rng = image_rng(self.seed, index)
+        image = self.backgrounds.sample(rng)
+        meshes, poses = [], []
+        if self.source_poses is not None:
+            for obj_id, R, t in self.source_poses[int(rng.integers(len(self.source_poses)))]:
+                meshes.append(self.meshes[obj_id])
+                poses.append((R, t))
+        else:
+            for obj_id in self.targets:
+                meshes.append(self.meshes[obj_id])
+                poses.append(sample_pose(rng, self.K, self.width, self.height, meshes[-1].radius, self.poses))
+        targets = list(range(len(meshes)))
+        n_occ = min(len(self.occluders), int(rng.integers(self.occlusion.objects[0], self.occlusion.objects[1] + 1)))
+        for obj_id in rng.choice(self.occluders, size=n_occ, replace=False) if n_occ else ():
+            k = targets[int(rng.integers(len(targets)))]
+            occ = self.meshes[int(obj_id)]
+            R_t, t_t = poses[k]
+            d_t = float(np.linalg.norm(t_t))
+            r_px = float(self.K[0, 0]) * meshes[k].radius / d_t
+            phi = rng.uniform(0, 2 * np.pi)
+            uv = _project(self.K, t_t) + rng.uniform(*self.occlusion.object_offset) * r_px * np.array([np.cos(phi), np.sin(phi)])
+            d = max(d_t * rng.uniform(*self.occlusion.object_distance), occ.radius + 50.0)
+            R_a = look_at_rotation(rng.uniform(0, 2 * np.pi), np.arcsin(rng.uniform(-1, 1)), rng.uniform(0, 2 * np.pi))
+            R, t = lift_pose(torch.from_numpy(R_a), torch.from_numpy(uv), torch.tensor(d, dtype=torch.float64),
+                             torch.from_numpy(self.K))
+            meshes.append(occ)
+            poses.append((R.numpy(), t.numpy()))
+        light = self.lighting.sample(rng)
+        r = render([m.posed(R, t) for m, (R, t) in zip(meshes, poses)], self.K, self.height, self.width,
+                   outputs=("rgb", "ids"), **light)
+        drawn = r.ids >= 0
+        image[drawn] = r.rgb[drawn]
+        visible = [r.ids == k for k in range(len(meshes))]
+        return _finish(image, self.K, meshes, poses, r.ids, visible, targets, self.occlusion, self.backgrounds, rng)
