@@ -13,14 +13,29 @@ centroid's ray.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 import torch
 
-from pymeshpose.geometry import lift_pose
+from pymeshpose.data.bop import (
+    atomic_write_bytes,
+    gt_info_from_masks,
+    load_camera,
+    load_json,
+    load_models_info,
+    save_image,
+    save_json,
+    save_mask,
+    save_scene_camera,
+    save_scene_gt,
+    save_scene_gt_info,
+)
+from pymeshpose.geometry import lift_pose, ray_rotation
+from pymeshpose.render import RenderObject, render, render_masks
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 
@@ -347,28 +362,29 @@ def _check_count(value, name: str) -> tuple[int, int]:
 class Occlusion:
     """Occluders placed in front of the targets, as in LINEMOD-OCCLUSION: other objects and 2D shapes.
 
-    Each occluder picks a target (uniformly) and sits in front of it: its centroid projects at
-    ``uv_target + o * r_px * (cos phi, sin phi)`` (phi uniform, o drawn from the offset range, r_px
-    the target's projected bounding radius), so it covers part of the target. Occluding objects are
-    other objects of the dataset (each at most once per image, never a target), uniformly rotated,
-    at ``f * d_target`` (f from ``object_distance``; at least their radius + 50 mm from the camera);
-    they are annotated like any other instance. Shapes (:func:`random_shape_mask`, filled with a
-    random colour, a procedural texture or a crop of a background photograph) are drawn on top of
-    everything, are not annotated, and are removed from every visible mask.
+    Each occluder picks a target (uniformly) and overlaps it partly: with r_t and r_o the projected
+    radii of the target's and the occluder's bounding circles, the occluder's centre lands at
+    ``uv_target + o (r_t + r_o) (cos phi, sin phi)`` (phi uniform, o from the offset range; o = 1:
+    the circles touch, o = 0: concentric). Occluding objects are other objects of the dataset (each
+    at most once per image, never a target), uniformly rotated, at ``f * d_target`` (f from
+    ``object_distance``; at least their radius + 50 mm from the camera); they are annotated like any
+    other instance. Shapes (:func:`random_shape_mask`, filled with a random colour, a procedural
+    texture or a crop of a background photograph) are drawn on top of everything, are not
+    annotated, and are removed from every visible mask.
 
     Attributes:
         objects: (min, max) number of occluding objects per image (uniform integer; capped by the
-            number of non-target objects of the dataset).
-        object_distance: (min, max) of f, the occluder's distance over its target's.
+            number of non-target objects given).
+        object_distance: (min, max) of f, the occluder's distance over its target's, in [0.05, 1].
         object_offset: (min, max) of o for occluding objects.
         shapes: (min, max) number of random 2D shapes per image.
-        shape_size: (min, max) shape diameter in units of the target's projected diameter 2 r_px.
-        shape_offset: (min, max) of o for shapes.
+        shape_size: (min, max) shape diameter in units of the target's projected diameter 2 r_t.
+        shape_offset: (min, max) of o for shapes (r_o: half the shape's diameter).
     """
 
     objects: tuple[int, int] = (0, 2)
-    object_distance: tuple[float, float] = (0.45, 0.8)
-    object_offset: tuple[float, float] = (0.4, 1.2)
+    object_distance: tuple[float, float] = (0.5, 0.85)
+    object_offset: tuple[float, float] = (0.55, 1.0)
     shapes: tuple[int, int] = (0, 2)
     shape_size: tuple[float, float] = (0.3, 0.7)
     shape_offset: tuple[float, float] = (0.4, 1.0)
@@ -463,8 +479,6 @@ class _Mesh:
         self.radius = float(np.linalg.norm(np.asarray(obj.vertices, dtype=np.float64), axis=1).max())
 
     def posed(self, R: np.ndarray, t: np.ndarray):
-        from pymeshpose.render import RenderObject
-
         return RenderObject(self.vertices, self.faces, R, t, colors=self.colors, normals=self.normals)
 
 
@@ -511,9 +525,6 @@ def _finish(
     ``ids`` (H, W) int: the instance drawn at each pixel (-1 background); ``visible`` its visible mask
     per instance (before shapes); ``targets``: indices of the instances the shapes may cover.
     """
-    from pymeshpose.data.bop import gt_info_from_masks
-    from pymeshpose.render import render_masks
-
     height, width = image.shape[:2]
     labels = ids.astype(np.int32, copy=True)
     shapes = np.zeros((height, width), bool)
@@ -522,11 +533,16 @@ def _finish(
         k = targets[int(rng.integers(len(targets)))]
         R, t = poses[k]
         r_px = float(K[0, 0]) * meshes[k].radius / float(np.linalg.norm(t))
+        size = rng.uniform(*occlusion.shape_size) * 2 * r_px
         phi = rng.uniform(0, 2 * np.pi)
-        centre = _project(K, t) + rng.uniform(*occlusion.shape_offset) * r_px * np.array([np.cos(phi), np.sin(phi)])
-        m = random_shape_mask(rng, width, height, centre, rng.uniform(*occlusion.shape_size) * 2 * r_px)
-        fill = _shape_fill(rng, backgrounds, width, height)
-        image[m] = fill[m]
+        offset = rng.uniform(*occlusion.shape_offset) * (r_px + 0.5 * size)
+        centre = _project(K, t) + offset * np.array([np.cos(phi), np.sin(phi)])
+        m = random_shape_mask(rng, width, height, centre, size)
+        rows, cols = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
+        if rows.size:
+            box = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+            fill = _shape_fill(rng, backgrounds, int(cols[-1] - cols[0] + 1), int(rows[-1] - rows[0] + 1))
+            image[box][m[box]] = fill[m[box]]
         labels[m] = len(meshes) + s
         shapes |= m
     image = _soften_edges(image, labels)
@@ -595,8 +611,6 @@ class RenderedScenes:
         self.seed = int(seed)
 
     def __call__(self, index: int) -> SynthImage:
-        from pymeshpose.render import render
-
         rng = image_rng(self.seed, index)
         image = self.backgrounds.sample(rng)
         meshes, poses = [], []
@@ -613,12 +627,11 @@ class RenderedScenes:
         for obj_id in rng.choice(self.occluders, size=n_occ, replace=False) if n_occ else ():
             k = targets[int(rng.integers(len(targets)))]
             occ = self.meshes[int(obj_id)]
-            R_t, t_t = poses[k]
-            d_t = float(np.linalg.norm(t_t))
-            r_px = float(self.K[0, 0]) * meshes[k].radius / d_t
-            phi = rng.uniform(0, 2 * np.pi)
-            uv = _project(self.K, t_t) + rng.uniform(*self.occlusion.object_offset) * r_px * np.array([np.cos(phi), np.sin(phi)])
+            d_t = float(np.linalg.norm(poses[k][1]))
             d = max(d_t * rng.uniform(*self.occlusion.object_distance), occ.radius + 50.0)
+            reach = float(self.K[0, 0]) * (meshes[k].radius / d_t + occ.radius / d)
+            phi = rng.uniform(0, 2 * np.pi)
+            uv = _project(self.K, poses[k][1]) + rng.uniform(*self.occlusion.object_offset) * reach * np.array([np.cos(phi), np.sin(phi)])
             R_a = look_at_rotation(rng.uniform(0, 2 * np.pi), np.arcsin(rng.uniform(-1, 1)), rng.uniform(0, 2 * np.pi))
             R, t = lift_pose(torch.from_numpy(R_a), torch.from_numpy(uv), torch.tensor(d, dtype=torch.float64),
                              torch.from_numpy(self.K))
@@ -631,3 +644,394 @@ class RenderedScenes:
         image[drawn] = r.rgb[drawn]
         visible = [r.ids == k for k in range(len(meshes))]
         return _finish(image, self.K, meshes, poses, r.ids, visible, targets, self.occlusion, self.backgrounds, rng)
+
+
+class PastedScenes:
+    """Real object instances cut out by their masks and pasted onto random backgrounds (the ``paste`` mode).
+
+    This is the paper's training data for LINEMOD ("Cut and Paste", Dwibedi et al. 2017): the
+    source is a BOP split with ``mask_visib`` (e.g. LINEMOD's real images, restricted to the
+    training part of :func:`pymeshpose.data.splits.split_sequence`). Image ``index``: a source image
+    (uniform among those holding a target instance with a visible mask and ``visib_fract >=
+    min_visib``), a background, then every such target instance of it, farthest first, pasted by
+    its visible mask:
+
+    * ``reposition=False`` (default): at its own pixels. The pose is the source's, exactly: only the
+      background changes.
+    * ``reposition=True``: moved so that its centroid lands at a random pixel (drawn as in
+      :func:`sample_pose`, with ``inside``), by the image of a camera rotation about its centre:
+      ``R_d = R_c(uv') R_c(uv)^T`` (R_c: :func:`pymeshpose.geometry.ray_rotation`), pixels warped by
+      the homography ``H = K R_d K^-1``, pose ``R' = R_d R``, ``t' = R_d t``. That is exact for a
+      pinhole camera (it is what a rotated camera sees), so the pose stays valid; the distance,
+      hence the scale, is kept (scaling a cut-out is not the image of any rigid motion).
+
+    Then occluding shapes (:class:`Occlusion`; occluding objects are not pasted). The full masks
+    (and bbox_obj, px_count_all) are rendered from the models in the (new) poses; a visible mask is
+    the pasted mask within the full one, minus nearer pastes and shapes. Parts the source had
+    occluded stay missing (they show the new background), which visib_fract reflects.
+
+    Args:
+        source: a ``pymeshpose.data.bop.BopDataset`` with mask_visib files.
+        objects: obj_id -> object model, for every target.
+        targets: obj_ids to paste.
+        backgrounds: the background source (its size must be the source images' size).
+        images: None (every source image), or the (scene_id, im_id) pairs to draw from.
+        reposition: see above. inside: as :attr:`PoseRanges.inside`.
+        occlusion: :class:`Occlusion` (only ``shapes``, ``shape_size``, ``shape_offset`` are used).
+        min_visib: smallest visib_fract of a pasted instance (instances without scene_gt_info pass).
+        seed: the run's seed.
+    """
+
+    def __init__(self, source, objects, targets, backgrounds: Backgrounds, *, images=None, reposition: bool = False,
+                 inside: float = 0.8, occlusion: Occlusion = Occlusion(objects=(0, 0)), min_visib: float = 0.1,
+                 seed: int = 0):
+        self.targets = [int(o) for o in targets]
+        missing = [o for o in self.targets if o not in objects]
+        if not self.targets or missing:
+            raise ValueError(f"targets: expected obj_ids among the objects given ({sorted(objects)}), got {self.targets}")
+        if not (0.0 <= inside <= 1.0):
+            raise ValueError(f"inside: expected 0 <= inside <= 1, got {inside}")
+        self.meshes = {o: _Mesh(objects[o]) for o in self.targets}
+        self.source, self.backgrounds = source, backgrounds
+        self.reposition, self.inside, self.occlusion, self.seed = bool(reposition), float(inside), occlusion, int(seed)
+        allowed = None if images is None else {(int(s), int(i)) for s, i in images}
+        self.items: list[tuple[tuple[int, int], list[int]]] = []
+        for key in source.image_keys:
+            if allowed is not None and key not in allowed:
+                continue
+            img = source.image(*key)
+            chosen = [inst.inst_id for inst in img.instances
+                      if inst.obj_id in self.meshes and inst.mask_visib_path is not None
+                      and (inst.visib_fract is None or inst.visib_fract >= min_visib)]
+            if chosen:
+                self.items.append((key, chosen))
+        if not self.items:
+            raise ValueError(f"source: no image of {source.split_dir} holds an instance of {self.targets} with a "
+                             f"mask_visib file and visib_fract >= {min_visib}"
+                             + ("" if allowed is None else f" among the {len(allowed)} images given"))
+
+    def __call__(self, index: int) -> SynthImage:
+        rng = image_rng(self.seed, index)
+        key, inst_ids = self.items[int(rng.integers(len(self.items)))]
+        img = self.source.image(*key)
+        rgb = img.image
+        height, width = rgb.shape[:2]
+        image = self.backgrounds.sample(rng, (width, height))
+        K = img.K
+        Kt = torch.from_numpy(K)
+        insts = sorted((img.instances[i] for i in inst_ids), key=lambda inst: -float(np.linalg.norm(inst.t)))
+        meshes, poses, visible = [], [], []
+        ids = np.full((height, width), -1, np.int32)
+        for k, inst in enumerate(insts):
+            mesh = self.meshes[inst.obj_id]
+            R, t, pixels, mask = inst.R, inst.t, rgb, inst.mask_visib
+            if self.reposition:
+                margin = self.inside * float(K[0, 0]) * mesh.radius / float(np.linalg.norm(t))
+                uv_new = [rng.uniform(margin, n - 1 - margin) if margin < n - 1 - margin else 0.5 * (n - 1)
+                          for n in (width, height)]
+                R_old = ray_rotation(torch.from_numpy(_project(K, t)), Kt)
+                R_new = ray_rotation(torch.tensor(uv_new, dtype=torch.float64), Kt)
+                R_d = (R_new @ R_old.mT).numpy()
+                H = K @ R_d @ np.linalg.inv(K)
+                pixels = cv2.warpPerspective(rgb, H, (width, height), flags=cv2.INTER_LINEAR)
+                mask = cv2.warpPerspective(mask.astype(np.float32), H, (width, height), flags=cv2.INTER_LINEAR) >= 0.5
+                R, t = R_d @ R, R_d @ t
+            image[mask] = pixels[mask]
+            for v in visible:
+                v &= ~mask
+            ids[mask] = k
+            meshes.append(mesh)
+            poses.append((R, t))
+            visible.append(mask.copy())
+        return _finish(image, K, meshes, poses, ids, visible, list(range(len(meshes))), self.occlusion,
+                       self.backgrounds, rng)
+
+
+# ----------------------------------------------------------------------------------------------
+# Writing a dataset: worker pool, per-image shards, resume
+# ----------------------------------------------------------------------------------------------
+
+#: images per scene folder (as BOP's PBR training sets)
+IMAGES_PER_SCENE = 1000
+CONFIG_NAME = "synth_config.json"
+SHARDS = "shards"
+
+_WORKER: dict = {}
+
+
+def image_key(index: int) -> tuple[int, int]:
+    """(scene_id, im_id) of image ``index``: scene ``index // 1000``, image ``index % 1000``."""
+    return index // IMAGES_PER_SCENE, index % IMAGES_PER_SCENE
+
+
+def _shard_path(split_dir: Path, index: int) -> Path:
+    scene_id, im_id = image_key(index)
+    return split_dir / f"{scene_id:06d}" / SHARDS / f"{im_id:06d}.json"
+
+
+def _write_image(split_dir: Path, index: int, sample: SynthImage, image_ext: str, jpg_quality: int) -> None:
+    """Writes image ``index``: rgb, masks, then (last) its shard, each atomically.
+
+    The shard (``<scene>/shards/<im_id>.json``: the image's scene_gt, scene_camera and scene_gt_info
+    entries) is the completion record: it exists only once every file of the image is in place.
+    """
+    scene_id, im_id = image_key(index)
+    d = split_dir / f"{scene_id:06d}"
+    save_image(d / "rgb" / f"{im_id:06d}{image_ext}", sample.rgb, jpg_quality)
+    for k, inst in enumerate(sample.instances):
+        save_mask(d / "mask" / f"{im_id:06d}_{k:06d}.png", inst.mask)
+        save_mask(d / "mask_visib" / f"{im_id:06d}_{k:06d}.png", inst.mask_visib)
+    shard = {
+        "scene_id": scene_id,
+        "im_id": im_id,
+        "cam_K": sample.K.reshape(-1).tolist(),
+        "gts": [{"obj_id": inst.obj_id, "cam_R_m2c": np.asarray(inst.R).reshape(-1).tolist(),
+                 "cam_t_m2c": np.asarray(inst.t).reshape(-1).tolist()} for inst in sample.instances],
+        "gt_info": [{k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in inst.gt_info.items()}
+                    for inst in sample.instances],
+    }
+    save_json(_shard_path(split_dir, index), shard)
+
+
+def _load_shard(path: Path) -> dict | None:
+    try:
+        shard = load_json(path)
+    except (FileNotFoundError, ValueError):
+        return None
+    return shard if isinstance(shard, dict) and {"scene_id", "im_id", "cam_K", "gts", "gt_info"} <= set(shard) else None
+
+
+def _finished(split_dir: Path) -> dict[int, dict]:
+    """index -> shard of every finished image (a shard that does not parse counts as unfinished)."""
+    done = {}
+    for scene_dir in sorted(p for p in split_dir.glob("[0-9]" * 6) if p.is_dir()):
+        for path in sorted((scene_dir / SHARDS).glob("[0-9]" * 6 + ".json")):
+            shard = _load_shard(path)
+            if shard is not None:
+                done[int(scene_dir.name) * IMAGES_PER_SCENE + int(path.stem)] = shard
+    return done
+
+
+def _init_worker(generator, split_dir, image_ext, jpg_quality, threads) -> None:
+    import pymeshpose
+
+    # One thread per worker process: the pool already keeps every core busy.
+    if threads is not None:
+        pymeshpose.set_num_threads(threads)
+        cv2.setNumThreads(threads)
+    _WORKER.update(generator=generator, split_dir=Path(split_dir), image_ext=image_ext, jpg_quality=jpg_quality)
+
+
+def _work(index: int) -> int:
+    w = _WORKER
+    _write_image(w["split_dir"], index, w["generator"](index), w["image_ext"], w["jpg_quality"])
+    return index
+
+
+def _merge_shards(split_dir: Path, shards: dict[int, dict]) -> None:
+    """Rebuilds every scene's scene_gt / scene_camera / scene_gt_info JSON from the shards."""
+    scenes: dict[int, dict[str, dict]] = {}
+    for index in sorted(shards):
+        s = shards[index]
+        scene = scenes.setdefault(int(s["scene_id"]), {"gt": {}, "camera": {}, "info": {}})
+        im_id = int(s["im_id"])
+        scene["gt"][im_id] = [{"obj_id": int(g["obj_id"]), "cam_R_m2c": np.asarray(g["cam_R_m2c"], np.float64).reshape(3, 3),
+                               "cam_t_m2c": np.asarray(g["cam_t_m2c"], np.float64)} for g in s["gts"]]
+        scene["camera"][im_id] = {"cam_K": np.asarray(s["cam_K"], np.float64).reshape(3, 3), "depth_scale": 1.0}
+        scene["info"][im_id] = [{k: (np.asarray(v, np.int64) if k.startswith("bbox") else v) for k, v in i.items()}
+                                for i in s["gt_info"]]
+    for scene_id, scene in scenes.items():
+        d = split_dir / f"{scene_id:06d}"
+        save_scene_gt(d / "scene_gt.json", scene["gt"])
+        save_scene_camera(d / "scene_camera.json", scene["camera"])
+        save_scene_gt_info(d / "scene_gt_info.json", scene["info"])
+
+
+def run_generator(generator, split_dir, num_images: int, *, config: dict | None = None, workers: int = 2,
+                  image_ext: str = ".jpg", jpg_quality: int = 95, progress: bool = True) -> list[int]:
+    """Makes images ``0 .. num_images - 1`` of ``generator`` into a BOP split folder, resuming.
+
+    Images are written by a pool of ``workers`` processes, each making whole images (``workers=1``
+    works in this process). Each image's files are written atomically and then its shard (the
+    completion record, see :func:`_write_image`); images with a shard are skipped, so an interrupted
+    run resumes where it stopped and never rewrites a finished image, and a half-written one (no
+    shard) is made again. Finally the scene JSON files are rebuilt from all the shards. The image
+    content depends only on the generator and the index (:func:`image_rng`), not on ``workers``.
+
+    Args:
+        generator: a callable index -> :class:`SynthImage` (:class:`RenderedScenes`,
+            :class:`PastedScenes`); with ``workers > 1`` it reaches the workers by fork (or pickling).
+        split_dir: ``<root>/<dataset>/<split>``.
+        num_images: how many images the split should hold.
+        config: JSON-serialisable description of the generator; saved in ``synth_config.json`` on the
+            first run and compared on a resume (a different one raises ValueError, since the images
+            would then mix two settings).
+        workers: number of processes, >= 1.
+        image_ext: ".jpg" (BOP's PBR convention, ~10x smaller) or ".png" (lossless).
+        jpg_quality: JPEG quality.
+        progress: show a tqdm progress bar (on stderr).
+
+    Returns:
+        The indices made by this call (the others were already finished).
+    """
+    import multiprocessing as mp
+
+    from tqdm import tqdm
+
+
+    if not isinstance(num_images, (int, np.integer)) or num_images < 0:
+        raise ValueError(f"num_images: expected an integer >= 0, got {num_images!r}")
+    if not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
+    if image_ext not in (".jpg", ".png"):
+        raise ValueError(f"image_ext: expected '.jpg' or '.png', got {image_ext!r}")
+    split_dir = Path(split_dir)
+    split_dir.mkdir(parents=True, exist_ok=True)
+    if config is not None:
+        config = {**config, "image_ext": image_ext, "jpg_quality": int(jpg_quality)}
+        config = json.loads(json.dumps(config))  # normalise tuples to lists, as they come back from disk
+        path = split_dir / CONFIG_NAME
+        if path.is_file():
+            old = load_json(path)
+            if old != config:
+                diff = sorted(k for k in set(old) | set(config) if old.get(k) != config.get(k))
+                raise ValueError(f"{split_dir}: already holds images made with other settings ({', '.join(diff)} "
+                                 f"differ, see {path}); use another output folder or split to change them")
+        else:
+            save_json(path, config)
+    done = _finished(split_dir)
+    todo = [i for i in range(int(num_images)) if i not in done]
+    bar = tqdm(total=int(num_images), initial=int(num_images) - len(todo), desc=f"synth {split_dir.name}",
+               unit="img", disable=not progress or not todo, dynamic_ncols=True)
+    try:
+        if workers == 1 or len(todo) <= 1:
+            _init_worker(generator, split_dir, image_ext, jpg_quality, None)
+            for i in todo:
+                _work(i)
+                bar.update()
+        else:
+            method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
+            ctx = mp.get_context(method)
+            with ctx.Pool(min(workers, len(todo)), initializer=_init_worker,
+                          initargs=(generator, str(split_dir), image_ext, jpg_quality, 1)) as pool:
+                for _ in pool.imap_unordered(_work, todo, chunksize=1):
+                    bar.update()
+    finally:
+        bar.close()
+        _WORKER.clear()
+    _merge_shards(split_dir, _finished(split_dir))
+    return todo
+
+
+def _copy_if_changed(src: Path, dst: Path) -> None:
+    if dst.exists() and (src.resolve() == dst.resolve() or dst.stat().st_size == src.stat().st_size):
+        return
+    atomic_write_bytes(dst, src.read_bytes())
+
+
+def synthesize(
+    bop_root, dataset: str, obj_ids, out, num_images: int, *, split: str = "train_synth", mode: str = "render",
+    backgrounds=None, seed: int = 0, workers: int = 2, source_split: str | None = None, source_images=None,
+    poses: PoseRanges = PoseRanges(), occlusion: Occlusion = Occlusion(), lighting: Lighting = Lighting(),
+    occluder_ids=None, reposition: bool = False, min_visib: float = 0.1, image_ext: str = ".jpg",
+    progress: bool = True,
+) -> Path:
+    """Synthesises a BOP-format training split (the Python API of ``pymeshpose synth``).
+
+    Output layout (itself a BOP dataset; read it with ``BopDataset(out, dataset, split)``, or
+    ``--bop-root OUT --dataset DATASET --split SPLIT`` on the command line)::
+
+        OUT/DATASET/camera.json                      copied from the source dataset
+        OUT/DATASET/models/, models_eval/            copied (models_info.json and the meshes)
+        OUT/DATASET/SPLIT/synth_config.json          the settings (a resume must use the same)
+        OUT/DATASET/SPLIT/SSSSSS/rgb/IIIIII.jpg      image index = 1000 * S + I (1000 per scene)
+        OUT/DATASET/SPLIT/SSSSSS/mask/IIIIII_KKKKKK.png, mask_visib/...   per instance K
+        OUT/DATASET/SPLIT/SSSSSS/scene_gt.json, scene_camera.json, scene_gt_info.json
+        OUT/DATASET/SPLIT/SSSSSS/shards/IIIIII.json  per-image completion records (see run_generator)
+
+    Modes: ``"render"`` (:class:`RenderedScenes`: rendered objects with occluders on backgrounds;
+    with ``source_split``, the targets take the GT poses of that split's images) and ``"paste"``
+    (:class:`PastedScenes`: cut-and-paste of the real instances of ``source_split``, which needs
+    mask_visib files). The camera (K, image size) is the source dataset's camera.json (in paste
+    mode, each source image's). Running again with a larger ``num_images`` (or after an
+    interruption) adds the missing images only; see :func:`run_generator`.
+
+    Args:
+        bop_root: folder holding the source dataset (``bop_root/dataset``).
+        dataset: dataset name, e.g. "lmo".
+        obj_ids: the target objects (each appears once per image in render mode).
+        out: output root (may be ``bop_root`` itself: the split is then added to the source dataset).
+        num_images: number of images.
+        split: output split name.
+        mode: "render" or "paste".
+        backgrounds: folder of background photographs, or None for procedural textures.
+        seed: the run's seed; image i is a function of (seed, i) only.
+        workers: worker processes (each makes whole images).
+        source_split: split of the source dataset giving poses (render) or instances (paste).
+        source_images: None, or (scene_id, im_id) pairs of source_split to use.
+        poses, occlusion, lighting: :class:`PoseRanges`, :class:`Occlusion`, :class:`Lighting`.
+        occluder_ids: objects that may occlude (render mode); None = every non-target object of the
+            dataset when ``occlusion.objects`` allows any.
+        reposition: paste mode, see :class:`PastedScenes`. min_visib: paste mode, see there.
+        image_ext: ".jpg" or ".png". progress: show a progress bar.
+
+    Returns:
+        The split folder ``out/dataset/split``.
+    """
+    import pymeshpose
+    from pymeshpose.data.bop import BopDataset
+    from pymeshpose.data.objects import ObjectModel
+
+    src = Path(bop_root) / dataset
+    if mode not in ("render", "paste"):
+        raise ValueError(f"mode: expected 'render' or 'paste', got {mode!r}")
+    if mode == "paste" and source_split is None:
+        raise ValueError("source_split: the paste mode needs a source split with mask_visib files, got None")
+    camera = load_camera(src / "camera.json")
+    models_dir = src / "models"
+    available = sorted(load_models_info(models_dir / "models_info.json"))
+    targets = [int(o) for o in obj_ids]
+    unknown = [o for o in targets if o not in available]
+    if not targets or unknown:
+        raise ValueError(f"obj_ids: expected objects of {dataset} ({available}), got {targets}")
+    if mode == "render" and occlusion.objects[1] > 0:
+        occluders = [o for o in available if o not in targets] if occluder_ids is None else [int(o) for o in occluder_ids]
+        bad = [o for o in occluders if o not in available or o in targets]
+        if bad:
+            raise ValueError(f"occluder_ids: expected non-target objects of {dataset}, got {bad}")
+    else:
+        occluders = []
+    objects = {o: ObjectModel.from_bop(models_dir, o) for o in targets + occluders}
+    if source_images is not None:
+        source_images = sorted({(int(s), int(i)) for s, i in source_images})
+    width, height = camera["width"], camera["height"]
+    bg = Backgrounds(width, height, backgrounds)
+    if mode == "render":
+        source_poses = None
+        if source_split is not None:
+            ds = BopDataset(bop_root, dataset, source_split, obj_ids=targets)
+            keys = ds.image_keys if source_images is None else [k for k in ds.image_keys if k in set(source_images)]
+            source_poses = [[(i.obj_id, i.R, i.t) for i in ds.image(*k).instances if i.obj_id in targets] for k in keys]
+        generator = RenderedScenes(objects, targets, camera["K"], width, height, bg, poses=poses, occlusion=occlusion,
+                                   lighting=lighting, source_poses=source_poses, seed=seed)
+    else:
+        ds = BopDataset(bop_root, dataset, source_split)
+        generator = PastedScenes(ds, objects, targets, bg, images=source_images, reposition=reposition,
+                                 inside=poses.inside, occlusion=occlusion, min_visib=min_visib, seed=seed)
+    out_dir = Path(out) / dataset
+    _copy_if_changed(src / "camera.json", out_dir / "camera.json")
+    for folder in ("models", "models_eval"):
+        if (src / folder).is_dir():
+            for f in sorted((src / folder).iterdir()):
+                if f.is_file():
+                    _copy_if_changed(f, out_dir / folder / f.name)
+    config = {
+        "pymeshpose": pymeshpose.__version__, "mode": mode, "source": str(src.resolve()), "obj_ids": targets,
+        "occluder_ids": occluders, "seed": int(seed), "backgrounds": None if backgrounds is None else [p.name for p in bg.files],
+        "source_split": source_split, "source_images": source_images, "poses": asdict(poses),
+        "occlusion": asdict(occlusion), "lighting": asdict(lighting), "reposition": bool(reposition),
+        "min_visib": float(min_visib), "K": np.asarray(camera["K"]).reshape(-1).tolist(), "width": width, "height": height,
+    }
+    split_dir = out_dir / split
+    run_generator(generator, split_dir, num_images, config=config, workers=workers, image_ext=image_ext, progress=progress)
+    return split_dir
