@@ -45,8 +45,10 @@ class TrainConfig:
         lambda_m, lambda_c: mask and centroid weights inside L_s.
         lambda_v, lambda_e, lambda_l: vertex, edge and Laplacian weights inside L_g.
         roi_size: side of the square ROI crop fed to the network, pixels.
-        mesh_vertices: vertex counts of the mesh hierarchy, coarsest first; the last level is the
-            mesh the network reconstructs.
+        mesh_vertices: vertices of the finest mesh-hierarchy level, the mesh the network
+            reconstructs (:func:`pymeshpose.geometry.hierarchy.build_mesh_hierarchy`).
+        mesh_levels: number of hierarchy levels (the GraphCNN upsamples from the coarsest).
+        mesh_factor: vertex ratio between consecutive levels.
         augment: colour/noise augmentation of the training crops.
         add_threshold: ADD(-S) correctness threshold as a fraction of the object diameter.
         proj_threshold: 2D projection correctness threshold, pixels.
@@ -79,7 +81,9 @@ class TrainConfig:
     lambda_e: float = 1.0
     lambda_l: float = 1.0
     roi_size: int = 128
-    mesh_vertices: tuple[int, ...] = (64, 256, 1024)
+    mesh_vertices: int = 1000
+    mesh_levels: int = 3
+    mesh_factor: int = 4
     augment: bool = True
     add_threshold: float = 0.1
     proj_threshold: float = 5.0
@@ -93,14 +97,6 @@ class TrainConfig:
         for f in fields(self):
             value = getattr(self, f.name)
             expected = _TYPES[f.name]
-            if f.name == "mesh_vertices":
-                if isinstance(value, list):
-                    object.__setattr__(self, f.name, tuple(value))
-                    value = self.mesh_vertices
-                ok = isinstance(value, tuple) and len(value) > 0 and all(_is_int(v) and v >= 4 for v in value)
-                if not ok or list(value) != sorted(value):
-                    raise ValueError(f"mesh_vertices: expected increasing vertex counts >= 4, got {value!r}")
-                continue
             if expected is float and _is_int(value):
                 object.__setattr__(self, f.name, float(value))
                 value = float(value)
@@ -110,7 +106,7 @@ class TrainConfig:
                 raise TypeError(f"{f.name}: expected {expected.__name__}, got {type(value).__name__} {value!r}")
             if expected is float and not math.isfinite(value):
                 raise ValueError(f"{f.name}: expected a finite number, got {value!r}")
-        positive = ("epochs", "batch_size", "roi_size", "lr")
+        positive = ("epochs", "batch_size", "roi_size", "lr", "mesh_levels")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name}: expected a value > 0, got {getattr(self, name)!r}")
@@ -120,20 +116,26 @@ class TrainConfig:
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}: expected a value >= 0, got {getattr(self, name)!r}")
+        if self.mesh_vertices < 4 or self.mesh_factor < 2:
+            raise ValueError(f"mesh_vertices, mesh_factor: expected >= 4 and >= 2, got {self.mesh_vertices}, "
+                             f"{self.mesh_factor}")
+        if self.mesh_vertices / self.mesh_factor ** (self.mesh_levels - 1) < 4:
+            raise ValueError(f"mesh_levels: the coarsest of {self.mesh_levels} levels would have "
+                             f"{self.mesh_vertices} / {self.mesh_factor}^{self.mesh_levels - 1} < 4 vertices")
         if not 0.0 <= self.val_fraction < 1.0:
             raise ValueError(f"val_fraction: expected a value in [0, 1), got {self.val_fraction!r}")
         if self.device.split(":")[0] not in ("cpu", "cuda"):
             raise ValueError(f"device: expected 'cpu' or 'cuda', got {self.device!r}")
 
     def to_dict(self) -> dict[str, Any]:
-        """The config as a plain dict of str, int, float, bool, None and lists (JSON and weights_only safe)."""
-        d = dataclasses.asdict(self)
-        d["mesh_vertices"] = list(self.mesh_vertices)
-        return d
+        """The config as a plain dict of str, int, float, bool and None (JSON and weights_only safe)."""
+        return dataclasses.asdict(self)
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "TrainConfig":
         """Inverse of :meth:`to_dict`; unknown keys raise ValueError, missing keys take defaults."""
+        if not isinstance(d, Mapping):
+            raise TypeError(f"config: expected a mapping, got {type(d).__name__}")
         unknown = sorted(set(d) - set(_TYPES))
         if unknown:
             raise ValueError(f"config: unknown field(s) {', '.join(unknown)}")
@@ -179,7 +181,6 @@ def _has_type(v: Any, expected: type) -> bool:
 
 
 _TYPES: dict[str, type] = {
-    f.name: {"str": str, "int": int, "float": float, "bool": bool, "str | None": str,
-             "tuple[int, ...]": tuple}[f.type]
+    f.name: {"str": str, "int": int, "float": float, "bool": bool, "str | None": str}[f.type]
     for f in fields(TrainConfig)
 }

@@ -19,10 +19,9 @@ def test_frozen():
 
 
 def test_dict_round_trip_is_plain_json():
-    c = TrainConfig(obj_id=5, mesh_vertices=(10, 40), val_split="test", lr=3e-4)
+    c = TrainConfig(obj_id=5, mesh_vertices=200, val_split="test", lr=3e-4)
     d = c.to_dict()
     assert json.loads(json.dumps(d)) == d
-    assert isinstance(d["mesh_vertices"], list)
     assert TrainConfig.from_dict(json.loads(json.dumps(d))) == c
 
 
@@ -44,7 +43,8 @@ def test_int_accepted_for_float():
     ({"epochs": True}, TypeError, "epochs: expected int, got bool"),
     ({"val_fraction": 1.0}, ValueError, r"val_fraction: expected a value in \[0, 1\)"),
     ({"device": "tpu"}, ValueError, "device: expected 'cpu' or 'cuda', got 'tpu'"),
-    ({"mesh_vertices": (100, 50)}, ValueError, "mesh_vertices: expected increasing"),
+    ({"mesh_vertices": 2}, ValueError, "mesh_vertices, mesh_factor: expected >= 4 and >= 2, got 2, 4"),
+    ({"mesh_vertices": 40, "mesh_levels": 3}, ValueError, "mesh_levels: the coarsest of 3 levels would have"),
     ({"lr": float("nan")}, ValueError, "lr: expected a finite number"),
     ({"dataset": 3}, TypeError, "dataset: expected str, got int"),
     ({"lambda_p": -1.0}, ValueError, "lambda_p: expected a value >= 0"),
