@@ -456,7 +456,7 @@ def render_masks(
         ix0, ix1, iy0, iy1 = max(x0, 0), min(x1, width - 1), max(y0, 0), min(y1, height - 1)
         if ix0 <= ix1 and iy0 <= iy1:
             full[i, iy0 : iy1 + 1, ix0 : ix1 + 1] = lone[iy0 - y0 : iy1 - y0 + 1, ix0 - x0 : ix1 - x0 + 1]
-    px_visib = visible.reshape(n, -1).sum(axis=1).astype(np.int64)
+    px_visib = visible.sum(axis=(1, 2)).astype(np.int64)
     fract = np.divide(px_visib, px_all, out=np.zeros(n, np.float64), where=px_all > 0)
     bbox_visib = np.stack([_bbox(m) for m in visible]) if n else np.zeros((0, 4), np.int64)
     return Masks(
