@@ -15,7 +15,9 @@ Symmetric objects: for a symmetry x -> S_r x + t_s of the model (model frame, mm
 (V, R_a) has the equivalent ground truth V_s = (V_can S_r^T + t_s) R_a^T, R_a,s = R_a S_r (with t_s
 = 0 this is V @ (R_a S_r)^T). L_v and L_a take the minimum over the symmetry set (the identity is
 always included); L_l uses the ground truth that minimises L_v; L_e does not depend on the choice.
-Gradients flow through the minimum.
+Gradients flow through the minimum (to the chosen ground truth). The L_v minimum is found in closed
+form (:func:`closest_symmetry`), so that hundreds of symmetries (a discretised continuous one) cost
+little.
 """
 
 from __future__ import annotations
@@ -259,6 +261,44 @@ def symmetric_ground_truth(
     return vertices, rotations
 
 
+@torch.no_grad()
+def closest_symmetry(
+    mesh: torch.Tensor, canonical: torch.Tensor, R_a: torch.Tensor, transforms: torch.Tensor
+) -> torch.Tensor:
+    """For each sample, the transform s whose ground truth V_s = (V_can S_r^T + t_s) R_a^T is nearest
+    to ``mesh`` (smallest sum of squared vertex distances, i.e. smallest L_v).
+
+    Costs O(B V + B S) instead of the O(B S V) of comparing every V_s: with q_i = R_a^T p_i,
+    A = sum_i q_i c_i^T and m = sum_i q_i,
+
+        sum_i ||p_i - R_a (S_r c_i + t_s)||^2 = const - 2 <S_r, A> - 2 m . t_s
+                                                + 2 t_s . S_r sum_i c_i + V ||t_s||^2,
+
+    evaluated in float64. Not differentiable (a selection).
+
+    Args:
+        mesh: (B, V, 3) float, predicted vertices p_i, mm.
+        canonical: (V, 3) float, V_can, mm.
+        R_a: (B, 3, 3) float, ground-truth allocentric rotations.
+        transforms: (S, 4, 4) float, the candidate model-frame transforms (include the identity).
+
+    Returns:
+        (B,) int64 indices into ``transforms``.
+    """
+    p, c, r, t4 = (x.detach().to(torch.float64) for x in (mesh, canonical, R_a, transforms))
+    sr, ts = t4[:, :3, :3], t4[:, :3, 3]
+    q = p @ r  # rows q_i = R_a^T p_i
+    a = q.mT @ c  # (B, 3, 3) = sum_i q_i c_i^T
+    m = q.sum(1)  # (B, 3)
+    csum = c.sum(0)  # (3,)
+    cost = (
+        -2 * torch.einsum("sjk,bjk->bs", sr, a)
+        - 2 * m @ ts.T
+        + (2 * (ts * (sr @ csum)).sum(-1) + c.shape[0] * (ts**2).sum(-1)).unsqueeze(0)
+    )
+    return cost.argmin(dim=1)
+
+
 class MeshPoseLoss(nn.Module):
     """The total training loss L of :class:`pymeshpose.models.posenet.MeshPoseNet` (paper eq. 9).
 
@@ -313,6 +353,10 @@ class MeshPoseLoss(nn.Module):
         )
         self.heatmap_reduction = heatmap_reduction
 
+    def _symmetry_set(self) -> torch.Tensor:
+        eye = torch.eye(4, dtype=self.canonical.dtype, device=self.canonical.device).unsqueeze(0)
+        return eye if self.symmetries is None else torch.cat([eye, self.symmetries], 0)
+
     def forward(self, outputs: dict, targets: dict) -> dict[str, torch.Tensor]:
         """Computes L and its parts.
 
@@ -334,19 +378,18 @@ class MeshPoseLoss(nn.Module):
         R_gt = targets["R_a"]
         check_tensor(mesh, "outputs['mesh']", shape=("B", self.canonical.shape[0], 3))
         check_tensor(R_gt, "targets['R_a']", shape=(mesh.shape[0], 3, 3))
-        gt_vertices, gt_rotations = symmetric_ground_truth(self.canonical, R_gt.to(self.canonical.dtype), self.symmetries)
-        gt_vertices, gt_rotations = gt_vertices.to(mesh.dtype), gt_rotations.to(R_a.dtype)
-        b, s, v, _ = gt_vertices.shape
-        per_sym_v = vertex_loss(
-            mesh.unsqueeze(1).expand(b, s, v, 3).reshape(b * s, v, 3), gt_vertices.reshape(b * s, v, 3), self.diameter
-        ).reshape(b, s)
-        l_v, choice = per_sym_v.min(dim=1)
-        chosen = gt_vertices[torch.arange(b, device=mesh.device), choice]
+        sym = self._symmetry_set()
+        choice = closest_symmetry(mesh, self.canonical, R_gt, sym)
+        sr, ts = sym[choice, :3, :3], sym[choice, :3, 3]  # (B, 3, 3), (B, 3)
+        chosen = ((self.canonical.unsqueeze(0) @ sr.mT + ts.unsqueeze(1)) @ R_gt.to(sym.dtype).mT).to(mesh.dtype)
+        l_v = vertex_loss(mesh, chosen, self.diameter)
         l_e = edge_loss(mesh, chosen, self.edges, self.diameter)
         l_l = laplacian_loss(mesh, chosen, self.edges, self.diameter)
+        b, n = R_a.shape[0], sym.shape[0]
+        gt_rotations = (R_gt.to(sym.dtype).unsqueeze(1) @ sym[:, :3, :3].unsqueeze(0)).to(R_a.dtype)
         per_sym_a = rotation_loss(
-            R_a.unsqueeze(1).expand(b, s, 3, 3).reshape(b * s, 3, 3), gt_rotations.reshape(b * s, 3, 3)
-        ).reshape(b, s)
+            R_a.unsqueeze(1).expand(b, n, 3, 3).reshape(b * n, 3, 3), gt_rotations.reshape(b * n, 3, 3)
+        ).reshape(b, n)
         l_a = per_sym_a.min(dim=1).values
         l_m, l_c = _localizer_terms(
             outputs["masks"], outputs["heatmaps"], targets["masks"], targets["heatmaps"], self.heatmap_reduction

@@ -10,6 +10,7 @@ from pymeshpose.models.losses import (
     laplacian_loss,
     localizer_loss,
     mask_loss,
+    closest_symmetry,
     rotation_loss,
     symmetric_ground_truth,
     vertex_loss,
@@ -209,6 +210,23 @@ class TestSymmetry:
                 S = sym[s]
                 torch.testing.assert_close(verts[b, s + 1], (can @ S[:3, :3].T + S[:3, 3]) @ R_a[b].T)
                 torch.testing.assert_close(rots[b, s + 1], R_a[b] @ S[:3, :3])
+
+    def test_closest_symmetry_matches_brute_force(self):
+        g = torch.Generator().manual_seed(8)
+        can = torch.randn(30, 3, generator=g, dtype=torch.float64) * 20
+        R_a = torch.stack([axis_angle(torch.randn(3, generator=g), 0.3 * k) for k in range(6)])
+        sym = torch.eye(4, dtype=torch.float64).repeat(12, 1, 1)
+        for s in range(1, 12):
+            sym[s, :3, :3] = axis_angle(torch.randn(3, generator=g), float(torch.rand(1, generator=g)) * 3)
+            sym[s, :3, 3] = torch.randn(3, generator=g, dtype=torch.float64) * 5
+        mesh = torch.randn(6, 30, 3, generator=g, dtype=torch.float64) * 20
+        verts, _ = symmetric_ground_truth(can, R_a, sym)  # identity prepended: index s + 1 is sym[s]
+        brute = ((mesh.unsqueeze(1) - verts[:, 1:]) ** 2).sum((-1, -2)).argmin(1)
+        assert closest_symmetry(mesh, can, R_a, sym).tolist() == brute.tolist()
+        # a mesh at a symmetric ground truth selects it
+        picks = torch.tensor([3, 0, 7, 11, 5, 2])
+        near = verts[torch.arange(6), picks + 1] + 0.01 * torch.randn(6, 30, 3, generator=g, dtype=torch.float64)
+        assert closest_symmetry(near.float(), can.float(), R_a.float(), sym.float()).tolist() == picks.tolist()
 
     def test_minimum_picks_the_symmetric_ground_truth(self):
         g = torch.Generator().manual_seed(6)
