@@ -11,6 +11,8 @@ from pymeshpose import _core
 
 __version__ = "0.1.0"
 
+from pymeshpose.inference import Pose, PoseEstimator  # noqa: E402  (needs _core loaded first)
+
 
 def set_num_threads(n: int) -> None:
     """Sets the number of threads of both torch and the native core.
@@ -30,3 +32,4 @@ def get_num_threads() -> int:
 
 
 __all__ = ["set_num_threads", "get_num_threads", "__version__"]
+__all__ += ["Pose", "PoseEstimator"]

@@ -1,0 +1,202 @@
+"""Evaluation reports: the paper-shaped tables (markdown and CSV), results.json and the plots.
+
+:func:`write_report` writes, into a folder::
+
+    metrics.md        per-object table (the paper's Tables 1 and 3 columns) + the self-validation
+    metrics.csv       the same numbers, one row per object and a "mean" row
+    results.json      Evaluation.to_dict(): settings, per-object metrics, mean, self-validation,
+                      and every ground-truth instance's errors
+    accuracy_curve.png   ADD(-S) accuracy against the threshold (0 to auc_max mm), per object
+    residual_hist.png    mean rotation error per band of standardised reconstruction residual
+
+Percentages in the tables are recalls x 100, as the paper prints them.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from pymeshpose.eval.evaluate import Evaluation, accuracy_curve
+from pymeshpose.eval.viz import plot_bars, plot_curves, save_png
+
+__all__ = ["LMO_NAMES", "PAPER_OCCLUSION_PROJ2D", "metrics_table", "write_report"]
+
+#: Object names of LINEMOD / LM-O by BOP obj_id.
+LMO_NAMES = {1: "ape", 2: "benchvise", 4: "camera", 5: "can", 6: "cat", 8: "driller", 9: "duck", 10: "eggbox",
+             11: "glue", 12: "holepuncher", 13: "iron", 14: "lamp", 15: "phone"}
+#: The paper's Table 3: 2D projection accuracy (%) on OCCLUSION (LM-O), by BOP obj_id.
+PAPER_OCCLUSION_PROJ2D = {1: 42.50, 5: 30.72, 6: 22.32, 8: 44.89, 9: 16.80, 10: 15.57, 11: 4.28, 12: 57.5}
+
+_COLUMNS = (  # (key, header, format)
+    ("count", "N", "{:d}"),
+    ("found", "found", "{:d}"),
+    ("add_recall", "ADD(-S) <10% d [%]", "pct"),
+    ("proj_recall", "2D proj <5 px [%]", "pct"),
+    ("auc", "AUC ADD(-S) <100 mm [%]", "pct"),
+    ("mean_rot_deg", "rot err [deg]", "{:.2f}"),
+    ("median_rot_deg", "median rot err [deg]", "{:.2f}"),
+    ("mean_trans_mm", "trans err [mm]", "{:.1f}"),
+)
+
+
+def _cell(value, fmt: str) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-"
+    if fmt == "pct":
+        return f"{100.0 * value:.2f}"
+    return fmt.format(int(value) if fmt == "{:d}" else value)
+
+
+def _headers(evaluation: Evaluation) -> list[str]:
+    s = evaluation.settings
+    out = []
+    for key, header, _ in _COLUMNS:
+        if key == "add_recall":
+            header = f"ADD(-S) <{100 * s['add_threshold']:g}% d [%]"
+        elif key == "proj_recall":
+            header = f"2D proj <{s['proj_threshold']:g} px [%]"
+        elif key == "auc":
+            header = f"AUC ADD(-S) <{s['auc_max']:g} mm [%]"
+        out.append(header)
+    return out
+
+
+def _name(m: Mapping) -> str:
+    name = m.get("name") or f"obj {m['obj_id']}"
+    return name + ("*" if m.get("symmetric") else "")
+
+
+def metrics_table(evaluation: Evaluation, paper: Mapping[int, float] | None = None,
+                  paper_label: str = "paper 2D proj [%]") -> str:
+    """The per-object table in markdown (symmetric objects marked *, as in the paper).
+
+    Args:
+        evaluation: from :func:`pymeshpose.eval.evaluate_poses`.
+        paper: optional {obj_id: value} printed in an extra column (e.g. :data:`PAPER_OCCLUSION_PROJ2D`).
+        paper_label: that column's header.
+    """
+    headers = ["object"] + _headers(evaluation) + ([paper_label] if paper else [])
+    lines = ["| " + " | ".join(headers) + " |", "|" + "|".join(["---"] + ["---:"] * (len(headers) - 1)) + "|"]
+    for obj_id, m in evaluation.per_object.items():
+        cells = [_name(m)] + [_cell(m[k], f) for k, _, f in _COLUMNS]
+        if paper:
+            cells.append(f"{paper[obj_id]:.2f}" if obj_id in paper else "-")
+        lines.append("| " + " | ".join(cells) + " |")
+    if len(evaluation.per_object) > 1:
+        mean = evaluation.mean
+        cells = ["**mean**"] + [_cell(mean.get(k), f) for k, _, f in _COLUMNS]
+        if paper:
+            vals = [paper[o] for o in evaluation.per_object if o in paper]
+            cells.append(f"{np.mean(vals):.2f}" if vals else "-")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _self_validation_text(evaluation: Evaluation) -> str:
+    sv = evaluation.self_validation
+
+    def num(x, fmt="{:.3f}"):
+        return "-" if x is None or not math.isfinite(x) else fmt.format(x)
+
+    lines = [
+        "Self-validation (score = exp(-residual / (alpha * diameter)), see pymeshpose.inference):",
+        "",
+        f"- Spearman correlation, score vs rotation error: {num(sv['spearman_score_rot'])} "
+        "(negative: a higher score goes with a smaller error)",
+        f"- Spearman correlation, reconstruction residual vs rotation error: {num(sv['spearman_residual_rot'])}",
+        "",
+        "| standardised residual z | N | mean rot err [deg] | mean ADD(-S) / d | ADD(-S) recall [%] |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for b in sv["bands"]:
+        lines.append(f"| [{_band(b['low'])}, {_band(b['high'])}) | {b['count']} | {num(b['mean_rot_deg'], '{:.2f}')} | "
+                     f"{num(b['mean_add_rel'])} | {num(100 * b['add_recall'] if b['count'] else math.nan, '{:.1f}')} |")
+    return "\n".join(lines) + "\n"
+
+
+def _band(x: float) -> str:
+    return "-inf" if x == -math.inf else "inf" if x == math.inf else f"{x:g}"
+
+
+def _csv(evaluation: Evaluation) -> str:
+    buf = io.StringIO()
+    keys = [k for k, _, _ in _COLUMNS]
+    extra = ["mean_add_mm", "mean_proj_px"]
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["obj_id", "name", "symmetric", "diameter_mm"] + keys + extra)
+    for obj_id, m in evaluation.per_object.items():
+        w.writerow([obj_id, m["name"], int(m["symmetric"]), f"{m['diameter']:.3f}"] + [_num(m[k]) for k in keys + extra])
+    mean = evaluation.mean
+    w.writerow(["mean", "", "", ""] + [_num(mean.get(k)) for k in keys + extra])
+    return buf.getvalue()
+
+
+def _num(x) -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return ""
+    return str(int(x)) if isinstance(x, (int, np.integer)) else f"{float(x):.6g}"
+
+
+def accuracy_curve_image(evaluation: Evaluation, steps: int = 201):
+    """The ADD(-S) accuracy-threshold curve (%, 0 to auc_max mm), one curve per object."""
+    xmax = evaluation.settings["auc_max"]
+    x = np.linspace(0.0, xmax, steps)
+    curves = {}
+    for obj_id, m in evaluation.per_object.items():
+        errs = [r["add_mm"] for r in evaluation.instances if r["obj_id"] == obj_id]
+        curves[f"{_name(m)} (AUC {100 * m['auc']:.1f})"] = (x, 100.0 * accuracy_curve(errs, x))
+    return plot_curves(curves, "ADD(-S) threshold [mm]", "accuracy [%]", "Accuracy-threshold curve", ylim=(0, 100))
+
+
+def residual_histogram_image(evaluation: Evaluation):
+    """Mean rotation error per band of standardised reconstruction residual (the paper's Fig. 6)."""
+    bands = evaluation.self_validation["bands"]
+    labels = [f"[{_band(b['low'])},{_band(b['high'])})" for b in bands]
+    values = [b["mean_rot_deg"] for b in bands]
+    notes = [f"n={b['count']}" for b in bands]
+    return plot_bars(labels, values, "standardised reconstruction residual z (std. dev.)", "mean rot err [deg]",
+                     "Pose error vs reconstruction residual", annotations=notes)
+
+
+def write_report(evaluation: Evaluation, folder, title: str = "Evaluation", paper: Mapping[int, float] | None = None,
+                 notes: str = "") -> dict[str, Path]:
+    """Writes metrics.md, metrics.csv, results.json and the two plots into ``folder`` (module docstring).
+
+    Args:
+        evaluation: from :func:`pymeshpose.eval.evaluate_poses`.
+        folder: output folder (created).
+        title: heading of metrics.md.
+        paper: optional {obj_id: paper value} column (e.g. :data:`PAPER_OCCLUSION_PROJ2D`).
+        notes: markdown paragraph placed under the title (what was evaluated, how).
+
+    Returns:
+        {"markdown", "csv", "json", "curve", "histogram"}: the files written.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    s = evaluation.settings
+    md = [f"# {title}", ""]
+    if notes:
+        md += [notes.strip(), ""]
+    md += [metrics_table(evaluation, paper), "",
+           f"{evaluation.mean['count']} ground-truth instances, {evaluation.mean['found']} with a prediction, "
+           f"{evaluation.false_positives} unmatched predictions. Thresholds: ADD(-S) < {s['add_threshold']:g} x diameter "
+           f"(ADI for objects marked *), 2D projection < {s['proj_threshold']:g} px, AUC up to {s['auc_max']:g} mm.",
+           "", _self_validation_text(evaluation)]
+    paths = {
+        "markdown": folder / "metrics.md", "csv": folder / "metrics.csv", "json": folder / "results.json",
+        "curve": folder / "accuracy_curve.png", "histogram": folder / "residual_hist.png",
+    }
+    paths["markdown"].write_text("\n".join(md))
+    paths["csv"].write_text(_csv(evaluation))
+    paths["json"].write_text(json.dumps(evaluation.to_dict(), indent=1) + "\n")
+    save_png(paths["curve"], accuracy_curve_image(evaluation))
+    save_png(paths["histogram"], residual_histogram_image(evaluation))
+    return paths

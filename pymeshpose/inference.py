@@ -1,0 +1,578 @@
+"""6D poses in an image: detection -> ROI -> mask / centroid -> mesh -> rotation -> pose.
+
+:class:`PoseEstimator` runs trained pose networks (one :class:`pymeshpose.models.posenet.MeshPoseNet`
+per object, as in the paper) on an RGB image and returns one :class:`Pose` per detection.
+
+Conventions: a pose maps model to camera, ``x_cam = R @ x_model + t``, t in millimetres; K is the
+(3, 3) pinhole matrix, ``u = fx x / z + cx``, ``v = fy y / z + cy``; the pixel in row i, column j has
+its centre at (u, v) = (j, i). A box ``(x0, y0, x1, y1)`` is in those continuous pixel coordinates
+(a box tight around the pixels of columns a..b spans x0 = a - 0.5 .. x1 = b + 0.5).
+
+Pipeline, per detection:
+
+1. ROI: the square of side ``pad * max(x1 - x0, y1 - y0)`` centred on the box (pad 1.5, as in
+   training), cropped to S x S (:func:`pymeshpose.data.crops.crop_roi`); ``A`` maps image pixels to
+   ROI pixels and ``K_roi = A K`` (:mod:`pymeshpose.data.crops`).
+2. Network (all ROIs of one object in one batch): mask probabilities and centroid heatmap (scale 0),
+   the reconstructed mesh, ``R_a`` by Procrustes and the reconstruction residual (mm).
+3. Centroid: the heatmap's sub-pixel peak (:func:`pymeshpose.models.localizer.decode_centroid`), in
+   ROI pixels; in the image, ``c = A^-1 (u_roi, v_roi, 1)``.
+4. Lifting (:func:`pymeshpose.train.lifting.lift_from_mask_box`, the one implementation shared with
+   validation): ``R = R_c R_a``, ``t = d r`` with r the centroid's ray and d refined until the model,
+   turned by R and placed at d, projects to a box whose diagonal equals that of the predicted mask's
+   box (``mask > 0.5``). The model's projected box is that of its convex hull's vertices (a
+   perspective projection's extremes over a convex body are at its vertices), a few hundred points.
+5. Score (self-validation, paper section 5.2): the reconstruction residual r (mean distance, mm,
+   between the reconstructed mesh and the canonical mesh rigidly aligned to it) mapped to (0, 1],
+
+       score = exp(-r / (alpha * diameter)) * s_det,     alpha = 0.05 by default,
+
+   times the detection score s_det when the detection has one (1 otherwise). A residual of 5% of
+   the diameter gives 0.37 (times s_det).
+
+Detections (``predict(..., detections=...)``) may be:
+
+* ``None``: the estimator's detector runs (a :class:`pymeshpose.models.detector.CenterNetDetector`
+  loaded with the checkpoints); without one, ``predict`` raises ValueError asking for detections.
+* a list of dicts, each with ``"obj_id"`` (or ``"category_id"``, as in BOP's default detections),
+  optional ``"score"``, and either ``"box"`` = (x0, y0, x1, y1) in the continuous coordinates
+  above, or ``"bbox"`` = [x, y, w, h] in the COCO convention used by BOP's default detections
+  files ((x, y) the top-left corner, integer coordinates on pixel edges), i.e. the box
+  (x - 0.5, y - 0.5, x + w - 0.5, y + h - 0.5);
+* an array (N, 5) ``[obj_id, x0, y0, x1, y1]`` or (N, 6) ``[..., score]``;
+* a :class:`pymeshpose.models.detector.Detections`.
+
+Detections of objects the estimator has no network for are ignored; an empty list gives an empty
+result. Everything runs under ``torch.inference_mode``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import torch
+
+from pymeshpose.data.crops import crop_roi, roi_matrix
+from pymeshpose.data.objects import ObjectModel
+from pymeshpose.models.localizer import decode_centroid, gaussian_heatmap
+from pymeshpose.train.lifting import lift_from_mask_box, mask_box_diagonal
+
+__all__ = ["Pose", "PoseEstimator", "parse_detections", "roi_from_box"]
+
+#: Residual scale of the score, as a fraction of the object's diameter (module docstring).
+SCORE_ALPHA = 0.05
+#: ROI padding factor (the one the training crops use, :class:`pymeshpose.data.crops.RoiDataset`).
+ROI_PAD = 1.5
+
+
+@dataclass(frozen=True, eq=False)
+class Pose:
+    """One object's estimated pose and what it was computed from.
+
+    Attributes:
+        obj_id: the object.
+        R: (3, 3) float64 rotation, model -> camera. t: (3,) float64, mm, camera frame;
+            x_cam = R @ x_model + t.
+        score: in (0, 1], the self-validation score (module docstring), times the detection score.
+        box: (4,) float64 (x0, y0, x1, y1), the detection box, image pixels.
+        roi: (4,) float64 (x0, y0, x1, y1), the square ROI cropped around it, image pixels.
+        centroid: (2,) float64 (u, v), the projected object centre, image pixels (sub-pixel).
+        mask: (S, S) float32 mask probabilities in the ROI (row i, column j: ROI pixel (j, i)).
+        heatmap: (S, S) float32 centroid heatmap in the ROI.
+        mesh: (V, 3) float32, mm, the reconstructed mesh in the allocentric frame (the model
+            rotated by about R_a, its origin at 0); :meth:`mesh_camera` places it in the camera frame.
+        R_allo: (3, 3) float64, the allocentric rotation R_a; R = R_c R_a.
+        residual: mm, the reconstruction residual after Procrustes alignment.
+        reconstruction_score: exp(-residual / (alpha * diameter)) in (0, 1].
+        detection_score: the detection's score (1.0 when it had none).
+        roi_image: (S, S, 3) uint8 RGB, the crop the network saw.
+    """
+
+    obj_id: int
+    R: np.ndarray
+    t: np.ndarray
+    score: float
+    box: np.ndarray
+    roi: np.ndarray
+    centroid: np.ndarray
+    mask: np.ndarray
+    heatmap: np.ndarray
+    mesh: np.ndarray
+    R_allo: np.ndarray
+    residual: float
+    reconstruction_score: float
+    detection_score: float
+    roi_image: np.ndarray = field(repr=False)
+
+    def mesh_camera(self) -> np.ndarray:
+        """(V, 3) float64, mm: the reconstructed mesh in the camera frame, ``x = R_c x_allo + t``."""
+        R_c = self.R @ self.R_allo.T
+        return self.mesh.astype(np.float64) @ R_c.T + self.t
+
+    def image_mask(self, height: int, width: int, threshold: float = 0.5) -> np.ndarray:
+        """(height, width) bool, the ROI mask (``mask > threshold``) resampled into the image."""
+        import cv2
+
+        A = roi_matrix(self.roi, self.mask.shape[0])
+        warped = cv2.warpAffine(self.mask, np.linalg.inv(A)[:2], (int(width), int(height)), flags=cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        return warped > threshold
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary: obj_id, R (9, row-major), t (mm), score, box, centroid, residual."""
+        return {
+            "obj_id": int(self.obj_id), "R": [float(x) for x in self.R.reshape(-1)],
+            "t": [float(x) for x in self.t], "score": float(self.score),
+            "box": [float(x) for x in self.box], "centroid": [float(x) for x in self.centroid],
+            "residual_mm": float(self.residual), "reconstruction_score": float(self.reconstruction_score),
+            "detection_score": float(self.detection_score),
+        }
+
+
+def roi_from_box(box, pad: float = ROI_PAD) -> np.ndarray:
+    """The square ROI (x0, y0, x1, y1) around a box: same centre, side ``pad * max(x1 - x0, y1 - y0)``.
+
+    Args:
+        box: (4,) (x0, y0, x1, y1), continuous image pixels (module docstring), x1 > x0, y1 > y0.
+        pad: padding factor > 0.
+
+    Returns:
+        (4,) float64.
+    """
+    x0, y0, x1, y1 = (float(v) for v in box)
+    if not (x1 > x0 and y1 > y0 and all(math.isfinite(v) for v in (x0, y0, x1, y1))):
+        raise ValueError(f"box: expected finite (x0, y0, x1, y1) with x1 > x0 and y1 > y0, got {[x0, y0, x1, y1]}")
+    if not (pad > 0 and math.isfinite(pad)):
+        raise ValueError(f"pad: expected a finite factor > 0, got {pad}")
+    cu, cv = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+    half = 0.5 * pad * max(x1 - x0, y1 - y0)
+    return np.array([cu - half, cv - half, cu + half, cv + half])
+
+
+def parse_detections(detections) -> list[tuple[int, np.ndarray, float | None]]:
+    """Detections in any accepted form (module docstring) -> [(obj_id, box (4,) x0 y0 x1 y1, score or None)].
+
+    Raises:
+        TypeError: an unsupported container. ValueError: a malformed entry (named by its index).
+    """
+    from pymeshpose.models.detector import Detections
+
+    out: list[tuple[int, np.ndarray, float | None]] = []
+    if isinstance(detections, Detections):
+        boxes = detections.boxes.detach().cpu().double().numpy()
+        for k in range(len(boxes)):
+            out.append((int(detections.obj_ids[k]), boxes[k], float(detections.scores[k])))
+        return out
+    if isinstance(detections, (np.ndarray, torch.Tensor)):
+        arr = np.asarray(detections.detach().cpu() if isinstance(detections, torch.Tensor) else detections,
+                         dtype=np.float64)
+        if arr.size == 0:
+            return out
+        if arr.ndim != 2 or arr.shape[1] not in (5, 6):
+            raise ValueError(f"detections: expected an array (N, 5) [obj_id, x0, y0, x1, y1] or (N, 6) [..., score], "
+                             f"got shape {arr.shape}")
+        for k, row in enumerate(arr):
+            if row[0] != round(row[0]):
+                raise ValueError(f"detections[{k}]: expected an integer obj_id, got {row[0]}")
+            out.append((int(row[0]), _check_box(row[1:5], k), None if arr.shape[1] == 5 else float(row[5])))
+        return out
+    if not isinstance(detections, (list, tuple)):
+        raise TypeError(f"detections: expected None, a list of dicts, an (N, 5|6) array or Detections, "
+                        f"got {type(detections).__name__}")
+    for k, d in enumerate(detections):
+        if not isinstance(d, Mapping):
+            raise TypeError(f"detections[{k}]: expected a dict, got {type(d).__name__}")
+        obj_id = d.get("obj_id", d.get("category_id"))
+        if obj_id is None:
+            raise ValueError(f"detections[{k}]: expected an 'obj_id' (or 'category_id') entry, got keys {sorted(d)}")
+        if "box" in d:
+            box = _check_box(d["box"], k)
+        elif "bbox" in d:
+            x, y, w, h = _check_box(d["bbox"], k, xywh=True)
+            box = np.array([x - 0.5, y - 0.5, x + w - 0.5, y + h - 0.5])
+        else:
+            raise ValueError(f"detections[{k}]: expected a 'box' (x0, y0, x1, y1) or a 'bbox' [x, y, w, h], "
+                             f"got keys {sorted(d)}")
+        score = d.get("score")
+        out.append((int(obj_id), box, None if score is None else float(score)))
+    return out
+
+
+def _check_box(box, k: int, xywh: bool = False) -> np.ndarray:
+    b = np.asarray(box, dtype=np.float64).reshape(-1)
+    name = "bbox" if xywh else "box"
+    if b.shape != (4,) or not np.isfinite(b).all():
+        raise ValueError(f"detections[{k}]: {name}: expected 4 finite numbers, got {list(np.ravel(box))}")
+    if (xywh and (b[2] <= 0 or b[3] <= 0)) or (not xywh and (b[2] <= b[0] or b[3] <= b[1])):
+        what = "w, h > 0" if xywh else "x1 > x0 and y1 > y0"
+        raise ValueError(f"detections[{k}]: {name}: expected {what}, got {b.tolist()}")
+    return b
+
+
+def _check_image(image) -> np.ndarray:
+    if isinstance(image, torch.Tensor) or not isinstance(image, np.ndarray):
+        raise TypeError(f"image: expected an (H, W, 3) uint8 RGB numpy array, got {type(image).__name__}")
+    if image.ndim != 3 or image.shape[2] != 3 or image.shape[0] < 1 or image.shape[1] < 1:
+        raise ValueError(f"image: expected shape (H, W, 3) (RGB), got {image.shape}")
+    if image.dtype != np.uint8:
+        raise TypeError(f"image: expected dtype uint8 (RGB in [0, 255]), got {image.dtype}")
+    return image
+
+
+def _check_K(K) -> np.ndarray:
+    k = np.asarray(K.detach().cpu() if isinstance(K, torch.Tensor) else K, dtype=np.float64)
+    if k.shape != (3, 3):
+        raise ValueError(f"K: expected a (3, 3) intrinsic matrix, got shape {k.shape}")
+    if not np.isfinite(k).all():
+        raise ValueError("K: expected finite values, got NaN or inf")
+    if not np.allclose(k[2], [0.0, 0.0, 1.0], rtol=0, atol=1e-6):
+        raise ValueError(f"K: expected a pinhole matrix with last row (0, 0, 1), got {k[2].tolist()}")
+    if abs(np.linalg.det(k)) <= 1e-12 * max(abs(k[0, 0]), abs(k[1, 1]), 1e-300) ** 2:
+        raise ValueError(f"K: expected an invertible matrix (fx, fy != 0), got det(K) = {np.linalg.det(k):g}")
+    return k
+
+
+class _ObjectNet:
+    """A pose network with the object data inference needs (its diameter, convex-hull points)."""
+
+    def __init__(self, network: torch.nn.Module, model: ObjectModel):
+        import trimesh
+
+        self.network = network
+        self.model = model
+        self.diameter = float(model.diameter)
+        try:
+            hull = trimesh.convex.convex_hull(model.vertices)
+            points = np.asarray(hull.vertices, dtype=np.float64)
+        except Exception:  # noqa: BLE001 - a degenerate (flat) model has no 3D hull; its vertices do the same job
+            points = np.asarray(model.vertices, dtype=np.float64)
+        self.hull = torch.from_numpy(np.ascontiguousarray(points))
+
+    @property
+    def roi_size(self) -> int:
+        return int(self.network.roi_size)
+
+
+class PoseEstimator:
+    """Estimates 6D poses of known objects in RGB images (module docstring).
+
+    Build it with :meth:`load` from training checkpoints, or directly from networks.
+
+    Args:
+        networks: {obj_id: MeshPoseNet} trained networks (eval mode is set here).
+        objects: {obj_id: ObjectModel} the models the networks were trained on (mm).
+        detector: optional CenterNet-style detector (:class:`pymeshpose.models.detector.CenterNetDetector`)
+            used when ``predict`` gets no detections.
+        pad: ROI padding factor (must match training: 1.5).
+        score_alpha: alpha of the score (module docstring), > 0.
+        lift_iterations: fixed-point steps of the distance (1: the paper's single ratio).
+        reference_distance: mm, where the model is first placed to measure its projected box.
+        mask_threshold: mask probability above which a pixel is the object (for the mask's box).
+        detector_threshold, max_detections: the detector's score threshold and per-image cap.
+    """
+
+    def __init__(self, networks: Mapping[int, torch.nn.Module], objects: Mapping[int, ObjectModel], detector=None, *,
+                 pad: float = ROI_PAD, score_alpha: float = SCORE_ALPHA, lift_iterations: int = 3,
+                 reference_distance: float = 1000.0, mask_threshold: float = 0.5, detector_threshold: float = 0.3,
+                 max_detections: int = 20):
+        missing = sorted(set(networks) - set(objects))
+        if missing:
+            raise ValueError(f"objects: expected an ObjectModel for every network, missing obj_id {missing}")
+        if not (score_alpha > 0 and math.isfinite(score_alpha)):
+            raise ValueError(f"score_alpha: expected a finite value > 0, got {score_alpha!r}")
+        if not (pad > 0 and math.isfinite(pad)):
+            raise ValueError(f"pad: expected a finite factor > 0, got {pad!r}")
+        self._nets = {int(k): _ObjectNet(net.eval(), objects[k]) for k, net in networks.items()}
+        self.detector = None if detector is None else detector.eval()
+        self.pad = float(pad)
+        self.score_alpha = float(score_alpha)
+        self.lift_iterations = int(lift_iterations)
+        self.reference_distance = float(reference_distance)
+        self.mask_threshold = float(mask_threshold)
+        self.detector_threshold = float(detector_threshold)
+        self.max_detections = int(max_detections)
+        #: seconds spent in each stage by the last call: detect, crop, network, lift, total
+        self.last_timings: dict[str, float] = {}
+
+    # -- construction ---------------------------------------------------------------------------
+
+    @classmethod
+    def load(cls, checkpoints, *, objects: Mapping[int, ObjectModel] | None = None, models_dir=None, detector=None,
+             device: str = "cpu", fuse: bool = True, **options) -> "PoseEstimator":
+        """Loads pose networks from training checkpoints (``pymeshpose train``'s best.pt / last.pt).
+
+        The network is rebuilt from the object's model and the checkpoint's config (ROI size, mesh
+        hierarchy), and the hierarchy's fingerprint must match the one saved at training.
+
+        Args:
+            checkpoints: a checkpoint path, or several (one per object).
+            objects: optional {obj_id: ObjectModel}; else each model is read from ``models_dir``, or
+                from ``<bop_root>/<dataset>/models`` of the checkpoint's config.
+            models_dir: a BOP models folder holding ``obj_{obj_id:06d}.ply`` (and models_info.json).
+            detector: a CenterNetDetector, or a file holding a ``"detector"`` entry
+                ({"object_ids", "input_size", "state_dict"}, optionally "widths" and "head_channels");
+                None: the first checkpoint with such an entry, if any.
+            device: "cpu" or "cuda".
+            fuse: fold BatchNorm into the convolutions (faster; the networks are then inference-only).
+            **options: the constructor's keyword options (pad, score_alpha, ...).
+
+        Raises:
+            CheckpointError: a missing, corrupt or incompatible checkpoint (names the file).
+            FileNotFoundError: the object's model cannot be found (names the path).
+        """
+        from pymeshpose.geometry.hierarchy import build_mesh_hierarchy
+        from pymeshpose.models.posenet import MeshPoseNet
+        from pymeshpose.train.checkpoint import CheckpointError, load_checkpoint
+        from pymeshpose.train.config import TrainConfig
+
+        paths = [checkpoints] if isinstance(checkpoints, (str, Path)) else list(checkpoints)
+        if not paths:
+            raise ValueError("checkpoints: expected at least one checkpoint file, got none")
+        networks, models, detector_state = {}, {}, None
+        for path in paths:
+            state = load_checkpoint(path, map_location=device)
+            try:
+                config = TrainConfig.from_dict(state["config"])
+            except (TypeError, ValueError) as e:
+                raise CheckpointError(f"{path}: unreadable training config ({e})") from None
+            obj_id = int(state["obj_id"])
+            if obj_id in networks:
+                raise ValueError(f"checkpoints: two checkpoints for object {obj_id} ({path})")
+            if objects is not None and obj_id in objects:
+                model = objects[obj_id]
+            else:
+                folder = Path(models_dir) if models_dir is not None else Path(config.bop_root) / config.dataset / "models"
+                ply = folder / f"obj_{obj_id:06d}.ply"
+                if not ply.is_file():
+                    raise FileNotFoundError(f"{path}: the model of object {obj_id} is not at {ply} (the training "
+                                            "dataset's models folder); pass models_dir or objects")
+                model = ObjectModel.from_bop(folder, obj_id)
+            hierarchy = build_mesh_hierarchy(model.vertices, model.faces, config.mesh_vertices, config.mesh_levels,
+                                             config.mesh_factor)
+            if state["fingerprint"] and hierarchy.key != state["fingerprint"]:
+                raise CheckpointError(f"{path}: trained on mesh hierarchy {state['fingerprint'][:12]}..., the model "
+                                      f"of object {obj_id} gives {hierarchy.key[:12]}... (another mesh or settings)")
+            net = MeshPoseNet.from_hierarchy(hierarchy, model.diameter, roi_size=config.roi_size)
+            try:
+                net.load_state_dict(state["model"])
+            except RuntimeError as e:
+                raise CheckpointError(f"{path}: the weights do not fit the network ({str(e).splitlines()[0]})") from None
+            net = net.to(device).eval()
+            if fuse:
+                net.fuse_batchnorm()
+            networks[obj_id], models[obj_id] = net, model
+            if detector is None and detector_state is None and isinstance(state.get("detector"), dict):
+                detector_state = (path, state["detector"])
+        if isinstance(detector, (str, Path)):
+            det = load_checkpoint_any(detector, device)
+            if not isinstance(det.get("detector"), dict):
+                raise CheckpointError(f"{detector}: no 'detector' entry")
+            detector_state = (detector, det["detector"])
+        if detector_state is not None:
+            detector = _build_detector(*detector_state, device=device, fuse=fuse)
+        return cls(networks, models, detector, **options)
+
+    @property
+    def obj_ids(self) -> tuple[int, ...]:
+        """The objects this estimator has a network for."""
+        return tuple(sorted(self._nets))
+
+    def object(self, obj_id: int) -> ObjectModel:
+        """The object model of ``obj_id``."""
+        return self._net(obj_id).model
+
+    def _net(self, obj_id: int) -> _ObjectNet:
+        if int(obj_id) not in self._nets:
+            raise ValueError(f"obj_id: expected one of {list(self.obj_ids)}, got {obj_id}")
+        return self._nets[int(obj_id)]
+
+    # -- inference ------------------------------------------------------------------------------
+
+    def predict(self, image: np.ndarray, K, detections=None) -> list[Pose]:
+        """Poses of the detected objects in one image.
+
+        Args:
+            image: (H, W, 3) uint8 RGB numpy array.
+            K: (3, 3) pinhole intrinsics of the image (numpy or tensor).
+            detections: None (run the detector), or boxes in any form of the module docstring.
+
+        Returns:
+            One :class:`Pose` per detection of a known object, in detection order ([] for none).
+
+        Raises:
+            TypeError: image not an (H, W, 3) uint8 numpy array, detections of an unsupported type.
+            ValueError: a wrong image shape, a non-pinhole, singular or non-finite K, malformed
+                detections, or detections=None without a detector.
+        """
+        start = time.perf_counter()
+        image = _check_image(image)
+        K = _check_K(K)
+        t_detect = 0.0
+        if detections is None:
+            if self.detector is None:
+                raise ValueError("detections: this estimator has no detector (its checkpoints hold none); pass "
+                                 "detections, e.g. [{'obj_id': 1, 'box': (x0, y0, x1, y1)}]")
+            t0 = time.perf_counter()
+            detections = self.detect(image)
+            t_detect = time.perf_counter() - t0
+        parsed = [d for d in parse_detections(detections) if d[0] in self._nets]
+        poses: list[Pose | None] = [None] * len(parsed)
+        timings = {"detect": t_detect, "crop": 0.0, "network": 0.0, "lift": 0.0}
+        for obj_id in sorted({d[0] for d in parsed}):
+            idx = [k for k, d in enumerate(parsed) if d[0] == obj_id]
+            boxes = np.stack([parsed[k][1] for k in idx])
+            scores = [parsed[k][2] for k in idx]
+            for k, pose in zip(idx, self.estimate(image, K, obj_id, boxes, detection_scores=scores)):
+                poses[k] = pose
+            for name in ("crop", "network", "lift"):
+                timings[name] += self.last_timings[name]
+        timings["total"] = time.perf_counter() - start
+        self.last_timings = timings
+        return [p for p in poses if p is not None]
+
+    @torch.inference_mode()
+    def detect(self, image: np.ndarray):
+        """Runs the detector on one image: a :class:`pymeshpose.models.detector.Detections` (image pixels)."""
+        if self.detector is None:
+            raise ValueError("detector: this estimator has none")
+        image = _check_image(image)
+        device = next(self.detector.parameters()).device
+        x = torch.from_numpy(np.ascontiguousarray(image)).to(device).permute(2, 0, 1)[None].float() / 255.0
+        return self.detector.detect(x, k=self.max_detections, score_threshold=self.detector_threshold)[0]
+
+    @torch.inference_mode()
+    def estimate(self, image: np.ndarray, K, obj_id: int, boxes=None, *, rois=None,
+                 detection_scores: Sequence[float | None] | None = None, gt_masks=None, gt_centroids=None) -> list[Pose]:
+        """Poses of one object from several boxes, run as one batch (what :meth:`predict` does per object).
+
+        Ground-truth priors (the paper's Table 4 ablation) replace the network's intermediate
+        outputs: ``gt_masks`` are fed to the GraphCNN instead of the predicted mask and give the
+        lifting's box; ``gt_centroids`` replace the decoded centroid (and the heatmap fed to the
+        GraphCNN, by a Gaussian of sigma 5 px around them).
+
+        Args:
+            image: (H, W, 3) uint8 RGB. K: (3, 3) intrinsics.
+            obj_id: the object.
+            boxes: (N, 4) (x0, y0, x1, y1) image pixels; the ROIs are :func:`roi_from_box` of them.
+            rois: alternatively (N, 4) square ROIs (x0, y0, x1, y1) used as they are (e.g. the
+                training crops' :func:`pymeshpose.data.crops.square_roi` of ground-truth boxes);
+                the poses' ``box`` is then the ROI.
+            detection_scores: optional per-box scores (None entries: no score).
+            gt_masks: optional (N, H, W) bool, the object's mask in the image per box.
+            gt_centroids: optional (N, 2) float, the projected model origin per box, image pixels.
+
+        Returns:
+            N :class:`Pose` objects, in box order.
+        """
+        t_start = time.perf_counter()
+        image = _check_image(image)
+        K = _check_K(K)
+        net = self._net(obj_id)
+        if (boxes is None) == (rois is None):
+            raise ValueError("boxes, rois: expected exactly one of them")
+        if rois is None:
+            b = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+            rois = np.stack([roi_from_box(x, self.pad) for x in b]) if len(b) else np.zeros((0, 4))
+        else:
+            rois = np.asarray(rois, dtype=np.float64).reshape(-1, 4)
+            b = rois
+        n = len(rois)
+        if n == 0:
+            self.last_timings = {"crop": 0.0, "network": 0.0, "lift": 0.0, "total": 0.0}
+            return []
+        scores = [None] * n if detection_scores is None else list(detection_scores)
+        if len(scores) != n:
+            raise ValueError(f"detection_scores: expected {n} entries (one per box), got {len(scores)}")
+        S = net.roi_size
+        A = np.stack([roi_matrix(r, S) for r in rois])
+        crops = np.stack([crop_roi(image, r, S) for r in rois])
+        device = net.network.canonical.device
+        x = torch.from_numpy(crops).to(device).permute(0, 3, 1, 2).float().div_(255.0).contiguous()
+        gt_mask = gt_heatmap = gt_uv = None
+        if gt_masks is not None:
+            m = np.asarray(gt_masks)
+            if m.shape != (n,) + image.shape[:2]:
+                raise ValueError(f"gt_masks: expected shape {(n,) + image.shape[:2]}, got {m.shape}")
+            cropped = np.stack([crop_roi(mk.astype(np.float32), r, S) >= 0.5 for mk, r in zip(m, rois)])
+            gt_mask = torch.from_numpy(cropped[:, None].astype(np.float32)).to(device)
+        if gt_centroids is not None:
+            c = np.asarray(gt_centroids, dtype=np.float64).reshape(-1, 2)
+            if c.shape != (n, 2):
+                raise ValueError(f"gt_centroids: expected shape ({n}, 2), got {c.shape}")
+            p = np.einsum("bij,bj->bi", A, np.concatenate([c, np.ones((n, 1))], axis=1))
+            gt_uv = torch.from_numpy(p[:, :2] / p[:, 2:]).to(device)
+            gt_heatmap = gaussian_heatmap(gt_uv.float(), S, 5.0)
+        t_crop = time.perf_counter()
+
+        out = net.network(x, gt_mask=gt_mask, gt_heatmap=gt_heatmap)
+        heatmap = out["heatmaps"][0]
+        mask = torch.sigmoid(out["masks"][0]) if gt_mask is None else gt_mask
+        uv = decode_centroid(heatmap)[0] if gt_uv is None else gt_uv.to(heatmap.dtype)
+        t_net = time.perf_counter()
+
+        f64 = torch.float64
+        K_roi = torch.from_numpy(A @ K).to(device=device, dtype=f64)
+        R, t = lift_from_mask_box(out["R_a"].to(f64), uv.to(f64), mask_box_diagonal(mask.to(f64)[:, 0],
+                                  self.mask_threshold), K_roi, net.hull.to(device), self.reference_distance,
+                                  self.lift_iterations)
+        t_lift = time.perf_counter()
+
+        residual = out["residual"].to(f64).cpu().numpy()
+        rec = np.exp(-residual / (self.score_alpha * net.diameter))
+        uv_img = np.einsum("bij,bj->bi", np.linalg.inv(A), np.concatenate([uv.to(f64).cpu().numpy(),
+                                                                             np.ones((n, 1))], axis=1))[:, :2]
+        R, t = R.cpu().numpy(), t.cpu().numpy()
+        R_a = out["R_a"].to(f64).cpu().numpy()
+        masks = mask[:, 0].float().cpu().numpy()
+        heatmaps = heatmap[:, 0].float().cpu().numpy()
+        meshes = out["mesh"].float().cpu().numpy()
+        poses = []
+        for k in range(n):
+            det = 1.0 if scores[k] is None else float(scores[k])
+            # exp underflows to 0 for absurd residuals; the score stays in (0, 1]
+            score = max(float(rec[k]) * det, np.finfo(np.float64).tiny) if det > 0 else np.finfo(np.float64).tiny
+            poses.append(Pose(obj_id=int(obj_id), R=R[k], t=t[k], score=min(score, 1.0), box=b[k].copy(),
+                              roi=rois[k].copy(), centroid=uv_img[k], mask=masks[k], heatmap=heatmaps[k],
+                              mesh=meshes[k], R_allo=R_a[k], residual=float(residual[k]),
+                              reconstruction_score=float(rec[k]), detection_score=det, roi_image=crops[k]))
+        self.last_timings = {"crop": t_crop - t_start, "network": t_net - t_crop, "lift": t_lift - t_net,
+                             "total": time.perf_counter() - t_start}
+        return poses
+
+
+def load_checkpoint_any(path, device: str = "cpu") -> dict[str, Any]:
+    """``torch.load(path, weights_only=True)`` with the checkpoint module's error messages."""
+    from pymeshpose.train.checkpoint import CheckpointError
+
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such file")
+    try:
+        state = torch.load(path, map_location=device, weights_only=True)
+    except Exception as e:  # noqa: BLE001 - any failure to read is reported with the file's name
+        raise CheckpointError(f"{path}: unreadable ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{path}: expected a dict, got {type(state).__name__}")
+    return state
+
+
+def _build_detector(path, entry: Mapping, device: str, fuse: bool):
+    from pymeshpose.models.detector import CenterNetDetector
+    from pymeshpose.train.checkpoint import CheckpointError
+
+    try:
+        kwargs = {"object_ids": [int(i) for i in entry["object_ids"]], "input_size": tuple(entry["input_size"])}
+        for key in ("widths", "head_channels"):
+            if key in entry:
+                kwargs[key] = tuple(entry[key]) if key == "widths" else int(entry[key])
+        det = CenterNetDetector(**kwargs)
+        det.load_state_dict(entry["state_dict"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:
+        raise CheckpointError(f"{path}: unusable 'detector' entry ({str(e).splitlines()[0]})") from None
+    det = det.to(device).eval()
+    return det.fuse_batchnorm() if fuse else det
