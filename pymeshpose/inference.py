@@ -238,13 +238,15 @@ def _check_K(K) -> np.ndarray:
 
 
 class _ObjectNet:
-    """A pose network with the object data inference needs (its diameter, convex-hull points)."""
+    """A pose network with the object data inference needs (its diameter, convex-hull points, the
+    output mesh's faces)."""
 
-    def __init__(self, network: torch.nn.Module, model: ObjectModel):
+    def __init__(self, network: torch.nn.Module, model: ObjectModel, faces=None):
         import trimesh
 
         self.network = network
         self.model = model
+        self.faces = None if faces is None else np.asarray(faces, dtype=np.int64)
         self.diameter = float(model.diameter)
         try:
             hull = trimesh.convex.convex_hull(model.vertices)
@@ -274,12 +276,14 @@ class PoseEstimator:
         reference_distance: mm, where the model is first placed to measure its projected box.
         mask_threshold: mask probability above which a pixel is the object (for the mask's box).
         detector_threshold, max_detections: the detector's score threshold and per-image cap.
+        mesh_faces: optional {obj_id: (F, 3) int64} faces of each network's output mesh (level 0 of
+            its mesh hierarchy), for pictures of the reconstruction.
     """
 
     def __init__(self, networks: Mapping[int, torch.nn.Module], objects: Mapping[int, ObjectModel], detector=None, *,
                  pad: float = ROI_PAD, score_alpha: float = SCORE_ALPHA, lift_iterations: int = 3,
                  reference_distance: float = 1000.0, mask_threshold: float = 0.5, detector_threshold: float = 0.3,
-                 max_detections: int = 20):
+                 max_detections: int = 20, mesh_faces: Mapping[int, Any] | None = None):
         missing = sorted(set(networks) - set(objects))
         if missing:
             raise ValueError(f"objects: expected an ObjectModel for every network, missing obj_id {missing}")
@@ -287,7 +291,8 @@ class PoseEstimator:
             raise ValueError(f"score_alpha: expected a finite value > 0, got {score_alpha!r}")
         if not (pad > 0 and math.isfinite(pad)):
             raise ValueError(f"pad: expected a finite factor > 0, got {pad!r}")
-        self._nets = {int(k): _ObjectNet(net.eval(), objects[k]) for k, net in networks.items()}
+        faces = mesh_faces or {}
+        self._nets = {int(k): _ObjectNet(net.eval(), objects[k], faces.get(k)) for k, net in networks.items()}
         self.detector = None if detector is None else detector.eval()
         self.pad = float(pad)
         self.score_alpha = float(score_alpha)
@@ -333,7 +338,7 @@ class PoseEstimator:
         paths = [checkpoints] if isinstance(checkpoints, (str, Path)) else list(checkpoints)
         if not paths:
             raise ValueError("checkpoints: expected at least one checkpoint file, got none")
-        networks, models, detector_state = {}, {}, None
+        networks, models, faces, detector_state = {}, {}, {}, None
         for path in paths:
             state = load_checkpoint(path, map_location=device)
             try:
@@ -366,6 +371,8 @@ class PoseEstimator:
             if fuse:
                 net.fuse_batchnorm()
             networks[obj_id], models[obj_id] = net, model
+            faces[obj_id] = hierarchy.faces[0].cpu().numpy() if torch.is_tensor(hierarchy.faces[0]) \
+                else np.asarray(hierarchy.faces[0])
             if detector is None and detector_state is None and isinstance(state.get("detector"), dict):
                 detector_state = (path, state["detector"])
         if isinstance(detector, (str, Path)):
@@ -375,7 +382,7 @@ class PoseEstimator:
             detector_state = (detector, det["detector"])
         if detector_state is not None:
             detector = _build_detector(*detector_state, device=device, fuse=fuse)
-        return cls(networks, models, detector, **options)
+        return cls(networks, models, detector, mesh_faces=faces, **options)
 
     @property
     def obj_ids(self) -> tuple[int, ...]:
@@ -385,6 +392,14 @@ class PoseEstimator:
     def object(self, obj_id: int) -> ObjectModel:
         """The object model of ``obj_id``."""
         return self._net(obj_id).model
+
+    def mesh_vertices(self, obj_id: int) -> np.ndarray:
+        """(V, 3) float64, mm, model frame: the canonical mesh the network of ``obj_id`` reconstructs."""
+        return self._net(obj_id).network.canonical.detach().cpu().double().numpy()
+
+    def mesh_faces(self, obj_id: int) -> np.ndarray | None:
+        """(F, 3) int64 faces of that mesh, or None when the estimator was built without them."""
+        return self._net(obj_id).faces
 
     def _net(self, obj_id: int) -> _ObjectNet:
         if int(obj_id) not in self._nets:

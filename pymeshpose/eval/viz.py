@@ -49,13 +49,12 @@ def _check_rgb(image, name: str = "image") -> np.ndarray:
 
 def save_png(path, image: np.ndarray) -> Path:
     """Writes an (H, W, 3) uint8 RGB image as PNG (creating the folder); returns the path."""
+    from pymeshpose.data.bop import save_image
+
     _check_rgb(image)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
-    if not ok:
-        raise ValueError(f"{path}: PNG encoding failed")
-    path.write_bytes(buf.tobytes())
+    save_image(path, image)
     return path
 
 
@@ -182,7 +181,7 @@ def render_mesh(vertices, faces, R=None, size: int = 256, colors=None, backgroun
 
     Args:
         vertices: (V, 3) float, mm (any frame, e.g. the reconstructed mesh in the allocentric frame).
-        faces: (F, 3) int64.
+        faces: (F, 3) int64, or None to draw the vertices as dots.
         R: optional (3, 3) rotation applied about the centroid.
         size: output side, pixels.
         colors: optional (V, 3) uint8 vertex colours (default light grey).
@@ -203,6 +202,13 @@ def render_mesh(vertices, faces, R=None, size: int = 256, colors=None, backgroun
     distance = 2.8 * r if r > 0 else 1.0
     K = np.array([[f, 0, (size - 1) / 2], [0, f, (size - 1) / 2], [0, 0, 1.0]])
     c = np.full((len(v), 3), 200, np.uint8) if colors is None else np.asarray(colors)
+    if faces is None:
+        out = np.full((size, size, 3), background, np.uint8)
+        z = v[:, 2] + distance
+        uv = v[:, :2] * (f / z)[:, None] + (size - 1) / 2
+        for k in np.argsort(-z):  # far first, so near dots stay on top
+            cv2.circle(out, (int(round(uv[k, 0])), int(round(uv[k, 1]))), 2, tuple(int(x) for x in c[k] // 2), -1)
+        return out
     return render(RenderObject(v, np.asarray(faces, np.int64), np.eye(3), np.array([0, 0, distance]), colors=c),
                   K, size, size, outputs=("rgb",), background=background, light=(0.3, -0.4, -1.0)).rgb
 

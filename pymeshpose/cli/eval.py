@@ -1,0 +1,135 @@
+"""``pymeshpose eval``: evaluates trained checkpoints on a BOP dataset split.
+
+    pymeshpose eval --checkpoint runs/lmo-1/best.pt --bop-root data --dataset lmo --out eval/lmo-1
+    pymeshpose eval ... --gt-mask --gt-centroid          # the paper's Table 4 ablation
+
+Writes into --out (see :mod:`pymeshpose.eval.report`): metrics.md / metrics.csv (per object:
+ADD(-S) recall at 10% of the diameter, 2D projection recall at 5 px, AUC of ADD(-S) up to 100 mm,
+mean rotation and translation errors), results.json, the BOP results CSV
+``pymeshpose_<dataset>-<split>.csv`` (for the BOP toolkit), accuracy_curve.png, residual_hist.png
+and pictures/ (the estimate in blue, the ground truth in green).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="pymeshpose eval",
+        description="Evaluate checkpoints on a BOP split: per-object ADD(-S), 2D projection, AUC, rotation and "
+                    "translation errors, self-validation; tables, BOP results CSV and pictures in --out.")
+    p.add_argument("--checkpoint", nargs="+", required=True, metavar="CKPT", help="checkpoint(s), one per object")
+    p.add_argument("--bop-root", required=True, metavar="ROOT", help="folder holding BOP datasets")
+    p.add_argument("--dataset", required=True, metavar="NAME", help="BOP dataset name, e.g. lmo")
+    p.add_argument("--split", default="test", help="split folder (default test)")
+    p.add_argument("--targets", default="bop19", metavar="bop19|all|FILE",
+                   help="bop19: the dataset's test_targets_bop19.json when present (default); all: every GT "
+                        "instance; or a targets file")
+    p.add_argument("--obj", type=int, nargs="+", metavar="ID", help="objects to evaluate (default: all checkpoints')")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--boxes", default="gt", metavar="gt|detector|FILE",
+                   help="ROIs from the ground-truth visible boxes (default), the checkpoint's detector, or a BOP "
+                        "detections JSON file")
+    p.add_argument("--gt-mask", action="store_true",
+                   help="ground-truth mask prior (mask_visib files; rendered from the GT poses when the split has none)")
+    p.add_argument("--gt-centroid", action="store_true", help="ground-truth centroid prior (projected model origin)")
+    p.add_argument("--models-dir", metavar="DIR", help="models folder (default: ROOT/NAME/models)")
+    p.add_argument("--pictures", type=int, default=6, metavar="N", help="pictures to draw (default 6, 0: none)")
+    p.add_argument("--max-images", type=int, metavar="N", help="evaluate only the first N images")
+    p.add_argument("--threads", type=int, metavar="N", help="torch and native-core threads")
+    p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
+    return p
+
+
+def _fail(message: str) -> int:
+    print(f"pymeshpose eval: error: {message}", file=sys.stderr)
+    return 2
+
+
+def evaluate_checkpoints(estimator, bop_root, dataset: str, out, *, split: str = "test", targets="bop19",
+                         obj_ids=None, boxes="gt", gt_mask: bool = False, gt_centroid: bool = False, pictures: int = 6,
+                         max_images: int | None = None, progress: bool = True, title: str | None = None,
+                         notes: str = "") -> dict:
+    """Runs the estimator on a split and writes the whole evaluation folder (what the command does).
+
+    Returns:
+        {"evaluation": Evaluation, "run": EvalRun, "timing": dict, "files": {name: Path}}.
+    """
+    from pymeshpose.data.bop import save_bop_results
+    from pymeshpose.eval import EvalObject, LMO_NAMES, PAPER_OCCLUSION_PROJ2D, evaluate_poses, write_report
+    from pymeshpose.eval.run import bop_results_rows, run_evaluation, timing_summary, write_pictures
+
+    out = Path(out)
+    run = run_evaluation(estimator, bop_root, dataset, split, targets=targets, obj_ids=obj_ids, boxes=boxes,
+                         gt_mask=gt_mask, gt_centroid=gt_centroid, progress=progress, max_images=max_images)
+    names = LMO_NAMES if dataset in ("lm", "lmo") else {}
+    objects = {o: EvalObject.from_model(estimator.object(o), names.get(o, "")) for o in
+               {g["obj_id"] for g in run.ground_truth}}
+    evaluation = evaluate_poses(run.predictions, run.ground_truth, objects)
+    timing = timing_summary(run)
+    priors = [n for n, on in (("GT mask", gt_mask), ("GT centroid", gt_centroid)) if on]
+    box_text = {"gt": "ground-truth visible boxes", "detector": "the checkpoint's detector"}.get(str(boxes),
+                                                                                                  f"detections {boxes}")
+    text = (f"{notes}\n\n" if notes else "") + (
+        f"Dataset `{dataset}`, split `{split}`, {timing['images']} images, ROIs from {box_text}"
+        + (f", priors: {', '.join(priors)}" if priors else "") + ". "
+        f"Estimation time: {1000 * timing['mean_image_s']:.1f} ms per image; per estimate "
+        + ", ".join(f"{k} {1e3 * v:.2f} ms" for k, v in timing["per_estimate_s"].items() if v > 0) + ".")
+    paper = PAPER_OCCLUSION_PROJ2D if dataset == "lmo" else None
+    files = write_report(evaluation, out, title=title or f"pymeshpose evaluation: {dataset} {split}", paper=paper,
+                         notes=text)
+    bop_csv = out / f"pymeshpose_{dataset}-{split}.csv"
+    save_bop_results(bop_csv, bop_results_rows(run))
+    files["bop_csv"] = bop_csv
+    (out / "timing.json").write_text(json.dumps(timing, indent=1) + "\n")
+    if pictures > 0:
+        files["pictures"] = write_pictures(run, evaluation, estimator, out / "pictures", count=pictures)
+    return {"evaluation": evaluation, "run": run, "timing": timing, "files": files}
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = _parser().parse_args(argv)
+    except SystemExit as e:
+        return int(e.code or 0)
+    import pymeshpose
+    from pymeshpose.eval import metrics_table
+    from pymeshpose.train.checkpoint import CheckpointError
+
+    root = Path(args.bop_root) / args.dataset
+    if not root.is_dir():
+        return _fail(f"--bop-root/--dataset: {root}: no such dataset folder")
+    if not (root / args.split).is_dir():
+        return _fail(f"--split: {root / args.split}: no such split folder")
+    targets = {"bop19": "bop19", "all": None}.get(args.targets, args.targets)
+    if targets not in ("bop19", None) and not Path(targets).is_file():
+        return _fail(f"--targets: {targets}: no such file")
+    boxes = args.boxes
+    if boxes not in ("gt", "detector") and not Path(boxes).is_file():
+        return _fail(f"--boxes: {boxes}: expected gt, detector or a detections file")
+    if (args.gt_mask or args.gt_centroid) and boxes != "gt":
+        return _fail("--gt-mask/--gt-centroid: need --boxes gt (one ROI per ground-truth target)")
+    try:
+        if args.threads is not None:
+            pymeshpose.set_num_threads(args.threads)
+        estimator = pymeshpose.PoseEstimator.load(args.checkpoint, models_dir=args.models_dir or root / "models")
+        if boxes == "detector" and estimator.detector is None:
+            return _fail("--boxes detector: the checkpoints hold no detector")
+        result = evaluate_checkpoints(estimator, args.bop_root, args.dataset, args.out, split=args.split,
+                                      targets=targets, obj_ids=args.obj, boxes=boxes, gt_mask=args.gt_mask,
+                                      gt_centroid=args.gt_centroid, pictures=args.pictures,
+                                      max_images=args.max_images, progress=args.progress)
+    except (CheckpointError, FileNotFoundError, ValueError, TypeError) as e:
+        return _fail(str(e))
+    print(metrics_table(result["evaluation"]), end="")
+    print(f"results in {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
