@@ -1,11 +1,15 @@
 #include "render/rasterizer.hpp"
 
+#include <omp.h>
+
 #include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <limits>
 #include <string>
 #include <vector>
+
+#include "common/parallel.hpp"
 
 namespace pymeshpose {
 namespace {
@@ -51,10 +55,17 @@ __attribute__((noinline)) bool project(const Camera& cam, const double* p, Scree
   return inside;
 }
 
+// Threads split the image into interleaved blocks of 8 rows (block b belongs to thread b % bands), so
+// that objects, which cover a small part of the image, spread over all threads. Each thread draws
+// every face in order into its own rows: the image does not depend on the thread count.
+constexpr int kBlockShift = 3;
+constexpr int64_t kBlockRows = int64_t(1) << kBlockShift;
+
 struct Target {
   float* zbuf;     // 1 / z of the nearest fragment, 0 where empty
   int32_t* idbuf;  // its face or object id, or nullptr when not needed
   int64_t height, width;
+  int64_t band, bands;     // this thread's block residue, number of threads
   int64_t i0, i1, j0, j1;  // rows and columns touched so far (inclusive; empty while i0 > i1)
 };
 
@@ -84,8 +95,12 @@ void raster_triangle(Target& tg, const ScreenVertex& a, ScreenVertex b, ScreenVe
   const int64_t j0 = std::max<int64_t>(ceil_px(std::min({a.x, b.x, c.x})), 0);
   const int64_t j1 = std::min<int64_t>(floor_px(std::max({a.x, b.x, c.x})), tg.width - 1);
   if (j0 > j1) return;
-  const int64_t i0 = std::max<int64_t>(ceil_px(std::min({a.y, b.y, c.y})), 0);
+  int64_t i0 = std::max<int64_t>(ceil_px(std::min({a.y, b.y, c.y})), 0);
   const int64_t i1 = std::min<int64_t>(floor_px(std::max({a.y, b.y, c.y})), tg.height - 1);
+  if (tg.bands > 1) {  // first row of this thread's blocks at or after i0
+    const int64_t block = i0 >> kBlockShift, ahead = (tg.band - block % tg.bands + tg.bands) % tg.bands;
+    if (ahead) i0 = (block + ahead) << kBlockShift;
+  }
   if (i0 > i1) return;
   int64_t area = (int64_t(b.x) - a.x) * (int64_t(c.y) - a.y) - (int64_t(b.y) - a.y) * (int64_t(c.x) - a.x);
   if (area == 0) return;
@@ -102,7 +117,8 @@ void raster_triangle(Target& tg, const ScreenVertex& a, ScreenVertex b, ScreenVe
   const double w_dx = double(e0.step_x) * ca + double(e1.step_x) * cb + double(e2.step_x) * cc;
   const double w_dy = double(e0.step_y) * ca + double(e1.step_y) * cb + double(e2.step_y) * cc;
   int64_t r0 = e0.e, r1 = e1.e, r2 = e2.e;
-  for (int64_t i = i0; i <= i1; ++i) {
+  const int64_t skip = kBlockRows * (tg.bands - 1);  // rows of the other threads after each block
+  for (int64_t i = i0; i <= i1;) {
     float* zrow = tg.zbuf + i * tg.width;
     int32_t* idrow = kIds ? tg.idbuf + i * tg.width : nullptr;
     int64_t f0 = r0, f1 = r1, f2 = r2;
@@ -120,10 +136,15 @@ void raster_triangle(Target& tg, const ScreenVertex& a, ScreenVertex b, ScreenVe
       f2 += e2.step_x;
       w += w_dx;
     }
-    r0 += e0.step_y;
-    r1 += e1.step_y;
-    r2 += e2.step_y;
-    w_row += w_dy;
+    int64_t rows = 1;
+    if (((++i) & (kBlockRows - 1)) == 0 && skip) {
+      i += skip;
+      rows += skip;
+    }
+    r0 += e0.step_y * rows;
+    r1 += e1.step_y * rows;
+    r2 += e2.step_y * rows;
+    w_row += w_dy * double(rows);
   }
   tg.i0 = std::min(tg.i0, i0);
   tg.i1 = std::max(tg.i1, i1);
@@ -211,21 +232,6 @@ inline double to_double(T x) {
   return static_cast<double>(x);
 }
 
-// Colour of the visible point of face f (global index) of object o at canvas pixel (i, j), from the
-// camera-space vertices: the barycentrics of the point where the pixel's ray d meets the plane of
-// (A, B, C) are proportional to d . (B x C), d . (C x A), d . (A x B) (perspective-correct, and
-// valid for faces drawn clipped).
-struct Shader {
-  const double* cam;           // (V, 3) camera-space vertices
-  const double* cam_normals;   // (V, 3) camera-space vertex normals (smooth objects) or nullptr
-  const uint8_t* smooth;       // (N,) or nullptr
-  const int64_t* faces;
-  const int64_t* vertex_offsets;
-  double fx, s, cx, fy, cy, ox, oy;
-  double light[3];
-  double ambient, diffuse;
-};
-
 inline void cross(const double* a, const double* b, double* out) {
   out[0] = a[1] * b[2] - a[2] * b[1];
   out[1] = a[2] * b[0] - a[0] * b[2];
@@ -234,50 +240,81 @@ inline void cross(const double* a, const double* b, double* out) {
 
 inline double dot(const double* a, const double* b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
 
+// Colour of the visible point of a face at a canvas pixel, from the camera-space vertices A, B, C:
+// the barycentrics of the point where the pixel's ray d meets the plane of the face are
+// proportional to d . (B x C), d . (C x A), d . (A x B) (perspective-correct, and valid for faces
+// drawn clipped). What depends on the face only is kept while consecutive pixels share it.
 template <typename T>
-void shade_pixel(const Shader& sh, const T* colors, int64_t o, int64_t f, int64_t i, int64_t j, uint8_t* out) {
-  const int64_t vo = sh.vertex_offsets[o];
-  const int64_t ia = vo + sh.faces[3 * f], ib = vo + sh.faces[3 * f + 1], ic = vo + sh.faces[3 * f + 2];
-  const double *A = sh.cam + 3 * ia, *B = sh.cam + 3 * ib, *C = sh.cam + 3 * ic;
-  const double y = (double(i) + sh.oy - sh.cy) / sh.fy;
-  const double d[3] = {(double(j) + sh.ox - sh.cx - sh.s * y) / sh.fx, y, 1.0};
-  double bc[3], ca[3], ab[3];
-  cross(B, C, bc);
-  cross(C, A, ca);
-  cross(A, B, ab);
-  double l[3] = {dot(d, bc), dot(d, ca), dot(d, ab)};
-  // Snapping can put a centre a hair outside the exact triangle: clamp to it.
-  const double sign = l[0] + l[1] + l[2] >= 0.0 ? 1.0 : -1.0;
-  double sum = 0.0;
-  for (double& x : l) sum += (x = std::max(x * sign, 0.0));
-  if (!(sum > 0.0)) {
-    l[0] = l[1] = l[2] = 1.0 / 3.0;
-  } else {
-    for (double& x : l) x /= sum;
+struct ShadeParams {
+  const double* cam;          // (V, 3) camera-space vertices
+  const double* cam_normals;  // (V, 3) camera-space vertex normals or nullptr
+  const uint8_t* smooth;      // (N,) or nullptr
+  const T* colors;            // (V, 3) or nullptr
+  const int64_t* faces;
+  const int64_t* vertex_offsets;
+  double fx, s, cx, fy, cy, ox, oy;
+  double light[3];  // unit
+  double ambient, diffuse;
+};
+
+template <typename T>
+class Shader {
+ public:
+  explicit Shader(const ShadeParams<T>& params) : p_(params) {}
+
+  void shade(int64_t o, int64_t f, int64_t i, int64_t j, uint8_t* out) {
+    if (f != face_) load(o, f);
+    const double y = (double(i) + p_.oy - p_.cy) / p_.fy;
+    const double d[3] = {(double(j) + p_.ox - p_.cx - p_.s * y) / p_.fx, y, 1.0};
+    double l[3] = {dot(d, bc_), dot(d, ca_), dot(d, ab_)};
+    // Snapping can put a centre a hair outside the exact triangle: clamp to it.
+    const double sign = l[0] + l[1] + l[2] >= 0.0 ? 1.0 : -1.0;
+    double sum = 0.0;
+    for (double& x : l) sum += (x = std::max(x * sign, 0.0));
+    if (!(sum > 0.0)) {
+      l[0] = l[1] = l[2] = 1.0 / 3.0;
+    } else {
+      for (double& x : l) x /= sum;
+    }
+    double shade = flat_shade_;
+    if (normals_[0] != nullptr) {
+      double n[3];
+      for (int r = 0; r < 3; ++r) n[r] = l[0] * normals_[0][r] + l[1] * normals_[1][r] + l[2] * normals_[2][r];
+      const double len = std::sqrt(dot(n, n));
+      if (len > 0.0) shade = p_.ambient + p_.diffuse * std::abs(dot(n, p_.light)) / len;
+    }
+    for (int r = 0; r < 3; ++r) {
+      const double c = l[0] * color_[0][r] + l[1] * color_[1][r] + l[2] * color_[2][r];
+      out[r] = static_cast<uint8_t>(std::min(std::max(c * shade, 0.0), 1.0) * 255.0 + 0.5);
+    }
   }
-  double n[3];
-  bool flat = true;
-  if (sh.cam_normals != nullptr && sh.smooth[o]) {
-    const double *na = sh.cam_normals + 3 * ia, *nb = sh.cam_normals + 3 * ib, *nc = sh.cam_normals + 3 * ic;
-    for (int r = 0; r < 3; ++r) n[r] = l[0] * na[r] + l[1] * nb[r] + l[2] * nc[r];
-    flat = !(dot(n, n) > 0.0);
-  }
-  if (flat) {
+
+ private:
+  ShadeParams<T> p_;
+  int64_t face_ = -1;
+  double bc_[3], ca_[3], ab_[3], color_[3][3], flat_shade_;
+  const double* normals_[3];
+
+  void load(int64_t o, int64_t f) {
+    face_ = f;
+    const int64_t vo = p_.vertex_offsets[o];
+    const int64_t v[3] = {vo + p_.faces[3 * f], vo + p_.faces[3 * f + 1], vo + p_.faces[3 * f + 2]};
+    const double *A = p_.cam + 3 * v[0], *B = p_.cam + 3 * v[1], *C = p_.cam + 3 * v[2];
+    cross(B, C, bc_);
+    cross(C, A, ca_);
+    cross(A, B, ab_);
+    for (int k = 0; k < 3; ++k)
+      for (int r = 0; r < 3; ++r) color_[k][r] = p_.colors != nullptr ? to_double(p_.colors[3 * v[k] + r]) : 1.0;
+    const bool use_normals = p_.cam_normals != nullptr && p_.smooth[o];
+    for (int k = 0; k < 3; ++k) normals_[k] = use_normals ? p_.cam_normals + 3 * v[k] : nullptr;
     const double e1[3] = {B[0] - A[0], B[1] - A[1], B[2] - A[2]};
     const double e2[3] = {C[0] - A[0], C[1] - A[1], C[2] - A[2]};
+    double n[3];
     cross(e1, e2, n);
+    const double len = std::sqrt(dot(n, n));
+    flat_shade_ = p_.ambient + p_.diffuse * (len > 0.0 ? std::abs(dot(n, p_.light)) / len : 0.0);
   }
-  const double len = std::sqrt(dot(n, n));
-  const double shade = sh.ambient + sh.diffuse * (len > 0.0 ? std::abs(dot(n, sh.light)) / len : 0.0);
-  for (int r = 0; r < 3; ++r) {
-    double c = 1.0;
-    if (colors != nullptr)
-      c = l[0] * to_double(colors[3 * ia + r]) + l[1] * to_double(colors[3 * ib + r]) +
-          l[2] * to_double(colors[3 * ic + r]);
-    const double x = std::min(std::max(c * shade, 0.0), 1.0);
-    out[r] = static_cast<uint8_t>(x * 255.0 + 0.5);
-  }
-}
+};
 
 // Thread-local scratch: no allocation per call once warm, safe with the GIL released.
 struct Scratch {
@@ -359,31 +396,13 @@ void rasterize(const Array<T>& vertices, const Array<int64_t>& faces, const Arra
     if (!pose_ok) throw std::invalid_argument(object_name(o, "R, t") + ": expected finite values, got NaN or inf");
   }
 
-  // ---- vertices to the camera frame, projected once
-  Scratch& sc = scratch();
-  const bool want_rgb = out_rgb != nullptr;
-  sc.cam.resize(3 * nv);
-  sc.screen.resize(nv);
-  sc.state.resize(nv);
-  if (want_rgb && Ns != nullptr) sc.cam_normals.resize(3 * nv);
-  const Camera cam{k[0], k[1], k[2], k[4], k[5], origin_x, origin_y, near};
+  // ---- per-vertex values: checked first (no exception may leave a parallel region)
   for (int64_t o = 0; o < n_obj; ++o) {
-    const double* R = Rs + 9 * o;
-    const double* t = ts + 3 * o;
-    const bool rotate_normals = want_rgb && Ns != nullptr && SM[o];
     for (int64_t v = VO[o]; v < VO[o + 1]; ++v) {
-      const double x = to_double(V[3 * v]), y = to_double(V[3 * v + 1]), z = to_double(V[3 * v + 2]);
-      if (!(std::isfinite(x) && std::isfinite(y) && std::isfinite(z)))
+      const T* x = V + 3 * v;
+      if (!(std::isfinite(x[0]) && std::isfinite(x[1]) && std::isfinite(x[2])))
         throw std::invalid_argument(object_name(o, "vertices") + ": expected finite values, got NaN or inf at vertex " +
                                     std::to_string(v - VO[o]));
-      double* p = &sc.cam[3 * v];
-      for (int r = 0; r < 3; ++r) p[r] = R[3 * r] * x + R[3 * r + 1] * y + R[3 * r + 2] * z + t[r];
-      if (!(std::isfinite(p[0]) && std::isfinite(p[1]) && std::isfinite(p[2])))
-        throw std::invalid_argument(object_name(o, "vertices") + ": camera-frame coordinates overflow");
-      if (p[2] >= near)
-        sc.state[v] = project(cam, p, &sc.screen[v]) ? 1 : 2;
-      else
-        sc.state[v] = 0;
       if (Cs != nullptr)
         for (int r = 0; r < 3; ++r) {
           const double c = to_double(Cs[3 * v + r]);
@@ -392,82 +411,127 @@ void rasterize(const Array<T>& vertices, const Array<int64_t>& faces, const Arra
                                         std::to_string(c) + " at vertex " + std::to_string(v - VO[o]));
         }
       if (Ns != nullptr) {
-        const double a = to_double(Ns[3 * v]), b = to_double(Ns[3 * v + 1]), c = to_double(Ns[3 * v + 2]);
-        if (!(std::isfinite(a) && std::isfinite(b) && std::isfinite(c)))
+        const T* n = Ns + 3 * v;
+        if (!(std::isfinite(n[0]) && std::isfinite(n[1]) && std::isfinite(n[2])))
           throw std::invalid_argument(object_name(o, "normals") + ": expected finite values, got NaN or inf at vertex " +
                                       std::to_string(v - VO[o]));
-        if (rotate_normals)
-          for (int r = 0; r < 3; ++r) sc.cam_normals[3 * v + r] = R[3 * r] * a + R[3 * r + 1] * b + R[3 * r + 2] * c;
       }
     }
   }
 
-  // ---- buffers: the outputs themselves where requested, scratch otherwise
+  // One fork per call and no barrier inside: on a busy machine every barrier can cost a time slice.
   const int64_t npx = height * width;
+  const int threads = get_num_threads();
+  const int nt = (threads > 1 && (nf >= 32768 || npx >= (int64_t(1) << 20))) ? threads : 1;
+
+  // ---- vertices to the camera frame, projected once
+  Scratch& sc = scratch();
+  const bool want_rgb = out_rgb != nullptr;
+  sc.cam.resize(3 * nv);
+  sc.screen.resize(nv);
+  sc.state.resize(nv);
+  if (want_rgb && Ns != nullptr) sc.cam_normals.resize(3 * nv);
+  const Camera cam{k[0], k[1], k[2], k[4], k[5], origin_x, origin_y, near};
+  int64_t overflow = -1;
+  for (int64_t o = 0; o < n_obj; ++o) {
+    const double* R = Rs + 9 * o;
+    const double* t = ts + 3 * o;
+    const bool rotate_normals = want_rgb && Ns != nullptr && SM[o];
+    bool bad = false;
+#pragma omp parallel for num_threads(nt) reduction(|| : bad) if (VO[o + 1] - VO[o] >= 65536)
+    for (int64_t v = VO[o]; v < VO[o + 1]; ++v) {
+      const double x = to_double(V[3 * v]), y = to_double(V[3 * v + 1]), z = to_double(V[3 * v + 2]);
+      double* p = &sc.cam[3 * v];
+      for (int r = 0; r < 3; ++r) p[r] = R[3 * r] * x + R[3 * r + 1] * y + R[3 * r + 2] * z + t[r];
+      bad = bad || !(std::isfinite(p[0]) && std::isfinite(p[1]) && std::isfinite(p[2]));
+      if (p[2] >= near)
+        sc.state[v] = project(cam, p, &sc.screen[v]) ? 1 : 2;
+      else
+        sc.state[v] = 0;
+      if (rotate_normals) {
+        const double a = to_double(Ns[3 * v]), b = to_double(Ns[3 * v + 1]), c = to_double(Ns[3 * v + 2]);
+        for (int r = 0; r < 3; ++r) sc.cam_normals[3 * v + r] = R[3 * r] * a + R[3 * r + 1] * b + R[3 * r + 2] * c;
+      }
+    }
+    if (bad && overflow < 0) overflow = o;
+  }
+  if (overflow >= 0) throw std::invalid_argument(object_name(overflow, "vertices") + ": camera-frame coordinates overflow");
+  if (!want_rgb && out_ids == nullptr && out_depth == nullptr) return;
+
+  // ---- buffers: the outputs themselves where requested, scratch otherwise
   const bool need_ids = want_rgb || out_ids != nullptr;
   float* zbuf = out_depth;
   if (zbuf == nullptr) {
     sc.zbuf.resize(npx);
     zbuf = sc.zbuf.data();
   }
-  std::fill(zbuf, zbuf + npx, 0.0f);
   int32_t* idbuf = out_ids;
   if (need_ids && idbuf == nullptr) {
     sc.idbuf.resize(npx);
     idbuf = sc.idbuf.data();
   }
-  if (idbuf != nullptr) std::fill(idbuf, idbuf + npx, -1);
-  if (want_rgb) {
-    if (bg[0] == bg[1] && bg[1] == bg[2]) {
-      std::memset(out_rgb, bg[0], 3 * npx);
-    } else {
-      for (int64_t p = 0; p < npx; ++p) std::memcpy(out_rgb + 3 * p, bg, 3);
-    }
-  }
-  if (!want_rgb && out_ids == nullptr && out_depth == nullptr) return;
+  const bool grey = bg[0] == bg[1] && bg[1] == bg[2];
+  const ShadeParams<T> shading{sc.cam.data(), (want_rgb && Ns != nullptr) ? sc.cam_normals.data() : nullptr, SM, Cs, F, VO,
+                          k[0], k[1], k[2], k[4], k[5], double(origin_x), double(origin_y),
+                          {L[0] / light_len, L[1] / light_len, L[2] / light_len}, ambient, diffuse};
 
-  // ---- rasterisation, in object then face order (ties keep the first fragment)
-  Target tg{zbuf, idbuf, height, width, height, -1, width, -1};
-  for (int64_t o = 0; o < n_obj; ++o) {
-    const int64_t vo = VO[o];
-    for (int64_t f = FO[o]; f < FO[o + 1]; ++f) {
-      const int64_t ia = vo + F[3 * f], ib = vo + F[3 * f + 1], ic = vo + F[3 * f + 2];
-      const int32_t id = static_cast<int32_t>(want_rgb ? f : o);
-      const uint8_t sa = sc.state[ia], sb = sc.state[ib], scc = sc.state[ic];
-      if ((sa & sb & scc) == 1) {
-        if (need_ids)
-          raster_triangle<true>(tg, sc.screen[ia], sc.screen[ib], sc.screen[ic], id);
-        else
-          raster_triangle<false>(tg, sc.screen[ia], sc.screen[ib], sc.screen[ic], id);
-      } else if ((sa | sb | scc) != 0) {
-        const double *a = &sc.cam[3 * ia], *b = &sc.cam[3 * ib], *c = &sc.cam[3 * ic];
-        if (need_ids)
-          raster_clipped<true>(tg, cam, a, b, c, id);
-        else
-          raster_clipped<false>(tg, cam, a, b, c, id);
+  // ---- each thread clears, draws (every face, in object then face order) and resolves its rows
+#pragma omp parallel num_threads(nt)
+  {
+    Target tg{zbuf, idbuf, height, width, omp_get_thread_num(), omp_get_num_threads(), height, -1, width, -1};
+    for (int64_t i0 = tg.band * kBlockRows; i0 < height; i0 += tg.bands * kBlockRows) {
+      const int64_t i1 = std::min(i0 + kBlockRows, height);
+      std::fill(zbuf + i0 * width, zbuf + i1 * width, 0.0f);
+      if (idbuf != nullptr) std::fill(idbuf + i0 * width, idbuf + i1 * width, -1);
+      if (want_rgb) {
+        if (grey) {
+          std::memset(out_rgb + 3 * i0 * width, bg[0], 3 * (i1 - i0) * width);
+        } else {
+          for (int64_t p = i0 * width; p < i1 * width; ++p) std::memcpy(out_rgb + 3 * p, bg, 3);
+        }
       }
     }
-  }
-  if (tg.i0 > tg.i1 || (!want_rgb && out_depth == nullptr)) return;
-
-  // ---- resolve the touched region: depth from 1/z, colours of visible points, face -> object ids
-  Shader sh{sc.cam.data(), (want_rgb && Ns != nullptr) ? sc.cam_normals.data() : nullptr, SM, F, VO,
-            k[0], k[1], k[2], k[4], k[5], double(origin_x), double(origin_y),
-            {L[0] / light_len, L[1] / light_len, L[2] / light_len}, ambient, diffuse};
-  int64_t obj = 0;
-  for (int64_t i = tg.i0; i <= tg.i1; ++i) {
-    for (int64_t j = tg.j0; j <= tg.j1; ++j) {
-      const int64_t p = i * width + j;
-      if (out_depth != nullptr) {
-        const float w = zbuf[p];
-        zbuf[p] = w > 0.0f ? 1.0f / w : 0.0f;
+    for (int64_t o = 0; o < n_obj; ++o) {
+      const int64_t vo = VO[o];
+      for (int64_t f = FO[o]; f < FO[o + 1]; ++f) {
+        const int64_t ia = vo + F[3 * f], ib = vo + F[3 * f + 1], ic = vo + F[3 * f + 2];
+        // Ties keep the first fragment; with RGB the face is kept (ids are resolved below).
+        const int32_t id = static_cast<int32_t>(want_rgb ? f : o);
+        const uint8_t sa = sc.state[ia], sb = sc.state[ib], scc = sc.state[ic];
+        if ((sa & sb & scc) == 1) {
+          if (need_ids)
+            raster_triangle<true>(tg, sc.screen[ia], sc.screen[ib], sc.screen[ic], id);
+          else
+            raster_triangle<false>(tg, sc.screen[ia], sc.screen[ib], sc.screen[ic], id);
+        } else if ((sa | sb | scc) != 0) {
+          const double *a = &sc.cam[3 * ia], *b = &sc.cam[3 * ib], *c = &sc.cam[3 * ic];
+          if (need_ids)
+            raster_clipped<true>(tg, cam, a, b, c, id);
+          else
+            raster_clipped<false>(tg, cam, a, b, c, id);
+        }
       }
-      if (!want_rgb) continue;
-      const int32_t f = idbuf[p];
-      if (f < 0) continue;
-      if (f < FO[obj] || f >= FO[obj + 1]) obj = std::upper_bound(FO, FO + n_obj + 1, int64_t(f)) - FO - 1;
-      shade_pixel(sh, Cs, obj, f, i, j, out_rgb + 3 * p);
-      if (out_ids != nullptr) idbuf[p] = static_cast<int32_t>(obj);
+    }
+    // Resolve: depth from 1/z, colours of the visible points, face -> object ids.
+    if (tg.i0 <= tg.i1 && (want_rgb || out_depth != nullptr)) {
+      Shader<T> shader(shading);
+      int64_t obj = 0;
+      for (int64_t i = tg.i0; i <= tg.i1; ++i) {
+        if (((i >> kBlockShift) % tg.bands) != tg.band) continue;
+        for (int64_t j = tg.j0; j <= tg.j1; ++j) {
+          const int64_t p = i * width + j;
+          if (out_depth != nullptr) {
+            const float w = zbuf[p];
+            zbuf[p] = w > 0.0f ? 1.0f / w : 0.0f;
+          }
+          if (!want_rgb) continue;
+          const int32_t f = idbuf[p];
+          if (f < 0) continue;
+          if (f < FO[obj] || f >= FO[obj + 1]) obj = std::upper_bound(FO, FO + n_obj + 1, int64_t(f)) - FO - 1;
+          shader.shade(obj, f, i, j, out_rgb + 3 * p);
+          if (out_ids != nullptr) idbuf[p] = static_cast<int32_t>(obj);
+        }
+      }
     }
   }
 }

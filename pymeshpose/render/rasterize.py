@@ -327,6 +327,25 @@ def _check_background(background) -> np.ndarray:
     return b.astype(np.uint8)
 
 
+def _output(out: Rendering | None, name: str, shape: tuple, dtype) -> np.ndarray:
+    """A fresh output array, or the one of ``out`` after checking it."""
+    if out is None:
+        return np.empty(shape, dtype)
+    if not isinstance(out, Rendering):
+        raise TypeError(f"out: expected a Rendering, got {type(out).__name__}")
+    a = getattr(out, name)
+    if not isinstance(a, np.ndarray):
+        raise TypeError(f"out.{name}: expected a numpy array, got {type(a).__name__}")
+    if a.shape != shape or a.dtype != dtype or not a.flags.c_contiguous or not a.flags.writeable:
+        raise ValueError(
+            f"out.{name}: expected a writeable C-contiguous {np.dtype(dtype)} array of shape {_fmt_shape(shape)}, "
+            f"got {a.dtype} {_fmt_shape(a.shape)}"
+            + ("" if a.flags.c_contiguous else " not contiguous")
+            + ("" if a.flags.writeable else " read-only")
+        )
+    return a
+
+
 def render(
     objects: RenderObject | Sequence[RenderObject],
     K,
@@ -340,6 +359,7 @@ def render(
     diffuse: float = 0.7,
     background=(0, 0, 0),
     origin: tuple[int, int] = (0, 0),
+    out: Rendering | None = None,
 ) -> Rendering:
     """Renders posed triangle meshes into one image with a z-buffer (conventions: module docstring).
 
@@ -358,6 +378,9 @@ def render(
         background: RGB of empty pixels, 3 integers in [0, 255].
         origin: (ox, oy) integer image pixel of the output's pixel (0, 0): renders the window
             columns [ox, ox + width), rows [oy, oy + height) of the image of intrinsics K, exactly.
+        out: a ``Rendering`` whose arrays are overwritten instead of allocating new ones (for loops
+            over many frames: fresh pages cost about as much as drawing a BOP object). Each output
+            asked for must be there, C-contiguous, writeable, of the shape and dtype given below.
 
     Returns:
         ``Rendering(rgb, depth, ids)``: numpy arrays, None for an image not asked for. ``rgb``
@@ -385,9 +408,9 @@ def render(
     ox = _check_int(origin[0], "origin[0]", -MAX_ORIGIN, MAX_ORIGIN)
     oy = _check_int(origin[1], "origin[1]", -MAX_ORIGIN, MAX_ORIGIN)
     p = _pack(objs)
-    rgb = np.empty((height, width, 3), np.uint8) if "rgb" in wanted else None
-    depth = np.empty((height, width), np.float32) if "depth" in wanted else None
-    ids = np.empty((height, width), np.int32) if "ids" in wanted else None
+    rgb = _output(out, "rgb", (height, width, 3), np.uint8) if "rgb" in wanted else None
+    depth = _output(out, "depth", (height, width), np.float32) if "depth" in wanted else None
+    ids = _output(out, "ids", (height, width), np.int32) if "ids" in wanted else None
     _core.rasterize(
         p.vertices, p.faces, p.vertex_offsets, p.face_offsets, p.rotations, p.translations, p.colors,
         p.normals, p.smooth, k, height, width, ox, oy, near, light, ambient, diffuse, bg, rgb, depth, ids,

@@ -5,8 +5,9 @@ import pytest
 import torch
 import trimesh
 
+import pymeshpose
 from pymeshpose import _core
-from pymeshpose.render import MAX_PIXELS, MAX_SIDE, RenderObject, render, render_masks
+from pymeshpose.render import MAX_PIXELS, MAX_SIDE, RenderObject, Rendering, render, render_masks
 
 IM_ID = "102"  # an LM-O test image of scene 2 with all 8 objects annotated
 H, W = 480, 640
@@ -366,6 +367,39 @@ class TestApi:
                 else:
                     assert got is None
         assert render(obj, K, H, W, outputs="depth").rgb is None
+
+    def test_out_buffers_are_reused(self, ape):
+        mesh, R, t, K = ape
+        obj = lmo_object(mesh, R, t)
+        ref = render(obj, K, H, W)
+        out = Rendering(np.full((H, W, 3), 9, np.uint8), np.full((H, W), 9, np.float32), np.full((H, W), 9, np.int32))
+        got = render(obj, K, H, W, out=out)
+        assert got.rgb is out.rgb and got.depth is out.depth and got.ids is out.ids
+        for name in ("rgb", "depth", "ids"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(ref, name))
+        assert render(obj, K, H, W, outputs=("ids",), out=out).depth is None
+        with pytest.raises(ValueError, match=r"out\.depth: expected a writeable C-contiguous float32 array of shape \(10, 10\)"):
+            render(obj, K, 10, 10, outputs=("depth",), out=out)
+        with pytest.raises(ValueError, match="read-only"):
+            ro = np.zeros((H, W), np.int32)
+            ro.flags.writeable = False
+            render(obj, K, H, W, outputs=("ids",), out=Rendering(None, None, ro))
+        with pytest.raises(TypeError, match=r"out\.rgb: expected a numpy array, got NoneType"):
+            render(obj, K, H, W, out=Rendering(None, out.depth, out.ids))
+
+    def test_thread_count_does_not_change_the_image(self, scene):
+        objs, K, _ = scene
+        before = pymeshpose.get_num_threads()
+        try:
+            images = []
+            for n in (1, 2, 3):
+                pymeshpose.set_num_threads(n)
+                images.append(render(objs, K, H, W, background=(10, 20, 30)))
+        finally:
+            pymeshpose.set_num_threads(before)
+        for other in images[1:]:
+            for name in ("rgb", "depth", "ids"):
+                np.testing.assert_array_equal(getattr(other, name), getattr(images[0], name))
 
     def test_float64_and_torch_inputs_agree(self, ape):
         mesh, R, t, K = ape
