@@ -62,12 +62,13 @@ class TrainTask:
 
     Attributes:
         model: the network, built (and initialised) by the caller; :func:`fit` moves it to the device.
-        train_set: training samples. A dataset with a method ``sample(index, rng)`` gets a
-            ``numpy.random.Generator`` per sample and epoch (for augmentation); otherwise
-            ``train_set[index]`` is used.
+        train_set: training samples. A dataset with a method ``set_epoch(epoch)`` is told the
+            epoch before each pass (and must draw its randomness from (its seed, epoch, index));
+            one with a method ``sample(index, rng)`` gets a ``numpy.random.Generator`` per sample
+            and epoch; otherwise ``train_set[index]`` is used.
         losses: ``losses(model, batch) -> {name: scalar tensor}`` with a ``"total"`` entry to
             minimise; ``model`` may be a DDP wrapper, so call it (``model(...)``) for the forward pass.
-            Each entry is a mean over the batch.
+            Each entry is a mean over the batch. An ``nn.Module`` is moved to the device.
         val_set: validation samples (``val_set[index]``), or None.
         evaluate: ``evaluate(model, batch) -> {name: (B,) tensor}`` per-sample values (e.g. 0/1
             correctness, errors) whose means over the validation set are logged as ``val_<name>``;
@@ -112,16 +113,23 @@ class FitResult:
 class EpochSeeded(Dataset):
     """Wraps a dataset so that sample i of epoch e is drawn with its own generators.
 
-    ``dataset.sample(i, rng)`` receives ``rng = numpy.random.default_rng([seed, epoch, i])`` and
-    runs with torch's global generator seeded from the same numbers (restored afterwards), so any
+    ``dataset.sample(i, rng)`` receives ``rng = numpy.random.default_rng([seed, epoch, i])``; a
+    dataset with ``set_epoch`` is told the epoch and seeds itself. Either way loading runs with
+    torch's global generator seeded from (seed, epoch, i) (and restored afterwards), so any
     randomness in loading depends on (seed, epoch, i) only: not on the worker that loads it, the
-    number of workers, or the order in which workers run.
+    number of workers, or the order in which workers run; and loading never moves the training
+    process's own generator.
     """
 
     def __init__(self, dataset: Dataset, seed: int) -> None:
         self.dataset = dataset
         self.seed = seed
-        self.epoch = 0
+        self.set_epoch(0)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+        if hasattr(self.dataset, "set_epoch"):
+            self.dataset.set_epoch(epoch)
 
     def __len__(self) -> int:
         return len(self.dataset)
@@ -131,7 +139,7 @@ class EpochSeeded(Dataset):
         rng = np.random.default_rng(seq)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(int(seq.generate_state(1, np.uint64)[0] >> np.uint64(1)))
-            if hasattr(self.dataset, "sample"):
+            if hasattr(self.dataset, "sample") and not hasattr(self.dataset, "set_epoch"):
                 return self.dataset.sample(index, rng)
             return self.dataset[index]
 
@@ -205,6 +213,8 @@ def fit(
     per_rank = config.batch_size // ctx.world_size
 
     model = task.model.to(ctx.device)
+    if isinstance(task.losses, nn.Module):
+        task.losses.to(ctx.device)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     start_epoch, epoch_step, step = 0, 0, 0
     history: list[dict[str, Any]] = []
@@ -249,7 +259,7 @@ def fit(
             group["lr"] = lr
         indices = epoch_indices(n_train, epoch, config.seed, ctx.rank, ctx.world_size)
         steps_per_epoch = math.ceil(len(indices) / per_rank)
-        train_set.epoch = epoch
+        train_set.set_epoch(epoch)
         loader = DataLoader(
             train_set, batch_size=per_rank, sampler=_ListSampler(indices[epoch_step * per_rank:]),
             num_workers=config.workers, collate_fn=task.collate, pin_memory=ctx.device.type == "cuda",

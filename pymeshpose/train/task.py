@@ -15,14 +15,20 @@ averaged over the held-out set:
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+import torch
+from torch import nn
 
 from pymeshpose.train import distributed as D
 from pymeshpose.train.config import TrainConfig
-from pymeshpose.train.loop import FitResult, fit
+from pymeshpose.train.lifting import lift_from_mask_box, mask_box_diagonal
+from pymeshpose.train.loop import FitResult, TrainTask, fit
+
+LOSS_NAMES = ("L_s", "L_m", "L_c", "L_g", "L_v", "L_e", "L_l", "L_a")
 
 
 class DatasetError(Exception):
@@ -89,3 +95,122 @@ def train(config: TrainConfig, run_dir: str | Path, *, resume: bool = False) -> 
         return fit(task, config, run_dir, resume=resume, ctx=ctx)
     finally:
         D.shutdown(ctx)
+
+
+class PoseLosses(nn.Module):
+    """``losses(model, batch)`` of the pose task: the network on the ROI crops, then MeshPoseLoss.
+
+    Returns {"total": L, "L_s", "L_m", ...}: batch means (see
+    :class:`pymeshpose.models.losses.MeshPoseLoss`). A module, so that its buffers (canonical mesh,
+    edges, symmetries) follow ``.to(device)``.
+    """
+
+    def __init__(self, criterion: nn.Module) -> None:
+        super().__init__()
+        self.criterion = criterion
+
+    def forward(self, model: nn.Module, batch: dict) -> dict[str, torch.Tensor]:
+        out = model(batch["image"])
+        parts = self.criterion(out, {"masks": batch["masks"], "heatmaps": batch["heatmaps"], "R_a": batch["R_allo"]})
+        return {"total": parts["loss"], **{k: parts[k] for k in LOSS_NAMES}}
+
+
+class PoseEvaluation:
+    """``evaluate(model, batch)`` of the pose task: per-sample pose metrics on GT-box ROI crops.
+
+    The pose is lifted from the network's outputs alone (module docstring); the metrics use the
+    full object model's vertices.
+
+    Args:
+        points: (N, 3) float64, the object model's vertices, mm, model frame.
+        symmetric: use ADI instead of ADD (objects with symmetries).
+        add_threshold: fraction of ``diameter``.
+        proj_threshold: pixels.
+        diameter: mm.
+    """
+
+    def __init__(self, points: torch.Tensor, symmetric: bool, add_threshold: float, proj_threshold: float,
+                 diameter: float) -> None:
+        self.points = points
+        self.symmetric = symmetric
+        self.add_threshold = add_threshold
+        self.proj_threshold = proj_threshold
+        self.diameter = diameter
+
+    def __call__(self, model: nn.Module, batch: dict) -> dict[str, torch.Tensor]:
+        from pymeshpose import metrics
+        from pymeshpose.geometry import rotation_angle
+
+        out = model.predict(batch["image"])
+        f64 = torch.float64
+        points = self.points.to(device=batch["image"].device, dtype=f64)
+        R, t = lift_from_mask_box(out["R_a"].to(f64), out["centroid"].to(f64),
+                                  mask_box_diagonal(out["mask"].to(f64)), batch["K_roi"].to(f64), points)
+        R_gt, t_gt, K = batch["R"].to(f64), batch["t"].to(f64), batch["K"].to(f64)
+        err = (metrics.adi if self.symmetric else metrics.add)(R, t, R_gt, t_gt, points)
+        proj = metrics.proj2d(R, t, R_gt, t_gt, points, K)
+        sym = batch["symmetries"].to(f64)  # (B, S, 3, 3), identity first
+        rot = rotation_angle(R.unsqueeze(1), R_gt.unsqueeze(1) @ sym).amin(1)
+        return {"add_recall": (err < self.add_threshold * self.diameter).to(f64),
+                "proj_recall": (proj < self.proj_threshold).to(f64),
+                "rot_err_deg": rot * (180.0 / math.pi),
+                "add_mm": err}
+
+
+def build_task(config: TrainConfig) -> TrainTask:
+    """The pose network, its data and loss for the config's object (model initialised from ``seed``).
+
+    Training crops: :class:`pymeshpose.data.crops.RoiDataset` of ``split`` with ROI jitter and (if
+    ``augment``) photometric augmentation. Validation crops: ``val_split``, or the images
+    :func:`split_by_image` holds out of ``split``; GT boxes, no jitter, no augmentation.
+    """
+    from pymeshpose.data.augment import Augment
+    from pymeshpose.data.bop import BopDataset
+    from pymeshpose.data.crops import RoiDataset
+    from pymeshpose.data.objects import ObjectModel
+    from pymeshpose.geometry.hierarchy import build_mesh_hierarchy
+    from pymeshpose.graph import mesh_edges
+    from pymeshpose.models.losses import MeshPoseLoss
+    from pymeshpose.models.posenet import MeshPoseNet
+
+    root = Path(config.bop_root) / config.dataset
+    obj = ObjectModel.from_bop(root / "models", config.obj_id)
+    hierarchy = build_mesh_hierarchy(obj.vertices, obj.faces, config.mesh_vertices, config.mesh_levels,
+                                     config.mesh_factor)
+    if config.val_split is None:
+        keys = BopDataset(config.bop_root, config.dataset, config.split, obj_ids=[config.obj_id]).image_keys
+        held = split_by_image(keys, config.val_fraction, config.seed)
+        train_images = [k for k, h in zip(keys, held) if not h]
+        val_images = [k for k, h in zip(keys, held) if h]
+        val_split = config.split
+    else:
+        train_images = val_images = None
+        val_split = config.val_split
+    common = dict(size=config.roi_size, hierarchy=hierarchy, seed=config.seed)
+    train_set = RoiDataset(config.bop_root, config.dataset, config.split, config.obj_id, train=True,
+                           augment=Augment() if config.augment else None, images=train_images, **common)
+    val_set = None
+    if val_images is None or val_images:
+        try:
+            val_set = RoiDataset(config.bop_root, config.dataset, val_split, config.obj_id, train=False,
+                                 images=val_images, **common)
+        except FileNotFoundError:
+            # a split without mask files (e.g. LM-O's real test images): render the GT masks
+            val_set = RoiDataset(config.bop_root, config.dataset, val_split, config.obj_id, train=False,
+                                 images=val_images, mask_source="render", **common)
+    if len(train_set) == 0:
+        raise DatasetError(f"{root / config.split}: no training sample of object {config.obj_id}")
+
+    torch.manual_seed(config.seed)
+    model = MeshPoseNet.from_hierarchy(hierarchy, obj.diameter, roi_size=config.roi_size)
+    symmetries = torch.from_numpy(np.ascontiguousarray(obj.symmetries)) if obj.is_symmetric else None
+    criterion = MeshPoseLoss(
+        hierarchy.vertices[0].float(), mesh_edges(hierarchy.faces[0], hierarchy.num_vertices[0]), obj.diameter,
+        symmetries=None if symmetries is None else symmetries.float(),
+        lambda_s=config.lambda_s, lambda_g=config.lambda_g, lambda_p=config.lambda_p, lambda_v=config.lambda_v,
+        lambda_e=config.lambda_e, lambda_l=config.lambda_l, lambda_m=config.lambda_m, lambda_c=config.lambda_c)
+    evaluation = PoseEvaluation(torch.from_numpy(np.ascontiguousarray(obj.vertices)), obj.is_symmetric,
+                                config.add_threshold, config.proj_threshold, obj.diameter)
+    return TrainTask(model=model, train_set=train_set, losses=PoseLosses(criterion), val_set=val_set,
+                     evaluate=evaluation, obj_id=config.obj_id, fingerprint=hierarchy.key,
+                     best_metric="val_add_recall", best_higher=True)

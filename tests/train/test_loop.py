@@ -129,7 +129,7 @@ def test_epoch_seeded_depends_on_seed_epoch_index_only(tiny_task):
     before = torch.get_rng_state()
     ds[5]
     assert torch.equal(torch.get_rng_state(), before)
-    ds.epoch = 1
+    ds.set_epoch(1)
     assert not torch.equal(ds[3]["x"], a)
     assert not torch.equal(EpochSeeded(data, seed=2)[3]["x"], a)
 
