@@ -59,6 +59,7 @@ import torch
 
 from pymeshpose.data.crops import crop_roi, roi_matrix
 from pymeshpose.data.objects import ObjectModel
+from pymeshpose.geometry import orthonormalize
 from pymeshpose.models.localizer import decode_centroid, gaussian_heatmap
 from pymeshpose.train.lifting import lift_from_mask_box, mask_box_diagonal
 
@@ -532,7 +533,9 @@ class PoseEstimator:
 
         f64 = torch.float64
         K_roi = torch.from_numpy(A @ K).to(device=device, dtype=f64)
-        R, t = lift_from_mask_box(out["R_a"].to(f64), uv.to(f64), mask_box_diagonal(mask.to(f64)[:, 0],
+        # the network's float32 rotation, made exactly orthonormal in float64 (|det - 1| ~ 1e-7 otherwise)
+        R_a = orthonormalize(out["R_a"].to(f64))
+        R, t = lift_from_mask_box(R_a, uv.to(f64), mask_box_diagonal(mask.to(f64)[:, 0],
                                   self.mask_threshold), K_roi, net.hull.to(device), self.reference_distance,
                                   self.lift_iterations)
         t_lift = time.perf_counter()
@@ -541,8 +544,7 @@ class PoseEstimator:
         rec = np.exp(-residual / (self.score_alpha * net.diameter))
         uv_img = np.einsum("bij,bj->bi", np.linalg.inv(A), np.concatenate([uv.to(f64).cpu().numpy(),
                                                                              np.ones((n, 1))], axis=1))[:, :2]
-        R, t = R.cpu().numpy(), t.cpu().numpy()
-        R_a = out["R_a"].to(f64).cpu().numpy()
+        R, t, R_a = R.cpu().numpy(), t.cpu().numpy(), R_a.cpu().numpy()
         masks = mask[:, 0].float().cpu().numpy()
         heatmaps = heatmap[:, 0].float().cpu().numpy()
         meshes = out["mesh"].float().cpu().numpy()

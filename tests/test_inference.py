@@ -1,0 +1,233 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from pymeshpose import PoseEstimator
+from pymeshpose.data.crops import crop_roi, roi_matrix
+from pymeshpose.data.demo_object import DEMO_CAMERA, make_demo_object
+from pymeshpose.geometry import ego_to_allo
+from pymeshpose.inference import SCORE_ALPHA, parse_detections, roi_from_box
+from pymeshpose.models.localizer import gaussian_heatmap
+from pymeshpose.render import RenderObject, render
+
+K = DEMO_CAMERA["K"]
+H, W = DEMO_CAMERA["height"], DEMO_CAMERA["width"]
+S = 64
+
+
+class OracleNet(nn.Module):
+    """Stands in for MeshPoseNet with the outputs a perfect network would give for known ROIs.
+
+    ``targets`` maps an ROI crop's bytes to (mask (S, S) bool, centroid (2,) ROI px, R_a, residual);
+    the test computes them from the ground truth, so the estimator's bookkeeping (crops, batching,
+    centroid decoding, lifting, scores) is checked against the truth, independently of training.
+    """
+
+    def __init__(self, canonical: torch.Tensor, targets: dict):
+        super().__init__()
+        self.register_buffer("canonical", canonical.float())
+        self.targets = targets
+        self.roi_size = S
+        self.calls = 0
+
+    def forward(self, x, gt_mask=None, gt_heatmap=None):
+        self.calls += 1
+        crops = (x.permute(0, 2, 3, 1) * 255).round().to(torch.uint8).numpy()
+        masks, heats, Rs, res = [], [], [], []
+        for c in crops:
+            mask, uv, R_a, r = self.targets[c.tobytes()]
+            masks.append(torch.from_numpy(np.where(mask, 20.0, -20.0)).float()[None])
+            heats.append(gaussian_heatmap(torch.tensor(uv, dtype=torch.float32), S, 5.0))
+            Rs.append(torch.from_numpy(R_a).float())
+            res.append(r)
+        R_a = torch.stack(Rs)
+        mesh = self.canonical[None] @ R_a.mT
+        return {"masks": [torch.stack(masks)], "heatmaps": [torch.stack(heats)], "mesh": mesh, "R_a": R_a,
+                "residual": torch.tensor(res, dtype=torch.float32)}
+
+
+@pytest.fixture(scope="module")
+def obj():
+    return make_demo_object(subdivisions=3)
+
+
+def _scene(obj, poses):
+    """Renders the object in each pose into one image; returns the image, GT masks and tight boxes."""
+    objs = [RenderObject(obj.vertices, obj.faces, R, t, colors=obj.colors) for R, t in poses]
+    out = render(objs, K, H, W, outputs=("rgb", "ids"), background=(30, 30, 30))
+    masks, boxes = [], []
+    for k in range(len(poses)):
+        m = out.ids == k
+        ys, xs = np.nonzero(m)
+        masks.append(m)
+        boxes.append(np.array([xs.min() - 0.5, ys.min() - 0.5, xs.max() + 0.5, ys.max() + 0.5]))
+    return out.rgb, np.stack(masks), np.stack(boxes)
+
+
+def _rotation(axis, angle):
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    Kx = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + math.sin(angle) * Kx + (1 - math.cos(angle)) * Kx @ Kx
+
+
+POSES = [
+    (_rotation([1, 2, 0.5], 0.7), np.array([-60.0, -20.0, 520.0])),
+    (_rotation([0.2, -1, 0.3], 2.1), np.array([70.0, 30.0, 610.0])),
+]
+
+
+def _oracle(obj, image, masks, boxes, residuals=(1.0, 5.0), pad=1.5):
+    """An OracleNet knowing the true outputs for the ROIs the estimator will crop from ``boxes``."""
+    targets = {}
+    for (R, t), m, box, r in zip(POSES, masks, boxes, residuals):
+        roi = roi_from_box(box, pad)
+        A = roi_matrix(roi, S)
+        crop = crop_roi(image, roi, S)
+        p = A @ (K @ t)
+        mask = crop_roi(m.astype(np.float32), roi, S) >= 0.5
+        R_a = ego_to_allo(torch.from_numpy(R), torch.from_numpy(t)).numpy()
+        targets[crop.tobytes()] = (mask, p[:2] / p[2], R_a, r)
+    canonical = torch.tensor(np.asarray(obj.vertices, np.float64))
+    return OracleNet(canonical, targets)
+
+
+def test_perfect_network_outputs_give_the_true_poses(obj):
+    image, masks, boxes = _scene(obj, POSES)
+    net = _oracle(obj, image, masks, boxes)
+    est = PoseEstimator({1: net}, {1: obj})
+    dets = [{"obj_id": 1, "box": boxes[0], "score": 0.9}, {"obj_id": 1, "box": boxes[1]}]
+    poses = est.predict(image, K, dets)
+    assert net.calls == 1, "all ROIs of one object run as one batch"
+    assert len(poses) == 2
+    for pose, (R, t), box in zip(poses, POSES, boxes):
+        assert pose.obj_id == 1
+        np.testing.assert_allclose(pose.R, R, atol=2e-3)
+        # the distance comes from the mask's box (whole pixels): within ~1.5% here
+        assert np.linalg.norm(pose.t - t) < 0.015 * np.linalg.norm(t)
+        np.testing.assert_allclose(pose.t / np.linalg.norm(pose.t), t / np.linalg.norm(t), atol=1e-3)
+        proj = K @ t
+        np.testing.assert_allclose(pose.centroid, proj[:2] / proj[2], atol=0.05)
+        np.testing.assert_allclose(pose.box, box)
+        assert abs(np.linalg.det(pose.R) - 1) < 1e-9
+        assert pose.mesh.shape == (obj.num_vertices, 3) and pose.mask.shape == (S, S)
+        np.testing.assert_allclose(pose.mesh_camera(), obj.vertices @ R.T + t, atol=0.02 * np.linalg.norm(t))
+    # score = exp(-residual / (alpha * diameter)) * detection score
+    d = obj.diameter
+    assert poses[0].score == pytest.approx(math.exp(-1.0 / (SCORE_ALPHA * d)) * 0.9, rel=1e-6)
+    assert poses[1].score == pytest.approx(math.exp(-5.0 / (SCORE_ALPHA * d)), rel=1e-6)
+    assert set(est.last_timings) >= {"crop", "network", "lift", "total"}
+    m = poses[0].image_mask(H, W)
+    inter, union = (m & masks[0]).sum(), (m | masks[0]).sum()
+    assert inter / union > 0.85
+
+
+def test_batched_equals_one_by_one(obj):
+    image, masks, boxes = _scene(obj, POSES)
+    est = PoseEstimator({1: _oracle(obj, image, masks, boxes)}, {1: obj})
+    both = est.estimate(image, K, 1, boxes)
+    for k in range(2):
+        one = est.estimate(image, K, 1, boxes[k:k + 1])[0]
+        np.testing.assert_allclose(one.R, both[k].R, atol=1e-9)
+        np.testing.assert_allclose(one.t, both[k].t, atol=1e-6)
+
+
+def test_ground_truth_priors_replace_the_network_outputs(obj):
+    image, masks, boxes = _scene(obj, POSES)
+    net = _oracle(obj, image, masks, boxes)
+    for key, (mask, uv, R_a, r) in list(net.targets.items()):
+        net.targets[key] = (np.zeros_like(mask), np.array([3.0, 3.0]), R_a, r)  # a useless mask and centroid
+    est = PoseEstimator({1: net}, {1: obj})
+    centroids = np.stack([(K @ t)[:2] / (K @ t)[2] for _, t in POSES])
+    poses = est.estimate(image, K, 1, boxes, gt_masks=masks, gt_centroids=centroids)
+    for pose, (R, t) in zip(poses, POSES):
+        np.testing.assert_allclose(pose.R, R, atol=2e-3)
+        assert np.linalg.norm(pose.t - t) < 0.015 * np.linalg.norm(t)
+    bad = est.estimate(image, K, 1, boxes)
+    assert np.linalg.norm(bad[0].t - POSES[0][1]) > 100  # without the priors the useless outputs show
+
+
+def test_empty_and_unknown_detections(obj):
+    image, masks, boxes = _scene(obj, POSES)
+    est = PoseEstimator({1: _oracle(obj, image, masks, boxes)}, {1: obj})
+    assert est.predict(image, K, []) == []
+    assert est.predict(image, K, np.zeros((0, 5))) == []
+    assert est.predict(image, K, [{"obj_id": 7, "box": boxes[0]}]) == []
+    with pytest.raises(ValueError, match="no detector"):
+        est.predict(image, K)
+
+
+def test_bad_images_and_intrinsics(obj):
+    image, masks, boxes = _scene(obj, POSES)
+    est = PoseEstimator({1: _oracle(obj, image, masks, boxes)}, {1: obj})
+    det = [{"obj_id": 1, "box": boxes[0]}]
+    with pytest.raises(TypeError, match="dtype uint8"):
+        est.predict(image.astype(np.float32), K, det)
+    with pytest.raises(ValueError, match=r"image: expected shape \(H, W, 3\)"):
+        est.predict(image[..., :2], K, det)
+    with pytest.raises(ValueError, match=r"image: expected shape \(H, W, 3\)"):
+        est.predict(image[..., 0], K, det)
+    with pytest.raises(TypeError, match="numpy array"):
+        est.predict(torch.from_numpy(image), K, det)
+    singular = K.copy()
+    singular[0, 0] = 0
+    with pytest.raises(ValueError, match="K: expected an invertible"):
+        est.predict(image, singular, det)
+    not_pinhole = K.copy()
+    not_pinhole[2, 2] = 2
+    with pytest.raises(ValueError, match="last row"):
+        est.predict(image, not_pinhole, det)
+    with pytest.raises(ValueError, match="finite"):
+        est.predict(image, K * np.nan, det)
+    with pytest.raises(ValueError, match=r"K: expected a \(3, 3\)"):
+        est.predict(image, K[:2], det)
+    with pytest.raises(ValueError, match="obj_id: expected one of"):
+        est.estimate(image, K, 5, boxes)
+
+
+def test_parse_detections_formats():
+    from pymeshpose.models.detector import Detections
+
+    box = [10.0, 20.0, 50.0, 80.0]
+    a = parse_detections([{"obj_id": 3, "box": box, "score": 0.5}])
+    assert a[0][0] == 3 and a[0][2] == 0.5
+    np.testing.assert_allclose(a[0][1], box)
+    # BOP default detections: category_id and a COCO [x, y, w, h] box with corners on pixel edges
+    b = parse_detections([{"category_id": 3, "bbox": [10.5, 20.5, 40, 60]}])
+    np.testing.assert_allclose(b[0][1], box)
+    assert b[0][2] is None
+    c = parse_detections(np.array([[3, *box], [4, *box]]))
+    assert [x[0] for x in c] == [3, 4] and c[0][2] is None
+    d = parse_detections(np.array([[3, *box, 0.25]]))
+    assert d[0][2] == 0.25
+    e = parse_detections(Detections(torch.tensor([box]), torch.tensor([0.75]), torch.tensor([2])))
+    assert e[0][0] == 2 and e[0][2] == pytest.approx(0.75)
+    assert parse_detections([]) == [] and parse_detections(np.zeros((0, 6))) == []
+
+
+@pytest.mark.parametrize("bad, error, match", [
+    ([{"box": [0, 0, 1, 1]}], ValueError, "obj_id"),
+    ([{"obj_id": 1}], ValueError, "'box'"),
+    ([{"obj_id": 1, "box": [5, 5, 1, 9]}], ValueError, "x1 > x0"),
+    ([{"obj_id": 1, "box": [0, 0, 1]}], ValueError, "4 finite"),
+    ([{"obj_id": 1, "bbox": [0, 0, 0, 3]}], ValueError, "w, h > 0"),
+    ([{"obj_id": 1, "box": [0, 0, np.nan, 1]}], ValueError, "4 finite"),
+    (np.zeros((2, 4)), ValueError, r"\(N, 5\)"),
+    (np.array([[1.5, 0, 0, 1, 1]]), ValueError, "integer obj_id"),
+    ("boxes", TypeError, "list of dicts"),
+    ([(1, 0, 0, 1, 1)], TypeError, "expected a dict"),
+])
+def test_parse_detections_errors(bad, error, match):
+    with pytest.raises(error, match=match):
+        parse_detections(bad)
+
+
+def test_roi_from_box():
+    roi = roi_from_box([10, 20, 50, 40], pad=1.5)
+    np.testing.assert_allclose(roi, [0, 0, 60, 60])
+    with pytest.raises(ValueError, match="x1 > x0"):
+        roi_from_box([10, 20, 10, 40])
+    with pytest.raises(ValueError, match="pad"):
+        roi_from_box([0, 0, 1, 1], pad=0)
