@@ -1,0 +1,188 @@
+#include "metrics/pose_error.hpp"
+
+#include <Eigen/Core>
+#include <cmath>
+#include <limits>
+#include <string>
+#include <vector>
+
+namespace pymeshpose {
+
+namespace {
+
+// Points per work item: a pose's points are split into chunks of this size so that a single pose
+// (or a few) still spreads over all threads; fixed, so sums do not depend on the thread count.
+constexpr std::int64_t kChunk = 512;
+
+template <typename T>
+using Mat3 = Eigen::Matrix<T, 3, 3, Eigen::RowMajor>;
+template <typename T>
+using Vec3 = Eigen::Matrix<T, 3, 1>;
+
+template <typename T>
+Eigen::Map<const Mat3<T>> mat3(const T* p) {
+  return Eigen::Map<const Mat3<T>>(p);
+}
+template <typename T>
+Eigen::Map<const Vec3<T>> vec3(const T* p) {
+  return Eigen::Map<const Vec3<T>>(p);
+}
+
+template <typename T>
+struct Poses {
+  const T *R_gt, *t_gt, *R_est, *t_est;
+  std::int64_t count;
+};
+
+template <typename T>
+void require_finite(const T* x, std::int64_t n, const char* name) {
+  for (std::int64_t i = 0; i < n; ++i)
+    require(std::isfinite(x[i]), std::string(name) + ": expected finite values, got NaN or inf");
+}
+
+template <typename T>
+Poses<T> check_poses(const Array<T>& R_gt, const Array<T>& t_gt, const Array<T>& R_est, const Array<T>& t_est) {
+  Poses<T> p;
+  p.R_gt = in_ptr(R_gt, "R_gt", {-1, 3, 3});
+  p.count = R_gt.shape(0);
+  p.t_gt = in_ptr(t_gt, "t_gt", {p.count, 3});
+  p.R_est = in_ptr(R_est, "R_est", {p.count, 3, 3});
+  p.t_est = in_ptr(t_est, "t_est", {p.count, 3});
+  require_finite(p.R_gt, 9 * p.count, "R_gt");
+  require_finite(p.t_gt, 3 * p.count, "t_gt");
+  require_finite(p.R_est, 9 * p.count, "R_est");
+  require_finite(p.t_est, 3 * p.count, "t_est");
+  return p;
+}
+
+// out[p] = (sum over chunks c of chunk_sum(p, begin_c, end_c)) / n_points, chunk sums in order.
+template <typename F>
+void mean_over_points(std::int64_t n_poses, std::int64_t n_points, double* out, const F& chunk_sum) {
+  const std::int64_t n_chunks = (n_points + kChunk - 1) / kChunk;
+  std::vector<double> partial(static_cast<std::size_t>(n_poses * n_chunks));
+  // Dynamic: adi's cost per chunk varies with the pose (how far the estimate is from the truth).
+#pragma omp parallel for schedule(dynamic, 4)
+  for (std::int64_t item = 0; item < n_poses * n_chunks; ++item) {
+    const std::int64_t p = item / n_chunks, c = item % n_chunks;
+    partial[item] = chunk_sum(p, c * kChunk, std::min(n_points, (c + 1) * kChunk));
+  }
+  for (std::int64_t p = 0; p < n_poses; ++p) {
+    double s = 0.0;
+    for (std::int64_t c = 0; c < n_chunks; ++c) s += partial[p * n_chunks + c];
+    out[p] = s / static_cast<double>(n_points);
+  }
+}
+
+template <typename T>
+const T* check_points(const Array<T>& points) {
+  const T* x = in_ptr(points, "points", {-1, 3});
+  require(points.shape(0) >= 1, "points: expected at least one point, got shape (0, 3)");
+  require_finite(x, 3 * points.shape(0), "points");
+  return x;
+}
+
+}  // namespace
+
+template <typename T>
+void pose_error_add(const Array<T>& points, const Array<T>& R_gt, const Array<T>& t_gt, const Array<T>& R_est,
+                    const Array<T>& t_est, const Array<double>& out) {
+  const T* x = check_points(points);
+  const Poses<T> ps = check_poses(R_gt, t_gt, R_est, t_est);
+  double* e = out_ptr(out, "out", {ps.count});
+  // (R_e x + t_e) - (R_g x + t_g) = (R_e - R_g) x + (t_e - t_g): one product per point, and exactly
+  // 0 for identical poses.
+  mean_over_points(ps.count, points.shape(0), e, [&](std::int64_t p, std::int64_t begin, std::int64_t end) {
+    const Mat3<T> dR = mat3(ps.R_est + 9 * p) - mat3(ps.R_gt + 9 * p);
+    const Vec3<T> dt = vec3(ps.t_est + 3 * p) - vec3(ps.t_gt + 3 * p);
+    double s = 0.0;
+    for (std::int64_t i = begin; i < end; ++i) s += static_cast<double>((dR * vec3(x + 3 * i) + dt).norm());
+    return s;
+  });
+}
+
+template <typename T>
+void pose_error_adi(const KDTree<T>& tree, const Array<T>& R_gt, const Array<T>& t_gt, const Array<T>& R_est,
+                    const Array<T>& t_est, const Array<double>& out) {
+  const Poses<T> ps = check_poses(R_gt, t_gt, R_est, t_est);
+  double* e = out_ptr(out, "out", {ps.count});
+  // The sum runs over the model points in tree order: consecutive queries are then close to each
+  // other, and so are their nearest points.
+  mean_over_points(ps.count, tree.size(), e, [&](std::int64_t p, std::int64_t begin, std::int64_t end) {
+    const auto Rg = mat3(ps.R_gt + 9 * p);
+    const auto tg = vec3(ps.t_gt + 3 * p);
+    const auto Re = mat3(ps.R_est + 9 * p);
+    const auto te = vec3(ps.t_est + 3 * p);
+    // Query of model point x: R_e^T (R_g x + t_g - t_e) = R_rel x + t_rel.
+    const Mat3<T> R_rel = Re.transpose() * Rg;
+    const Vec3<T> t_rel = Re.transpose() * (tg - te);
+    double s = 0.0;
+    std::int64_t previous = -1;
+    for (std::int64_t k = begin; k < end; ++k) {
+      const auto xk = vec3(tree.point(k));
+      const Vec3<T> q = R_rel * xk + t_rel;
+      // Two candidates bound the search from the start: the query's own source point (nearest
+      // when the estimate is close to the truth) and the previous query's nearest point.
+      std::int64_t best = k;
+      T best_d2 = (q - xk).squaredNorm();
+      if (previous >= 0) {
+        const T d2 = (q - vec3(tree.point(previous))).squaredNorm();
+        if (d2 < best_d2) {
+          best_d2 = d2;
+          best = previous;
+        }
+      }
+      tree.nearest(q.data(), best_d2, best);
+      previous = best;
+      const Vec3<T> y = Rg * xk + tg;
+      const Vec3<T> z = Re * vec3(tree.point(best)) + te;
+      s += static_cast<double>((y - z).norm());
+    }
+    return s;
+  });
+}
+
+template <typename T>
+void pose_error_proj(const Array<T>& points, const Array<T>& K, const Array<T>& R_gt, const Array<T>& t_gt,
+                     const Array<T>& R_est, const Array<T>& t_est, const Array<double>& out) {
+  const T* x = check_points(points);
+  const Poses<T> ps = check_poses(R_gt, t_gt, R_est, t_est);
+  const T* k = in_ptr(K, "K", {ps.count, 3, 3});
+  require_finite(k, 9 * ps.count, "K");
+  for (std::int64_t p = 0; p < ps.count; ++p)
+    require(k[9 * p + 6] == T(0) && k[9 * p + 7] == T(0) && k[9 * p + 8] == T(1),
+            "K: expected last row (0, 0, 1) in pose " + std::to_string(p));
+  double* e = out_ptr(out, "out", {ps.count});
+  mean_over_points(ps.count, points.shape(0), e, [&](std::int64_t p, std::int64_t begin, std::int64_t end) {
+    const auto Kp = mat3(k + 9 * p);
+    const auto Rg = mat3(ps.R_gt + 9 * p);
+    const auto tg = vec3(ps.t_gt + 3 * p);
+    const auto Re = mat3(ps.R_est + 9 * p);
+    const auto te = vec3(ps.t_est + 3 * p);
+    double s = 0.0;
+    for (std::int64_t i = begin; i < end; ++i) {
+      const auto xi = vec3(x + 3 * i);
+      const Vec3<T> a = Rg * xi + tg;
+      const Vec3<T> b = Re * xi + te;
+      if (!(a.z() > T(0)) || !(b.z() > T(0))) return std::numeric_limits<double>::infinity();
+      const Vec3<T> pa = Kp * a;
+      const Vec3<T> pb = Kp * b;
+      const T du = pa.x() / a.z() - pb.x() / b.z();
+      const T dv = pa.y() / a.z() - pb.y() / b.z();
+      s += static_cast<double>(std::sqrt(du * du + dv * dv));
+    }
+    return s;
+  });
+}
+
+#define PYMESHPOSE_INSTANTIATE(T)                                                                              \
+  template void pose_error_add<T>(const Array<T>&, const Array<T>&, const Array<T>&, const Array<T>&,          \
+                                  const Array<T>&, const Array<double>&);                                      \
+  template void pose_error_adi<T>(const KDTree<T>&, const Array<T>&, const Array<T>&, const Array<T>&,         \
+                                  const Array<T>&, const Array<double>&);                                      \
+  template void pose_error_proj<T>(const Array<T>&, const Array<T>&, const Array<T>&, const Array<T>&,         \
+                                   const Array<T>&, const Array<T>&, const Array<double>&);
+PYMESHPOSE_INSTANTIATE(float)
+PYMESHPOSE_INSTANTIATE(double)
+#undef PYMESHPOSE_INSTANTIATE
+
+}  // namespace pymeshpose

@@ -1,0 +1,37 @@
+// Pose error metrics of the BOP toolkit (bop_toolkit_lib/pose_error.py), for a batch of P poses.
+// Points x_i (i = 1..N) are model points in mm; a pose maps model to camera, x_cam = R x + t.
+//   add:  e = mean_i || (R_est x_i + t_est) - (R_gt x_i + t_gt) ||                      [mm]
+//   adi:  e = mean_i min_j || (R_gt x_i + t_gt) - (R_est x_j + t_est) ||                [mm]
+//   proj: e = mean_i || pi(K, R_est x_i + t_est) - pi(K, R_gt x_i + t_gt) ||            [px]
+//         pi(K, X) = (K X)_{0,1} / X_z, with K's last row (0, 0, 1): u = fx x/z + s y/z + cx,
+//         v = fy y/z + cy. A pose whose error involves a point with z <= 0 gets e = +inf.
+// Each pose's N terms are summed in double in fixed chunks, then the chunk sums in order, so a
+// result does not depend on the thread count nor on the other poses in the batch.
+#pragma once
+
+#include <cstdint>
+
+#include "common/array.hpp"
+#include "metrics/kdtree.hpp"
+
+namespace pymeshpose {
+
+// points: (N, 3), N >= 1; R_gt, R_est: (P, 3, 3); t_gt, t_est: (P, 3); out: (P,) float64.
+template <typename T>
+void pose_error_add(const Array<T>& points, const Array<T>& R_gt, const Array<T>& t_gt, const Array<T>& R_est,
+                    const Array<T>& t_est, const Array<double>& out);
+
+// The nearest estimated point to y_i = R_gt x_i + t_gt is R_est x_j + t_est with x_j the model
+// point nearest to R_est^T (y_i - t_est) (a rigid transform preserves distances), so one tree over
+// the model serves every pose. R_est must be a rotation (orthonormal); the distance is then
+// evaluated as written above, in the camera frame.
+template <typename T>
+void pose_error_adi(const KDTree<T>& tree, const Array<T>& R_gt, const Array<T>& t_gt, const Array<T>& R_est,
+                    const Array<T>& t_est, const Array<double>& out);
+
+// K: (P, 3, 3), one intrinsic matrix per pose, last row (0, 0, 1).
+template <typename T>
+void pose_error_proj(const Array<T>& points, const Array<T>& K, const Array<T>& R_gt, const Array<T>& t_gt,
+                     const Array<T>& R_est, const Array<T>& t_est, const Array<double>& out);
+
+}  // namespace pymeshpose
