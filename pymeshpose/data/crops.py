@@ -1,8 +1,10 @@
 """Regions of interest (ROIs): square boxes around objects, cropped and resized to the network input.
 
 Pixel convention (OpenCV / BOP): integer coordinates are pixel centres, the pixel in row i, column j
-covers [j - 0.5, j + 0.5] x [i - 0.5, i + 0.5]. A BOP box ``[x, y, w, h]`` (pixel indices x..x+w-1,
-y..y+h-1) covers ``[x - 0.5, x + w - 0.5] x [y - 0.5, y + h - 0.5]``.
+covers [j - 0.5, j + 0.5] x [i - 0.5, i + 0.5]. A BOP box ``[x, y, w, h]`` (BOP's ``calc_2d_bbox``:
+pixel columns x..x+w and rows y..y+h, w = x_max - x_min) covers
+``[x - 0.5, x + w + 0.5] x [y - 0.5, y + h + 0.5]``: its centre is (x + w/2, y + h/2), its extent
+(w + 1, h + 1).
 
 An ROI is a square ``(x0, y0, x1, y1)`` in those continuous image coordinates (x1 - x0 = y1 - y0 =
 its side L). Cropping it to S x S pixels maps [x0, x1] onto the S output pixels' extent
@@ -16,29 +18,39 @@ and the ROI's own intrinsics are ``K_roi = A K`` (a point projects into the crop
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
+import torch
 
-__all__ = ["crop_roi", "jitter_roi", "roi_matrix", "square_roi"]
+from pymeshpose.data.augment import Augment
+from pymeshpose.data.bop import BopDataset
+from pymeshpose.data.objects import ObjectModel
+from pymeshpose.geometry import ego_to_allo
+from pymeshpose.geometry.hierarchy import build_mesh_hierarchy
+from pymeshpose.models.localizer import localizer_targets
+
+__all__ = ["RoiDataset", "crop_roi", "jitter_roi", "roi_matrix", "square_roi"]
 
 
 def square_roi(bbox, pad: float = 1.5) -> np.ndarray:
-    """Square ROI around a BOP box: same centre, side ``pad * max(w, h)``.
+    """Square ROI around a BOP box: same centre, side ``pad * max(w + 1, h + 1)`` (its padded extent).
 
     Args:
-        bbox: ``[x, y, w, h]`` BOP box (pixel indices), w, h >= 1.
-        pad: padding factor, > 0 (1.5: the side is 1.5 times the box's longer side).
+        bbox: ``[x, y, w, h]`` BOP box (module docstring), w, h >= 0.
+        pad: padding factor, > 0 (1.5: the side is 1.5 times the box's longer extent).
 
     Returns:
         (4,) float64 ``(x0, y0, x1, y1)``, image pixels (module docstring).
     """
     x, y, w, h = (float(v) for v in bbox)
-    if not (w > 0 and h > 0):
-        raise ValueError(f"bbox: expected w, h > 0, got {list(bbox)}")
+    if not (w >= 0 and h >= 0):
+        raise ValueError(f"bbox: expected w, h >= 0 (an empty box is [-1, -1, -1, -1]), got {list(bbox)}")
     if not (pad > 0 and np.isfinite(pad)):
         raise ValueError(f"pad: expected a finite factor > 0, got {pad}")
-    cu, cv_ = x - 0.5 + 0.5 * w, y - 0.5 + 0.5 * h
-    half = 0.5 * pad * max(w, h)
+    cu, cv_ = x + 0.5 * w, y + 0.5 * h
+    half = 0.5 * pad * (max(w, h) + 1.0)
     return np.array([cu - half, cv_ - half, cu + half, cv_ + half])
 
 
@@ -120,3 +132,186 @@ def crop_roi(image: np.ndarray, roi, size: int) -> np.ndarray:
         borderMode=cv2.BORDER_CONSTANT, borderValue=0,
     )
     return out.reshape(shape)
+
+
+class RoiDataset(torch.utils.data.Dataset):
+    """ROI crops of one object's instances in a BOP split (real or synthetic), with every training target.
+
+    One item per GT instance of ``obj_id`` with ``visib_fract >= min_visib`` (instances without
+    scene_gt_info pass), in the reader's order. Item i:
+
+    1. ROI: :func:`square_roi` of the instance's ``bbox_visib`` (``box="visib"``) or ``bbox_obj``,
+       padded by ``pad``; at train time jittered by :func:`jitter_roi` (``shift``, ``scale``), as the
+       detector's boxes vary. The paper pads the detected box; at evaluation pass the detector's
+       boxes through ``boxes``.
+    2. Image: :func:`crop_roi` to ``size`` x ``size``, RGB in [0, 1]; at train time augmented online
+       (``augment``, :class:`pymeshpose.data.augment.Augment`).
+    3. Mask: the instance's visible mask (``mask="visib"``, what the image shows) or full silhouette
+       (``"full"``), cropped the same way (bilinear, then >= 0.5), from the split's mask files
+       (``mask_source="file"``) or rendered from the models in the GT poses of every instance of
+       the image (``"render"``, for splits without masks such as the real LM-O test images; the
+       visibility then ignores unannotated objects).
+    4. Centroid: the paper's centroid is the centre of the object in model space; BOP models are
+       centred near the model-frame origin, so its projection is that of t: ``uv = A (K t / t_z)``
+       in ROI pixels (A: :func:`roi_matrix`). Masks and heatmaps at ``scales`` scales come from
+       :func:`pymeshpose.models.localizer.localizer_targets` (sigma ``sigma`` px at scale 0).
+    5. Rotations: R_c the rotation onto the centroid's ray in the original image (K, t), the
+       allocentric GT ``R_allo = R_c^T R`` (:func:`pymeshpose.geometry.ego_to_allo`), so
+       ``R = R_c R_allo``.
+    6. Mesh: level 0 of the object's mesh hierarchy in the allocentric frame,
+       ``mesh = (R_allo @ V0^T)^T``, mm.
+
+    Randomness (jitter, augmentation) comes from a generator seeded by (seed, epoch, index), so an
+    item does not depend on the DataLoader's workers; :meth:`set_epoch` changes it per epoch.
+
+    Args:
+        bop_root, dataset, split: the BOP split (``BopDataset(bop_root, dataset, split)``).
+        obj_id: the object.
+        size: ROI side in pixels (the network input), divisible by 2^(scales - 1).
+        pad: ROI padding factor (:func:`square_roi`), 1.5 by default.
+        box: "visib" or "obj", the GT box the ROI is built on.
+        train: apply jitter and augmentation.
+        shift, scale: jitter ranges (:func:`jitter_roi`).
+        augment: the online augmentation at train time (None: none).
+        min_visib: smallest visib_fract kept.
+        mask: "visib" or "full". mask_source: "file" or "render".
+        scales, sigma: target scales and heatmap sigma (px at scale 0).
+        images: None, or the (scene_id, im_id) pairs to keep (e.g. a LINEMOD training split).
+        boxes: None, or {(scene_id, im_id, inst_id): [x, y, w, h]} boxes to use instead of the GT ones
+            (e.g. detections), not jittered.
+        hierarchy: the object's ``MeshHierarchy`` (None: built, or loaded from the cache, with the
+            defaults of :func:`pymeshpose.geometry.hierarchy.build_mesh_hierarchy`).
+        seed: the random seed.
+
+    Items are dicts of tensors (float32 unless said):
+        image (3, S, S) RGB in [0, 1]; masks, heatmaps: lists of ``scales`` tensors
+        (1, S / 2^i, S / 2^i); uv (2,) ROI pixels (scale 0, integer = pixel centre); roi (4,)
+        (x0, y0, x1, y1) image pixels; K (3, 3) image intrinsics; K_roi (3, 3) = A K, the ROI's own
+        intrinsics; R (3, 3), t (3,) mm egocentric GT (x_cam = R x_model + t); R_allo (3, 3);
+        mesh (V, 3) mm; symmetries (S_sym, 3, 3) the rotations of the object's symmetry transforms
+        (identity first); diameter () mm; visib_fract (); obj_id, scene_id, im_id, inst_id () int64.
+    """
+
+    def __init__(self, bop_root, dataset: str, split: str, obj_id: int, *, size: int = 128, pad: float = 1.5,
+                 box: str = "visib", train: bool = True, shift: float = 0.1, scale: float = 0.25,
+                 augment: Augment | None = Augment(), min_visib: float = 0.1, mask: str = "visib",
+                 mask_source: str = "file", scales: int = 3, sigma: float = 5.0, images=None, boxes=None,
+                 hierarchy=None, seed: int = 0):
+        if box not in ("visib", "obj"):
+            raise ValueError(f"box: expected 'visib' or 'obj', got {box!r}")
+        if mask not in ("visib", "full"):
+            raise ValueError(f"mask: expected 'visib' or 'full', got {mask!r}")
+        if mask_source not in ("file", "render"):
+            raise ValueError(f"mask_source: expected 'file' or 'render', got {mask_source!r}")
+        if not isinstance(scales, int) or scales < 1:
+            raise ValueError(f"scales: expected an integer >= 1, got {scales!r}")
+        if not isinstance(size, int) or size < 1 or size % 2 ** (scales - 1):
+            raise ValueError(f"size: expected a positive integer divisible by {2 ** (scales - 1)}, got {size!r}")
+        if not (pad > 0):
+            raise ValueError(f"pad: expected a factor > 0, got {pad}")
+        self.bop = BopDataset(bop_root, dataset, split, obj_ids=[int(obj_id)])
+        self.obj_id = int(obj_id)
+        self.size, self.pad, self.box, self.train = size, float(pad), box, bool(train)
+        self.shift, self.scale, self.augment = float(shift), float(scale), augment
+        self.mask, self.mask_source, self.scales, self.sigma = mask, mask_source, scales, float(sigma)
+        self.boxes = None if boxes is None else {tuple(int(x) for x in k): np.asarray(v) for k, v in boxes.items()}
+        self.seed, self.epoch = int(seed), 0
+        allowed = None if images is None else {(int(s), int(i)) for s, i in images}
+        self._index = []
+        for i in range(len(self.bop)):
+            inst = self.bop[i]
+            if allowed is not None and (inst.scene_id, inst.im_id) not in allowed:
+                continue
+            if inst.visib_fract is not None and inst.visib_fract < min_visib:
+                continue
+            if mask_source == "file" and (inst.mask_visib_path if mask == "visib" else inst.mask_path) is None:
+                raise FileNotFoundError(
+                    f"{self.bop.split_dir}: scene {inst.scene_id}, image {inst.im_id}, instance {inst.inst_id}: no "
+                    f"{'mask_visib' if mask == 'visib' else 'mask'} file; use mask_source='render' for splits without masks")
+            if self.boxes is None and inst.bbox_visib is None:
+                raise ValueError(f"{self.bop.split_dir}: no scene_gt_info.json (bbox_visib, bbox_obj); give boxes")
+            self._index.append(i)
+        self._objects: dict[int, ObjectModel] = {}
+        model = self._object(self.obj_id)
+        if hierarchy is None:
+            hierarchy = build_mesh_hierarchy(model.vertices, model.faces)
+        self.vertices = hierarchy.vertices[0].detach().cpu().to(torch.float64)
+        self.symmetries = torch.as_tensor(np.ascontiguousarray(model.symmetries[:, :3, :3]), dtype=torch.float32)
+        self.diameter = float(model.diameter)
+
+    def _object(self, obj_id: int) -> ObjectModel:
+        if obj_id not in self._objects:
+            self._objects[obj_id] = ObjectModel.from_bop(Path(self.bop.models_dir), obj_id)
+        return self._objects[obj_id]
+
+    def set_epoch(self, epoch: int) -> None:
+        """Changes the random jitter and augmentation of every item (call once per training epoch)."""
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return len(self._index)
+
+    def _instance_mask(self, inst) -> np.ndarray:
+        if self.mask_source == "file":
+            return inst.mask_visib if self.mask == "visib" else inst.mask
+        from pymeshpose.render import RenderObject, render_masks
+
+        img = self.bop.image(inst.scene_id, inst.im_id)
+        objs = []
+        for other in img.instances:
+            m = self._object(other.obj_id)
+            objs.append(RenderObject(m.vertices, m.faces, other.R, other.t))
+        h, w = inst.image.shape[:2]
+        masks = render_masks(objs, img.K, h, w)
+        return (masks.visible if self.mask == "visib" else masks.full)[inst.inst_id]
+
+    def __getitem__(self, i: int) -> dict:
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"index: expected in [{-len(self)}, {len(self)}), got {i}")
+        i = i % len(self)
+        inst = self.bop[self._index[i]]
+        rng = np.random.default_rng(np.random.SeedSequence(entropy=self.seed, spawn_key=(self.epoch, i)))
+        key = (inst.scene_id, inst.im_id, inst.inst_id)
+        if self.boxes is not None:
+            if key not in self.boxes:
+                raise KeyError(f"boxes: no box for scene {key[0]}, image {key[1]}, instance {key[2]}")
+            roi = square_roi(self.boxes[key], self.pad)
+        else:
+            roi = square_roi(inst.bbox_visib if self.box == "visib" else inst.bbox_obj, self.pad)
+            if self.train:
+                roi = jitter_roi(roi, rng, self.shift, self.scale)
+        S = self.size
+        A = roi_matrix(roi, S)
+        image = crop_roi(inst.image, roi, S).astype(np.float32) / np.float32(255.0)
+        if self.train and self.augment is not None:
+            image = self.augment(image, rng)
+        mask = crop_roi(self._instance_mask(inst).astype(np.float32), roi, S) >= 0.5
+        K, R, t = inst.K, inst.R, inst.t
+        p = A @ (K @ t)
+        uv = p[:2] / p[2]
+        targets = localizer_targets(torch.from_numpy(mask[None]).float(), torch.from_numpy(uv).float(),
+                                    scales=self.scales, sigma=self.sigma)
+        R64, t64 = torch.from_numpy(R), torch.from_numpy(t)
+        R_allo = ego_to_allo(R64, t64)
+        mesh = self.vertices @ R_allo.mT
+        f32 = torch.float32
+        return {
+            "image": torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))),
+            "masks": targets["masks"],
+            "heatmaps": targets["heatmaps"],
+            "uv": torch.from_numpy(uv).to(f32),
+            "roi": torch.from_numpy(np.asarray(roi)).to(f32),
+            "K": torch.from_numpy(K).to(f32),
+            "K_roi": torch.from_numpy(A @ K).to(f32),
+            "R": R64.to(f32),
+            "t": t64.to(f32),
+            "R_allo": R_allo.to(f32),
+            "mesh": mesh.to(f32),
+            "symmetries": self.symmetries,
+            "diameter": torch.tensor(self.diameter, dtype=f32),
+            "visib_fract": torch.tensor(np.nan if inst.visib_fract is None else inst.visib_fract, dtype=f32),
+            "obj_id": torch.tensor(self.obj_id),
+            "scene_id": torch.tensor(inst.scene_id),
+            "im_id": torch.tensor(inst.im_id),
+            "inst_id": torch.tensor(inst.inst_id),
+        }

@@ -14,12 +14,14 @@ centroid's ray.
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from pymeshpose.data.bop import (
     atomic_write_bytes,
@@ -148,8 +150,8 @@ class Backgrounds:
     whose side is U[0.5, 1] times the largest such crop, at a uniform position; resized to
     (width, height); mirrored left-right with probability 1/2. Files are decoded with
     ``cv2.imread`` (colour, EXIF orientation applied; grayscale becomes 3 equal channels) and kept
-    in a per-process cache, reduced (INTER_AREA) to at most twice the output size, so huge
-    photographs cost one decode. Without photographs, :func:`procedural_texture`.
+    in a per-process cache, reduced (INTER_AREA) to twice the size that just covers the output
+    (when larger), so huge photographs cost one decode and little memory. Without photographs, :func:`procedural_texture`.
 
     Args:
         width, height: output size in pixels.
@@ -860,7 +862,7 @@ def run_generator(generator, split_dir, num_images: int, *, config: dict | None 
 
     Args:
         generator: a callable index -> :class:`SynthImage` (:class:`RenderedScenes`,
-            :class:`PastedScenes`); with ``workers > 1`` it reaches the workers by fork (or pickling).
+            :class:`PastedScenes`); with ``workers > 1`` it is pickled to each worker once.
         split_dir: ``<root>/<dataset>/<split>``.
         num_images: how many images the split should hold.
         config: JSON-serialisable description of the generator; saved in ``synth_config.json`` on the
@@ -874,10 +876,6 @@ def run_generator(generator, split_dir, num_images: int, *, config: dict | None 
     Returns:
         The indices made by this call (the others were already finished).
     """
-    import multiprocessing as mp
-
-    from tqdm import tqdm
-
 
     if not isinstance(num_images, (int, np.integer)) or num_images < 0:
         raise ValueError(f"num_images: expected an integer >= 0, got {num_images!r}")
@@ -901,22 +899,33 @@ def run_generator(generator, split_dir, num_images: int, *, config: dict | None 
             save_json(path, config)
     done = _finished(split_dir)
     todo = [i for i in range(int(num_images)) if i not in done]
+    pool = None
+    if workers > 1 and len(todo) > 1:
+        # Not fork: a child forked from a process whose OpenMP pool (torch's, the renderer's) has run
+        # can hang in its first parallel region. The forkserver forks clean, preloaded processes.
+        if "forkserver" in mp.get_all_start_methods():
+            ctx = mp.get_context("forkserver")
+            ctx.set_forkserver_preload(["pymeshpose.data.synth"])
+        else:
+            ctx = mp.get_context("spawn")
+        pool = ctx.Pool(min(workers, len(todo)), initializer=_init_worker,
+                        initargs=(generator, str(split_dir), image_ext, jpg_quality, 1))
     bar = tqdm(total=int(num_images), initial=int(num_images) - len(todo), desc=f"synth {split_dir.name}",
                unit="img", disable=not progress or not todo, dynamic_ncols=True)
     try:
-        if workers == 1 or len(todo) <= 1:
+        if pool is None:
             _init_worker(generator, split_dir, image_ext, jpg_quality, None)
             for i in todo:
                 _work(i)
                 bar.update()
         else:
-            method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
-            ctx = mp.get_context(method)
-            with ctx.Pool(min(workers, len(todo)), initializer=_init_worker,
-                          initargs=(generator, str(split_dir), image_ext, jpg_quality, 1)) as pool:
-                for _ in pool.imap_unordered(_work, todo, chunksize=1):
-                    bar.update()
+            for _ in pool.imap_unordered(_work, todo, chunksize=1):
+                bar.update()
+            pool.close()
+            pool.join()
     finally:
+        if pool is not None:
+            pool.terminate()
         bar.close()
         _WORKER.clear()
     _merge_shards(split_dir, _finished(split_dir))
