@@ -179,6 +179,7 @@ class RoiDataset(torch.utils.data.Dataset):
         images: None, or the (scene_id, im_id) pairs to keep (e.g. a LINEMOD training split).
         boxes: None, or {(scene_id, im_id, inst_id): [x, y, w, h]} boxes to use instead of the GT ones
             (e.g. detections), not jittered.
+        model: the object's ``ObjectModel`` (None: loaded from the dataset's models folder).
         hierarchy: the object's ``MeshHierarchy`` (None: built, or loaded from the cache, with the
             defaults of :func:`pymeshpose.geometry.hierarchy.build_mesh_hierarchy`).
         seed: the random seed.
@@ -196,7 +197,7 @@ class RoiDataset(torch.utils.data.Dataset):
                  box: str = "visib", train: bool = True, shift: float = 0.1, scale: float = 0.25,
                  augment: Augment | None = Augment(), min_visib: float = 0.1, mask: str = "visib",
                  mask_source: str = "file", scales: int = 3, sigma: float = 5.0, images=None, boxes=None,
-                 hierarchy=None, seed: int = 0):
+                 model: ObjectModel | None = None, hierarchy=None, seed: int = 0):
         if box not in ("visib", "obj"):
             raise ValueError(f"box: expected 'visib' or 'obj', got {box!r}")
         if mask not in ("visib", "full"):
@@ -231,7 +232,7 @@ class RoiDataset(torch.utils.data.Dataset):
             if self.boxes is None and inst.bbox_visib is None:
                 raise ValueError(f"{self.bop.split_dir}: no scene_gt_info.json (bbox_visib, bbox_obj); give boxes")
             self._index.append(i)
-        self._objects: dict[int, ObjectModel] = {}
+        self._objects: dict[int, ObjectModel] = {} if model is None else {self.obj_id: model}
         model = self._object(self.obj_id)
         if hierarchy is None:
             hierarchy = build_mesh_hierarchy(model.vertices, model.faces)

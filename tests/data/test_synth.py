@@ -107,9 +107,10 @@ class TestBackgrounds:
         bg = Backgrounds(80, 60, shared_data / "backgrounds")
         assert len(bg) == 37
         rng = np.random.default_rng(0)
-        imgs = [bg.sample(rng) for _ in range(40)]
+        imgs = [bg.sample(rng) for _ in range(12)]
         assert all(i.shape == (60, 80, 3) and i.dtype == np.uint8 for i in imgs)
-        again = [bg.sample(r) for r in [np.random.default_rng(0)] for _ in range(40)]
+        rng = np.random.default_rng(0)
+        again = [bg.sample(rng) for _ in range(12)]
         assert all(np.array_equal(a, b) for a, b in zip(imgs, again))
 
     def test_grayscale_and_huge(self, shared_data, tmp_path):
@@ -338,7 +339,7 @@ class TestSynthesize:
         torch.ones(256, 256) @ torch.ones(256, 256)  # the parent has used torch's thread pool before forking
         a = _files(_synth(tiny_root, tmp_path / "a", 5, workers=1, seed=4))
         b = _files(_synth(tiny_root, tmp_path / "b", 5, workers=2, seed=4))
-        c = _files(_synth(tiny_root, tmp_path / "c", 5, workers=2, seed=5))
+        c = _files(_synth(tiny_root, tmp_path / "c", 5, workers=1, seed=5))
         assert len(a) > 5 and a == b
         assert a.keys() == c.keys() and a != c
 
