@@ -7,9 +7,9 @@ then calls it. Metrics (section 4.2 of the paper; errors from :mod:`pymeshpose.m
   (ADI: to the nearest point). Correct when below ``add_threshold`` x diameter (10%).
 * 2D projection, px: mean distance between the projected model points. Correct below
   ``proj_threshold`` (5 px).
-* AUC of ADD(-S): area under the accuracy-threshold curve acc(x) = P(e < x) for x in [0, X]
-  (X = ``auc_max``, 100 mm), normalised by X, so 1 is perfect. In closed form
-  AUC = 1/X int_0^X acc(x) dx = mean_i max(0, 1 - e_i / X).
+* AUC of ADD(-S): area under the accuracy-threshold curve for thresholds in [0, X] (X =
+  ``auc_max``, 100 mm), normalised by X, so 1 is perfect; the YCB-Video toolbox's value
+  (:func:`pymeshpose.metrics.auc`).
 * Rotation error, degrees: the angle of R_est^T R_gt S, the smallest over the object's symmetry
   rotations S (identity first). Translation error, mm: ||t_est - t_gt||.
 
@@ -28,10 +28,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
-import torch
 
 __all__ = [
     "EvalObject",
@@ -67,6 +67,13 @@ class EvalObject:
     symmetric: bool = False
     symmetries: np.ndarray = field(default_factory=lambda: np.eye(3)[None])
     name: str = ""
+
+    @cached_property
+    def index(self):
+        """The :class:`pymeshpose.metrics.ModelIndex` of the points (built on first use)."""
+        from pymeshpose.metrics import ModelIndex
+
+        return ModelIndex(np.ascontiguousarray(self.points, dtype=np.float64))
 
     @classmethod
     def from_model(cls, model, name: str = "") -> "EvalObject":
@@ -151,23 +158,18 @@ def pose_errors(obj: EvalObject, R: np.ndarray, t: np.ndarray, R_gt: np.ndarray,
         {"add_mm" (ADI if ``obj.symmetric``), "proj_px", "rot_deg", "trans_mm"}: (P,) float64 each.
     """
     from pymeshpose import metrics
-    from pymeshpose.geometry import rotation_angle
 
-    f64 = torch.float64
-    Rt, tt, Rg, tg, Kt = (torch.as_tensor(np.asarray(a), dtype=f64) for a in (R, t, R_gt, t_gt, K))
-    points = torch.as_tensor(obj.points, dtype=f64)
-    if len(Rt) == 0:
+    if len(R) == 0:
         empty = np.zeros(0)
         return {"add_mm": empty, "proj_px": empty, "rot_deg": empty, "trans_mm": empty}
-    add = (metrics.adi if obj.symmetric else metrics.add)(Rt, tt, Rg, tg, points)
-    proj = metrics.proj2d(Rt, tt, Rg, tg, points, Kt)
-    sym = torch.as_tensor(obj.symmetries, dtype=f64)
-    rot = rotation_angle(Rt[:, None], Rg[:, None] @ sym[None]).amin(1) * (180.0 / math.pi)
+    R, t, R_gt, t_gt, K = (np.ascontiguousarray(a, dtype=np.float64) for a in (R, t, R_gt, t_gt, K))
+    index = obj.index
+    rot = np.min([metrics.rotation_error_deg(R_gt @ S, R) for S in obj.symmetries], axis=0)
     return {
-        "add_mm": add.numpy().astype(np.float64),
-        "proj_px": proj.numpy().astype(np.float64),
-        "rot_deg": rot.numpy(),
-        "trans_mm": (tt - tg).norm(dim=1).numpy(),
+        "add_mm": np.asarray(metrics.add_s(index, R_gt, t_gt, R, t, symmetric=bool(obj.symmetric)), np.float64),
+        "proj_px": np.asarray(metrics.proj2d(index, K, R_gt, t_gt, R, t), np.float64),
+        "rot_deg": np.asarray(rot, np.float64),
+        "trans_mm": np.asarray(metrics.translation_error_mm(t_gt, t), np.float64),
     }
 
 
@@ -241,6 +243,8 @@ def residual_bands(z: Sequence[float], rot_deg: Sequence[float], add_rel: Sequen
 def _summarise(rows: list[dict], obj: EvalObject, auc_max: float) -> dict:
     """Per-object metrics: count, found, add_recall, proj_recall, auc, mean_rot_deg, mean_trans_mm,
     median_rot_deg, mean_add_mm (fractions in [0, 1]; means over found instances)."""
+    from pymeshpose import metrics
+
     n = len(rows)
     found = [r for r in rows if r["found"]]
     add = np.array([r["add_mm"] for r in rows], dtype=np.float64)
@@ -253,7 +257,7 @@ def _summarise(rows: list[dict], obj: EvalObject, auc_max: float) -> dict:
         "count": n, "found": len(found),
         "add_recall": float(np.mean([r["add_correct"] for r in rows])) if n else math.nan,
         "proj_recall": float(np.mean([r["proj_correct"] for r in rows])) if n else math.nan,
-        "auc": float(np.clip(1.0 - add / auc_max, 0.0, 1.0).mean()) if n else math.nan,
+        "auc": metrics.auc(add, auc_max) if n else math.nan,
         "mean_add_mm": mean("add_mm"), "mean_proj_px": mean("proj_px"),
         "mean_rot_deg": mean("rot_deg"), "median_rot_deg": mean("rot_deg", np.median),
         "mean_trans_mm": mean("trans_mm"),

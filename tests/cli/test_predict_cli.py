@@ -1,0 +1,54 @@
+import json
+
+import numpy as np
+import pytest
+
+from pymeshpose.cli import predict
+from pymeshpose.data.bop import save_camera, save_image
+
+
+@pytest.fixture()
+def files(tmp_path):
+    image = tmp_path / "im.png"
+    save_image(image, np.zeros((24, 32, 3), np.uint8))
+    camera = tmp_path / "camera.json"
+    save_camera(camera, {"K": np.array([[30.0, 0, 16], [0, 30, 12], [0, 0, 1]]), "width": 32, "height": 24})
+    return image, camera
+
+
+def test_help(capfd):
+    assert predict.main(["--help"]) == 0
+    assert "--checkpoint" in capfd.readouterr().out
+
+
+@pytest.mark.parametrize("which, match", [
+    ("image", "--image: .*nope.png: no such file"),
+    ("camera", "--camera: .*nope.json: no such file"),
+    ("checkpoint", "nope.pt: no such checkpoint file"),
+])
+def test_bad_files_exit_2_with_one_line(files, tmp_path, capfd, which, match):
+    import re
+
+    image, camera = files
+    args = {"image": str(image), "camera": str(camera), "checkpoint": str(tmp_path / "nope.pt")}
+    args[which] = str(tmp_path / {"image": "nope.png", "camera": "nope.json", "checkpoint": "nope.pt"}[which])
+    rc = predict.main(["--checkpoint", args["checkpoint"], "--image", args["image"], "--camera", args["camera"],
+                       "--box", "1", "0", "0", "10", "10"])
+    err = capfd.readouterr().err
+    assert rc == 2
+    assert re.search(match, err), err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_camera_with_cam_K(tmp_path):
+    path = tmp_path / "cam.json"
+    path.write_text(json.dumps({"cam_K": [1, 0, 2, 0, 3, 4, 0, 0, 1]}))
+    np.testing.assert_array_equal(predict.read_camera(path), [[1, 0, 2], [0, 3, 4], [0, 0, 1]])
+    path.write_text(json.dumps({"cam_K": [1, 0, 2]}))
+    with pytest.raises(ValueError, match="9 numbers"):
+        predict.read_camera(path)
+
+
+def test_missing_required_argument_exits_2(capfd):
+    assert predict.main(["--image", "x.png"]) == 2
+    assert "required" in capfd.readouterr().err
