@@ -317,30 +317,32 @@ def evaluate_poses(
         preds.setdefault(key, []).append({"R": R, "t": t, "score": float(p.get("score", 1.0)),
                                           "residual": float(p.get("residual", math.nan))})
 
+    # every (prediction, ground truth) pair of an image and object, batched per object over all images
+    pairs: dict[int, list[tuple[dict, dict]]] = {}
+    for key in gts:
+        for c in preds.get(key, []):
+            pairs.setdefault(key[2], []).extend((c, g) for g in gts[key])
+    errors: dict[tuple[int, int], dict[str, float]] = {}
+    for obj_id, items in pairs.items():
+        err = pose_errors(objs[obj_id], np.stack([c["R"] for c, _ in items]), np.stack([c["t"] for c, _ in items]),
+                          np.stack([g["R"] for _, g in items]), np.stack([g["t"] for _, g in items]),
+                          np.stack([g["K"] for _, g in items]))
+        for k, (c, g) in enumerate(items):
+            errors[(id(c), id(g))] = {name: float(v[k]) for name, v in err.items()}
+
     rows: list[dict] = []
     false_positives = sum(len(v) for k, v in preds.items() if k not in gts)
     for key in sorted(gts):
         gt_list, cands = gts[key], sorted(preds.get(key, []), key=lambda p: -p["score"])
         obj = objs[key[2]]
         assigned: dict[int, tuple[dict, dict[str, float]]] = {}
-        if cands:
-            P, G = len(cands), len(gt_list)
-            # every (prediction, ground truth) pair at once
-            err = pose_errors(
-                obj, np.stack([c["R"] for c in cands for _ in range(G)]),
-                np.stack([c["t"] for c in cands for _ in range(G)]),
-                np.stack([g["R"] for _ in range(P) for g in gt_list]),
-                np.stack([g["t"] for _ in range(P) for g in gt_list]),
-                np.stack([g["K"] for _ in range(P) for g in gt_list]),
-            )
-            table = {name: v.reshape(P, G) for name, v in err.items()}
-            for i, cand in enumerate(cands):
-                free = [j for j in range(G) if j not in assigned]
-                if not free:
-                    false_positives += P - i
-                    break
-                j = min(free, key=lambda j: table["add_mm"][i, j])
-                assigned[j] = (cand, {name: float(v[i, j]) for name, v in table.items()})
+        for i, cand in enumerate(cands):
+            free = [j for j in range(len(gt_list)) if j not in assigned]
+            if not free:
+                false_positives += len(cands) - i
+                break
+            j = min(free, key=lambda j: errors[(id(cand), id(gt_list[j]))]["add_mm"])
+            assigned[j] = (cand, errors[(id(cand), id(gt_list[j]))])
         for j, g in enumerate(gt_list):
             row = {"scene_id": key[0], "im_id": key[1], "obj_id": key[2], "inst_id": g["inst_id"]}
             if j in assigned:
