@@ -1,0 +1,35 @@
+"""Pose error metrics (BOP toolkit definitions, C++ core) and accuracy summaries (recall, AUC)."""
+
+from pymeshpose.metrics.accuracy import (
+    ADD_DIAMETER_FRACTION,
+    AUC_MAX_THRESHOLD_MM,
+    PROJ2D_THRESHOLD_PX,
+    auc,
+    recall,
+    recall_at_diameter,
+)
+from pymeshpose.metrics.pose_error import (
+    ModelIndex,
+    add,
+    add_s,
+    adi,
+    proj2d,
+    rotation_error_deg,
+    translation_error_mm,
+)
+
+__all__ = [
+    "ModelIndex",
+    "add",
+    "adi",
+    "add_s",
+    "proj2d",
+    "rotation_error_deg",
+    "translation_error_mm",
+    "recall",
+    "recall_at_diameter",
+    "auc",
+    "ADD_DIAMETER_FRACTION",
+    "PROJ2D_THRESHOLD_PX",
+    "AUC_MAX_THRESHOLD_MM",
+]
