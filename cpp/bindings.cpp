@@ -3,6 +3,7 @@
 #include <pybind11/pybind11.h>
 
 #include "common/parallel.hpp"
+#include "graph/chebconv.hpp"
 #include "graph/laplacian.hpp"
 #include "graph/sparse_mm.hpp"
 
@@ -25,6 +26,11 @@ PYBIND11_MODULE(_core, m) {
   m.def("sparse_mm_backward", &sparse_mm_backward<float>, "indptr"_a.noconvert(), "indices"_a.noconvert(), "values"_a.noconvert(), "grad_out"_a.noconvert(), "grad_x"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   m.def("sparse_mm_backward", &sparse_mm_backward<double>, "indptr"_a.noconvert(), "indices"_a.noconvert(), "values"_a.noconvert(), "grad_out"_a.noconvert(), "grad_x"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   // -- chebconv --
+  m.def("cheb_conv_forward", &cheb_conv_forward<float>, "indptr"_a.noconvert(), "indices"_a.noconvert(), "values"_a.noconvert(), "x"_a.noconvert(), "weight"_a.noconvert(), "bias"_a.noconvert(), "z"_a.noconvert(), "y"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("cheb_conv_forward", &cheb_conv_forward<double>, "indptr"_a.noconvert(), "indices"_a.noconvert(), "values"_a.noconvert(), "x"_a.noconvert(), "weight"_a.noconvert(), "bias"_a.noconvert(), "z"_a.noconvert(), "y"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("cheb_conv_backward", &cheb_conv_backward<float>, "indptr"_a.noconvert(), "indices"_a.noconvert(), "values"_a.noconvert(), "z"_a.noconvert(), "weight"_a.noconvert(), "grad_y"_a.noconvert(), "grad_x"_a.noconvert(), "grad_weight"_a.noconvert(), "grad_bias"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("cheb_conv_backward", &cheb_conv_backward<double>, "indptr"_a.noconvert(), "indices"_a.noconvert(), "values"_a.noconvert(), "z"_a.noconvert(), "weight"_a.noconvert(), "grad_y"_a.noconvert(), "grad_x"_a.noconvert(), "grad_weight"_a.noconvert(), "grad_bias"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("_cheb_conv_allow_simd", &cheb_conv_allow_simd, "allow"_a, py::call_guard<py::gil_scoped_release>());
   // -- procrustes --
   // -- camera --
   // -- metrics --

@@ -1,0 +1,494 @@
+#include "graph/chebconv.hpp"
+
+#include <algorithm>
+#include <atomic>
+#include <memory>
+#include <type_traits>
+#include <vector>
+
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+#define PYMESHPOSE_X86_SIMD 1
+#include <immintrin.h>
+#else
+#define PYMESHPOSE_X86_SIMD 0
+#endif
+
+#include "common/parallel.hpp"
+#include "graph/sparse_mm.hpp"
+
+namespace pymeshpose {
+
+namespace {
+
+struct Rows {
+  int64_t begin, end;
+};
+
+// The contiguous share of n rows that thread `tid` of `nt` owns (the same in every phase, so a thread
+// can use its own rows of a phase's output without a barrier).
+Rows thread_rows(int64_t n, int tid, int nt) {
+  const int64_t chunk = n / nt, rest = n % nt;
+  const int64_t begin = tid * chunk + std::min<int64_t>(tid, rest);
+  return {begin, begin + chunk + (tid < rest ? 1 : 0)};
+}
+
+// For the rows r = b * V + i in [r0, r1):
+//   dst[r] = (accumulate ? dst[r] : 0) + alpha * sum_p a_ip src[b * V + j_p] - (prev ? prev[r] : 0)
+// over f features; each array is addressed as base + row * stride.
+template <typename T>
+void recurrence_rows_baseline(const CsrView<T>& a, int64_t vertices, int64_t f, T alpha, const T* src,
+                              int64_t src_stride, T* dst, int64_t dst_stride, const T* prev, int64_t prev_stride,
+                              bool accumulate, int64_t r0, int64_t r1) {
+  for (int64_t r = r0; r < r1; ++r) {
+    const int64_t item = r / vertices, i = r % vertices;
+    T* __restrict d = dst + r * dst_stride;
+    if (!accumulate) std::fill(d, d + f, T(0));
+    const T* base = src + item * vertices * src_stride;
+    for (int64_t p = a.indptr[i]; p < a.indptr[i + 1]; ++p) {
+      const T v = alpha * a.values[p];
+      const T* __restrict s = base + a.indices[p] * src_stride;
+#pragma omp simd
+      for (int64_t c = 0; c < f; ++c) d[c] += v * s[c];
+    }
+    if (prev) {
+      const T* __restrict q = prev + r * prev_stride;
+#pragma omp simd
+      for (int64_t c = 0; c < f; ++c) d[c] -= q[c];
+    }
+  }
+}
+
+#if PYMESHPOSE_X86_SIMD
+// The float recurrence with AVX2 + FMA: blocks of 32 features are summed in four registers over all
+// neighbours of a row and stored once (not once per neighbour).
+__attribute__((target("avx2,fma"))) void recurrence_rows_avx2(const CsrView<float>& a, int64_t vertices, int64_t f,
+                                                              float alpha, const float* src, int64_t src_stride,
+                                                              float* dst, int64_t dst_stride, const float* prev,
+                                                              int64_t prev_stride, bool accumulate, int64_t r0,
+                                                              int64_t r1) {
+  for (int64_t r = r0; r < r1; ++r) {
+    const int64_t item = r / vertices, i = r % vertices;
+    float* d = dst + r * dst_stride;
+    const float* q = prev ? prev + r * prev_stride : nullptr;
+    const float* base = src + item * vertices * src_stride;
+    const int64_t p0 = a.indptr[i], p1 = a.indptr[i + 1];
+    int64_t c0 = 0;
+    for (; c0 + 32 <= f; c0 += 32) {
+      __m256 s0 = _mm256_setzero_ps(), s1 = s0, s2 = s0, s3 = s0;
+      if (accumulate) {
+        s0 = _mm256_loadu_ps(d + c0), s1 = _mm256_loadu_ps(d + c0 + 8);
+        s2 = _mm256_loadu_ps(d + c0 + 16), s3 = _mm256_loadu_ps(d + c0 + 24);
+      }
+      if (q) {
+        s0 = _mm256_sub_ps(s0, _mm256_loadu_ps(q + c0)), s1 = _mm256_sub_ps(s1, _mm256_loadu_ps(q + c0 + 8));
+        s2 = _mm256_sub_ps(s2, _mm256_loadu_ps(q + c0 + 16)), s3 = _mm256_sub_ps(s3, _mm256_loadu_ps(q + c0 + 24));
+      }
+      for (int64_t p = p0; p < p1; ++p) {
+        const __m256 v = _mm256_set1_ps(alpha * a.values[p]);
+        const float* x = base + a.indices[p] * src_stride + c0;
+        s0 = _mm256_fmadd_ps(v, _mm256_loadu_ps(x), s0);
+        s1 = _mm256_fmadd_ps(v, _mm256_loadu_ps(x + 8), s1);
+        s2 = _mm256_fmadd_ps(v, _mm256_loadu_ps(x + 16), s2);
+        s3 = _mm256_fmadd_ps(v, _mm256_loadu_ps(x + 24), s3);
+      }
+      _mm256_storeu_ps(d + c0, s0), _mm256_storeu_ps(d + c0 + 8, s1);
+      _mm256_storeu_ps(d + c0 + 16, s2), _mm256_storeu_ps(d + c0 + 24, s3);
+    }
+    for (; c0 + 8 <= f; c0 += 8) {
+      __m256 s0 = accumulate ? _mm256_loadu_ps(d + c0) : _mm256_setzero_ps();
+      if (q) s0 = _mm256_sub_ps(s0, _mm256_loadu_ps(q + c0));
+      for (int64_t p = p0; p < p1; ++p)
+        s0 = _mm256_fmadd_ps(_mm256_set1_ps(alpha * a.values[p]),
+                             _mm256_loadu_ps(base + a.indices[p] * src_stride + c0), s0);
+      _mm256_storeu_ps(d + c0, s0);
+    }
+    for (int64_t c = c0; c < f; ++c) {
+      float s = (accumulate ? d[c] : 0.0f) - (q ? q[c] : 0.0f);
+      for (int64_t p = p0; p < p1; ++p) s += alpha * a.values[p] * base[a.indices[p] * src_stride + c];
+      d[c] = s;
+    }
+  }
+}
+#endif
+
+// ---- Dense products -------------------------------------------------------------------------------
+// The wheel is built for baseline x86-64, where Eigen's GEMM only has SSE2. On a CPU with AVX2 and
+// FMA, float products instead run a hand-written 6x16 register-blocked kernel, chosen at run time; the
+// kernel lives in functions compiled for that target only (no Eigen template is ever instantiated with
+// other flags, so nothing is shared across the two). double, and other CPUs, use Eigen.
+
+constexpr int kMR = 6;   // rows of a register tile
+constexpr int kNR = 16;  // columns of a register tile (two 8-float AVX registers)
+
+std::atomic<bool> g_simd_allowed{true};
+
+bool cpu_has_avx2_fma() {
+#if PYMESHPOSE_X86_SIMD
+  static const bool has = [] {
+    __builtin_cpu_init();
+    return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+  }();
+  return has;
+#else
+  return false;
+#endif
+}
+
+template <typename T>
+bool use_simd() {
+  return std::is_same<T, float>::value && cpu_has_avx2_fma() && g_simd_allowed.load(std::memory_order_relaxed);
+}
+
+template <typename T>
+void recurrence_rows(const CsrView<T>& a, int64_t vertices, int64_t f, T alpha, const T* src, int64_t src_stride,
+                     T* dst, int64_t dst_stride, const T* prev, int64_t prev_stride, bool accumulate, int64_t r0,
+                     int64_t r1) {
+#if PYMESHPOSE_X86_SIMD
+  if constexpr (std::is_same<T, float>::value)
+    if (use_simd<T>()) {
+      recurrence_rows_avx2(a, vertices, f, alpha, src, src_stride, dst, dst_stride, prev, prev_stride, accumulate, r0,
+                         r1);
+      return;
+    }
+#endif
+  recurrence_rows_baseline(a, vertices, f, alpha, src, src_stride, dst, dst_stride, prev, prev_stride, accumulate,
+                           r0, r1);
+}
+
+#if PYMESHPOSE_X86_SIMD
+// C[0..mr, 0..nr) = (accumulate ? C : 0) + sum_{p<kk} A(i, p) Bp[p][0..16) + bias[0..16), where
+// A(i, p) = a[i * ais + p * aps] and Bp is a packed panel (kk rows of 16 floats, zero-padded). Rows of
+// A past mr read row mr - 1 again (always valid memory); their results are dropped.
+__attribute__((target("avx2,fma"))) void tile_6x16(int64_t kk, const float* a, int64_t ais, int64_t aps,
+                                                    const float* bp, float* c, int64_t ldc, int mr, int nr,
+                                                    bool accumulate, const float* bias) {
+  const float* r0 = a;
+  const float* r1 = a + std::min(1, mr - 1) * ais;
+  const float* r2 = a + std::min(2, mr - 1) * ais;
+  const float* r3 = a + std::min(3, mr - 1) * ais;
+  const float* r4 = a + std::min(4, mr - 1) * ais;
+  const float* r5 = a + std::min(5, mr - 1) * ais;
+  __m256 c00 = _mm256_setzero_ps(), c01 = _mm256_setzero_ps(), c10 = _mm256_setzero_ps(),
+         c11 = _mm256_setzero_ps(), c20 = _mm256_setzero_ps(), c21 = _mm256_setzero_ps(),
+         c30 = _mm256_setzero_ps(), c31 = _mm256_setzero_ps(), c40 = _mm256_setzero_ps(),
+         c41 = _mm256_setzero_ps(), c50 = _mm256_setzero_ps(), c51 = _mm256_setzero_ps();
+  for (int64_t p = 0, o = 0; p < kk; ++p, o += aps, bp += kNR) {
+    const __m256 b0 = _mm256_loadu_ps(bp), b1 = _mm256_loadu_ps(bp + 8);
+    __m256 v = _mm256_broadcast_ss(r0 + o);
+    c00 = _mm256_fmadd_ps(v, b0, c00);
+    c01 = _mm256_fmadd_ps(v, b1, c01);
+    v = _mm256_broadcast_ss(r1 + o);
+    c10 = _mm256_fmadd_ps(v, b0, c10);
+    c11 = _mm256_fmadd_ps(v, b1, c11);
+    v = _mm256_broadcast_ss(r2 + o);
+    c20 = _mm256_fmadd_ps(v, b0, c20);
+    c21 = _mm256_fmadd_ps(v, b1, c21);
+    v = _mm256_broadcast_ss(r3 + o);
+    c30 = _mm256_fmadd_ps(v, b0, c30);
+    c31 = _mm256_fmadd_ps(v, b1, c31);
+    v = _mm256_broadcast_ss(r4 + o);
+    c40 = _mm256_fmadd_ps(v, b0, c40);
+    c41 = _mm256_fmadd_ps(v, b1, c41);
+    v = _mm256_broadcast_ss(r5 + o);
+    c50 = _mm256_fmadd_ps(v, b0, c50);
+    c51 = _mm256_fmadd_ps(v, b1, c51);
+  }
+  if (bias) {
+    const __m256 b0 = _mm256_loadu_ps(bias), b1 = _mm256_loadu_ps(bias + 8);
+    c00 = _mm256_add_ps(c00, b0), c01 = _mm256_add_ps(c01, b1), c10 = _mm256_add_ps(c10, b0);
+    c11 = _mm256_add_ps(c11, b1), c20 = _mm256_add_ps(c20, b0), c21 = _mm256_add_ps(c21, b1);
+    c30 = _mm256_add_ps(c30, b0), c31 = _mm256_add_ps(c31, b1), c40 = _mm256_add_ps(c40, b0);
+    c41 = _mm256_add_ps(c41, b1), c50 = _mm256_add_ps(c50, b0), c51 = _mm256_add_ps(c51, b1);
+  }
+  if (mr == kMR && nr == kNR) {
+    float* d = c;
+    if (accumulate) {
+#define PYMESHPOSE_STORE_ROW(lo, hi)                                          \
+  _mm256_storeu_ps(d, _mm256_add_ps(lo, _mm256_loadu_ps(d)));                 \
+  _mm256_storeu_ps(d + 8, _mm256_add_ps(hi, _mm256_loadu_ps(d + 8)));         \
+  d += ldc;
+      PYMESHPOSE_STORE_ROW(c00, c01) PYMESHPOSE_STORE_ROW(c10, c11) PYMESHPOSE_STORE_ROW(c20, c21)
+      PYMESHPOSE_STORE_ROW(c30, c31) PYMESHPOSE_STORE_ROW(c40, c41) PYMESHPOSE_STORE_ROW(c50, c51)
+#undef PYMESHPOSE_STORE_ROW
+    } else {
+#define PYMESHPOSE_STORE_ROW(lo, hi) \
+  _mm256_storeu_ps(d, lo);           \
+  _mm256_storeu_ps(d + 8, hi);       \
+  d += ldc;
+      PYMESHPOSE_STORE_ROW(c00, c01) PYMESHPOSE_STORE_ROW(c10, c11) PYMESHPOSE_STORE_ROW(c20, c21)
+      PYMESHPOSE_STORE_ROW(c30, c31) PYMESHPOSE_STORE_ROW(c40, c41) PYMESHPOSE_STORE_ROW(c50, c51)
+#undef PYMESHPOSE_STORE_ROW
+    }
+    return;
+  }
+  alignas(32) float tile[kMR][kNR];
+  _mm256_store_ps(tile[0], c00), _mm256_store_ps(tile[0] + 8, c01), _mm256_store_ps(tile[1], c10);
+  _mm256_store_ps(tile[1] + 8, c11), _mm256_store_ps(tile[2], c20), _mm256_store_ps(tile[2] + 8, c21);
+  _mm256_store_ps(tile[3], c30), _mm256_store_ps(tile[3] + 8, c31), _mm256_store_ps(tile[4], c40);
+  _mm256_store_ps(tile[4] + 8, c41), _mm256_store_ps(tile[5], c50), _mm256_store_ps(tile[5] + 8, c51);
+  for (int i = 0; i < mr; ++i)
+    for (int j = 0; j < nr; ++j) c[i * ldc + j] = (accumulate ? c[i * ldc + j] : 0.0f) + tile[i][j];
+}
+#endif
+
+// Writes B (kk x n), given by get(p, j), as panels of kNR columns: out[(j / kNR) * kk * kNR + p * kNR +
+// j % kNR], zero past n.
+template <typename T, typename Get>
+void pack_panels(int64_t kk, int64_t n, Get get, T* out) {
+  const int64_t panels = (n + kNR - 1) / kNR;
+  for (int64_t q = 0; q < panels; ++q)
+    for (int64_t p = 0; p < kk; ++p)
+      for (int j = 0; j < kNR; ++j) {
+        const int64_t col = q * kNR + j;
+        out[(q * kk + p) * kNR + j] = col < n ? get(p, col) : T(0);
+      }
+}
+
+// The right-hand side B (kk x n) of C = A B: row-major for Eigen, and packed for the SIMD kernel.
+template <typename T>
+struct Rhs {
+  int64_t kk = 0, n = 0;
+  bool simd = false;
+  RowMatrix<T> dense;
+  std::vector<T> packed;
+  std::vector<T> bias_packed;  // (panels * kNR,), empty without a bias
+  template <typename Get>
+  Rhs(int64_t kk_, int64_t n_, Get get, const T* bias) : kk(kk_), n(n_), dense(kk_, n_) {
+    for (int64_t p = 0; p < kk; ++p)
+      for (int64_t j = 0; j < n; ++j) dense(p, j) = get(p, j);
+    simd = use_simd<T>();
+    if (simd) {
+      const int64_t panels = (n + kNR - 1) / kNR;
+      packed.resize(static_cast<size_t>(panels * kk * kNR));
+      pack_panels<T>(kk, n, get, packed.data());
+      if (bias) {
+        bias_packed.assign(static_cast<size_t>(panels * kNR), T(0));
+        std::copy(bias, bias + n, bias_packed.begin());
+      }
+    }
+  }
+};
+
+// C (m x n) = A (m x kk) B (+ bias), A and C row-major and contiguous.
+template <typename T>
+void product_rows(const T* a, int64_t m, const Rhs<T>& b, const T* bias, T* c) {
+  const int64_t kk = b.kk, n = b.n;
+#if PYMESHPOSE_X86_SIMD
+  if constexpr (std::is_same<T, float>::value) {
+    if (b.simd) {
+      const int64_t panels = (n + kNR - 1) / kNR;
+      for (int64_t i = 0; i < m; i += kMR) {
+        const int mr = static_cast<int>(std::min<int64_t>(kMR, m - i));
+        for (int64_t q = 0; q < panels; ++q) {
+          const int nr = static_cast<int>(std::min<int64_t>(kNR, n - q * kNR));
+          tile_6x16(kk, a + i * kk, kk, 1, b.packed.data() + q * kk * kNR, c + i * n + q * kNR, n, mr, nr, false,
+                    bias ? b.bias_packed.data() + q * kNR : nullptr);
+        }
+      }
+      return;
+    }
+  }
+#endif
+  MapMatrix<T> cm(c, m, n);
+  cm.noalias() = ConstMapMatrix<T>(a, m, kk) * b.dense;
+  if (bias) cm.rowwise() += Eigen::Map<const Eigen::Matrix<T, 1, Eigen::Dynamic>>(bias, n);
+}
+
+// C (kd x n) += A^T B for A (m x kd) and B (m x n), row-major and contiguous; `pack` is scratch the
+// SIMD path reuses across calls.
+template <typename T>
+void add_transposed_product(const T* a, const T* b, int64_t m, int64_t kd, int64_t n, T* c, std::vector<T>& pack) {
+#if PYMESHPOSE_X86_SIMD
+  if constexpr (std::is_same<T, float>::value) {
+    if (use_simd<T>()) {
+      // Blocks of kChunk rows: a strip of A (kChunk x 6) and a panel of B (kChunk x 16) stay in L1.
+      constexpr int64_t kChunk = 128;
+      const int64_t panels = (n + kNR - 1) / kNR;
+      pack.resize(static_cast<size_t>(panels * kChunk * kNR));
+      for (int64_t m0 = 0; m0 < m; m0 += kChunk) {
+        const int64_t mc = std::min(kChunk, m - m0);
+        pack_panels<T>(mc, n, [&](int64_t p, int64_t j) { return b[(m0 + p) * n + j]; }, pack.data());
+        for (int64_t i = 0; i < kd; i += kMR) {
+          const int mr = static_cast<int>(std::min<int64_t>(kMR, kd - i));
+          for (int64_t q = 0; q < panels; ++q) {
+            const int nr = static_cast<int>(std::min<int64_t>(kNR, n - q * kNR));
+            tile_6x16(mc, a + m0 * kd + i, 1, kd, pack.data() + q * mc * kNR, c + i * n + q * kNR, n, mr, nr, true,
+                      nullptr);
+          }
+        }
+      }
+      return;
+    }
+  }
+#endif
+  MapMatrix<T>(c, kd, n).noalias() += ConstMapMatrix<T>(a, m, kd).transpose() * ConstMapMatrix<T>(b, m, n);
+}
+
+// Runs body(tid, nt) on every thread of a parallel region, or on one thread when the work is too
+// small to pay for waking the others; body may contain `#pragma omp barrier` (orphaned barriers are
+// no-ops outside a parallel region).
+template <typename Body>
+void run_threads(double flops, Body&& body) {
+  if (flops < 2e5 || get_num_threads() == 1) {
+    body(0, 1);
+    return;
+  }
+#pragma omp parallel
+  body(omp_get_thread_num(), omp_get_num_threads());
+}
+
+// An output array, or nullptr when the caller passed a (0,) array for "not needed".
+template <typename T>
+T* optional_out(const Array<T>& a, const char* name, std::initializer_list<py::ssize_t> shape) {
+  if (a.ndim() == 1 && a.shape(0) == 0 && shape.size() != 1) return nullptr;
+  return out_ptr(a, name, shape);
+}
+
+}  // namespace
+
+template <typename T>
+void cheb_conv_forward(const Array<int64_t>& indptr, const Array<int64_t>& indices, const Array<T>& values,
+                       const Array<T>& x, const Array<T>& weight, const Array<T>& bias, const Array<T>& z,
+                       const Array<T>& y) {
+  check_shape(x, "x", {-1, -1, -1});
+  check_shape(weight, "weight", {-1, x.shape(2), -1});
+  const int64_t nb = x.shape(0), nv = x.shape(1), fin = x.shape(2);
+  const int64_t nk = weight.shape(0), fout = weight.shape(2);
+  require(nk >= 1, "weight: expected K >= 1 Chebyshev terms, got " + std::to_string(nk));
+  const CsrView<T> lap = check_csr(indptr, indices, values, nv, "lap");
+  require(lap.rows == nv, "lap: expected " + std::to_string(nv) + " rows (the vertices of x), got " +
+                              std::to_string(lap.rows));
+  check_shape(bias, "bias", {-1});
+  require(bias.shape(0) == 0 || bias.shape(0) == fout, "bias: expected shape (" + std::to_string(fout) +
+                                                           ",) or (0,), got " + shape_string(bias));
+  const bool has_bias = bias.shape(0) == fout && fout > 0;
+  T* zp = out_ptr(z, "z", {nb, nv, nk, fin});
+  T* yp = out_ptr(y, "y", {nb, nv, fout});
+  const T* xp = x.data();
+  const int64_t rows = nb * nv, kf = nk * fin;
+  const double flops = 2.0 * nb * (nk - 1) * lap.nnz() * fin + 2.0 * rows * kf * fout;
+  const T* wp = weight.data();
+  const T* bp = has_bias ? bias.data() : nullptr;
+  const Rhs<T> wf(kf, fout, [&](int64_t p, int64_t j) { return wp[p * fout + j]; }, bp);
+  run_threads(flops, [&](int tid, int nt) {
+    const Rows own = thread_rows(rows, tid, nt);
+    for (int64_t r = own.begin; r < own.end; ++r) std::copy(xp + r * fin, xp + (r + 1) * fin, zp + r * kf);
+    for (int64_t k = 1; k < nk; ++k) {
+#pragma omp barrier
+      recurrence_rows(lap, nv, fin, T(k == 1 ? 1 : 2), zp + (k - 1) * fin, kf, zp + k * fin, kf,
+                      k >= 2 ? zp + (k - 2) * fin : nullptr, kf, false, own.begin, own.end);
+    }
+    // Only this thread's rows of Z enter its block of the product: no barrier needed.
+    product_rows(zp + own.begin * kf, own.end - own.begin, wf, bp, yp + own.begin * fout);
+  });
+}
+
+template <typename T>
+void cheb_conv_backward(const Array<int64_t>& indptr, const Array<int64_t>& indices, const Array<T>& values,
+                        const Array<T>& z, const Array<T>& weight, const Array<T>& grad_y, const Array<T>& grad_x,
+                        const Array<T>& grad_weight, const Array<T>& grad_bias) {
+  check_shape(grad_y, "grad_y", {-1, -1, -1});
+  check_shape(weight, "weight", {-1, -1, grad_y.shape(2)});
+  const int64_t nb = grad_y.shape(0), nv = grad_y.shape(1), fout = grad_y.shape(2);
+  const int64_t nk = weight.shape(0), fin = weight.shape(1);
+  require(nk >= 1, "weight: expected K >= 1 Chebyshev terms, got " + std::to_string(nk));
+  const T* w = weight.data();
+  const T* gy = grad_y.data();
+  const CsrView<T> lap = check_csr(indptr, indices, values, nv, "lap");
+  require(lap.rows == nv, "lap: expected " + std::to_string(nv) + " rows (the vertices of grad_y), got " +
+                              std::to_string(lap.rows));
+  T* gx = optional_out(grad_x, "grad_x", {nb, nv, fin});
+  T* gw = optional_out(grad_weight, "grad_weight", {nk, fin, fout});
+  T* gb = grad_bias.ndim() == 1 && grad_bias.shape(0) == 0 && fout > 0 ? nullptr
+                                                                     : out_ptr(grad_bias, "grad_bias", {fout});
+  // Z is read only for grad_weight; otherwise the caller need not have kept it.
+  const T* zp = gw ? in_ptr(z, "z", {nb, nv, nk, fin}) : nullptr;
+  const int64_t rows = nb * nv, kf = nk * fin;
+
+  CsrMatrix<T> lap_t;
+  std::unique_ptr<T[]> work;
+  T* buf[3] = {gx, nullptr, nullptr};  // A_k lives in buf[k % 3], so A_0 lands in grad_x
+  if (gx && nk > 1) {
+    lap_t = transpose(lap);
+    work.reset(new T[static_cast<size_t>(2 * rows * fin)]);
+    buf[1] = work.get();
+    buf[2] = work.get() + rows * fin;
+  }
+  const CsrView<T> lt = lap_t.view();
+  const int nthreads_max = get_num_threads();
+  std::vector<RowMatrix<T>> partial_w(gw ? nthreads_max : 0);
+  std::vector<Eigen::Matrix<T, 1, Eigen::Dynamic>> partial_b(gb ? nthreads_max : 0);
+  std::vector<Rhs<T>> wt;  // W_k^T (F_out x F_in) for grad_y W_k^T
+  if (gx) {
+    wt.reserve(static_cast<size_t>(nk));
+    for (int64_t k = 0; k < nk; ++k)
+      wt.emplace_back(fout, fin, [&](int64_t p, int64_t j) { return w[(k * fin + j) * fout + p]; }, nullptr);
+  }
+  const double flops = 4.0 * rows * kf * fout + 2.0 * nb * (nk - 1) * lap.nnz() * fin;
+  run_threads(flops, [&](int tid, int nt) {
+    const Rows own = thread_rows(rows, tid, nt);
+    const int64_t n = own.end - own.begin;
+    ConstMapMatrix<T> gyb(gy + own.begin * fout, n, fout);
+    if (gw) {
+      std::vector<T> scratch;
+      partial_w[tid].setZero(kf, fout);
+      add_transposed_product(zp + own.begin * kf, gy + own.begin * fout, n, kf, fout, partial_w[tid].data(), scratch);
+    }
+    if (gb) partial_b[tid] = gyb.colwise().sum();
+    if (gx) {
+      // Row blocks small enough that the block of grad_y W_k^T is still in cache when the sparse
+      // part is added to it.
+      constexpr int64_t kBlock = 128;
+      for (int64_t k = nk - 1; k >= 0; --k) {
+        if (k + 1 < nk) {
+#pragma omp barrier
+        }
+        T* ak = buf[k % 3];
+        for (int64_t r0 = own.begin; r0 < own.end; r0 += kBlock) {
+          const int64_t r1 = std::min(own.end, r0 + kBlock);
+          product_rows(gy + r0 * fout, r1 - r0, wt[k], static_cast<const T*>(nullptr), ak + r0 * fin);
+          if (k + 1 < nk)
+            recurrence_rows(lt, nv, fin, T(k >= 1 ? 2 : 1), buf[(k + 1) % 3], fin, ak, fin,
+                            k + 2 < nk ? buf[(k + 2) % 3] : nullptr, fin, true, r0, r1);
+        }
+      }
+    }
+    if (gw || gb) {
+#pragma omp barrier
+      // Sum the per-thread partials, each thread over its own slice of the entries.
+      if (gw) {
+        const Rows e = thread_rows(kf * fout, tid, nt);
+        for (int64_t q = e.begin; q < e.end; ++q) {
+          T s = 0;
+          for (int t = 0; t < nt; ++t) s += partial_w[t].data()[q];
+          gw[q] = s;
+        }
+      }
+      if (gb) {
+        const Rows e = thread_rows(fout, tid, nt);
+        for (int64_t q = e.begin; q < e.end; ++q) {
+          T s = 0;
+          for (int t = 0; t < nt; ++t) s += partial_b[t][q];
+          gb[q] = s;
+        }
+      }
+    }
+  });
+}
+
+bool cheb_conv_allow_simd(bool allow) {
+  g_simd_allowed.store(allow);
+  return use_simd<float>();
+}
+
+#define PYMESHPOSE_INSTANTIATE(T)                                                                                  \
+  template void cheb_conv_forward(const Array<int64_t>&, const Array<int64_t>&, const Array<T>&, const Array<T>&, \
+                                  const Array<T>&, const Array<T>&, const Array<T>&, const Array<T>&);            \
+  template void cheb_conv_backward(const Array<int64_t>&, const Array<int64_t>&, const Array<T>&,                 \
+                                   const Array<T>&, const Array<T>&, const Array<T>&, const Array<T>&,            \
+                                   const Array<T>&, const Array<T>&);
+PYMESHPOSE_INSTANTIATE(float)
+PYMESHPOSE_INSTANTIATE(double)
+#undef PYMESHPOSE_INSTANTIATE
+
+}  // namespace pymeshpose

@@ -1,0 +1,132 @@
+r"""Chebyshev graph convolution (Defferrard et al., 2016), the layer of the GraphCNN.
+
+For features x on the vertices of a graph with the scaled Laplacian L~ (see :mod:`pymeshpose.graph`):
+
+    y = sum_{k<K} T_k W_k + b,   T_0 = x,   T_1 = L~ x,   T_k = 2 L~ T_{k-1} - T_{k-2}
+
+i.e. y = sum_k T_k(L~) x W_k with the Chebyshev polynomials T_k, a K-hop filter.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from pymeshpose import _core
+from pymeshpose._checks import check_same, check_tensor
+from pymeshpose.graph.laplacian import csr_arrays
+from pymeshpose.ops.sparse_mm import check_sparse_operand
+
+
+def _np(t: torch.Tensor):
+    return t.detach().numpy()
+
+
+class _ChebConv(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, indptr, indices, values, x, weight, bias):
+        b, v, fin = x.shape
+        k, _, fout = weight.shape
+        z = torch.empty((b, v, k, fin), dtype=x.dtype)
+        y = torch.empty((b, v, fout), dtype=x.dtype)
+        bias_arr = bias if bias is not None else x.new_empty(0)
+        _core.cheb_conv_forward(
+            _np(indptr), _np(indices), _np(values), _np(x), _np(weight), _np(bias_arr), _np(z), _np(y)
+        )
+        # Z = [T_0 | ... | T_{K-1}] (K times the size of x) is what grad_W = Z^T grad_y needs; keeping it
+        # saves redoing the recursion in the backward pass. It is kept only when W needs a gradient.
+        ctx.save_for_backward(indptr, indices, values, weight, z if ctx.needs_input_grad[4] else None)
+        ctx.x_shape = x.shape
+        return y
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_y):
+        indptr, indices, values, weight, z = ctx.saved_tensors
+        need_x, need_w, need_b = ctx.needs_input_grad[3:6]
+        empty = grad_y.new_empty(0)
+        grad_x = torch.empty(ctx.x_shape, dtype=grad_y.dtype) if need_x else empty
+        grad_w = torch.empty_like(weight) if need_w else empty
+        grad_b = grad_y.new_empty(weight.shape[2]) if need_b else empty
+        _core.cheb_conv_backward(
+            _np(indptr), _np(indices), _np(values), _np(z if z is not None else empty), _np(weight),
+            _np(grad_y.contiguous()), _np(grad_x), _np(grad_w), _np(grad_b),
+        )
+        return None, None, None, grad_x if need_x else None, grad_w if need_w else None, grad_b if need_b else None
+
+
+def _cheb_conv_torch(x: torch.Tensor, lap: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None):
+    """The pure-PyTorch path (any device, autograd through torch ops), x (B, V, F_in) -> (B, V, F_out).
+
+    Features are folded to (V, B*F_in) so that each T_k is one ``torch.sparse`` product on the shared
+    graph; the T_k are stacked to (B*V, K*F_in) for one dense product with W.
+    """
+    b, v, fin = x.shape
+    k, _, fout = weight.shape
+    lap = lap.detach()
+    t = [x.permute(1, 0, 2).reshape(v, b * fin)]
+    if k > 1:
+        t.append(torch.sparse.mm(lap, t[0]))
+    for _ in range(2, k):
+        t.append(torch.sparse.addmm(t[-2], lap, t[-1], beta=-1.0, alpha=2.0))
+    z = torch.stack(t).reshape(k, v, b, fin).permute(2, 1, 0, 3).reshape(b * v, k * fin)
+    w = weight.reshape(k * fin, fout)
+    y = z @ w if bias is None else torch.addmm(bias, z, w)
+    return y.reshape(b, v, fout)
+
+
+def cheb_conv(
+    x: torch.Tensor, lap: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None
+) -> torch.Tensor:
+    r"""Chebyshev graph convolution y = sum_{k<K} T_k(L~) x W_k + b (module docstring).
+
+    CPU tensors run the C++ kernel: the recursion threads over the B*V rows, the T_k are stacked into
+    Z (B*V, K*F_in) and y = Z W.reshape(K*F_in, F_out) is one dense product (row blocks per thread).
+    The backward pass is C++ too: grad_W = Z^T grad_y from the Z kept by the forward pass (memory:
+    K times that of x; kept only when ``weight`` needs a gradient), grad_b = sum grad_y, and grad_x by
+    the transposed recursion with L~^T (L~ need not be symmetric). Other devices run the equivalent
+    pure-PyTorch ops (``torch.sparse.mm`` on features folded to (V, B*F_in), one matmul). Double
+    backward is not supported on the CPU path.
+
+    Args:
+        x: (B, V, F_in) or (V, F_in) float32 or float64 vertex features (not checked for NaN: that would
+            cost a pass over x every call).
+        lap: (V, V) ``torch.sparse_csr_tensor`` (a sparse COO one is converted), the scaled Laplacian
+            L~ of :func:`pymeshpose.graph.scaled_laplacian` or any other CSR matrix, dtype and device of
+            ``x``. Its values are constants: no gradient flows to them.
+        weight: (K, F_in, F_out), K >= 1 Chebyshev terms, dtype and device of ``x``.
+        bias: (F_out,) or None, dtype and device of ``x``.
+
+    Returns:
+        (B, V, F_out), or (V, F_out) for a 2-D ``x``, dtype and device of ``x``. B = 0 gives an empty
+        result.
+
+    Raises:
+        TypeError: a non-tensor, a non-float dtype, a dtype that differs from that of ``x``, or a
+            ``lap`` that is not sparse CSR/COO.
+        ValueError: a wrong shape (``lap`` not square, its size not V, ``weight`` not (K, F_in, F_out)
+            with K >= 1, ``bias`` not (F_out,)), different devices, or NaN/inf in ``lap``, ``weight``
+            or ``bias`` (checked on CPU tensors only: elsewhere the check would synchronise).
+    """
+    lap, squeeze = check_sparse_operand(lap, "lap", x, "x")
+    if lap.shape[0] != lap.shape[1]:
+        raise ValueError(f"lap: expected a square matrix of shape (V, V), got {tuple(lap.shape)}")
+    check_tensor(weight, "weight", shape=("K", x.shape[-1], "F_out"))
+    if weight.shape[0] < 1:
+        raise ValueError(f"weight: expected shape (K, F_in, F_out) with K >= 1, got {tuple(weight.shape)}")
+    if bias is not None:
+        check_tensor(bias, "bias", shape=(weight.shape[2],))
+    check_same(x, "x", weight=weight, bias=bias)
+    on_cpu = x.device.type == "cpu"
+    if on_cpu:
+        check_tensor(weight, "weight", finite=True)
+        if bias is not None:
+            check_tensor(bias, "bias", finite=True)
+    xb = x.unsqueeze(0) if squeeze else x
+    if on_cpu:
+        indptr, indices, values = csr_arrays(lap, "lap")
+        y = _ChebConv.apply(
+            indptr, indices, values, xb.contiguous(), weight.contiguous(), None if bias is None else bias.contiguous()
+        )
+    else:
+        y = _cheb_conv_torch(xb, lap, weight, bias)
+    return y.squeeze(0) if squeeze else y

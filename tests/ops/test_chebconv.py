@@ -1,0 +1,229 @@
+import numpy as np
+import pytest
+import torch
+import trimesh
+from torch.autograd import gradcheck
+
+from pymeshpose import _core
+from pymeshpose.graph import scaled_laplacian
+from pymeshpose.ops import cheb_conv
+from pymeshpose.ops.chebconv import _cheb_conv_torch
+
+
+def reference(x, lap, weight, bias):
+    """Dense Chebyshev recursion, one batch item at a time: y = sum_k T_k(L) x W_k + b."""
+    dense = lap.to_dense()
+    out = []
+    for xb in x:
+        t = [xb, dense @ xb]
+        while len(t) < weight.shape[0]:
+            t.append(2 * dense @ t[-1] - t[-2])
+        y = sum(tk @ wk for tk, wk in zip(t, weight))
+        out.append(y + bias if bias is not None else y)
+    return torch.stack(out)
+
+
+def sphere_lap(subdivisions, dtype):
+    m = trimesh.creation.icosphere(subdivisions=subdivisions)
+    return scaled_laplacian(m.faces, len(m.vertices), dtype=dtype)
+
+
+def inputs(v, fin, fout, k, batch=2, dtype=torch.float64, seed=0, grad=False):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(batch, v, fin, generator=g, dtype=dtype)
+    w = torch.randn(k, fin, fout, generator=g, dtype=dtype) / fin**0.5
+    b = torch.randn(fout, generator=g, dtype=dtype)
+    return tuple(t.requires_grad_(grad) for t in (x, w, b))
+
+
+def nonsymmetric_csr(v, dtype=torch.float64, seed=1):
+    g = torch.Generator().manual_seed(seed)
+    dense = torch.randn(v, v, generator=g, dtype=dtype) * (torch.rand(v, v, generator=g) < 0.2) / 2
+    return dense.to_sparse_csr()
+
+
+@pytest.fixture(params=[True, False], ids=["simd", "baseline"])
+def simd(request):
+    """Runs a test with the AVX2/FMA float kernels allowed, and once more with them forbidden."""
+    active = _core._cheb_conv_allow_simd(request.param)
+    if request.param and not active:
+        pytest.skip("this CPU has no AVX2 + FMA")
+    yield
+    _core._cheb_conv_allow_simd(True)
+
+
+TOL = {torch.float32: dict(rtol=2e-4, atol=2e-4), torch.float64: dict(rtol=1e-10, atol=1e-10)}
+
+
+class TestChebConv:
+    @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+    @pytest.mark.parametrize("k", [1, 2, 3, 6])
+    def test_matches_dense_reference(self, dtype, k, simd):
+        lap = sphere_lap(3, dtype)
+        x, w, b = inputs(lap.shape[0], 19, 37, k, dtype=dtype)  # odd sizes cover the kernels' tails
+        ref = reference(x, lap, w, b)
+        torch.testing.assert_close(cheb_conv(x, lap, w, b), ref, **TOL[dtype])
+        torch.testing.assert_close(_cheb_conv_torch(x, lap, w, b), ref, **TOL[dtype])
+
+    @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+    def test_gradients_match_torch_path(self, dtype, simd):
+        lap = sphere_lap(3, dtype)
+        x, w, b = inputs(lap.shape[0], 64, 64, 4, batch=3, dtype=dtype, grad=True)
+        y = cheb_conv(x, lap, w, b)
+        g = torch.randn_like(y)
+        ours = torch.autograd.grad(y, (x, w, b), g)
+        ref = torch.autograd.grad(_cheb_conv_torch(x, lap, w, b), (x, w, b), g)
+        for a, r in zip(ours, ref):
+            torch.testing.assert_close(a, r, **TOL[dtype])
+
+    @pytest.mark.parametrize("k", [1, 2, 3, 5])
+    def test_gradcheck_cpp(self, k):
+        lap = sphere_lap(1, torch.float64)
+        x, w, b = inputs(lap.shape[0], 3, 2, k, grad=True)
+        assert gradcheck(lambda x, w, b: cheb_conv(x, lap, w, b), (x, w, b))
+
+    def test_gradcheck_nonsymmetric_laplacian(self):
+        lap = nonsymmetric_csr(15)
+        x, w, b = inputs(15, 3, 2, 4, grad=True)
+        assert gradcheck(lambda x, w, b: cheb_conv(x, lap, w, b), (x, w, b))
+        torch.testing.assert_close(cheb_conv(x, lap, w, b), reference(x, lap, w, b))
+
+    def test_gradcheck_torch_path(self):
+        lap = sphere_lap(1, torch.float64)
+        x, w, b = inputs(lap.shape[0], 3, 2, 3, grad=True)
+        # fast_mode: torch's CSR product can cost milliseconds a call on a busy CPU.
+        assert gradcheck(lambda x, w, b: _cheb_conv_torch(x, lap, w, b), (x, w, b), fast_mode=True)
+
+    def test_float32_simd_equals_baseline(self):
+        if not _core._cheb_conv_allow_simd(True):
+            pytest.skip("this CPU has no AVX2 + FMA")
+        lap = sphere_lap(2, torch.float32)
+        x, w, b = inputs(lap.shape[0], 40, 24, 5, dtype=torch.float32, grad=True)
+        runs = []
+        for allow in (True, False):
+            _core._cheb_conv_allow_simd(allow)
+            y = cheb_conv(x, lap, w, b)
+            runs.append((y, *torch.autograd.grad(y, (x, w, b), torch.ones_like(y))))
+        _core._cheb_conv_allow_simd(True)
+        for a, r in zip(*runs):
+            torch.testing.assert_close(a, r, rtol=1e-5, atol=1e-5)
+
+    def test_batched_equals_per_item_and_unbatched(self):
+        lap = sphere_lap(2, torch.float64)
+        x, w, b = inputs(lap.shape[0], 5, 4, 3, batch=3)
+        y = cheb_conv(x, lap, w, b)
+        for i in range(3):
+            torch.testing.assert_close(cheb_conv(x[i], lap, w, b), y[i], rtol=1e-13, atol=1e-13)
+
+    def test_partial_gradients_and_no_bias(self):
+        lap = sphere_lap(2, torch.float64)
+        x, w, _ = inputs(lap.shape[0], 5, 4, 3)
+        for need_x, need_w in ((True, False), (False, True)):
+            xx, ww = x.clone().requires_grad_(need_x), w.clone().requires_grad_(need_w)
+            cheb_conv(xx, lap, ww).square().sum().backward()
+            xr, wr = x.clone().requires_grad_(need_x), w.clone().requires_grad_(need_w)
+            _cheb_conv_torch(xr, lap, wr, None).square().sum().backward()
+            for a, r in ((xx, xr), (ww, wr)):
+                assert (a.grad is None) == (r.grad is None)
+                if a.grad is not None:
+                    torch.testing.assert_close(a.grad, r.grad)
+
+    def test_coo_laplacian_and_noncontiguous_x(self):
+        lap = sphere_lap(2, torch.float64)
+        x, w, b = inputs(lap.shape[0], 6, 4, 3)
+        xt = x.transpose(1, 2).contiguous().transpose(1, 2)
+        assert not xt.is_contiguous()
+        torch.testing.assert_close(cheb_conv(xt, lap.to_sparse_coo(), w, b), cheb_conv(x, lap, w, b))
+
+    def test_empty_batch(self):
+        lap = sphere_lap(1, torch.float32)
+        x = torch.zeros(0, lap.shape[0], 4, requires_grad=True)
+        w = torch.randn(3, 4, 5, requires_grad=True)
+        b = torch.randn(5, requires_grad=True)
+        y = cheb_conv(x, lap, w, b)
+        assert y.shape == (0, lap.shape[0], 5)
+        y.sum().backward()
+        assert x.grad.shape == x.shape
+        torch.testing.assert_close(w.grad, torch.zeros_like(w))
+        torch.testing.assert_close(b.grad, torch.zeros_like(b))
+
+    def test_single_vertex_and_isolated_vertices(self):
+        one = scaled_laplacian(torch.zeros((0, 3), dtype=torch.int64), 1, dtype=torch.float64)  # L~ = [1]
+        x, w, b = inputs(1, 3, 2, 4)
+        torch.testing.assert_close(cheb_conv(x, one, w, b), x @ w.sum(0) + b)  # T_k(1) = 1
+        lap = scaled_laplacian(torch.tensor([[0, 1, 2]]), 5, dtype=torch.float64)  # vertices 3, 4 isolated
+        x, w, b = inputs(5, 3, 2, 3, grad=True)
+        torch.testing.assert_close(cheb_conv(x, lap, w, b), reference(x, lap, w, b))
+        assert gradcheck(lambda x, w, b: cheb_conv(x, lap, w, b), (x, w, b))
+
+    def test_empty_graph(self):
+        lap = torch.zeros(0, 0, dtype=torch.float64).to_sparse_csr()
+        x, w, b = inputs(0, 3, 2, 3)
+        assert cheb_conv(x, lap, w, b).shape == (2, 0, 2)
+
+    @pytest.mark.parametrize(
+        "change, error, match",
+        [
+            (dict(x=torch.zeros(2, 42, 3, dtype=torch.int64)), TypeError, r"x: expected dtype float32 or float64, got int64"),
+            (dict(x=torch.zeros(1, 2, 42, 3, dtype=torch.float64)), ValueError, r"x: expected shape \(B, N, F\) or \(N, F\), got \(1, 2, 42, 3\)"),
+            (dict(x=torch.zeros(2, 40, 3, dtype=torch.float64)), ValueError, r"x: expected 42 rows on axis -2 \(the columns of lap, shape \(42, 42\)\), got shape \(2, 40, 3\)"),
+            (dict(lap="dense"), TypeError, r"lap: expected layout torch.sparse_csr \(or sparse_coo\), got torch.strided"),
+            (dict(lap="float32"), TypeError, r"lap: expected dtype float64 \(that of x\), got float32"),
+            (dict(lap="nonsquare"), ValueError, r"lap: expected a square matrix of shape \(V, V\), got \(40, 42\)"),
+            (dict(lap="nan"), ValueError, r"lap: expected finite values, got NaN or inf"),
+            (dict(weight=torch.zeros(0, 3, 2, dtype=torch.float64)), ValueError, r"weight: expected shape \(K, F_in, F_out\) with K >= 1, got \(0, 3, 2\)"),
+            (dict(weight=torch.zeros(3, 4, 2, dtype=torch.float64)), ValueError, r"weight: expected shape \(K, 3, F_out\), got \(3, 4, 2\)"),
+            (dict(weight=torch.zeros(3, 3, 2)), TypeError, r"weight: expected dtype float64 \(that of x\), got float32"),
+            (dict(weight=torch.full((3, 3, 2), float("inf"), dtype=torch.float64)), ValueError, r"weight: expected finite values, got NaN or inf"),
+            (dict(weight=torch.zeros(3, 3, 2, dtype=torch.float64, device="meta")), ValueError, r"weight: expected device cpu \(that of x\), got meta"),
+            (dict(bias=torch.zeros(3, dtype=torch.float64)), ValueError, r"bias: expected shape \(2,\), got \(3,\)"),
+            (dict(bias=torch.tensor([0.0, float("nan")], dtype=torch.float64)), ValueError, r"bias: expected finite values, got NaN or inf"),
+        ],
+    )
+    def test_bad_input(self, change, error, match):
+        lap = sphere_lap(1, torch.float64)
+        x, w, b = inputs(42, 3, 2, 3)
+        args = dict(x=x, lap=lap, weight=w, bias=b)
+        lap_kind = change.pop("lap", None)
+        if lap_kind == "dense":
+            args["lap"] = lap.to_dense()
+        elif lap_kind == "float32":
+            args["lap"] = lap.float()
+        elif lap_kind == "nonsquare":
+            args["lap"] = lap.to_dense()[:40].to_sparse_csr()
+        elif lap_kind == "nan":
+            args["lap"] = torch.sparse_csr_tensor(lap.crow_indices(), lap.col_indices(), lap.values() / 0.0 * 0.0,
+                                                  size=lap.shape, check_invariants=False)
+        args.update(change)
+        with pytest.raises(error, match=match):
+            cheb_conv(**args)
+
+    def test_core_validates_directly(self):
+        x = np.zeros((1, 3, 2))
+        w = np.zeros((2, 2, 4))
+        z, y = np.empty((1, 3, 2, 2)), np.empty((1, 3, 4))
+        good = (np.array([0, 1, 2, 3]), np.array([0, 1, 2]), np.ones(3))
+        with pytest.raises(ValueError, match=r"lap: expected column indices in \[0, 3\), got 7"):
+            _core.cheb_conv_forward(good[0], np.array([0, 7, 2]), good[2], x, w, np.empty(0), z, y)
+        with pytest.raises(ValueError, match=r"lap: expected 3 rows \(the vertices of x\), got 2"):
+            _core.cheb_conv_forward(np.array([0, 1, 3]), good[1], good[2], x, w, np.empty(0), z, y)
+        with pytest.raises(ValueError, match=r"weight: expected shape \(\*, 2, \*\), got \(2, 3, 4\)"):
+            _core.cheb_conv_forward(*good, x, np.zeros((2, 3, 4)), np.empty(0), z, y)
+        with pytest.raises(ValueError, match=r"z: expected shape \(1, 3, 2, 2\), got \(1, 3, 1, 2\)"):
+            _core.cheb_conv_forward(*good, x, w, np.empty(0), np.empty((1, 3, 1, 2)), y)
+        with pytest.raises(ValueError, match=r"bias: expected shape \(4,\) or \(0,\), got \(3,\)"):
+            _core.cheb_conv_forward(*good, x, w, np.empty(3), z, y)
+        with pytest.raises(ValueError, match=r"weight: expected K >= 1 Chebyshev terms, got 0"):
+            _core.cheb_conv_forward(*good, x, np.zeros((0, 2, 4)), np.empty(0), np.empty((1, 3, 0, 2)), y)
+        with pytest.raises(ValueError, match=r"grad_x: expected shape \(1, 3, 2\), got \(1, 3, 3\)"):
+            _core.cheb_conv_backward(*good, z, w, y, np.empty((1, 3, 3)), np.empty(0), np.empty(0))
+        with pytest.raises(TypeError):
+            _core.cheb_conv_forward(*good, x.astype(np.float32), w, np.empty(0), z, y)
+
+    @pytest.mark.gpu
+    def test_cuda_matches_cpu(self):
+        lap = sphere_lap(3, torch.float32)
+        x, w, b = inputs(lap.shape[0], 16, 8, 3, dtype=torch.float32)
+        y = cheb_conv(x.cuda(), lap.cuda(), w.cuda(), b.cuda())
+        assert y.device.type == "cuda"
+        torch.testing.assert_close(y.cpu(), cheb_conv(x, lap, w, b), **TOL[torch.float32])
