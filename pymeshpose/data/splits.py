@@ -21,17 +21,16 @@ The rotation angle between R1 and R2 is the geodesic angle of ``R1^T R2`` in [0,
 
 from __future__ import annotations
 
-import json
 import os
-import tempfile
-from pathlib import Path
 
 import numpy as np
 import torch
 
+from pymeshpose.data.bop import BopDataset, load_json, save_json
 from pymeshpose.geometry import rotation_angle
 
 __all__ = [
+    "linemod_split",
     "load_split",
     "min_pairwise_angle",
     "rotation_angles",
@@ -163,21 +162,41 @@ def split_sequence(
     return {"train": sorted(int(i) for i in ids[is_train]), "test": sorted(int(i) for i in ids[~is_train])}
 
 
+def linemod_split(
+    bop_root, dataset: str, split: str, obj_id: int, fraction: float = 0.15, min_angle: float = np.pi / 12,
+    seed: int = 0,
+) -> dict[str, list[list[int]]]:
+    """The LINEMOD protocol on a BOP split: ``obj_id``'s images divided by :func:`select_training_poses`.
+
+    The sequence is every image of the split holding ``obj_id`` (in BOP's LINEMOD each object's
+    sequence is one scene), its pose the first instance of ``obj_id`` in the image.
+
+    Args:
+        bop_root, dataset, split: the BOP split (e.g. ``lm``, ``test``).
+        obj_id: the object.
+        fraction, min_angle, seed: as in :func:`select_training_poses`.
+
+    Returns:
+        ``{"train": [[scene_id, im_id], ...], "test": [...]}``, sorted, disjoint, together every image of
+        the sequence (JSON-serialisable; ``pymeshpose synth --source-images`` reads it).
+    """
+    ds = BopDataset(bop_root, dataset, split, obj_ids=[int(obj_id)])
+    keys, rotations = [], []
+    for key in ds.image_keys:
+        inst = next(i for i in ds.image(*key).instances if i.obj_id == int(obj_id))
+        keys.append(key)
+        rotations.append(inst.R)
+    R = np.array(rotations, dtype=np.float64).reshape(-1, 3, 3)
+    train = set(select_training_poses(R, fraction, min_angle, seed).tolist())
+    return {"train": [list(k) for j, k in enumerate(keys) if j in train],
+            "test": [list(k) for j, k in enumerate(keys) if j not in train]}
+
+
 def save_split(path: str | os.PathLike, split: dict) -> None:
     """Writes a split (e.g. ``{"train": [...], "test": [...]}``, JSON-serialisable) atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(split, f, indent=1)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
+    save_json(path, split)
 
 
 def load_split(path: str | os.PathLike) -> dict:
     """Reads a split written by :func:`save_split`."""
-    with open(path) as f:
-        return json.load(f)
+    return load_json(path)

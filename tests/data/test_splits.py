@@ -5,6 +5,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from pymeshpose.data.splits import (
+    linemod_split,
     load_split,
     min_pairwise_angle,
     rotation_angles,
@@ -139,3 +140,14 @@ class TestSplitSequence:
         save_split(tmp_path / "sub" / "split.json", split)
         assert load_split(tmp_path / "sub" / "split.json") == split
         assert [p.name for p in (tmp_path / "sub").iterdir()] == ["split.json"]
+
+
+def test_linemod_split_on_a_bop_split(shared_data):
+    split = linemod_split(shared_data, "lmo", "test", 5)
+    keys = [tuple(k) for k in split["train"] + split["test"]]
+    assert len(keys) == 50 and len(set(keys)) == 50 and all(k[0] == 2 for k in keys)
+    assert len(split["train"]) == 8
+    gt = json.loads((shared_data / "lmo/test/000002/scene_gt.json").read_text())
+    R = np.array([next(np.array(g["cam_R_m2c"]).reshape(3, 3) for g in gt[str(im)] if g["obj_id"] == 5)
+                  for _, im in split["train"]])
+    assert min_pairwise_angle(R) > np.pi / 12
