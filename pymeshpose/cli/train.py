@@ -18,7 +18,7 @@ _FIELDS = {
     "bop_root": "bop_root", "dataset": "dataset", "obj": "obj_id", "split": "split", "val_split": "val_split",
     "val_fraction": "val_fraction", "epochs": "epochs", "batch_size": "batch_size", "lr": "lr",
     "seed": "seed", "device": "device", "workers": "workers", "roi_size": "roi_size",
-    "checkpoint_every": "checkpoint_every", "augment": "augment", "progress": "progress",
+    "checkpoint_every": "checkpoint_every", "val_every": "val_every", "augment": "augment", "progress": "progress",
 }
 
 
@@ -48,6 +48,7 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--roi-size", type=int, metavar="S", help="ROI crop side in pixels (default 128)")
     t.add_argument("--checkpoint-every", type=int, metavar="N",
                    help="also write last.pt every N steps (default 0: once per epoch)")
+    t.add_argument("--val-every", type=int, metavar="N", help="validate every N epochs and after the last (default 1)")
     t.add_argument("--no-augment", dest="augment", action="store_false", help="no colour/noise augmentation")
     r = p.add_argument_group("runtime")
     r.add_argument("--device", choices=("cpu", "cuda"), help="compute device (default cpu)")

@@ -17,7 +17,7 @@ from typing import Any, Mapping
 
 # Fields that describe where and how a run executes rather than what it trains: a resumed run may
 # change them (a longer schedule, another machine, a moved dataset) without changing the model.
-RUNTIME_FIELDS = frozenset({"bop_root", "epochs", "device", "workers", "checkpoint_every", "progress"})
+RUNTIME_FIELDS = frozenset({"bop_root", "epochs", "device", "workers", "checkpoint_every", "val_every", "progress"})
 
 
 @dataclass(frozen=True)
@@ -54,6 +54,7 @@ class TrainConfig:
         proj_threshold: 2D projection correctness threshold, pixels.
         seed: seeds model initialisation, data order, augmentation and the validation split.
         checkpoint_every: also write last.pt every this many optimiser steps; 0: once per epoch.
+        val_every: validate every this many epochs (and always after the last one).
         device: ``"cpu"`` or ``"cuda"``.
         workers: data-loading worker processes per training process.
         progress: show a progress bar (rank 0 only).
@@ -89,6 +90,7 @@ class TrainConfig:
     proj_threshold: float = 5.0
     seed: int = 0
     checkpoint_every: int = 0
+    val_every: int = 1
     device: str = "cpu"
     workers: int = 0
     progress: bool = True
@@ -106,7 +108,7 @@ class TrainConfig:
                 raise TypeError(f"{f.name}: expected {expected.__name__}, got {type(value).__name__} {value!r}")
             if expected is float and not math.isfinite(value):
                 raise ValueError(f"{f.name}: expected a finite number, got {value!r}")
-        positive = ("epochs", "batch_size", "roi_size", "lr", "mesh_levels")
+        positive = ("epochs", "batch_size", "roi_size", "lr", "mesh_levels", "val_every")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name}: expected a value > 0, got {getattr(self, name)!r}")

@@ -76,8 +76,8 @@ class TrainTask:
         collate: the DataLoader's ``collate_fn`` (None: torch's default).
         obj_id: BOP object id, stored in checkpoints and checked on resume.
         fingerprint: fingerprint of the model's mesh hierarchy, stored and checked likewise.
-        best_metric: log column that selects best.pt, e.g. ``"val_add_recall"``; when the row has
-            no such column (no validation), ``"train_total"`` is used, lower being better.
+        best_metric: log column that selects best.pt among the validated epochs, e.g.
+            ``"val_add_recall"``; without validation (no val_set), ``"train_total"``, lower being better.
         best_higher: whether a larger ``best_metric`` is better.
     """
 
@@ -295,7 +295,7 @@ def fit(
 
         row: dict[str, Any] = {"epoch": epoch + 1, "step": step, "lr": lr}
         row.update(_mean_losses(epoch_sums, ctx))
-        if task.val_set is not None and task.evaluate is not None and len(task.val_set) > 0:
+        if _has_validation(task) and ((epoch + 1) % config.val_every == 0 or epoch + 1 == config.epochs):
             row.update(validate(task, model, ctx, per_rank, config.workers))
         row["time_s"] = time.perf_counter() - t0
         history.append(row)
@@ -391,10 +391,15 @@ def _mean_losses(sums: dict[str, float], ctx: D.DistContext) -> dict[str, float]
     return {f"train_{k}": float(totals[i]) / steps for i, k in enumerate(names)}
 
 
+def _has_validation(task: TrainTask) -> bool:
+    return task.val_set is not None and task.evaluate is not None and len(task.val_set) > 0
+
+
 def _is_better(row: dict[str, Any], best: dict[str, Any] | None, task: TrainTask) -> bool:
-    key, higher = (task.best_metric, task.best_higher) if task.best_metric in row else ("train_total", False)
+    # Validated epochs compete on the validation metric; a run without validation on its training loss.
+    key, higher = (task.best_metric, task.best_higher) if _has_validation(task) else ("train_total", False)
     if key not in row or not math.isfinite(row[key]):
-        return best is None
+        return False
     if best is None or key not in best:
         return True
     return row[key] > best[key] if higher else row[key] < best[key]

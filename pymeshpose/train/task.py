@@ -209,7 +209,7 @@ def build_task(config: TrainConfig) -> TrainTask:
         symmetries=None if symmetries is None else symmetries.float(),
         lambda_s=config.lambda_s, lambda_g=config.lambda_g, lambda_p=config.lambda_p, lambda_v=config.lambda_v,
         lambda_e=config.lambda_e, lambda_l=config.lambda_l, lambda_m=config.lambda_m, lambda_c=config.lambda_c)
-    evaluation = PoseEvaluation(torch.from_numpy(np.ascontiguousarray(obj.vertices)), obj.is_symmetric,
+    evaluation = PoseEvaluation(torch.from_numpy(np.array(obj.vertices)), obj.is_symmetric,
                                 config.add_threshold, config.proj_threshold, obj.diameter)
     return TrainTask(model=model, train_set=train_set, losses=PoseLosses(criterion), val_set=val_set,
                      evaluate=evaluation, obj_id=config.obj_id, fingerprint=hierarchy.key,

@@ -138,3 +138,18 @@ def test_epoch_lr(tiny_cfg):
     assert epoch_lr(tiny_cfg(lr=0.1), 7) == 0.1
     cfg = tiny_cfg(lr=0.1, lr_step=2, lr_gamma=0.5)
     assert [epoch_lr(cfg, e) for e in range(5)] == [0.1, 0.1, 0.05, 0.05, 0.025]
+
+
+def test_val_every_and_best_among_validated_epochs(tmp_path, tiny_task, tiny_cfg):
+    result = fit(tiny_task(), tiny_cfg(epochs=3, val_every=2), tmp_path / "run")
+    assert ["val_err" in r for r in result.history] == [False, True, True]
+    validated = [r for r in result.history if "val_add_recall" in r]
+    assert result.best == max(validated, key=lambda r: (r["val_add_recall"], -r["epoch"]))
+
+
+def test_without_validation_best_is_lowest_training_loss(tmp_path, tiny_task, tiny_cfg):
+    task = tiny_task()
+    task.val_set = None
+    result = fit(task, tiny_cfg(epochs=3), tmp_path / "run")
+    assert result.best == min(result.history, key=lambda r: r["train_total"])
+    assert not any(k.startswith("val_") for r in result.history for k in r)
