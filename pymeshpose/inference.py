@@ -332,7 +332,6 @@ class PoseEstimator:
             FileNotFoundError: the object's model cannot be found (names the path).
         """
         from pymeshpose.geometry.hierarchy import build_mesh_hierarchy
-        from pymeshpose.models.posenet import MeshPoseNet
         from pymeshpose.train.checkpoint import CheckpointError, load_checkpoint
         from pymeshpose.train.config import TrainConfig
 
@@ -363,6 +362,8 @@ class PoseEstimator:
             if state["fingerprint"] and hierarchy.key != state["fingerprint"]:
                 raise CheckpointError(f"{path}: trained on mesh hierarchy {state['fingerprint'][:12]}..., the model "
                                       f"of object {obj_id} gives {hierarchy.key[:12]}... (another mesh or settings)")
+            from pymeshpose.models.posenet import MeshPoseNet
+
             net = MeshPoseNet.from_hierarchy(hierarchy, model.diameter, roi_size=config.roi_size)
             try:
                 net.load_state_dict(state["model"])
