@@ -1,12 +1,17 @@
 // Declarations only: every kernel lives in its own cpp/<concern>/ file. Entry points used only by
 // tests start with "_". Kernels run with the GIL released.
 #include <pybind11/pybind11.h>
+#include <pybind11/stl.h>
 
 #include "common/parallel.hpp"
-#include "graph/laplacian.hpp"
-#include "graph/sparse_mm.hpp"
 #include "geometry/camera.hpp"
 #include "geometry/procrustes.hpp"
+#include "graph/chebconv.hpp"
+#include "graph/laplacian.hpp"
+#include "graph/sparse_mm.hpp"
+#include "render/rasterizer.hpp"
+#include "metrics/kdtree.hpp"
+#include "metrics/pose_error.hpp"
 
 namespace py = pybind11;
 using namespace pybind11::literals;
@@ -27,6 +32,11 @@ PYBIND11_MODULE(_core, m) {
   m.def("sparse_mm_backward", &sparse_mm_backward<float>, "indptr"_a.noconvert(), "indices"_a.noconvert(), "values"_a.noconvert(), "grad_out"_a.noconvert(), "grad_x"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   m.def("sparse_mm_backward", &sparse_mm_backward<double>, "indptr"_a.noconvert(), "indices"_a.noconvert(), "values"_a.noconvert(), "grad_out"_a.noconvert(), "grad_x"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   // -- chebconv --
+  m.def("cheb_conv_forward", &cheb_conv_forward<float>, "indptr"_a.noconvert(), "indices"_a.noconvert(), "values"_a.noconvert(), "x"_a.noconvert(), "weight"_a.noconvert(), "bias"_a.noconvert(), "z"_a.noconvert(), "y"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("cheb_conv_forward", &cheb_conv_forward<double>, "indptr"_a.noconvert(), "indices"_a.noconvert(), "values"_a.noconvert(), "x"_a.noconvert(), "weight"_a.noconvert(), "bias"_a.noconvert(), "z"_a.noconvert(), "y"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("cheb_conv_backward", &cheb_conv_backward<float>, "indptr"_a.noconvert(), "indices"_a.noconvert(), "values"_a.noconvert(), "z"_a.noconvert(), "weight"_a.noconvert(), "grad_y"_a.noconvert(), "grad_x"_a.noconvert(), "grad_weight"_a.noconvert(), "grad_bias"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("cheb_conv_backward", &cheb_conv_backward<double>, "indptr"_a.noconvert(), "indices"_a.noconvert(), "values"_a.noconvert(), "z"_a.noconvert(), "weight"_a.noconvert(), "grad_y"_a.noconvert(), "grad_x"_a.noconvert(), "grad_weight"_a.noconvert(), "grad_bias"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("_cheb_conv_allow_simd", &cheb_conv_allow_simd, "allow"_a, py::call_guard<py::gil_scoped_release>());
   // -- procrustes --
   m.def("procrustes_forward", &procrustes_forward<float>, "src"_a.noconvert(), "dst"_a.noconvert(), "weights"_a.noconvert(), "rot"_a.noconvert(), "aux"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   m.def("procrustes_forward", &procrustes_forward<double>, "src"_a.noconvert(), "dst"_a.noconvert(), "weights"_a.noconvert(), "rot"_a.noconvert(), "aux"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
@@ -40,5 +50,41 @@ PYBIND11_MODULE(_core, m) {
   m.def("project_points", &project_points<float>, "points"_a.noconvert(), "K"_a.noconvert(), "R"_a.noconvert(), "t"_a.noconvert(), "uv"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   m.def("project_points", &project_points<double>, "points"_a.noconvert(), "K"_a.noconvert(), "R"_a.noconvert(), "t"_a.noconvert(), "uv"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   // -- metrics --
+  py::class_<KDTree<double>>(m, "KDTree64", "Exact nearest-neighbour index over (N, 3) float64 points")
+      .def(py::init<const Array<double>&>(), "points"_a.noconvert(), py::call_guard<py::gil_scoped_release>())
+      .def_property_readonly("size", &KDTree<double>::size)
+      .def_property_readonly("_depth", &KDTree<double>::depth);
+  py::class_<KDTree<float>>(m, "KDTree32", "Exact nearest-neighbour index over (N, 3) float32 points")
+      .def(py::init<const Array<float>&>(), "points"_a.noconvert(), py::call_guard<py::gil_scoped_release>())
+      .def_property_readonly("size", &KDTree<float>::size)
+      .def_property_readonly("_depth", &KDTree<float>::depth);
+  m.def("kdtree_nearest", &kdtree_nearest<double>, "tree"_a, "queries"_a.noconvert(), "out_dist"_a.noconvert(),
+        "out_index"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("kdtree_nearest", &kdtree_nearest<float>, "tree"_a, "queries"_a.noconvert(), "out_dist"_a.noconvert(),
+        "out_index"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("pose_error_add", &pose_error_add<double>, "points"_a.noconvert(), "R_gt"_a.noconvert(), "t_gt"_a.noconvert(),
+        "R_est"_a.noconvert(), "t_est"_a.noconvert(), "out"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("pose_error_add", &pose_error_add<float>, "points"_a.noconvert(), "R_gt"_a.noconvert(), "t_gt"_a.noconvert(),
+        "R_est"_a.noconvert(), "t_est"_a.noconvert(), "out"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("pose_error_adi", &pose_error_adi<double>, "tree"_a, "R_gt"_a.noconvert(), "t_gt"_a.noconvert(),
+        "R_est"_a.noconvert(), "t_est"_a.noconvert(), "out"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("pose_error_adi", &pose_error_adi<float>, "tree"_a, "R_gt"_a.noconvert(), "t_gt"_a.noconvert(),
+        "R_est"_a.noconvert(), "t_est"_a.noconvert(), "out"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("pose_error_proj", &pose_error_proj<double>, "points"_a.noconvert(), "K"_a.noconvert(), "R_gt"_a.noconvert(),
+        "t_gt"_a.noconvert(), "R_est"_a.noconvert(), "t_est"_a.noconvert(), "out"_a.noconvert(),
+        py::call_guard<py::gil_scoped_release>());
+  m.def("pose_error_proj", &pose_error_proj<float>, "points"_a.noconvert(), "K"_a.noconvert(), "R_gt"_a.noconvert(),
+        "t_gt"_a.noconvert(), "R_est"_a.noconvert(), "t_est"_a.noconvert(), "out"_a.noconvert(),
+        py::call_guard<py::gil_scoped_release>());
   // -- render --
+  m.def("rasterize", &rasterize<float>, "vertices"_a.noconvert(), "faces"_a.noconvert(), "vertex_offsets"_a.noconvert(),
+        "face_offsets"_a.noconvert(), "rotations"_a.noconvert(), "translations"_a.noconvert(), "colors"_a.noconvert(),
+        "normals"_a.noconvert(), "smooth"_a.noconvert(), "K"_a.noconvert(), "height"_a, "width"_a, "origin_x"_a,
+        "origin_y"_a, "near"_a, "light"_a.noconvert(), "ambient"_a, "diffuse"_a, "background"_a.noconvert(),
+        "rgb"_a.noconvert(), "depth"_a.noconvert(), "ids"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("rasterize", &rasterize<double>, "vertices"_a.noconvert(), "faces"_a.noconvert(), "vertex_offsets"_a.noconvert(),
+        "face_offsets"_a.noconvert(), "rotations"_a.noconvert(), "translations"_a.noconvert(), "colors"_a.noconvert(),
+        "normals"_a.noconvert(), "smooth"_a.noconvert(), "K"_a.noconvert(), "height"_a, "width"_a, "origin_x"_a,
+        "origin_y"_a, "near"_a, "light"_a.noconvert(), "ambient"_a, "diffuse"_a, "background"_a.noconvert(),
+        "rgb"_a.noconvert(), "depth"_a.noconvert(), "ids"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
 }
