@@ -18,7 +18,8 @@ _FIELDS = {
     "bop_root": "bop_root", "dataset": "dataset", "obj": "obj_id", "split": "split", "val_split": "val_split",
     "val_fraction": "val_fraction", "epochs": "epochs", "batch_size": "batch_size", "lr": "lr",
     "seed": "seed", "device": "device", "workers": "workers", "roi_size": "roi_size",
-    "checkpoint_every": "checkpoint_every", "val_every": "val_every", "augment": "augment", "progress": "progress",
+    "checkpoint_every": "checkpoint_every", "val_every": "val_every", "mesh_vertices": "mesh_vertices",
+    "mesh_levels": "mesh_levels", "augment": "augment", "progress": "progress",
 }
 
 
@@ -46,6 +47,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--lr", type=float, help="Adam learning rate (default 1e-3)")
     t.add_argument("--seed", type=int, help="random seed (default 0)")
     t.add_argument("--roi-size", type=int, metavar="S", help="ROI crop side in pixels (default 128)")
+    t.add_argument("--mesh-vertices", type=int, metavar="V",
+                   help="vertices of the reconstructed (finest) mesh level (default 1000)")
+    t.add_argument("--mesh-levels", type=int, metavar="L", help="mesh hierarchy levels (default 3)")
     t.add_argument("--checkpoint-every", type=int, metavar="N",
                    help="also write last.pt every N steps (default 0: once per epoch)")
     t.add_argument("--val-every", type=int, metavar="N", help="validate every N epochs and after the last (default 1)")

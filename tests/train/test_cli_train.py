@@ -54,3 +54,32 @@ def test_bad_values_exit_2(tmp_path, capsys):
 def test_resume_without_a_run(tmp_path, capsys):
     assert cli.main(["--out", str(tmp_path / "run"), "--resume"]) == 2
     assert "nothing to resume" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_one_epoch_run_then_resume(tmp_path, shared_data, monkeypatch):
+    import csv
+
+    from pymeshpose.data.synth import synthesize
+    from pymeshpose.train import load_checkpoint
+
+    monkeypatch.setenv("PYMESHPOSE_CACHE_DIR", str(tmp_path / "cache"))
+    synthesize(shared_data, "lmo", [1], tmp_path / "bop", 6, seed=1, workers=1, progress=False)
+    run = tmp_path / "run"
+    args = ["--bop-root", str(tmp_path / "bop"), "--dataset", "lmo", "--obj", "1", "--out", str(run),
+            "--roi-size", "64", "--mesh-vertices", "100", "--mesh-levels", "2", "--batch-size", "4",
+            "--val-fraction", "0.34", "--no-progress"]
+    assert cli.main(args + ["--epochs", "1"]) == 0
+    assert sorted(p.name for p in run.iterdir()) == ["best.pt", "config.json", "last.pt", "log.csv", "log.json"]
+    rows = list(csv.DictReader((run / "log.csv").open()))
+    assert len(rows) == 1
+    for column in ("train_total", "train_L_a", "val_add_recall", "val_proj_recall", "val_rot_err_deg"):
+        assert column in rows[0]
+    # a second run in the same folder must be asked to resume
+    assert cli.main(args + ["--epochs", "1"]) == 2
+    assert cli.main(["--out", str(run), "--resume", "--epochs", "2", "--no-progress"]) == 0
+    assert len(list(csv.DictReader((run / "log.csv").open()))) == 2
+    state = load_checkpoint(run / "last.pt", obj_id=1)
+    assert state["epoch"] == 2 and state["config"]["epochs"] == 2 and state["config"]["roi_size"] == 64
+    # resuming with another training setting is refused
+    assert cli.main(["--out", str(run), "--resume", "--epochs", "3", "--lr", "0.5"]) == 2

@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+import torch
 
 from pymeshpose.train.task import split_by_image
 
@@ -22,3 +23,81 @@ def test_split_by_image_bounds():
     assert split_by_image(keys, 0.99, 0).sum() == 2  # never every image
     assert split_by_image(keys[:1], 0.5, 0).sum() == 0
     assert split_by_image([], 0.5, 0).shape == (0,)
+
+
+# -- the real task on a small synthetic LM-O set -------------------------------------------------
+
+SMALL = dict(dataset="lmo", obj_id=1, roi_size=64, mesh_vertices=128, mesh_levels=2, val_fraction=0.5,
+             batch_size=4, progress=False)
+
+
+@pytest.fixture(scope="session")
+def synth_root(tmp_path_factory, shared_data):
+    from pymeshpose.data.synth import synthesize
+
+    root = tmp_path_factory.mktemp("synth")
+    synthesize(shared_data, "lmo", [1], root, 12, seed=0, workers=1, progress=False)
+    return root
+
+
+@pytest.fixture(autouse=True)
+def _hierarchy_cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("PYMESHPOSE_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "cache"))
+
+
+@pytest.mark.slow
+def test_build_task_then_a_few_dozen_steps_lower_the_losses(synth_root, tmp_path):
+    from pymeshpose.data.bop import BopDataset
+    from pymeshpose.train import TrainConfig, fit
+    from pymeshpose.train.task import build_task
+
+    config = TrainConfig(bop_root=str(synth_root), **{**SMALL, "epochs": 12, "val_every": 12})
+    task = build_task(config)
+    keys = BopDataset(synth_root, "lmo", "train_synth", obj_ids=[1]).image_keys
+    train = {(int(task.train_set[i]["scene_id"]), int(task.train_set[i]["im_id"])) for i in range(len(task.train_set))}
+    val = {(int(task.val_set[i]["scene_id"]), int(task.val_set[i]["im_id"])) for i in range(len(task.val_set))}
+    assert not train & val and 4 <= len(val) <= 6 and train | val <= set(keys)
+    assert task.model.canonical.shape[0] <= 140 and task.model.roi_size == 64
+    assert task.obj_id == 1 and len(task.fingerprint) == 64
+    again = build_task(config)
+    for k, v in task.model.state_dict().items():
+        assert torch.equal(v, again.model.state_dict()[k]), k
+
+    result = fit(task, config, tmp_path / "run")
+    first, last = result.history[0], result.history[-1]
+    assert last["step"] == 12 * -(-len(task.train_set) // 4) >= 24
+    # With jittered, augmented crops the mesh regularisers L_e and L_l start near their value for
+    # the initial (nearly collapsed) mesh and rise while the mesh unfolds; the overfitting test
+    # below checks that they come down again.
+    for name in ("total", "L_s", "L_m", "L_c", "L_g", "L_v", "L_a"):
+        assert last[f"train_{name}"] < first[f"train_{name}"], name
+    for name in ("val_add_recall", "val_proj_recall", "val_rot_err_deg"):
+        assert name in last and name not in first
+
+
+@pytest.mark.slow
+def test_overfitting_four_samples_lowers_the_losses_and_the_rotation_error(synth_root, tmp_path):
+    # Four fixed crops (no jitter, no augmentation), 60 steps of batch 4; validated in eval mode
+    # (BatchNorm running statistics) on the same four, through the full pose lifting.
+    from torch.utils.data import Subset
+
+    from pymeshpose.train import TrainConfig, fit
+    from pymeshpose.train.task import LOSS_NAMES, build_task
+
+    config = TrainConfig(bop_root=str(synth_root), **{**SMALL, "epochs": 15, "val_every": 15, "augment": False})
+    task = build_task(config)
+    task.train_set = Subset(task.val_set, [0, 1, 2, 3] * 4)
+    task.val_set = Subset(task.val_set, [0, 1, 2, 3])
+    result = fit(task, config, tmp_path / "run")
+    first, last = result.history[0], result.history[-1]
+    assert last["step"] == 60
+    for name in ("total", *LOSS_NAMES):
+        if name == "L_e":
+            continue
+        assert last[f"train_{name}"] < first[f"train_{name}"], name
+    # L_e of the initial, nearly collapsed mesh (edges ~0 against edges ~d / 8: ~(1/8)^4) is
+    # already close to what a trained mesh reaches; it first rises several-fold as the mesh
+    # unfolds, then comes back to that level.
+    peak = max(r["train_L_e"] for r in result.history)
+    assert last["train_L_e"] < 0.5 * peak and last["train_L_e"] < 2 * first["train_L_e"]
+    assert last["val_rot_err_deg"] < 5.0
