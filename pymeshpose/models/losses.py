@@ -5,10 +5,13 @@
     L_g = lambda_v L_v + lambda_e L_e + lambda_l L_l                   (mesh)
     L_a = arcsin(||R^_a - R_a||_F / (2 sqrt 2))                        (allocentric rotation)
 
-Mesh losses are the paper's formulas evaluated on vertices in units of the object's diameter d
-(the network's internal unit) and averaged instead of summed, so that their size does not depend on
-the object's size or on the mesh's resolution: L_v and L_l are divided by V d^2, L_e by
-(number of directed edges) d^4. Every function returns one value per sample, shape (B,);
+Mesh losses are the paper's formulas (eqs. 4-6) averaged instead of summed and made unitless, so
+that their size depends neither on the object's size nor on the mesh's resolution, and so that the
+paper's weights lambda_v = lambda_e = lambda_l = 1 balance them: L_v and L_l are divided by V d^2
+(d the object's diameter, the network's internal unit: a squared position error in diameters);
+L_e by E d^2 l^2, with l^2 the mean squared ground-truth edge length, so that for small errors
+L_e ~ 4 (delta l / d)^2, on the scale of L_v (dividing by d^4 instead would make it ~(l / d)^2 ~
+1/1000 times smaller, i.e. inert). Every function returns one value per sample, shape (B,);
 :class:`MeshPoseLoss` averages over the batch.
 
 Symmetric objects: for a symmetry x -> S_r x + t_s of the model (model frame, mm), the ground truth
@@ -154,7 +157,8 @@ def vertex_loss(pred: torch.Tensor, gt: torch.Tensor, diameter) -> torch.Tensor:
 
 
 def edge_loss(pred: torch.Tensor, gt: torch.Tensor, edges: torch.Tensor, diameter) -> torch.Tensor:
-    """L_e = 1/E sum_{(i, k) in edges} (||V^_i - V^_k||^2 - ||V_i - V_k||^2)^2 / d^4.
+    """L_e = 1/E sum_{(i, k) in edges} (||V^_i - V^_k||^2 - ||V_i - V_k||^2)^2 / (d^2 l^2),
+    l^2 = 1/E sum_{(i, k) in edges} ||V_i - V_k||^2 (module docstring).
 
     The paper sums over every vertex and its neighbours, i.e. twice over each undirected edge; the
     mean over directed edges equals the mean over undirected ones.
@@ -175,7 +179,8 @@ def edge_loss(pred: torch.Tensor, gt: torch.Tensor, edges: torch.Tensor, diamete
         return pred.new_zeros(pred.shape[0])
     lp = ((p[:, edges[:, 0]] - p[:, edges[:, 1]]) ** 2).sum(-1)
     lg = ((g[:, edges[:, 0]] - g[:, edges[:, 1]]) ** 2).sum(-1)
-    return ((lp - lg) ** 2).mean(-1)
+    # in diameter units (lp - lg)^2 / mean(lg) is the formula above
+    return ((lp - lg) ** 2).mean(-1) / lg.mean(-1).clamp(min=torch.finfo(lg.dtype).tiny)
 
 
 def laplacian_loss(pred: torch.Tensor, gt: torch.Tensor, edges: torch.Tensor, diameter) -> torch.Tensor:

@@ -90,10 +90,14 @@ class TestMeshLosses:
         gt = SQUARE.unsqueeze(0)
         pred = gt.clone()
         pred[0, 1] = torch.tensor([2.0, 0, 0], dtype=torch.float64)
-        # squared lengths: GT (1, 1, 2, 1, 1), pred (4, 2, 2, 1, 1) -> differences 3, 1 -> (9 + 1) / 5
-        assert edge_loss(pred, gt, EDGES, 1.0).item() == pytest.approx(2.0)
-        # diameter 2 divides squared lengths by 4, the loss by 16
-        assert edge_loss(pred, gt, EDGES, 2.0).item() == pytest.approx(2.0 / 16)
+        # squared lengths: GT (1, 1, 2, 1, 1), pred (4, 2, 2, 1, 1) -> differences 3, 1 -> (9 + 1) / 5,
+        # divided by d^2 times the mean squared GT length 6 / 5
+        assert edge_loss(pred, gt, EDGES, 1.0).item() == pytest.approx(2.0 / 1.2)
+        assert edge_loss(pred, gt, EDGES, 2.0).item() == pytest.approx(2.0 / 1.2 / 4)
+        # small errors: ~ 4 (delta l / d)^2 (one edge of 5 stretched by 1e-3 of unit length, d = 1)
+        stretched = gt.clone()
+        stretched[0, 3, 1] += 1e-3  # edge (2, 3) unchanged in length to first order, (0, 3) + 1e-3
+        assert edge_loss(stretched, gt, EDGES, 1.0).item() == pytest.approx(4e-6 / 5 / 1.2, rel=1e-2)
 
     def test_laplacian_loss_hand_example(self):
         gt = SQUARE.unsqueeze(0)

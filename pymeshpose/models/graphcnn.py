@@ -1,0 +1,196 @@
+"""Pose-conditioned mesh reconstruction: CNN encoder -> latent vector -> hierarchical GraphCNN.
+
+Paper section 3.2. The ROI image, the predicted mask and centroid heatmap (3 + 1 + 1 channels) are
+encoded by strided convolutions into a latent vector z; a linear layer turns z into a signal
+f in R^{V_{L-1} x D} on the coarsest level of the object's mesh hierarchy; Chebyshev graph
+convolutions (:class:`pymeshpose.nn.ChebConv`, K = 3 by default) interleaved with up-sampling
+x_l = U_l x_{l+1} (:func:`pymeshpose.ops.sparse_mm`) carry it to the output mesh (level 0), where a
+last ChebConv gives the 3D position of every vertex:
+
+    f_{L-1} = relu(W z + b)                          (V_{L-1}, D_0)
+    h_l     = relu(ChebConv_l(f_l, L~_l)),   f_{l-1} = U_{l-1} h_l       for l = L-1 .. 0
+    V^      = d * ChebConv_out(h_0, L~_0)            (V_0, 3), mm
+
+The network predicts vertices in units of the object's diameter d (V^ / d is what the layers see);
+:class:`GraphCNN` returns millimetres, in the allocentric frame of
+:mod:`pymeshpose.models.posenet` (the canonical mesh rotated by R_a, model origin at 0).
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from pymeshpose._checks import check_tensor
+from pymeshpose.graph.laplacian import csr_arrays
+from pymeshpose.models._blocks import conv_bn_relu, fuse_batchnorm
+from pymeshpose.nn import ChebConv
+from pymeshpose.ops import sparse_mm
+
+
+class _CsrBuffer(nn.Module):
+    """A constant sparse CSR matrix kept as three dense buffers, so that ``.to()``, ``.double()`` and
+    the state dict handle it like any tensor; :meth:`matrix` rebuilds the CSR tensor (no copy)."""
+
+    def __init__(self, matrix: torch.Tensor, name: str, dtype: torch.dtype):
+        super().__init__()
+        indptr, indices, values = csr_arrays(matrix, name)
+        self.shape = tuple(matrix.shape)
+        self.register_buffer("indptr", indptr)
+        self.register_buffer("indices", indices)
+        self.register_buffer("values", values.to(dtype))
+
+    def matrix(self) -> torch.Tensor:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
+            return torch.sparse_csr_tensor(
+                self.indptr, self.indices, self.values, size=self.shape, check_invariants=False
+            )
+
+
+class MeshEncoder(nn.Module):
+    """Strided 3x3 convolutions (BN, ReLU), flattened into a linear layer: (B, C, S, S) -> (B, latent).
+
+    Args:
+        in_channels: input channels (5: RGB, mask, heatmap).
+        in_size: input side S, a multiple of 2^len(widths).
+        widths: channels of the stride-2 stages; the last map is (S / 2^len(widths))^2 x widths[-1].
+        latent: size of the output vector.
+    """
+
+    def __init__(
+        self, in_channels: int = 5, in_size: int = 128, widths: Sequence[int] = (16, 32, 64, 128, 256), latent: int = 256
+    ):
+        super().__init__()
+        n = len(widths)
+        if n < 1 or int(in_size) <= 0 or int(in_size) % 2**n:
+            raise ValueError(f"in_size: expected a positive multiple of 2^len(widths) = {2**n}, got {in_size}")
+        self.in_size = int(in_size)
+        chans = [in_channels, *widths]
+        self.convs = nn.Sequential(*(conv_bn_relu(chans[i], chans[i + 1], 3, 2) for i in range(n)))
+        side = self.in_size // 2**n
+        self.fc = nn.Linear(widths[-1] * side * side, latent)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, C, S, S) float -> (B, latent) float (after a ReLU)."""
+        return F.relu(self.fc(self.convs(x).flatten(1)))
+
+
+class MeshDecoder(nn.Module):
+    """Latent vector -> vertex positions (in diameters) on the output mesh, by a hierarchical GraphCNN.
+
+    Args:
+        laplacians: per level, finest first, the scaled Laplacian L~_l, sparse CSR (V_l, V_l)
+            (:attr:`MeshHierarchy.laplacians`).
+        upsample: per level l < L - 1, U_l, sparse CSR (V_l, V_{l+1}) (:attr:`MeshHierarchy.upsample`).
+        latent: size of the input vector.
+        hidden: feature channels per level, coarsest first (one entry per level).
+        K: Chebyshev order of every graph convolution.
+        dtype: dtype of the parameters and operators.
+    """
+
+    def __init__(
+        self,
+        laplacians: Sequence[torch.Tensor],
+        upsample: Sequence[torch.Tensor],
+        latent: int = 256,
+        hidden: Sequence[int] = (64, 64, 32),
+        K: int = 3,
+        dtype: torch.dtype = torch.float32,
+    ):
+        super().__init__()
+        levels = len(laplacians)
+        if levels < 1 or len(upsample) != levels - 1:
+            raise ValueError(
+                f"upsample: expected {max(levels - 1, 0)} matrices for {levels} Laplacians, got {len(upsample)}"
+            )
+        if len(hidden) != levels:
+            raise ValueError(f"hidden: expected one channel count per level ({levels}), got {tuple(hidden)}")
+        sizes = [int(lap.shape[0]) for lap in laplacians]
+        for l, u in enumerate(upsample):
+            if tuple(u.shape) != (sizes[l], sizes[l + 1]):
+                raise ValueError(f"upsample[{l}]: expected shape ({sizes[l]}, {sizes[l + 1]}), got {tuple(u.shape)}")
+        self.num_vertices = tuple(sizes)
+        self.laplacians = nn.ModuleList(_CsrBuffer(lap, f"laplacians[{l}]", dtype) for l, lap in enumerate(laplacians))
+        self.upsample = nn.ModuleList(_CsrBuffer(u, f"upsample[{l}]", dtype) for l, u in enumerate(upsample))
+        self.hidden = tuple(int(h) for h in hidden)
+        self.fc = nn.Linear(latent, sizes[-1] * self.hidden[0], dtype=dtype)
+        # convs[j] works on level L-1-j
+        chans = [self.hidden[0], *self.hidden]
+        self.convs = nn.ModuleList(ChebConv(chans[j], chans[j + 1], K).to(dtype) for j in range(levels))
+        self.out = ChebConv(self.hidden[-1], 3, K).to(dtype)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        """(B, latent) float -> (B, V_0, 3) float, vertex positions in units of the object's diameter."""
+        levels = len(self.num_vertices)
+        f = F.relu(self.fc(z)).reshape(z.shape[0], self.num_vertices[-1], self.hidden[0])
+        for j, conv in enumerate(self.convs):
+            l = levels - 1 - j
+            f = F.relu(conv(f, self.laplacians[l].matrix()))
+            if l > 0:
+                f = sparse_mm(self.upsample[l - 1].matrix(), f)
+        return self.out(f, self.laplacians[0].matrix())
+
+
+class GraphCNN(nn.Module):
+    """The mesh-reconstruction stage: (ROI image, mask, heatmap) -> allocentric mesh in mm.
+
+    Args:
+        laplacians, upsample: the mesh hierarchy's operators (see :class:`MeshDecoder`).
+        diameter: the object's diameter d, mm (the network's internal unit).
+        in_size: ROI side S.
+        encoder_widths: channels of the encoder's stride-2 stages.
+        latent: size of the latent vector.
+        hidden: GraphCNN channels per level, coarsest first.
+        K: Chebyshev order.
+    """
+
+    def __init__(
+        self,
+        laplacians: Sequence[torch.Tensor],
+        upsample: Sequence[torch.Tensor],
+        diameter: float,
+        in_size: int = 128,
+        encoder_widths: Sequence[int] = (16, 32, 64, 128, 256),
+        latent: int = 256,
+        hidden: Sequence[int] = (64, 64, 32),
+        K: int = 3,
+    ):
+        super().__init__()
+        if not float(diameter) > 0:
+            raise ValueError(f"diameter: expected > 0, got {diameter}")
+        self.encoder = MeshEncoder(5, in_size, encoder_widths, latent)
+        self.decoder = MeshDecoder(laplacians, upsample, latent, hidden, K)
+        self.register_buffer("diameter", torch.tensor(float(diameter)))
+
+    @property
+    def num_vertices(self) -> int:
+        return self.decoder.num_vertices[0]
+
+    def forward(self, images: torch.Tensor, masks: torch.Tensor, heatmaps: torch.Tensor) -> torch.Tensor:
+        """Reconstructs the mesh.
+
+        Args:
+            images: (B, 3, S, S) float RGB in [0, 1], the ROI crops.
+            masks: (B, 1, S, S) float in [0, 1], mask probabilities.
+            heatmaps: (B, 1, S, S) float, centroid heatmaps.
+
+        Returns:
+            (B, V_0, 3) float, mm, the reconstructed vertices in the allocentric frame.
+        """
+        s = self.encoder.in_size
+        check_tensor(images, "images", shape=("B", 3, s, s))
+        check_tensor(masks, "masks", shape=(images.shape[0], 1, s, s))
+        check_tensor(heatmaps, "heatmaps", shape=(images.shape[0], 1, s, s))
+        x = torch.cat([images, masks, heatmaps], dim=1)
+        return self.decoder(self.encoder(x)) * self.diameter
+
+    def fuse_batchnorm(self) -> "GraphCNN":
+        """Folds the encoder's BatchNorm into its convolutions for inference (in place)."""
+        self.eval()
+        fuse_batchnorm(self)
+        return self
