@@ -1,20 +1,38 @@
-"""Synthetic training data: random poses, backgrounds, textures and occluding shapes.
+"""Synthetic training data in the BOP format: rendered or cut-and-pasted objects on random backgrounds.
+
+Two generators make one image from (seed, index) alone (:func:`image_rng`):
+
+* :class:`RenderedScenes` (mode "render"): the target objects in random poses (:class:`PoseRanges`)
+  or in the GT poses of a BOP split, other objects of the dataset and random 2D shapes in front of
+  them (:class:`Occlusion`, as in LINEMOD-OCCLUSION), rendered by :mod:`pymeshpose.render` with
+  random lighting (:class:`Lighting`) over a background (:class:`Backgrounds`: crops of
+  photographs, or :func:`procedural_texture`). Visible masks come from the renderer's instance map
+  minus the shapes.
+* :class:`PastedScenes` (mode "paste"): the paper's "Cut and Paste" of real instances, cut out by
+  their masks, onto random backgrounds, at their own pixels or moved by an exact camera-rotation
+  homography.
+
+:func:`run_generator` writes a generator's images into a BOP split with a pool of worker processes,
+resumably; :func:`synthesize` (the ``pymeshpose synth`` command) sets the whole run up from a BOP
+dataset. Online augmentation at load time is :mod:`pymeshpose.data.augment`.
 
 Images here are (H, W, 3) uint8 RGB numpy arrays (OpenCV's BGR only at file boundaries), masks are
-(H, W) bool. Every random draw comes from the ``np.random.Generator`` passed in.
+(H, W) bool; pixel (row i, column j) is centred at (u, v) = (j, i). Every random draw comes from the
+``np.random.Generator`` passed in.
 
-Random poses (:class:`PoseRanges`, :func:`sample_pose`) are built allocentrically: a virtual camera
-on a sphere around the object looks at its model-frame origin (the centroid: BOP models are centred
-near it), with the model's +z axis up in the image, then rolls about its optical axis; the object
-is then moved to a random pixel along its ray, ``R = R_c R_a``, ``t = d r``
-(:func:`pymeshpose.geometry.lift_pose`), which keeps its distance and its appearance from the
-centroid's ray.
+Random poses are built allocentrically: a virtual camera on a sphere around the object looks at
+its model-frame origin (the centroid: BOP models are centred near it), with the model's +z axis up
+in the image, then rolls about its optical axis; the object is then moved to a random pixel along
+its ray, ``R = R_c R_a``, ``t = d r`` (:func:`pymeshpose.geometry.lift_pose`), which keeps its
+distance and its appearance from the centroid's ray.
 """
 
 from __future__ import annotations
 
 import json
 import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -508,12 +526,16 @@ def _soften_edges(image: np.ndarray, labels: np.ndarray, sigma: float = 0.7) -> 
     edge = np.zeros(labels.shape, bool)
     edge[:, 1:] |= labels[:, 1:] != labels[:, :-1]
     edge[1:, :] |= labels[1:, :] != labels[:-1, :]
-    if not edge.any():
+    rows, cols = np.flatnonzero(edge.any(axis=1)), np.flatnonzero(edge.any(axis=0))
+    if rows.size == 0:
         return image
-    band = cv2.dilate(edge.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-    blurred = cv2.GaussianBlur(image, (5, 5), sigmaX=sigma, sigmaY=sigma)
+    # Work on the edges' bounding box (plus the band and the 5x5 kernel's reach): objects are small.
+    r0, r1 = max(0, rows[0] - 3), min(labels.shape[0], rows[-1] + 4)
+    c0, c1 = max(0, cols[0] - 3), min(labels.shape[1], cols[-1] + 4)
+    band = cv2.dilate(edge[r0:r1, c0:c1].astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    blurred = cv2.GaussianBlur(image[r0:r1, c0:c1], (5, 5), sigmaX=sigma, sigmaY=sigma)
     out = image.copy()
-    out[band] = blurred[band]
+    out[r0:r1, c0:c1][band] = blurred[band]
     return out
 
 
@@ -902,14 +924,15 @@ def run_generator(generator, split_dir, num_images: int, *, config: dict | None 
     pool = None
     if workers > 1 and len(todo) > 1:
         # Not fork: a child forked from a process whose OpenMP pool (torch's, the renderer's) has run
-        # can hang in its first parallel region. The forkserver forks clean, preloaded processes.
+        # can hang in its first parallel region. The forkserver forks clean, preloaded processes; like
+        # spawn, it imports the caller's __main__ (scripts need the `if __name__ == "__main__"` guard).
         if "forkserver" in mp.get_all_start_methods():
             ctx = mp.get_context("forkserver")
             ctx.set_forkserver_preload(["pymeshpose.data.synth"])
         else:
             ctx = mp.get_context("spawn")
-        pool = ctx.Pool(min(workers, len(todo)), initializer=_init_worker,
-                        initargs=(generator, str(split_dir), image_ext, jpg_quality, 1))
+        pool = ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx, initializer=_init_worker,
+                                   initargs=(generator, str(split_dir), image_ext, jpg_quality, 1))
     bar = tqdm(total=int(num_images), initial=int(num_images) - len(todo), desc=f"synth {split_dir.name}",
                unit="img", disable=not progress or not todo, dynamic_ncols=True)
     try:
@@ -919,13 +942,16 @@ def run_generator(generator, split_dir, num_images: int, *, config: dict | None 
                 _work(i)
                 bar.update()
         else:
-            for _ in pool.imap_unordered(_work, todo, chunksize=1):
+            futures = [pool.submit(_work, i) for i in todo]
+            for f in as_completed(futures):
+                f.result()
                 bar.update()
-            pool.close()
-            pool.join()
+    except (BrokenProcessPool, BrokenPipeError) as e:
+        raise RuntimeError("a synthesis worker process died; a script that calls this must guard its top level "
+                           "with `if __name__ == '__main__':` (the workers import it), or use workers=1") from e
     finally:
         if pool is not None:
-            pool.terminate()
+            pool.shutdown(wait=True, cancel_futures=True)
         bar.close()
         _WORKER.clear()
     _merge_shards(split_dir, _finished(split_dir))
