@@ -30,6 +30,7 @@ from pymeshpose.data.objects import ObjectModel
 from pymeshpose.geometry import ego_to_allo
 from pymeshpose.geometry.hierarchy import build_mesh_hierarchy
 from pymeshpose.models.localizer import localizer_targets
+from pymeshpose.render import RenderObject, render_masks
 
 __all__ = ["RoiDataset", "crop_roi", "jitter_roi", "roi_matrix", "square_roi"]
 
@@ -138,7 +139,7 @@ class RoiDataset(torch.utils.data.Dataset):
     """ROI crops of one object's instances in a BOP split (real or synthetic), with every training target.
 
     One item per GT instance of ``obj_id`` with ``visib_fract >= min_visib`` (instances without
-    scene_gt_info pass), in the reader's order. Item i:
+    scene_gt_info pass; instances with an empty box are left out), in the reader's order. Item i:
 
     1. ROI: :func:`square_roi` of the instance's ``bbox_visib`` (``box="visib"``) or ``bbox_obj``,
        padded by ``pad``; at train time jittered by :func:`jitter_roi` (``shift``, ``scale``), as the
@@ -162,7 +163,8 @@ class RoiDataset(torch.utils.data.Dataset):
        ``mesh = (R_allo @ V0^T)^T``, mm.
 
     Randomness (jitter, augmentation) comes from a generator seeded by (seed, epoch, index), so an
-    item does not depend on the DataLoader's workers; :meth:`set_epoch` changes it per epoch.
+    item does not depend on the DataLoader's workers; :meth:`set_epoch` changes it per epoch (call it
+    before iterating; DataLoader workers made with ``persistent_workers=True`` keep the old epoch).
 
     Args:
         bop_root, dataset, split: the BOP split (``BopDataset(bop_root, dataset, split)``).
@@ -225,6 +227,9 @@ class RoiDataset(torch.utils.data.Dataset):
                 continue
             if inst.visib_fract is not None and inst.visib_fract < min_visib:
                 continue
+            gt_box = inst.bbox_visib if box == "visib" else inst.bbox_obj
+            if self.boxes is None and gt_box is not None and gt_box[2] < 0:
+                continue  # not visible at all: no box to crop around
             if mask_source == "file" and (inst.mask_visib_path if mask == "visib" else inst.mask_path) is None:
                 raise FileNotFoundError(
                     f"{self.bop.split_dir}: scene {inst.scene_id}, image {inst.im_id}, instance {inst.inst_id}: no "
@@ -255,8 +260,6 @@ class RoiDataset(torch.utils.data.Dataset):
     def _instance_mask(self, inst) -> np.ndarray:
         if self.mask_source == "file":
             return inst.mask_visib if self.mask == "visib" else inst.mask
-        from pymeshpose.render import RenderObject, render_masks
-
         img = self.bop.image(inst.scene_id, inst.im_id)
         objs = []
         for other in img.instances:
