@@ -31,7 +31,9 @@ def procrustes(src: torch.Tensor, dst: torch.Tensor, weights: torch.Tensor | Non
         M = \sum_i w_i y_i x_i^T = U S V^T, \quad d = \det(U V^T), \quad
         R = U \,\mathrm{diag}(1, 1, d)\, V^T, \quad s' = (s_1, s_2, d\, s_3),
 
-    so ``dst ~ src @ R.mT + t`` with ``t = c_dst - R c_src`` (the optimal translation).
+    so ``dst ~ src @ R.mT + t`` with ``t = c_dst - R c_src`` (the optimal translation). The
+    paper's allocentric rotation (:math:`\hat V = R_a V_{can}`) is
+    ``procrustes(canonical_vertices, reconstructed_vertices)``.
 
     Backward (analytic; the derivative of the special polar factor of :math:`M`). Writing
     :math:`dR = R\,\Omega` with :math:`\Omega` skew, :math:`M = R P`, :math:`P = V \mathrm{diag}(s') V^T`
@@ -48,7 +50,7 @@ def procrustes(src: torch.Tensor, dst: torch.Tensor, weights: torch.Tensor | Non
         \frac{\partial L}{\partial w_i} = y_i^T \frac{\partial L}{\partial M} x_i
 
     (the centroid terms vanish because :math:`\sum_i w_i x_i = \sum_i w_i y_i = 0`). Only sums
-    :math:`s'_i + s'_j` appear, never the differences :math:`s_i - s_j` of autograd through
+    :math:`s'_i + s'_j` appear, never the :math:`1 / (s_i^2 - s_j^2)` of autograd through
     ``torch.linalg.svd``, so the gradient is exact and finite for repeated singular values (identical
     or isotropic point sets), a zero singular value (planar points) and reflections (:math:`d = -1`).
     Since :math:`s'_1 \ge s'_2 \ge |s'_3|`, the sums vanish only where the rotation is not unique
@@ -56,14 +58,18 @@ def procrustes(src: torch.Tensor, dst: torch.Tensor, weights: torch.Tensor | Non
     :math:`\epsilon` = ``DAMPING`` = 1e-6 (relative to :math:`s_1`) floors the denominator, so the
     gradient stays finite (but large).
 
-    The CPU kernel computes in float64 whatever the input dtype (float32 results are rounded once at
-    the end); the PyTorch path (non-CPU devices) forms :math:`M` in the input dtype and does the 3x3
-    SVD and the backward algebra in float64.
+    Precision: both paths work on coordinates relative to each item's first point (no loss of
+    accuracy far from the origin). The 3x3 SVD and the backward's 3x3 algebra are float64 for every
+    input dtype. The CPU kernel forms :math:`M` in float64 for float64 input; for float32 input it
+    forms the per-point products and 64-point partial sums in float32 and the rest in float64, so
+    the error of R stays at float32 rounding (~1e-7) for any N. The PyTorch path (non-CPU devices)
+    forms :math:`M` with a float32 ``bmm`` for float32 input, whose error grows with N (~4e-6 at
+    N = 1e5); pass float64 where that matters.
 
-    Degenerate input: fewer than 3 points raise ValueError. An item whose total weight is 0 or whose
-    points coincide (:math:`s_1` at the rounding level of the centred covariance) gets
-    :math:`R = I` and zero gradients. Collinear points give one of the minimising rotations (any
-    rotation about the line can be added) with finite, damped gradients.
+    Degenerate input: fewer than 3 points raise ValueError. An item with :math:`M = 0` (total
+    weight 0, or all its src or all its dst points equal) gets :math:`R = I` and zero gradients.
+    Collinear points give one of the minimising rotations (any rotation about the line can be
+    added) with finite, damped gradients.
 
     Args:
         src: (B, N, 3) or (N, 3) float32/float64, source points (e.g. canonical mesh vertices, model
@@ -79,8 +85,10 @@ def procrustes(src: torch.Tensor, dst: torch.Tensor, weights: torch.Tensor | Non
         TypeError: a non-tensor or non-float argument, or mismatched dtypes.
         ValueError: wrong shapes, N < 3, NaN/inf, negative weights, mismatched devices.
     """
-    src, dst, weights, squeeze = _prepare(src, dst, weights)
-    if src.device.type == "cpu":
+    on_cpu = isinstance(src, torch.Tensor) and src.device.type == "cpu"
+    # the C++ kernel validates the values (NaN/inf, negative weights) in its own pass
+    src, dst, weights, squeeze = _prepare(src, dst, weights, check_values=not on_cpu)
+    if on_cpu:
         rot = _ProcrustesCore.apply(src, dst, weights)
     else:
         rot = _ProcrustesTorch.apply(src, dst, weights)
@@ -94,17 +102,14 @@ def _procrustes_torch(src: torch.Tensor, dst: torch.Tensor, weights: torch.Tenso
     return rot.squeeze(0) if squeeze else rot
 
 
-def _prepare(src, dst, weights):
-    check_tensor(src, "src", dtypes=FLOAT_DTYPES)
-    if src.dim() == 2:
-        check_tensor(src, "src", shape=("N", 3), finite=True)
-    else:
-        check_tensor(src, "src", shape=("B", "N", 3), finite=True)
-    check_tensor(dst, "dst", dtypes=FLOAT_DTYPES)
+def _prepare(src, dst, weights, check_values: bool = True):
+    unbatched = isinstance(src, torch.Tensor) and src.dim() == 2
+    check_tensor(src, "src", shape=("N", 3) if unbatched else ("B", "N", 3), finite=check_values)
+    check_tensor(dst, "dst")
     check_same(src, "src", dst=dst)
     if dst.shape != src.shape:
         raise ValueError(f"dst: expected shape {tuple(src.shape)} (that of src), got {tuple(dst.shape)}")
-    check_tensor(dst, "dst", finite=True)
+    check_tensor(dst, "dst", finite=check_values)
     n = src.shape[-2]
     if n < 3:
         raise ValueError(f"src: expected N >= 3 points (fewer give no unique rotation), got N = {n}")
@@ -119,18 +124,22 @@ def _prepare(src, dst, weights):
             weights = weights.expand(b, n)
         else:
             check_tensor(weights, "weights", shape=(b, n))
-        check_tensor(weights, "weights", finite=True)
-        if weights.numel() and bool((weights < 0).any()):
-            raise ValueError(f"weights: expected values >= 0, got min {weights.min().item():g}")
+        if check_values:
+            check_tensor(weights, "weights", finite=True)
+            if weights.numel() and bool((weights < 0).any()):
+                raise ValueError(f"weights: expected values >= 0, got min {weights.min().item():g}")
         weights = weights.contiguous()
     return src.contiguous(), dst.contiguous(), weights, squeeze
 
 
-_EMPTY = {dt: torch.empty(0, dtype=dt) for dt in FLOAT_DTYPES}
+# shape (0,) tells the kernel "uniform weights" / "gradient not needed"
+_EMPTY = {dt: torch.empty(0, dtype=dt).numpy() for dt in FLOAT_DTYPES}
 
 
 def _np(t: torch.Tensor | None, dtype: torch.dtype):
-    return (_EMPTY[dtype] if t is None else t.detach()).numpy()
+    if t is None:
+        return _EMPTY[dtype]
+    return (t.detach() if t.requires_grad else t).numpy()
 
 
 class _ProcrustesCore(torch.autograd.Function):
@@ -138,12 +147,11 @@ class _ProcrustesCore(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, src, dst, weights):
-        b = src.shape[0]
-        rot = torch.empty(b, 3, 3, dtype=src.dtype)
+        b, dt = src.shape[0], src.dtype
+        rot = torch.empty(b, 3, 3, dtype=dt)
         aux = torch.empty(b, _AUX, dtype=torch.float64)
-        _core.procrustes_forward(_np(src, src.dtype), _np(dst, src.dtype), _np(weights, src.dtype), rot.numpy(), aux.numpy())
+        _core.procrustes_forward(_np(src, dt), _np(dst, dt), _np(weights, dt), rot.numpy(), aux.numpy())
         ctx.save_for_backward(src, dst, weights, aux)
-        ctx.mark_non_differentiable(aux)
         return rot
 
     @staticmethod
@@ -151,12 +159,20 @@ class _ProcrustesCore(torch.autograd.Function):
         src, dst, weights, aux = ctx.saved_tensors
         dt = src.dtype
         need_src, need_dst, need_w = ctx.needs_input_grad
-        need_w = need_w and weights is not None
-        grads = [torch.empty_like(src) if need_src else None, torch.empty_like(dst) if need_dst else None,
-                 torch.empty_like(weights) if need_w else None]
-        _core.procrustes_backward(_np(src, dt), _np(dst, dt), _np(weights, dt), aux.numpy(),
-                                  grad_rot.contiguous().numpy(), *(_np(g, dt) for g in grads))
-        return tuple(grads)
+        grads = (
+            torch.empty_like(src) if need_src else None,
+            torch.empty_like(dst) if need_dst else None,
+            torch.empty_like(weights) if need_w and weights is not None else None,
+        )
+        _core.procrustes_backward(
+            _np(src, dt),
+            _np(dst, dt),
+            _np(weights, dt),
+            aux.numpy(),
+            _np(grad_rot.contiguous(), dt),
+            *(_np(g, dt) for g in grads),
+        )
+        return grads
 
 
 class _ProcrustesTorch:
@@ -169,28 +185,26 @@ class _ProcrustesTorch:
         total = w.sum(1)
         safe_total = torch.where(total > 0, total, torch.ones_like(total))[:, None, None]
         wc = w.unsqueeze(-1)
+        # relative to the first point, as in the C++ kernel: accurate far from the origin, and
+        # exactly M = 0 for coincident points
+        src = src - src[:, :1]
+        dst = dst - dst[:, :1]
         x = src - (wc * src).sum(1, keepdim=True) / safe_total
         y = dst - (wc * dst).sum(1, keepdim=True) / safe_total
-        cov = (wc * y).mT @ x
-        with torch.no_grad():
-            # s_1 below this is rounding noise of the centring (coincident points; see the C++ kernel)
-            ss = (w * src.square().sum(-1)).sum(1).double()
-            sd = (w * dst.square().sum(-1)).sum(1).double()
-            tol = 32 * torch.finfo(src.dtype).eps * torch.sqrt(ss * sd)
-        return _SpecialPolar.apply(cov, tol)
+        return _SpecialPolar.apply((wc * y).mT @ x)
 
 
 class _SpecialPolar(torch.autograd.Function):
     """R = U diag(1, 1, det(U V^T)) V^T for M = U S V^T (B, 3, 3), in float64, with the backward of
-    :func:`procrustes`; items with s_1 <= tol (B,) get R = I and a zero gradient."""
+    :func:`procrustes`; zero matrices (s_1 = 0) get R = I and a zero gradient."""
 
     @staticmethod
-    def forward(ctx, m, tol):
+    def forward(ctx, m):
         u, s, vh = torch.linalg.svd(m.double())
         d = torch.sign(torch.linalg.det(u) * torch.linalg.det(vh))
         u = torch.cat([u[..., :2], u[..., 2:] * d[:, None, None]], -1)
         s = torch.cat([s[:, :2], s[:, 2:] * d[:, None]], -1)
-        degenerate = ~(s[:, 0] > tol) | ~torch.isfinite(s[:, 0])
+        degenerate = ~(s[:, 0] > 0)
         eye = torch.eye(3, dtype=torch.float64, device=m.device).expand_as(u)
         rot = torch.where(degenerate[:, None, None], eye, u @ vh)
         ctx.save_for_backward(rot, vh.mT, s, degenerate)
@@ -207,11 +221,9 @@ class _SpecialPolar(torch.autograd.Function):
         denom = torch.where(torch.eye(3, dtype=torch.bool, device=s.device), torch.ones_like(denom), denom)
         gm = rot @ v @ ((b - b.mT) / denom) @ v.mT
         gm = torch.where(degenerate[:, None, None], torch.zeros_like(gm), gm)
-        return gm.to(ctx.dtype), None
+        return gm.to(ctx.dtype)
 
 
-def _special_polar(m: torch.Tensor, tol: torch.Tensor | None = None) -> torch.Tensor:
-    """Nearest rotation to each (B, 3, 3) matrix (see :class:`_SpecialPolar`); tol None means 0."""
-    if tol is None:
-        tol = torch.zeros(m.shape[0], dtype=torch.float64, device=m.device)
-    return _SpecialPolar.apply(m, tol)
+def _special_polar(m: torch.Tensor) -> torch.Tensor:
+    """Nearest rotation to each (B, 3, 3) matrix, with the finite backward (see :class:`_SpecialPolar`)."""
+    return _SpecialPolar.apply(m)
