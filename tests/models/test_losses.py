@@ -10,6 +10,7 @@ from pymeshpose.models.losses import (
     laplacian_loss,
     localizer_loss,
     mask_loss,
+    closest_symmetry,
     rotation_loss,
     symmetric_ground_truth,
     vertex_loss,
@@ -89,10 +90,14 @@ class TestMeshLosses:
         gt = SQUARE.unsqueeze(0)
         pred = gt.clone()
         pred[0, 1] = torch.tensor([2.0, 0, 0], dtype=torch.float64)
-        # squared lengths: GT (1, 1, 2, 1, 1), pred (4, 2, 2, 1, 1) -> differences 3, 1 -> (9 + 1) / 5
-        assert edge_loss(pred, gt, EDGES, 1.0).item() == pytest.approx(2.0)
-        # diameter 2 divides squared lengths by 4, the loss by 16
-        assert edge_loss(pred, gt, EDGES, 2.0).item() == pytest.approx(2.0 / 16)
+        # squared lengths: GT (1, 1, 2, 1, 1), pred (4, 2, 2, 1, 1) -> differences 3, 1 -> (9 + 1) / 5,
+        # divided by d^2 times the mean squared GT length 6 / 5
+        assert edge_loss(pred, gt, EDGES, 1.0).item() == pytest.approx(2.0 / 1.2)
+        assert edge_loss(pred, gt, EDGES, 2.0).item() == pytest.approx(2.0 / 1.2 / 4)
+        # small errors: ~ 4 (delta l / d)^2 (one edge of 5 stretched by 1e-3 of unit length, d = 1)
+        stretched = gt.clone()
+        stretched[0, 3, 1] += 1e-3  # edge (2, 3) unchanged in length to first order, (0, 3) + 1e-3
+        assert edge_loss(stretched, gt, EDGES, 1.0).item() == pytest.approx(4e-6 / 5 / 1.2, rel=1e-2)
 
     def test_laplacian_loss_hand_example(self):
         gt = SQUARE.unsqueeze(0)
@@ -209,6 +214,23 @@ class TestSymmetry:
                 S = sym[s]
                 torch.testing.assert_close(verts[b, s + 1], (can @ S[:3, :3].T + S[:3, 3]) @ R_a[b].T)
                 torch.testing.assert_close(rots[b, s + 1], R_a[b] @ S[:3, :3])
+
+    def test_closest_symmetry_matches_brute_force(self):
+        g = torch.Generator().manual_seed(8)
+        can = torch.randn(30, 3, generator=g, dtype=torch.float64) * 20
+        R_a = torch.stack([axis_angle(torch.randn(3, generator=g), 0.3 * k) for k in range(6)])
+        sym = torch.eye(4, dtype=torch.float64).repeat(12, 1, 1)
+        for s in range(1, 12):
+            sym[s, :3, :3] = axis_angle(torch.randn(3, generator=g), float(torch.rand(1, generator=g)) * 3)
+            sym[s, :3, 3] = torch.randn(3, generator=g, dtype=torch.float64) * 5
+        mesh = torch.randn(6, 30, 3, generator=g, dtype=torch.float64) * 20
+        verts, _ = symmetric_ground_truth(can, R_a, sym)  # identity prepended: index s + 1 is sym[s]
+        brute = ((mesh.unsqueeze(1) - verts[:, 1:]) ** 2).sum((-1, -2)).argmin(1)
+        assert closest_symmetry(mesh, can, R_a, sym).tolist() == brute.tolist()
+        # a mesh at a symmetric ground truth selects it
+        picks = torch.tensor([3, 0, 7, 11, 5, 2])
+        near = verts[torch.arange(6), picks + 1] + 0.01 * torch.randn(6, 30, 3, generator=g, dtype=torch.float64)
+        assert closest_symmetry(near.float(), can.float(), R_a.float(), sym.float()).tolist() == picks.tolist()
 
     def test_minimum_picks_the_symmetric_ground_truth(self):
         g = torch.Generator().manual_seed(6)
