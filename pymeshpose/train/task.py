@@ -131,7 +131,10 @@ class PoseEvaluation:
 
     def __init__(self, points: torch.Tensor, symmetric: bool, add_threshold: float, proj_threshold: float,
                  diameter: float) -> None:
+        from pymeshpose.metrics import ModelIndex
+
         self.points = points
+        self.index = ModelIndex(points.numpy())
         self.symmetric = symmetric
         self.add_threshold = add_threshold
         self.proj_threshold = proj_threshold
@@ -146,10 +149,12 @@ class PoseEvaluation:
         points = self.points.to(device=batch["image"].device, dtype=f64)
         R, t = lift_from_mask_box(out["R_a"].to(f64), out["centroid"].to(f64),
                                   mask_box_diagonal(out["mask"].to(f64)), batch["K_roi"].to(f64), points)
-        R_gt, t_gt, K = batch["R"].to(f64), batch["t"].to(f64), batch["K"].to(f64)
-        err = (metrics.adi if self.symmetric else metrics.add)(R, t, R_gt, t_gt, points)
-        proj = metrics.proj2d(R, t, R_gt, t_gt, points, K)
-        sym = batch["symmetries"].to(f64)  # (B, S, 3, 3), identity first
+        # the metrics run in the C++ core, on host float64 arrays
+        R, t = R.cpu(), t.cpu()
+        R_gt, t_gt, K = (batch[k].detach().cpu().to(f64) for k in ("R", "t", "K"))
+        err = torch.from_numpy(np.atleast_1d(metrics.add_s(self.index, R_gt, t_gt, R, t, self.symmetric)))
+        proj = torch.from_numpy(np.atleast_1d(metrics.proj2d(self.index, K, R_gt, t_gt, R, t)))
+        sym = batch["symmetries"].detach().cpu().to(f64)  # (B, S, 3, 3), identity first
         rot = rotation_angle(R.unsqueeze(1), R_gt.unsqueeze(1) @ sym).amin(1)
         return {"add_recall": (err < self.add_threshold * self.diameter).to(f64),
                 "proj_recall": (proj < self.proj_threshold).to(f64),
@@ -203,10 +208,11 @@ def build_task(config: TrainConfig) -> TrainTask:
 
     torch.manual_seed(config.seed)
     model = MeshPoseNet.from_hierarchy(hierarchy, obj.diameter, roi_size=config.roi_size)
-    symmetries = torch.from_numpy(np.ascontiguousarray(obj.symmetries)) if obj.is_symmetric else None
+    # the loss adds the identity itself; obj.symmetries lists it first
+    symmetries = torch.from_numpy(np.array(obj.symmetries[1:])).float() if obj.is_symmetric else None
     criterion = MeshPoseLoss(
         hierarchy.vertices[0].float(), mesh_edges(hierarchy.faces[0], hierarchy.num_vertices[0]), obj.diameter,
-        symmetries=None if symmetries is None else symmetries.float(),
+        symmetries=symmetries,
         lambda_s=config.lambda_s, lambda_g=config.lambda_g, lambda_p=config.lambda_p, lambda_v=config.lambda_v,
         lambda_e=config.lambda_e, lambda_l=config.lambda_l, lambda_m=config.lambda_m, lambda_c=config.lambda_c)
     evaluation = PoseEvaluation(torch.from_numpy(np.array(obj.vertices)), obj.is_symmetric,

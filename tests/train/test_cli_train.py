@@ -60,15 +60,20 @@ def test_resume_without_a_run(tmp_path, capsys):
 def test_one_epoch_run_then_resume(tmp_path, shared_data, monkeypatch):
     import csv
 
+    import torch
+
+    import pymeshpose
+
     from pymeshpose.data.synth import synthesize
     from pymeshpose.train import load_checkpoint
 
     monkeypatch.setenv("PYMESHPOSE_CACHE_DIR", str(tmp_path / "cache"))
+    threads = pymeshpose.get_num_threads(), torch.get_num_threads()
     synthesize(shared_data, "lmo", [1], tmp_path / "bop", 6, seed=1, workers=1, progress=False)
     run = tmp_path / "run"
     args = ["--bop-root", str(tmp_path / "bop"), "--dataset", "lmo", "--obj", "1", "--out", str(run),
             "--roi-size", "64", "--mesh-vertices", "100", "--mesh-levels", "2", "--batch-size", "4",
-            "--val-fraction", "0.34", "--no-progress"]
+            "--val-fraction", "0.34", "--threads", "1", "--no-progress"]
     assert cli.main(args + ["--epochs", "1"]) == 0
     assert sorted(p.name for p in run.iterdir()) == ["best.pt", "config.json", "last.pt", "log.csv", "log.json"]
     rows = list(csv.DictReader((run / "log.csv").open()))
@@ -77,9 +82,11 @@ def test_one_epoch_run_then_resume(tmp_path, shared_data, monkeypatch):
         assert column in rows[0]
     # a second run in the same folder must be asked to resume
     assert cli.main(args + ["--epochs", "1"]) == 2
-    assert cli.main(["--out", str(run), "--resume", "--epochs", "2", "--no-progress"]) == 0
+    assert cli.main(["--out", str(run), "--resume", "--epochs", "2", "--threads", "1", "--no-progress"]) == 0
     assert len(list(csv.DictReader((run / "log.csv").open()))) == 2
     state = load_checkpoint(run / "last.pt", obj_id=1)
     assert state["epoch"] == 2 and state["config"]["epochs"] == 2 and state["config"]["roi_size"] == 64
     # resuming with another training setting is refused
     assert cli.main(["--out", str(run), "--resume", "--epochs", "3", "--lr", "0.5"]) == 2
+    torch.set_num_threads(threads[1])
+    pymeshpose._core.set_num_threads(threads[0])

@@ -2,6 +2,8 @@ import numpy as np
 import pytest
 import torch
 
+import pymeshpose
+
 from pymeshpose.train.task import split_by_image
 
 
@@ -45,8 +47,19 @@ def _hierarchy_cache(tmp_path_factory, monkeypatch):
     monkeypatch.setenv("PYMESHPOSE_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "cache"))
 
 
+@pytest.fixture
+def one_thread():
+    # The small network's ops are too small to gain from threads, and OpenMP threads that spin-wait
+    # on a busy shared machine slow them down many times over; the kernels' own tests cover threading.
+    before = pymeshpose.get_num_threads(), torch.get_num_threads()
+    pymeshpose.set_num_threads(1)
+    yield
+    torch.set_num_threads(before[1])
+    pymeshpose._core.set_num_threads(before[0])
+
+
 @pytest.mark.slow
-def test_build_task_then_a_few_dozen_steps_lower_the_losses(synth_root, tmp_path):
+def test_build_task_then_a_few_dozen_steps_lower_the_losses(synth_root, tmp_path, one_thread):
     from pymeshpose.data.bop import BopDataset
     from pymeshpose.train import TrainConfig, fit
     from pymeshpose.train.task import build_task
@@ -76,7 +89,7 @@ def test_build_task_then_a_few_dozen_steps_lower_the_losses(synth_root, tmp_path
 
 
 @pytest.mark.slow
-def test_overfitting_four_samples_lowers_the_losses_and_the_rotation_error(synth_root, tmp_path):
+def test_overfitting_four_samples_lowers_the_losses_and_the_rotation_error(synth_root, tmp_path, one_thread):
     # Four fixed crops (no jitter, no augmentation), 60 steps of batch 4; validated in eval mode
     # (BatchNorm running statistics) on the same four, through the full pose lifting.
     from torch.utils.data import Subset
