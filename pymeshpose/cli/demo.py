@@ -13,7 +13,7 @@ Steps (each printed with its time):
    procedural textures unless ``--backgrounds`` names a folder of photographs;
 3. training (:func:`pymeshpose.train.task.train`) for about ``--minutes`` of wall-clock time: whole
    epochs are run (resuming the run) while the next one fits in the budget;
-4. evaluation of the best checkpoint (``pymeshpose eval``'s :func:`evaluate_checkpoints`) on the
+4. evaluation of the last checkpoint (``pymeshpose eval``'s :func:`evaluate_checkpoints`) on the
    test images (a dataset's real ``test`` split when it has one), with ROIs from the ground-truth
    boxes;
 5. a report folder ``--out/report``: README.md (what was done, the tables, the pictures), metrics
@@ -54,7 +54,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=2, metavar="N", help="processes for data synthesis (default 2)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--quick", action="store_true",
-                   help="a smoke test: 16 training and 6 test images, a few seconds of training, 32-pixel ROIs")
+                   help="a smoke test: 8 training and 4 test images, one epoch, 32-pixel ROIs, no worker processes")
     p.add_argument("--threads", type=int, metavar="N", help="torch and native-core threads")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bars")
     return p
@@ -142,7 +142,7 @@ def run_demo(out, *, bop_root=None, dataset: str | None = None, obj_id: int = 1,
     report = out / "report"
     clock = _Clock()
     if quick:
-        train_images, test_images, roi_size, minutes, mesh_vertices = 16, 6, 32, min(minutes, 0.05), 100
+        train_images, test_images, roi_size, minutes, mesh_vertices, workers = 8, 4, 32, min(minutes, 0.02), 100, 1
     if train_images is None:
         # ~1.5 training images per second of budget: a few epochs of a few hundred crops on 2 cores
         train_images = max(40, int(90 * minutes))
@@ -183,7 +183,7 @@ def run_demo(out, *, bop_root=None, dataset: str | None = None, obj_id: int = 1,
     clock.step(f"3. training for ~{budget / 60:.1f} min")
     run_dir = out / "run"
     config = TrainConfig(bop_root=str(data), dataset=dataset, obj_id=obj_id, split="train_synth", epochs=1,
-                         batch_size=8, roi_size=roi_size, mesh_vertices=mesh_vertices, val_fraction=0.1, seed=seed,
+                         batch_size=8, roi_size=roi_size, mesh_vertices=mesh_vertices, val_fraction=0.0, seed=seed,
                          workers=0, progress=progress)
     if (run_dir / "last.pt").exists():
         raise FileExistsError(f"{run_dir}: holds a previous demo run; remove {out} or choose another --out")
@@ -191,11 +191,13 @@ def run_demo(out, *, bop_root=None, dataset: str | None = None, obj_id: int = 1,
     clock.done(f"{training['epochs']} epochs")
 
     clock.step(f"4. evaluating on {test_root / dataset / test_split}")
-    checkpoint = run_dir / "best.pt" if (run_dir / "best.pt").is_file() else run_dir / "last.pt"
+    # no validation split (the test split is the evaluation): the last checkpoint is the most trained
+    checkpoint = run_dir / "last.pt"
     estimator = PoseEstimator.load(checkpoint, models_dir=data / dataset / "models")
     result = evaluate_checkpoints(estimator, test_root, dataset, report, split=test_split,
                                   targets="bop19" if real_test else None, obj_ids=[obj_id], progress=progress,
-                                  title=f"pymeshpose demo: {detail}")
+                                  title=f"pymeshpose demo: {detail}",
+                                  names={obj_id: "demo object"} if bop_root is None else None)
     evaluation = result["evaluation"]
     clock.done()
 

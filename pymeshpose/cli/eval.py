@@ -54,8 +54,10 @@ def _fail(message: str) -> int:
 def evaluate_checkpoints(estimator, bop_root, dataset: str, out, *, split: str = "test", targets="bop19",
                          obj_ids=None, boxes="gt", gt_mask: bool = False, gt_centroid: bool = False, pictures: int = 6,
                          max_images: int | None = None, progress: bool = True, title: str | None = None,
-                         notes: str = "") -> dict:
+                         notes: str = "", names: dict | None = None) -> dict:
     """Runs the estimator on a split and writes the whole evaluation folder (what the command does).
+
+    ``names``: {obj_id: name} for the tables (default: LINEMOD's names on lm / lmo).
 
     Returns:
         {"evaluation": Evaluation, "run": EvalRun, "timing": dict, "files": {name: Path}}.
@@ -67,7 +69,8 @@ def evaluate_checkpoints(estimator, bop_root, dataset: str, out, *, split: str =
     out = Path(out)
     run = run_evaluation(estimator, bop_root, dataset, split, targets=targets, obj_ids=obj_ids, boxes=boxes,
                          gt_mask=gt_mask, gt_centroid=gt_centroid, progress=progress, max_images=max_images)
-    names = LMO_NAMES if dataset in ("lm", "lmo") else {}
+    if names is None:
+        names = LMO_NAMES if dataset in ("lm", "lmo") else {}
     objects = {o: EvalObject.from_model(estimator.object(o), names.get(o, "")) for o in
                {g["obj_id"] for g in run.ground_truth}}
     evaluation = evaluate_poses(run.predictions, run.ground_truth, objects)

@@ -52,3 +52,24 @@ def test_camera_with_cam_K(tmp_path):
 def test_missing_required_argument_exits_2(capfd):
     assert predict.main(["--image", "x.png"]) == 2
     assert "required" in capfd.readouterr().err
+
+
+def test_predict_prints_poses(tiny_dataset, tiny_checkpoint, tmp_path, capfd):
+    from pymeshpose.data.bop import BopDataset
+
+    inst = BopDataset(tiny_dataset, "demo", "test_synth")[0]
+    x, y, w, h = inst.bbox_visib
+    out_image = tmp_path / "drawn.png"
+    rc = predict.main(["--checkpoint", str(tiny_checkpoint), "--image", str(inst.rgb_path), "--camera",
+                       str(tiny_dataset / "demo" / "camera.json"), "--box", "1", str(x - 0.5), str(y - 0.5),
+                       str(x + w + 0.5), str(y + h + 0.5), "--out-image", str(out_image)])
+    captured = capfd.readouterr()
+    assert rc == 0, captured.err
+    poses = json.loads(captured.out)
+    assert len(poses) == 1 and poses[0]["obj_id"] == 1
+    R = np.array(poses[0]["R"]).reshape(3, 3)
+    assert abs(np.linalg.det(R) - 1) < 1e-9 and len(poses[0]["t"]) == 3 and 0 < poses[0]["score"] <= 1
+    assert out_image.is_file()
+    assert predict.main(["--checkpoint", str(tiny_checkpoint), "--image", str(inst.rgb_path), "--camera",
+                         str(tiny_dataset / "demo" / "camera.json")]) == 2
+    assert "no detections" in capfd.readouterr().err
