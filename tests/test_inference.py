@@ -231,3 +231,65 @@ def test_roi_from_box():
         roi_from_box([10, 20, 10, 40])
     with pytest.raises(ValueError, match="pad"):
         roi_from_box([0, 0, 1, 1], pad=0)
+
+
+def _fresh_checkpoint(path, bop_root, dataset, obj_id, roi_size=32, mesh_vertices=100):
+    """A checkpoint as ``pymeshpose train`` writes it, of a freshly initialised network."""
+    from pymeshpose.data.objects import ObjectModel
+    from pymeshpose.geometry.hierarchy import build_mesh_hierarchy
+    from pymeshpose.models.posenet import MeshPoseNet
+    from pymeshpose.train import TrainConfig, save_checkpoint
+
+    config = TrainConfig(bop_root=str(bop_root), dataset=dataset, obj_id=obj_id, roi_size=roi_size,
+                         mesh_vertices=mesh_vertices)
+    model = ObjectModel.from_bop(bop_root / dataset / "models", obj_id)
+    hierarchy = build_mesh_hierarchy(model.vertices, model.faces, mesh_vertices, config.mesh_levels,
+                                     config.mesh_factor)
+    torch.manual_seed(0)
+    net = MeshPoseNet.from_hierarchy(hierarchy, model.diameter, roi_size=roi_size)
+    save_checkpoint(path, {"obj_id": obj_id, "fingerprint": hierarchy.key, "config": config.to_dict(), "epoch": 0,
+                           "epoch_step": 0, "step": 0, "model": net.state_dict(), "optimizer": {}, "rng": [],
+                           "history": [], "best": None, "epoch_sums": {}})
+    return path
+
+
+def test_real_lmo_images_end_to_end(shared_data, tmp_path):
+    from pymeshpose.data.bop import BopDataset
+
+    ckpts = [_fresh_checkpoint(tmp_path / f"obj{o}.pt", shared_data, "lmo", o) for o in (1, 5)]
+    est = PoseEstimator.load(ckpts)
+    assert est.obj_ids == (1, 5) and est.detector is None
+    ds = BopDataset(shared_data, "lmo", "test", obj_ids=[1, 5])
+    for scene_id, im_id in ds.image_keys[:3]:
+        img = ds.image(scene_id, im_id)
+        dets = []
+        for inst in img.instances:
+            if inst.obj_id in (1, 5) and inst.bbox_visib[2] > 0:
+                x, y, w, h = inst.bbox_visib
+                dets.append({"obj_id": inst.obj_id, "bbox": [x, y, w + 1, h + 1], "score": 0.8})
+        poses = est.predict(img.image, img.K, dets)
+        assert len(poses) == len(dets) >= 1
+        for pose, det in zip(poses, dets):
+            assert pose.obj_id == det["obj_id"]
+            assert pose.R.shape == (3, 3) and pose.t.shape == (3,) and pose.centroid.shape == (2,)
+            assert np.isfinite(pose.R).all() and np.isfinite(pose.t).all() and np.isfinite(pose.mesh).all()
+            assert abs(np.linalg.det(pose.R) - 1) < 1e-9
+            np.testing.assert_allclose(pose.R @ pose.R.T, np.eye(3), atol=1e-9)
+            assert 0 < pose.score <= 0.8 and pose.t[2] > 0
+            assert pose.mesh.shape == (est.mesh_vertices(pose.obj_id).shape[0], 3)
+            assert pose.mask.shape == pose.heatmap.shape == (32, 32)
+
+
+def test_load_refuses_another_mesh(shared_data, tmp_path):
+    from pymeshpose.data.objects import ObjectModel
+    from pymeshpose.train import CheckpointError
+
+    ckpt = _fresh_checkpoint(tmp_path / "ape.pt", shared_data, "lmo", 1)
+    cat = ObjectModel.from_bop(shared_data / "lmo" / "models", 6)
+    with pytest.raises(CheckpointError, match="mesh hierarchy"):
+        PoseEstimator.load(ckpt, objects={1: cat})
+    with pytest.raises(FileNotFoundError, match="obj_000001.ply"):
+        PoseEstimator.load(ckpt, models_dir=tmp_path)
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="junk.pt"):
+        PoseEstimator.load(tmp_path / "junk.pt")

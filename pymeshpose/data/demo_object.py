@@ -6,7 +6,7 @@ in unit direction n is moved to
 
     x(n) = r(n) n,   r(n) = e(n) (1 + sum_k a_k exp(-|n - c_k|^2 / (2 s_k^2))),
 
-with e(n) the radius of an ellipsoid of semi-axes (60, 42, 30) mm and four bumps (a_k, c_k, s_k)
+with e(n) the radius of an ellipsoid of semi-axes (55, 39, 28) mm and four bumps (a_k, c_k, s_k)
 placed so that no rotation but the identity maps the shape onto itself. Its vertex colours (a hue
 that turns with the azimuth, darker bands of latitude and three saturated spots) differ on every
 side, so the pose is visible from any viewpoint. About 2560 vertices, 5120 faces, diameter ~140 mm,
@@ -37,7 +37,7 @@ DEMO_CAMERA = {
     "depth_scale": 1.0,
 }
 
-_SEMI_AXES = np.array([60.0, 42.0, 30.0])
+_SEMI_AXES = np.array([55.0, 39.0, 28.0])
 # (amplitude, unit centre direction (unnormalised here), width) of each bump
 _BUMPS = (
     (0.80, (0.8, 0.5, 0.3), 0.30),    # a horn towards +x +y

@@ -271,7 +271,7 @@ def write_pictures(run: EvalRun, evaluation: Evaluation, estimator, folder, coun
         canonical = estimator.mesh_vertices(row["obj_id"])
         d = viz.render_mesh(canonical @ R_a.T, faces, size=256, radius=radius)
         caption = (f"{label}: ADD(-S) {row['add_mm']:.1f} mm, 2D {row['proj_px']:.1f} px, rot {row['rot_deg']:.1f} deg,"
-                   f" score {pose.score:.2f}")
+                   f" score {pose.score:.3g}")
         figure = viz.tile([a, b, c, d], height=256, labels=["(a) GT green / estimate blue", "(b) mask + centroid",
                                                              "(c) reconstructed mesh", "(d) ground-truth mesh"])
         figure = _caption(figure, caption)
