@@ -15,14 +15,24 @@ import argparse
 
 import torch
 import trimesh
+from _timing import machine, median_ms, print_table, write_json
 
 import pymeshpose
-from _timing import machine, median_ms, print_table, write_json
 from pymeshpose.geometry.hierarchy import build_mesh_hierarchy
 from pymeshpose.models.detector import CenterNetDetector
 from pymeshpose.models.posenet import MeshPoseNet, align_to_canonical
 
 COLUMNS = ["threads", "stage", "batch", "ms", "ms_per_item"]
+
+
+def _stages(detector, net, can, image, roi, mask, heat, mesh) -> dict:
+    return {
+        "detector 640x480": lambda: detector.detect(image),
+        "localizer": lambda: net.localizer(roi),
+        "graphcnn": lambda: net.graphcnn(roi, mask, heat),
+        "procrustes": lambda: align_to_canonical(can, mesh),
+        "meshposenet (all 3)": lambda: net(roi),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -46,13 +56,7 @@ def main(argv: list[str] | None = None) -> int:
                 roi = torch.rand(b, 3, net.roi_size, net.roi_size)
                 mask, heat = torch.rand(b, 1, net.roi_size, net.roi_size), torch.rand(b, 1, net.roi_size, net.roi_size)
                 mesh = net.graphcnn(roi, mask, heat)
-                stages = {
-                    "detector 640x480": lambda: detector.detect(image),
-                    "localizer": lambda: net.localizer(roi),
-                    "graphcnn": lambda: net.graphcnn(roi, mask, heat),
-                    "procrustes": lambda: align_to_canonical(can, mesh),
-                    "meshposenet (all 3)": lambda: net(roi),
-                }
+                stages = _stages(detector, net, can, image, roi, mask, heat, mesh)
                 for name, fn in stages.items():
                     ms = median_ms(fn, repeat=repeat)
                     rows.append({"threads": threads, "stage": name, "batch": b, "ms": ms, "ms_per_item": ms / b})

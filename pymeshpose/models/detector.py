@@ -21,7 +21,8 @@ Heads, per feature cell: one centre heatmap logit per object class, 2 log-sizes,
 from __future__ import annotations
 
 import math
-from typing import NamedTuple, Sequence
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -169,7 +170,7 @@ class CenterNetDetector(nn.Module):
             out["heatmap"], out["size"], out["offset"], self.object_ids, stride, k, score_threshold, (width, height)
         )
 
-    def fuse_batchnorm(self) -> "CenterNetDetector":
+    def fuse_batchnorm(self) -> CenterNetDetector:
         """Folds BatchNorm into the convolutions for inference (in place; see :func:`fuse_batchnorm`)."""
         self.eval()
         fuse_batchnorm(self)

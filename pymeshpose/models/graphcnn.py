@@ -19,7 +19,7 @@ The network predicts vertices in units of the object's diameter d (V^ / d is wha
 from __future__ import annotations
 
 import warnings
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
@@ -189,7 +189,7 @@ class GraphCNN(nn.Module):
         x = torch.cat([images, masks, heatmaps], dim=1)
         return self.decoder(self.encoder(x)) * self.diameter
 
-    def fuse_batchnorm(self) -> "GraphCNN":
+    def fuse_batchnorm(self) -> GraphCNN:
         """Folds the encoder's BatchNorm into its convolutions for inference (in place)."""
         self.eval()
         fuse_batchnorm(self)

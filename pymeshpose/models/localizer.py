@@ -96,7 +96,7 @@ class Localizer(nn.Module):
         outs = [self.head1(d1), self.head2(d2), self.head4(d4)]
         return {"masks": [o[:, :1] for o in outs], "heatmaps": [o[:, 1:] for o in outs]}
 
-    def fuse_batchnorm(self) -> "Localizer":
+    def fuse_batchnorm(self) -> Localizer:
         """Folds BatchNorm into the convolutions for inference (in place; the result is not trainable)."""
         self.eval()
         fuse_batchnorm(self)

@@ -352,10 +352,10 @@ class MeshPoseLoss(nn.Module):
             symmetries = symmetries.to(canonical.dtype).clone()
         self.register_buffer("symmetries", symmetries)
         self.diameter = float(diameter)
-        self.weights = dict(
-            lambda_s=lambda_s, lambda_g=lambda_g, lambda_p=lambda_p, lambda_v=lambda_v, lambda_e=lambda_e,
-            lambda_l=lambda_l, lambda_m=lambda_m, lambda_c=lambda_c,
-        )
+        self.weights = {
+            "lambda_s": lambda_s, "lambda_g": lambda_g, "lambda_p": lambda_p, "lambda_v": lambda_v,
+            "lambda_e": lambda_e, "lambda_l": lambda_l, "lambda_m": lambda_m, "lambda_c": lambda_c,
+        }
         self.heatmap_reduction = heatmap_reduction
 
     def _symmetry_set(self) -> torch.Tensor:

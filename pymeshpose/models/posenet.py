@@ -84,7 +84,7 @@ class MeshPoseNet(nn.Module):
         latent: int = 256,
         hidden: tuple[int, ...] | None = None,
         K: int = 3,
-    ) -> "MeshPoseNet":
+    ) -> MeshPoseNet:
         """Builds the network for an object from its mesh hierarchy.
 
         Args:
@@ -150,7 +150,7 @@ class MeshPoseNet(nn.Module):
         out.update(mask=torch.sigmoid(out["masks"][0]), centroid=uv, centroid_score=score)
         return out
 
-    def fuse_batchnorm(self) -> "MeshPoseNet":
+    def fuse_batchnorm(self) -> MeshPoseNet:
         """Folds BatchNorm into convolutions in both CNNs, for inference (in place; not trainable after)."""
         self.eval()
         self.localizer.fuse_batchnorm()

@@ -14,7 +14,7 @@ def hierarchy():
 
 
 def _graphcnn(h, **kw):
-    args = dict(in_size=64, encoder_widths=(8, 16, 32, 64), latent=32, hidden=(16, 16, 8))
+    args = {"in_size": 64, "encoder_widths": (8, 16, 32, 64), "latent": 32, "hidden": (16, 16, 8)}
     args.update(kw)
     return GraphCNN(h.laplacians, h.upsample, 120.0, **args)
 

@@ -5,12 +5,12 @@ import torch
 
 from pymeshpose.models.losses import (
     MeshPoseLoss,
+    closest_symmetry,
     edge_loss,
     heatmap_loss,
     laplacian_loss,
     localizer_loss,
     mask_loss,
-    closest_symmetry,
     rotation_loss,
     symmetric_ground_truth,
     vertex_loss,
@@ -297,10 +297,10 @@ class TestMeshPoseLoss:
         assert res["symmetry"].tolist() == [0, 0]
 
     def test_paper_defaults(self):
-        can, out, tgt = self._inputs()
+        can = self._inputs()[0]
         w = MeshPoseLoss(can, EDGES, 14.0).weights
-        assert w == dict(lambda_s=1.0, lambda_g=1.0, lambda_p=5.0, lambda_v=1.0, lambda_e=1.0, lambda_l=1.0,
-                         lambda_m=1.0, lambda_c=1.0)
+        assert w == {"lambda_s": 1.0, "lambda_g": 1.0, "lambda_p": 5.0, "lambda_v": 1.0, "lambda_e": 1.0,
+                     "lambda_l": 1.0, "lambda_m": 1.0, "lambda_c": 1.0}
 
     def test_bad_input(self):
         can, out, tgt = self._inputs()
