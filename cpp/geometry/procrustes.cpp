@@ -5,7 +5,11 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
-
+#include <stdexcept>
+#include <type_traits>
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 namespace pymeshpose {
 
@@ -36,44 +40,169 @@ T* optional_out(const Array<T>& a, const char* name, std::initializer_list<py::s
   return out_ptr(a, name, shape);
 }
 
-// One item of the forward: centroids, covariance, SVD with the determinant fix.
-template <typename T>
-void forward_item(const T* s, const T* d, const T* w, py::ssize_t N, T* rot, double* aux) {
-  double W = 0, ss = 0, sd = 0;
-  Vec3 cs = Vec3::Zero(), cd = Vec3::Zero();
-  for (py::ssize_t i = 0; i < N; ++i) {
-    const double wi = w ? static_cast<double>(w[i]) : 1.0;
-    const Vec3 p(s[3 * i], s[3 * i + 1], s[3 * i + 2]);
-    const Vec3 q(d[3 * i], d[3 * i + 1], d[3 * i + 2]);
-    W += wi;
-    cs += wi * p;
-    cd += wi * q;
-    ss += wi * p.squaredNorm();
-    sd += wi * q.squaredNorm();
+enum Status : int { kOk = 0, kBadWeights, kNegativeWeights, kBadSrc, kBadDst };
+
+// Weighted sums over one item's points, relative to its first point (x'_i = src_i - src_0,
+// y'_i = dst_i - dst_0): W, sum w x', sum w y', sum w y' x'^T (row-major), and min w.
+struct Moments {
+  double W = 0, wmin = 0, cs[3] = {0, 0, 0}, cd[3] = {0, 0, 0}, m[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0};
+};
+
+// The products and partial sums are in T: for float input over blocks of kFloatBlock points (the
+// block sums then go to double), which keeps the relative error of M near float32's own rounding
+// (~1e-7) at twice the speed of double lanes; double input is one block.
+constexpr py::ssize_t kFloatBlock = 64;
+
+// Below this many points in the batch (~0.1 ms of work) a parallel region costs more than it saves,
+// and far more when other processes keep the cores busy.
+constexpr py::ssize_t kParallelPoints = 32768;
+
+// Adds points [begin, end) to `mo`; scalar accumulators that `omp simd` reorders into vector lanes.
+template <typename T, bool Weighted>
+void accumulate_range(const T* s, const T* d, const T* w, py::ssize_t begin, py::ssize_t end, Moments& mo) {
+  constexpr py::ssize_t block = std::is_same<T, float>::value ? kFloatBlock : std::numeric_limits<py::ssize_t>::max();
+  const T s0 = s[0], s1 = s[1], s2 = s[2], d0 = d[0], d1 = d[1], d2 = d[2];
+  while (begin < end) {
+    const py::ssize_t stop = begin + std::min(block, end - begin);
+    T w_sum = 0, w_min = 0, c0 = 0, c1 = 0, c2 = 0, e0 = 0, e1 = 0, e2 = 0;
+    T m0 = 0, m1 = 0, m2 = 0, m3 = 0, m4 = 0, m5 = 0, m6 = 0, m7 = 0, m8 = 0;
+#pragma omp simd reduction(+ : w_sum, c0, c1, c2, e0, e1, e2, m0, m1, m2, m3, m4, m5, m6, m7, m8) reduction(min : w_min)
+    for (py::ssize_t i = begin; i < stop; ++i) {
+      const T wi = Weighted ? w[i] : T(1);
+      const T x0 = s[3 * i] - s0, x1 = s[3 * i + 1] - s1, x2 = s[3 * i + 2] - s2;
+      const T y0 = wi * (d[3 * i] - d0), y1 = wi * (d[3 * i + 1] - d1), y2 = wi * (d[3 * i + 2] - d2);
+      w_sum += wi;
+      w_min = wi < w_min ? wi : w_min;
+      c0 += wi * x0; c1 += wi * x1; c2 += wi * x2;
+      e0 += y0; e1 += y1; e2 += y2;
+      m0 += y0 * x0; m1 += y0 * x1; m2 += y0 * x2;
+      m3 += y1 * x0; m4 += y1 * x1; m5 += y1 * x2;
+      m6 += y2 * x0; m7 += y2 * x1; m8 += y2 * x2;
+    }
+    const T c[3] = {c0, c1, c2}, e[3] = {e0, e1, e2}, m[9] = {m0, m1, m2, m3, m4, m5, m6, m7, m8};
+    for (int k = 0; k < 3; ++k) mo.cs[k] += c[k], mo.cd[k] += e[k];
+    for (int k = 0; k < 9; ++k) mo.m[k] += m[k];
+    mo.W += w_sum;
+    mo.wmin = std::min(mo.wmin, static_cast<double>(w_min));
+    begin = stop;
   }
+}
+
+#if defined(__SSE2__)
+// Four points (12 floats, x0 y0 z0 x1 | y1 z1 x2 y2 | z2 x3 y3 z3) to lanes x = (x0..x3), y, z.
+inline void load_xyz4(const float* p, __m128& x, __m128& y, __m128& z) {
+  const __m128 a = _mm_loadu_ps(p), b = _mm_loadu_ps(p + 4), c = _mm_loadu_ps(p + 8);
+  x = _mm_shuffle_ps(_mm_shuffle_ps(a, a, _MM_SHUFFLE(3, 3, 0, 0)), _mm_shuffle_ps(b, c, _MM_SHUFFLE(1, 1, 2, 2)),
+                     _MM_SHUFFLE(2, 0, 2, 0));
+  y = _mm_shuffle_ps(_mm_shuffle_ps(a, b, _MM_SHUFFLE(0, 0, 1, 1)), _mm_shuffle_ps(b, c, _MM_SHUFFLE(2, 2, 3, 3)),
+                     _MM_SHUFFLE(2, 0, 2, 0));
+  z = _mm_shuffle_ps(_mm_shuffle_ps(a, b, _MM_SHUFFLE(1, 1, 2, 2)), _mm_shuffle_ps(c, c, _MM_SHUFFLE(3, 3, 0, 0)),
+                     _MM_SHUFFLE(2, 0, 2, 0));
+}
+
+inline double lane_sum(__m128 v) {
+  alignas(16) float t[4];
+  _mm_store_ps(t, v);
+  return (static_cast<double>(t[0]) + t[1]) + (static_cast<double>(t[2]) + t[3]);
+}
+
+// The float hot loop by hand: the compiler's strided-load code for the loop above is about twice
+// as slow. Same arithmetic (float lanes, blocks of kFloatBlock points flushed to double); returns
+// the number of points done (a multiple of 4), the caller adds the rest with accumulate_range.
+template <bool Weighted>
+py::ssize_t accumulate_sse(const float* s, const float* d, const float* w, py::ssize_t N, Moments& mo) {
+  const __m128 s0 = _mm_set1_ps(s[0]), s1 = _mm_set1_ps(s[1]), s2 = _mm_set1_ps(s[2]);
+  const __m128 d0 = _mm_set1_ps(d[0]), d1 = _mm_set1_ps(d[1]), d2 = _mm_set1_ps(d[2]);
+  const py::ssize_t n4 = N - N % 4;
+  py::ssize_t i = 0;
+  while (i < n4) {
+    const py::ssize_t stop = i + std::min(kFloatBlock, n4 - i);
+    __m128 acc[15], w_sum = _mm_setzero_ps(), w_min = _mm_setzero_ps();
+    for (auto& v : acc) v = _mm_setzero_ps();
+    for (; i < stop; i += 4) {
+      __m128 x0, x1, x2, y0, y1, y2;
+      load_xyz4(s + 3 * i, x0, x1, x2);
+      load_xyz4(d + 3 * i, y0, y1, y2);
+      x0 = _mm_sub_ps(x0, s0), x1 = _mm_sub_ps(x1, s1), x2 = _mm_sub_ps(x2, s2);
+      y0 = _mm_sub_ps(y0, d0), y1 = _mm_sub_ps(y1, d1), y2 = _mm_sub_ps(y2, d2);
+      if (Weighted) {
+        const __m128 wi = _mm_loadu_ps(w + i);
+        w_sum = _mm_add_ps(w_sum, wi);
+        w_min = _mm_min_ps(w_min, wi);
+        y0 = _mm_mul_ps(wi, y0), y1 = _mm_mul_ps(wi, y1), y2 = _mm_mul_ps(wi, y2);
+        acc[0] = _mm_add_ps(acc[0], _mm_mul_ps(wi, x0));
+        acc[1] = _mm_add_ps(acc[1], _mm_mul_ps(wi, x1));
+        acc[2] = _mm_add_ps(acc[2], _mm_mul_ps(wi, x2));
+      } else {
+        acc[0] = _mm_add_ps(acc[0], x0), acc[1] = _mm_add_ps(acc[1], x1), acc[2] = _mm_add_ps(acc[2], x2);
+      }
+      acc[3] = _mm_add_ps(acc[3], y0), acc[4] = _mm_add_ps(acc[4], y1), acc[5] = _mm_add_ps(acc[5], y2);
+      acc[6] = _mm_add_ps(acc[6], _mm_mul_ps(y0, x0));
+      acc[7] = _mm_add_ps(acc[7], _mm_mul_ps(y0, x1));
+      acc[8] = _mm_add_ps(acc[8], _mm_mul_ps(y0, x2));
+      acc[9] = _mm_add_ps(acc[9], _mm_mul_ps(y1, x0));
+      acc[10] = _mm_add_ps(acc[10], _mm_mul_ps(y1, x1));
+      acc[11] = _mm_add_ps(acc[11], _mm_mul_ps(y1, x2));
+      acc[12] = _mm_add_ps(acc[12], _mm_mul_ps(y2, x0));
+      acc[13] = _mm_add_ps(acc[13], _mm_mul_ps(y2, x1));
+      acc[14] = _mm_add_ps(acc[14], _mm_mul_ps(y2, x2));
+    }
+    for (int k = 0; k < 3; ++k) mo.cs[k] += lane_sum(acc[k]), mo.cd[k] += lane_sum(acc[3 + k]);
+    for (int k = 0; k < 9; ++k) mo.m[k] += lane_sum(acc[6 + k]);
+    if (Weighted) {
+      alignas(16) float t[4];
+      _mm_store_ps(t, w_min);
+      mo.W += lane_sum(w_sum);
+      mo.wmin = std::min({mo.wmin, static_cast<double>(t[0]), static_cast<double>(t[1]), static_cast<double>(t[2]),
+                          static_cast<double>(t[3])});
+    }
+  }
+  return n4;
+}
+#endif
+
+template <typename T, bool Weighted>
+Moments accumulate(const T* s, const T* d, const T* w, py::ssize_t N) {
+  Moments mo;
+  if (N == 0) return mo;
+  py::ssize_t done = 0;
+#if defined(__SSE2__)
+  if constexpr (std::is_same<T, float>::value) done = accumulate_sse<Weighted>(s, d, w, N, mo);
+#endif
+  accumulate_range<T, Weighted>(s, d, w, done, N, mo);
+  if (!Weighted) mo.W = static_cast<double>(N);
+  return mo;
+}
+
+// One item of the forward: centroids, covariance, SVD with the determinant fix. Returns a Status.
+// In the shifted coordinates the single pass M = sum_i w_i y'_i x'_i^T - W c'_dst c'_src^T loses no
+// accuracy to cancellation (the values are of the size of the point spread, not of the offset
+// from the origin), and coincident points give M = 0 exactly: an item is degenerate iff s_1 = 0
+// (coincident src or dst points, or W = 0). NaN/inf anywhere make the sums non-finite, which is
+// how the values are validated without another pass.
+template <typename T>
+int forward_item(const T* s, const T* d, const T* w, py::ssize_t N, T* rot, double* aux) {
+  const Moments mo = w ? accumulate<T, true>(s, d, w, N) : accumulate<T, false>(s, d, w, N);
+  const double W = mo.W;
+  if (!std::isfinite(W)) return kBadWeights;
+  if (mo.wmin < 0) return kNegativeWeights;
+  const bool ref_ok = N == 0 || (std::isfinite(static_cast<double>(s[0]) + s[1] + s[2]));
+  if (!ref_ok || !std::isfinite(mo.cs[0] + mo.cs[1] + mo.cs[2])) return kBadSrc;
+  if (N && !std::isfinite(static_cast<double>(d[0]) + d[1] + d[2])) return kBadDst;
+  if (!std::isfinite(mo.cd[0] + mo.cd[1] + mo.cd[2] + mo.m[0] + mo.m[1] + mo.m[2] + mo.m[3] + mo.m[4] +
+                     mo.m[5] + mo.m[6] + mo.m[7] + mo.m[8]))
+    return kBadDst;
+  Vec3 cs(mo.cs[0], mo.cs[1], mo.cs[2]), cd(mo.cd[0], mo.cd[1], mo.cd[2]);
   Mat3 R = Mat3::Identity(), V = Mat3::Identity();
   Vec3 sv = Vec3::Zero();
   bool degenerate = !(W > 0);
   if (!degenerate) {
     cs /= W;
     cd /= W;
-    // Two passes (centre, then accumulate) keep the covariance accurate far from the origin; the
-    // item's points are still in cache for the second pass.
-    double m[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0};
-    for (py::ssize_t i = 0; i < N; ++i) {
-      const double wi = w ? static_cast<double>(w[i]) : 1.0;
-      const double x0 = s[3 * i] - cs[0], x1 = s[3 * i + 1] - cs[1], x2 = s[3 * i + 2] - cs[2];
-      const double y0 = wi * (d[3 * i] - cd[0]), y1 = wi * (d[3 * i + 1] - cd[1]), y2 = wi * (d[3 * i + 2] - cd[2]);
-      m[0] += y0 * x0; m[1] += y0 * x1; m[2] += y0 * x2;
-      m[3] += y1 * x0; m[4] += y1 * x1; m[5] += y1 * x2;
-      m[6] += y2 * x0; m[7] += y2 * x1; m[8] += y2 * x2;
-    }
-    const Mat3 M = Eigen::Map<const Mat3>(m);
+    const Mat3 M = Eigen::Map<const Mat3>(mo.m) - W * cd * cs.transpose();
     Eigen::JacobiSVD<Eigen::Matrix3d> svd(M, Eigen::ComputeFullU | Eigen::ComputeFullV);
     sv = svd.singularValues();
-    // Below this, s_1 is rounding noise of the centring (|M| <= sqrt(ss sd) by Cauchy-Schwarz).
-    const double tol = 32 * std::numeric_limits<double>::epsilon() * std::sqrt(ss * sd);
-    degenerate = !(sv[0] > tol) || !std::isfinite(sv[0]);
+    degenerate = !(sv[0] > 0);
     if (!degenerate) {
       Mat3 U = svd.matrixU();
       V = svd.matrixV();
@@ -90,6 +219,17 @@ void forward_item(const T* s, const T* d, const T* w, py::ssize_t N, T* rot, dou
   for (int k = 0; k < 3; ++k) aux[k] = cs[k], aux[3 + k] = cd[k], aux[24 + k] = sv[k];
   for (int k = 0; k < 9; ++k) aux[6 + k] = R.data()[k], aux[15 + k] = V.data()[k];
   aux[27] = degenerate ? 1.0 : 0.0;
+  return kOk;
+}
+
+void throw_status(int status) {
+  switch (status) {
+    case kBadWeights: throw std::invalid_argument("weights: expected finite values, got NaN or inf");
+    case kNegativeWeights: throw std::invalid_argument("weights: expected values >= 0, got a negative value");
+    case kBadSrc: throw std::invalid_argument("src: expected finite values, got NaN or inf");
+    case kBadDst: throw std::invalid_argument("dst: expected finite values, got NaN or inf");
+    default: return;
+  }
 }
 
 // dL/dM for one item from G = dL/dR (formula in the header).
@@ -122,9 +262,64 @@ void procrustes_forward(const Array<T>& src, const Array<T>& dst, const Array<T>
   const T* s = src.data();
   const T* d = dst.data();
   const T* w = in.weighted ? weights.data() : nullptr;
-#pragma omp parallel for schedule(static)
-  for (py::ssize_t b = 0; b < B; ++b)
-    forward_item(s + b * N * 3, d + b * N * 3, w ? w + b * N : nullptr, N, r + b * 9, a + b * kProcrustesAux);
+  // the first error in batch order is reported, whatever the thread count
+  py::ssize_t first_bad = B;
+  int bad_status = kOk;
+#pragma omp parallel for schedule(static) if (B > 1 && B * N >= kParallelPoints)
+  for (py::ssize_t b = 0; b < B; ++b) {
+    const int status =
+        forward_item(s + b * N * 3, d + b * N * 3, w ? w + b * N : nullptr, N, r + b * 9, a + b * kProcrustesAux);
+    if (status != kOk) {
+#pragma omp critical(procrustes_status)
+      if (b < first_bad) first_bad = b, bad_status = status;
+    }
+  }
+  throw_status(bad_status);
+}
+
+// The backward's point loop for one item; `c` = (c'_src, c'_dst), the centroids relative to the
+// first points, so x_i = (src_i - src_0) - c'_src as in the forward, likewise y_i. In T (float lanes
+// for float input: each output is a 3-term dot product, its error stays at the output's rounding).
+template <typename T, bool Weighted, bool GS, bool GD, bool GW>
+void backward_points(const T* s, const T* d, const T* w, py::ssize_t N, const Mat3& GM, const double* c,
+                     T* gs, T* gd, T* gw) {
+  const T g0 = GM(0, 0), g1 = GM(0, 1), g2 = GM(0, 2), g3 = GM(1, 0), g4 = GM(1, 1), g5 = GM(1, 2), g6 = GM(2, 0),
+          g7 = GM(2, 1), g8 = GM(2, 2);
+  const T s0 = s[0], s1 = s[1], s2 = s[2], d0 = d[0], d1 = d[1], d2 = d[2];
+  const T c0 = c[0], c1 = c[1], c2 = c[2], c3 = c[3], c4 = c[4], c5 = c[5];
+#pragma omp simd
+  for (py::ssize_t i = 0; i < N; ++i) {
+    const T x0 = (s[3 * i] - s0) - c0, x1 = (s[3 * i + 1] - s1) - c1, x2 = (s[3 * i + 2] - s2) - c2;
+    const T y0 = (d[3 * i] - d0) - c3, y1 = (d[3 * i + 1] - d1) - c4, y2 = (d[3 * i + 2] - d2) - c5;
+    const T wi = Weighted ? w[i] : T(1);
+    // (dL/dM) x_i and (dL/dM)^T y_i
+    const T a0 = g0 * x0 + g1 * x1 + g2 * x2, a1 = g3 * x0 + g4 * x1 + g5 * x2, a2 = g6 * x0 + g7 * x1 + g8 * x2;
+    if (GD) {
+      gd[3 * i] = wi * a0, gd[3 * i + 1] = wi * a1, gd[3 * i + 2] = wi * a2;
+    }
+    if (GS) {
+      gs[3 * i] = wi * (g0 * y0 + g3 * y1 + g6 * y2);
+      gs[3 * i + 1] = wi * (g1 * y0 + g4 * y1 + g7 * y2);
+      gs[3 * i + 2] = wi * (g2 * y0 + g5 * y1 + g8 * y2);
+    }
+    if (GW) gw[i] = y0 * a0 + y1 * a1 + y2 * a2;
+  }
+}
+
+template <typename T, bool Weighted>
+void backward_dispatch(const T* s, const T* d, const T* w, py::ssize_t N, const Mat3& GM, const double* o, T* gs,
+                       T* gd, T* gw) {
+  const int which = (gs ? 1 : 0) | (gd ? 2 : 0) | (Weighted && gw ? 4 : 0);
+  switch (which) {
+    case 1: return backward_points<T, Weighted, true, false, false>(s, d, w, N, GM, o, gs, gd, gw);
+    case 2: return backward_points<T, Weighted, false, true, false>(s, d, w, N, GM, o, gs, gd, gw);
+    case 3: return backward_points<T, Weighted, true, true, false>(s, d, w, N, GM, o, gs, gd, gw);
+    case 4: return backward_points<T, Weighted, false, false, Weighted>(s, d, w, N, GM, o, gs, gd, gw);
+    case 5: return backward_points<T, Weighted, true, false, Weighted>(s, d, w, N, GM, o, gs, gd, gw);
+    case 6: return backward_points<T, Weighted, false, true, Weighted>(s, d, w, N, GM, o, gs, gd, gw);
+    case 7: return backward_points<T, Weighted, true, true, Weighted>(s, d, w, N, GM, o, gs, gd, gw);
+    default: return;
+  }
 }
 
 template <typename T>
@@ -142,30 +337,23 @@ void procrustes_backward(const Array<T>& src, const Array<T>& dst, const Array<T
   const T* s0 = src.data();
   const T* d0 = dst.data();
   const T* w0 = in.weighted ? weights.data() : nullptr;
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(static) if (B > 1 && B * N >= kParallelPoints)
   for (py::ssize_t b = 0; b < B; ++b) {
     const double* ab = a + b * kProcrustesAux;
     Mat3 G;
     for (int k = 0; k < 9; ++k) G.data()[k] = static_cast<double>(g[b * 9 + k]);
     const Mat3 GM = grad_covariance(ab, G);
-    const Mat3 GMt = GM.transpose();
-    const Vec3 cs(ab[0], ab[1], ab[2]), cd(ab[3], ab[4], ab[5]);
     const T* s = s0 + b * N * 3;
     const T* d = d0 + b * N * 3;
-    const T* w = w0 ? w0 + b * N : nullptr;
-    for (py::ssize_t i = 0; i < N; ++i) {
-      const Vec3 x = Vec3(s[3 * i], s[3 * i + 1], s[3 * i + 2]) - cs;
-      const Vec3 y = Vec3(d[3 * i], d[3 * i + 1], d[3 * i + 2]) - cd;
-      const Vec3 gx = GM * x;  // dL/ddst_i / w_i
-      const double wi = w ? static_cast<double>(w[i]) : 1.0;
-      if (gd)
-        for (int k = 0; k < 3; ++k) gd[(b * N + i) * 3 + k] = static_cast<T>(wi * gx[k]);
-      if (gs) {
-        const Vec3 gy = GMt * y;
-        for (int k = 0; k < 3; ++k) gs[(b * N + i) * 3 + k] = static_cast<T>(wi * gy[k]);
-      }
-      if (gw) gw[b * N + i] = static_cast<T>(y.dot(gx));
-    }
+    if (N == 0) continue;
+    const double* o = ab;  // c'_src, c'_dst
+    const py::ssize_t off = b * N;
+    if (w0)
+      backward_dispatch<T, true>(s, d, w0 + off, N, GM, o, gs ? gs + 3 * off : nullptr, gd ? gd + 3 * off : nullptr,
+                                 gw ? gw + off : nullptr);
+    else
+      backward_dispatch<T, false>(s, d, nullptr, N, GM, o, gs ? gs + 3 * off : nullptr,
+                                  gd ? gd + 3 * off : nullptr, nullptr);
   }
 }
 
