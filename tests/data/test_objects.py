@@ -205,7 +205,11 @@ class TestConstruction:
         assert m.diameter == pytest.approx(10 * math.sqrt(2))
         assert m.colors is None
         # outward area-weighted normal of the corner (1, 0, 0): faces [0,1,3] (-y), [0,2,1] (-z), [1,2,3]
-        n = np.array([0.0, -1.0, 0.0]) * 0.5 + np.array([0.0, 0.0, -1.0]) * 0.5 + np.ones(3) / math.sqrt(3) * math.sqrt(3) / 2
+        n = (
+            np.array([0.0, -1.0, 0.0]) * 0.5
+            + np.array([0.0, 0.0, -1.0]) * 0.5
+            + np.ones(3) / math.sqrt(3) * math.sqrt(3) / 2
+        )
         np.testing.assert_allclose(m.normals[1], n / np.linalg.norm(n), atol=1e-12)
 
     @pytest.mark.parametrize("units,scale", [("mm", 1.0), ("cm", 10.0), ("m", 1000.0)])
@@ -236,11 +240,26 @@ class TestConstruction:
         np.testing.assert_array_equal(m.faces, _tetra()[1][[0, 1, 2, 3]])
         np.testing.assert_array_equal(m.colors, colors[:4])
 
-    @pytest.mark.parametrize("v,f,match", [
-        (np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 0, 0]]), np.array([[0, 1, 2], [0, 3, 2]]), "1 duplicate vertices"),
-        (np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [2, 0, 0]]), np.array([[0, 1, 2], [0, 1, 3]]), "1 degenerate faces"),
-        (np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [2, 2, 2]]), np.array([[0, 1, 2]]), "1 vertices are used by no face"),
-    ])
+    @pytest.mark.parametrize(
+        "v,f,match",
+        [
+            (
+                np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 0, 0]]),
+                np.array([[0, 1, 2], [0, 3, 2]]),
+                "1 duplicate vertices",
+            ),
+            (
+                np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [2, 0, 0]]),
+                np.array([[0, 1, 2], [0, 1, 3]]),
+                "1 degenerate faces",
+            ),
+            (
+                np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [2, 2, 2]]),
+                np.array([[0, 1, 2]]),
+                "1 vertices are used by no face",
+            ),
+        ],
+    )
     def test_repair_false_raises(self, v, f, match):
         with pytest.raises(ValueError, match=f"array: {match}"):
             ObjectModel(v, f, repair=False)
@@ -263,6 +282,10 @@ class TestConstruction:
             ObjectModel(v[:, :2], f)
         with pytest.raises(ValueError, match="colors: expected shape"):
             ObjectModel(v, f, colors=np.zeros((3, 3), np.uint8))
+        with pytest.raises(ValueError, match=r"symmetries_continuous\[0\]: expected a finite non-zero axis"):
+            ObjectModel(v, f, symmetries_continuous=[{"axis": [0, 0, 0], "offset": [0, 0, 0]}])
+        with pytest.raises(ValueError, match=r"symmetries_discrete: expected shape \(S, 4, 4\)"):
+            ObjectModel(v, f, symmetries_discrete=np.eye(3))
         with pytest.raises(ValueError, match="every face is degenerate"):
             ObjectModel(np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]]), np.array([[0, 1, 2]]))
 
@@ -283,6 +306,14 @@ class TestConstruction:
             ObjectModel.from_file(nan)
         with pytest.raises(ValueError, match="units"):
             ObjectModel.from_file(nan, units="inch")
+
+    def test_mesh_hierarchy(self, tmp_path):
+        sphere = trimesh.creation.icosphere(subdivisions=3, radius=50.0)
+        h = ObjectModel(sphere.vertices, sphere.faces).mesh_hierarchy(
+            num_vertices=200, num_levels=2, cache_dir=tmp_path
+        )
+        assert abs(h.num_vertices[0] - 200) <= 10 and abs(h.num_vertices[1] - 50) <= 3
+        assert (tmp_path / "hierarchy" / f"{h.key}.npz").is_file()
 
     def test_from_bop_without_models_info(self, shared_data, tmp_path):
         src = shared_data / "lmo" / "models" / "obj_000011.ply"
