@@ -128,3 +128,28 @@ def test_training_lowers_every_loss(hierarchy):
     first, last = history[0], history[-1]
     for k in names:
         assert last[k] < first[k], (k, first[k], last[k])
+
+
+def test_real_symmetric_model(shared_data):
+    from pymeshpose.data.objects import ObjectModel
+
+    model = ObjectModel.from_bop(shared_data / "lmo" / "models", 10)  # eggbox: a discrete symmetry
+    h = model.mesh_hierarchy(num_vertices=200, num_levels=2, use_cache=False)
+    net = MeshPoseNet.from_hierarchy(h, diameter=model.diameter, roi_size=ROI, localizer_widths=(8, 8, 16, 16, 32),
+                                     encoder_widths=(8, 16, 32, 32), latent=32, hidden=(16, 16))
+    images, t = _batch()
+    out = net(images)
+    sym = torch.from_numpy(model.symmetries.copy()).float()
+    assert sym.shape[0] >= 2
+    can = h.vertices[0].float()
+    criterion = MeshPoseLoss(can, mesh_edges(h.faces[0], h.num_vertices[0]), model.diameter, symmetries=sym)
+    res = criterion(out, {"masks": t["masks"], "heatmaps": t["heatmaps"], "R_a": out["R_a"].detach()})
+    assert all(math.isfinite(res[k].item()) for k in ("loss", "L_v", "L_e", "L_l", "L_a"))
+    # a reconstruction in the pose of the last symmetry: picked, with zero rotation error
+    R_gt = random_rotations(2, generator=torch.Generator().manual_seed(1))
+    S = sym[-1]
+    mesh = (can @ S[:3, :3].T + S[:3, 3]) @ R_gt.mT
+    R_a, residual = align_to_canonical(can, mesh)
+    res = criterion(dict(out, mesh=mesh, R_a=R_a), {"masks": t["masks"], "heatmaps": t["heatmaps"], "R_a": R_gt})
+    assert res["symmetry"].tolist() == [sym.shape[0]] * 2  # index 0 is the annotated pose, s + 1 is sym[s]
+    assert res["L_v"].item() < 1e-8 and res["L_a"].item() < 1e-3 and residual.max() < 0.5
