@@ -252,7 +252,7 @@ struct ShadeParams {
   const T* colors;            // (V, 3) or nullptr
   const int64_t* faces;
   const int64_t* vertex_offsets;
-  double fx, s, cx, fy, cy, ox, oy;
+  double inv_fx, s, cx, inv_fy, cy, ox, oy;
   double light[3];  // unit
   double ambient, diffuse;
 };
@@ -264,8 +264,8 @@ class Shader {
 
   void shade(int64_t o, int64_t f, int64_t i, int64_t j, uint8_t* out) {
     if (f != face_) load(o, f);
-    const double y = (double(i) + p_.oy - p_.cy) / p_.fy;
-    const double d[3] = {(double(j) + p_.ox - p_.cx - p_.s * y) / p_.fx, y, 1.0};
+    const double y = (double(i) + p_.oy - p_.cy) * p_.inv_fy;
+    const double d[3] = {(double(j) + p_.ox - p_.cx - p_.s * y) * p_.inv_fx, y, 1.0};
     double l[3] = {dot(d, bc_), dot(d, ca_), dot(d, ab_)};
     // Snapping can put a centre a hair outside the exact triangle: clamp to it.
     const double sign = l[0] + l[1] + l[2] >= 0.0 ? 1.0 : -1.0;
@@ -274,7 +274,8 @@ class Shader {
     if (!(sum > 0.0)) {
       l[0] = l[1] = l[2] = 1.0 / 3.0;
     } else {
-      for (double& x : l) x /= sum;
+      const double inv = 1.0 / sum;
+      for (double& x : l) x *= inv;
     }
     double shade = flat_shade_;
     if (normals_[0] != nullptr) {
@@ -472,7 +473,7 @@ void rasterize(const Array<T>& vertices, const Array<int64_t>& faces, const Arra
   }
   const bool grey = bg[0] == bg[1] && bg[1] == bg[2];
   const ShadeParams<T> shading{sc.cam.data(), (want_rgb && Ns != nullptr) ? sc.cam_normals.data() : nullptr, SM, Cs, F, VO,
-                          k[0], k[1], k[2], k[4], k[5], double(origin_x), double(origin_y),
+                          1.0 / k[0], k[1], k[2], 1.0 / k[4], k[5], double(origin_x), double(origin_y),
                           {L[0] / light_len, L[1] / light_len, L[2] / light_len}, ambient, diffuse};
 
   // ---- each thread clears, draws (every face, in object then face order) and resolves its rows

@@ -5,7 +5,8 @@
 // (u, v) = (j + origin_x, i + origin_y). A pixel is covered by a triangle iff its centre lies
 // inside the projected triangle; centres exactly on an edge go to the triangle for which that edge
 // is a top or left edge (the Direct3D rule), so triangles sharing an edge neither overlap nor leave
-// gaps. Vertices snap to 1/256 px and the coverage test is exact integer arithmetic.
+// gaps. Vertices snap to 1/256 px and the coverage test is exact integer arithmetic. Large frames
+// use get_num_threads() threads over interleaved row blocks; the result does not depend on it.
 #pragma once
 
 #include <cstdint>

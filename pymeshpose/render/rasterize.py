@@ -18,7 +18,10 @@ Conventions (BOP / OpenCV pinhole):
   ``1 / z`` interpolated linearly in the image (perspective-correct); 0 where nothing is drawn, as in
   BOP depth images. Colours and normals are interpolated perspective-correctly too.
 
-The work is done by the C++ core with the GIL released; outputs are numpy arrays allocated here.
+The work is done by the C++ core with the GIL released, into numpy arrays allocated here (or
+passed in with ``out=``). Large frames (at least 32768 faces or 2^20 pixels) use the threads set by
+``pymeshpose.set_num_threads``, each drawing interleaved blocks of rows; the images do not depend on
+the thread count.
 """
 
 from __future__ import annotations

@@ -4,6 +4,8 @@ import numpy as np
 import pytest
 import torch
 import trimesh
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import pymeshpose
 from pymeshpose import _core
@@ -279,6 +281,22 @@ class TestNearPlane:
         assert (mask != expected).sum() <= 0.002 * expected.sum()
         both = mask & expected
         np.testing.assert_allclose(out.depth[both], z[both], rtol=1e-4)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([1e-3, 1.0, 100.0]))
+def test_random_extreme_triangles_are_drawn_safely(seed, near):
+    # Coordinates from micrometres to kilometres, many crossing the camera plane or projecting far
+    # outside the guard band: whatever is drawn is finite, in front of the near plane, consistent.
+    rng = np.random.default_rng(seed)
+    v = rng.normal(size=(90, 3)) * 10.0 ** rng.uniform(-3, 6, (90, 1))
+    faces = rng.integers(0, 90, (60, 3))
+    obj = RenderObject(v, faces, np.eye(3), [0.0, 0.0, float(rng.uniform(-10, 100))])
+    out = render([obj, obj], plane_K(50.0), 24, 32, near=near, origin=(-16, -12))
+    drawn = out.ids >= 0
+    np.testing.assert_array_equal(drawn, out.depth > 0)
+    assert np.isfinite(out.depth).all() and (out.depth[drawn] >= near * (1 - 1e-5)).all()
+    assert set(np.unique(out.ids)) <= {-1, 0}  # the second copy never beats the first at a tie
 
 
 # ---------------------------------------------------------------- instances and shading
