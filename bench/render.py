@@ -11,7 +11,9 @@ Frames are 640x480 with the K and GT poses of LM-O test image 102 (scene 2):
 Modes: rgb+depth+ids and depth+ids (``render``, fresh output arrays), rgb+depth+ids into
 preallocated arrays (``render(..., out=...)``), and masks (``render_masks``: one occlusion pass plus
 one pass per object, with BOP's scene_gt_info statistics).
-Target (from the issue): one 640x480 frame of a ~10k-face model in <= 5 ms on one core.
+Target (from the issue): one 640x480 frame of a ~10k-face model in <= 5 ms on one core (the ape's
+render rows); ``ok`` compares the wall-clock median (ours_ms), cpu_ms is the process CPU time
+(one-thread rows).
 Reference: trimesh ray casting (rtree, no embree) of the same frame, the depth and mask a user gets
 without a rasteriser; it casts the rays of every 8th pixel in each direction and the time is scaled
 by 64 to the full frame (rays that miss the mesh are cheaper, so this is about the cost of a frame).
@@ -36,7 +38,18 @@ IM_ID = "102"
 H, W = 480, 640
 TARGET_MS = 5.0
 STRIDE = 8
-COLUMNS = ["threads", "case", "faces", "mode", "ours_ms", "target_ms", "ok", "ref", "ref_ms", "speedup"]
+COLUMNS = ["threads", "case", "faces", "mode", "ours_ms", "cpu_ms", "target_ms", "ok", "ref", "ref_ms", "speedup"]
+
+
+def cpu_median_ms(fn, repeat: int) -> float:
+    """Median process CPU time of ``fn()`` in ms: on a shared machine it stays near the quiet-machine
+    wall time while the wall time grows with the load (one-thread runs only)."""
+    times = []
+    for _ in range(repeat):
+        t0 = time.process_time()
+        fn()
+        times.append((time.process_time() - t0) * 1e3)
+    return float(np.median(times))
 
 
 def load_scene() -> tuple[dict[int, RenderObject], np.ndarray]:
@@ -101,10 +114,11 @@ def main(argv: list[str] | None = None) -> int:
             faces = sum(len(o.faces) for o in objs)
             for mode, fn in modes.items():
                 ours = median_ms(lambda: fn(objs), repeat=repeat, warmup=2, min_time_s=min_time)
+                cpu = cpu_median_ms(lambda: fn(objs), repeat) if threads == 1 else None
                 ref = ref_ms.get(name) if mode.startswith("depth") else None
-                target = TARGET_MS if name == "ape" else None
+                target = TARGET_MS if name == "ape" and mode != "masks" else None
                 rows.append({
-                    "threads": threads, "case": name, "faces": faces, "mode": mode, "ours_ms": ours,
+                    "threads": threads, "case": name, "faces": faces, "mode": mode, "ours_ms": ours, "cpu_ms": cpu,
                     "target_ms": target, "ok": None if target is None else bool(ours <= target),
                     "ref": "trimesh ray cast" if ref is not None else None, "ref_ms": ref,
                     "speedup": None if ref is None else ref / ours,
