@@ -22,15 +22,16 @@ by 64 to the full frame (rays that miss the mesh are cheaper, so this is about t
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import time
 from pathlib import Path
 
 import numpy as np
 import trimesh
+from _timing import machine, median_ms, print_table, write_json
 
 import pymeshpose
-from _timing import machine, median_ms, print_table, write_json
 from pymeshpose.render import Rendering, RenderObject, render, render_masks
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "lmo"
@@ -113,8 +114,9 @@ def main(argv: list[str] | None = None) -> int:
         for name, objs in cases(objects, K):
             faces = sum(len(o.faces) for o in objs)
             for mode, fn in modes.items():
-                ours = median_ms(lambda: fn(objs), repeat=repeat, warmup=2, min_time_s=min_time)
-                cpu = cpu_median_ms(lambda: fn(objs), repeat) if threads == 1 else None
+                frame = functools.partial(fn, objs)
+                ours = median_ms(frame, repeat=repeat, warmup=2, min_time_s=min_time)
+                cpu = cpu_median_ms(frame, repeat) if threads == 1 else None
                 ref = ref_ms.get(name) if mode.startswith("depth") else None
                 target = TARGET_MS if name == "ape" and mode != "masks" else None
                 rows.append({

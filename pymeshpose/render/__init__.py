@@ -5,8 +5,8 @@ from pymeshpose.render.rasterize import (
     MAX_PIXELS,
     MAX_SIDE,
     Masks,
-    RenderObject,
     Rendering,
+    RenderObject,
     render,
     render_masks,
 )

@@ -27,8 +27,9 @@ the thread count.
 from __future__ import annotations
 
 import numbers
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -102,7 +103,8 @@ class Masks:
         px_count_visib: (N,) int64, pixels of ``visible[k]``.
         visib_fract: (N,) float64, ``px_count_visib / px_count_all`` (0 where ``px_count_all == 0``).
         bbox_obj: (N, 4) int64, ``[x, y, w, h]`` of the full silhouette in image pixels (may reach
-            outside the image), BOP's convention ``w = x_max - x_min`` (no +1); -1s when empty.
+            outside the image), BOP's convention ``w = x_max - x_min`` (no +1); -1s when empty
+            (BOP's script also writes -1s when nothing is visible; this keeps the silhouette's box).
         bbox_visib: (N, 4) int64, the same for the visible mask.
     """
 

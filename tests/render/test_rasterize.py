@@ -9,7 +9,14 @@ from hypothesis import strategies as st
 
 import pymeshpose
 from pymeshpose import _core
-from pymeshpose.render import MAX_PIXELS, MAX_SIDE, RenderObject, Rendering, render, render_masks
+from pymeshpose.render import (
+    MAX_PIXELS,
+    MAX_SIDE,
+    Rendering,
+    RenderObject,
+    render,
+    render_masks,
+)
 
 IM_ID = "102"  # an LM-O test image of scene 2 with all 8 objects annotated
 H, W = 480, 640
@@ -496,9 +503,9 @@ class TestApi:
     def test_bad_input_raises(self, change, error, match):
         rng = np.random.default_rng(0)
         v = rng.uniform(-10, 10, (10, 3)) + [0, 0, 100]
-        obj = dict(vertices=v, faces=rng.integers(0, 10, (6, 3)), R=np.eye(3), t=np.zeros(3),
-                   colors=rng.random((10, 3)), normals=rng.normal(size=(10, 3)))
-        kw = dict(K=plane_K(), height=8, width=8)
+        obj = {"vertices": v, "faces": rng.integers(0, 10, (6, 3)), "R": np.eye(3), "t": np.zeros(3),
+               "colors": rng.random((10, 3)), "normals": rng.normal(size=(10, 3))}
+        kw = {"K": plane_K(), "height": 8, "width": 8}
         (key, what), = change.items()
         if key in obj:
             x = obj[key].copy()
@@ -535,11 +542,13 @@ class TestApi:
     def test_core_rejects_bad_packing(self):
         v = np.zeros((3, 3), np.float32)
         f = np.array([[0, 1, 2]])
-        args = dict(vertices=v, faces=f, vertex_offsets=np.array([0, 3]), face_offsets=np.array([0, 1]),
-                    rotations=np.eye(3)[None], translations=np.zeros((1, 3)), colors=None, normals=None,
-                    smooth=None, K=plane_K(), height=4, width=4, origin_x=0, origin_y=0, near=1.0,
-                    light=np.array([0, 0, -1.0]), ambient=0.3, diffuse=0.7, background=np.zeros(3, np.uint8),
-                    rgb=None, depth=None, ids=np.empty((4, 4), np.int32))
+        args = {
+            "vertices": v, "faces": f, "vertex_offsets": np.array([0, 3]), "face_offsets": np.array([0, 1]),
+            "rotations": np.eye(3)[None], "translations": np.zeros((1, 3)), "colors": None, "normals": None,
+            "smooth": None, "K": plane_K(), "height": 4, "width": 4, "origin_x": 0, "origin_y": 0, "near": 1.0,
+            "light": np.array([0, 0, -1.0]), "ambient": 0.3, "diffuse": 0.7, "background": np.zeros(3, np.uint8),
+            "rgb": None, "depth": None, "ids": np.empty((4, 4), np.int32),
+        }
         _core.rasterize(**args)
         for key, value, match in [
             ("vertex_offsets", np.array([0, 2]), "vertex_offsets: expected to end at the number of vertices"),
