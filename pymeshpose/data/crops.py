@@ -28,7 +28,6 @@ from pymeshpose.data.augment import Augment
 from pymeshpose.data.bop import BopDataset
 from pymeshpose.data.objects import ObjectModel
 from pymeshpose.geometry import ego_to_allo
-from pymeshpose.geometry.hierarchy import build_mesh_hierarchy
 from pymeshpose.models.localizer import localizer_targets
 from pymeshpose.render import RenderObject, render_masks
 
@@ -182,8 +181,8 @@ class RoiDataset(torch.utils.data.Dataset):
         boxes: None, or {(scene_id, im_id, inst_id): [x, y, w, h]} boxes to use instead of the GT ones
             (e.g. detections), not jittered.
         model: the object's ``ObjectModel`` (None: loaded from the dataset's models folder).
-        hierarchy: the object's ``MeshHierarchy`` (None: built, or loaded from the cache, with the
-            defaults of :func:`pymeshpose.geometry.hierarchy.build_mesh_hierarchy`).
+        hierarchy: the object's ``MeshHierarchy`` (None: ``model.mesh_hierarchy()``, built or loaded
+            from the cache with the defaults).
         seed: the random seed.
 
     Items are dicts of tensors (float32 unless said):
@@ -240,7 +239,7 @@ class RoiDataset(torch.utils.data.Dataset):
         self._objects: dict[int, ObjectModel] = {} if model is None else {self.obj_id: model}
         model = self._object(self.obj_id)
         if hierarchy is None:
-            hierarchy = build_mesh_hierarchy(model.vertices, model.faces)
+            hierarchy = model.mesh_hierarchy()
         self.vertices = hierarchy.vertices[0].detach().cpu().to(torch.float64)
         self.symmetries = torch.as_tensor(np.ascontiguousarray(model.symmetries[:, :3, :3]), dtype=torch.float32)
         self.diameter = float(model.diameter)

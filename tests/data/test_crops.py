@@ -8,7 +8,6 @@ from pymeshpose.data.crops import RoiDataset, crop_roi, jitter_roi, roi_matrix, 
 from pymeshpose.data.objects import ObjectModel
 from pymeshpose.data.synth import Occlusion, synthesize
 from pymeshpose.geometry import project, ray_rotation
-from pymeshpose.geometry.hierarchy import build_mesh_hierarchy
 
 
 def _ramp(h=120, w=160):
@@ -86,7 +85,7 @@ def synth_lmo(shared_data, tmp_path_factory):
     synthesize(shared_data, "lmo", [1], out, 3, occlusion=Occlusion(objects=(0, 0), shapes=(0, 1)),
                image_ext=".png", workers=1, progress=False)
     model = ObjectModel.from_bop(shared_data / "lmo" / "models", 1)
-    hierarchy = build_mesh_hierarchy(model.vertices, model.faces, cache_dir=out / "cache")
+    hierarchy = model.mesh_hierarchy(cache_dir=out / "cache")
     return out, {"model": model, "hierarchy": hierarchy}
 
 
