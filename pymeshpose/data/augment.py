@@ -52,7 +52,9 @@ def _check_range(value, name: str, low: float = 0.0) -> tuple[float, float]:
     return lo, hi
 
 
-def jitter_hsv(image: np.ndarray, hue_deg: float = 0.0, saturation: float = 1.0, exposure: float = 1.0) -> np.ndarray:
+def jitter_hsv(
+    image: np.ndarray, hue_deg: float = 0.0, saturation: float = 1.0, exposure: float = 1.0
+) -> np.ndarray:
     """Shifts the hue and scales the saturation and the value (exposure), in one HSV round trip.
 
     ``H' = (H + hue_deg) mod 360``, ``S' = min(S * saturation, 1)``, ``V' = min(V * exposure, 1)``.

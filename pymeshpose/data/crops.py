@@ -33,6 +33,8 @@ from pymeshpose.render import RenderObject, render_masks
 
 __all__ = ["RoiDataset", "crop_roi", "jitter_roi", "roi_matrix", "square_roi"]
 
+_DEFAULT_AUGMENT = Augment()
+
 
 def square_roi(bbox, pad: float = 1.5) -> np.ndarray:
     """Square ROI around a BOP box: same centre, side ``pad * max(w + 1, h + 1)`` (its padded extent).
@@ -107,7 +109,9 @@ def crop_roi(image: np.ndarray, roi, size: int) -> np.ndarray:
         (size, size) or (size, size, C) array of the image's dtype.
     """
     if not isinstance(image, np.ndarray) or image.ndim not in (2, 3):
-        raise ValueError(f"image: expected a (H, W) or (H, W, C) numpy array, got {getattr(image, 'shape', type(image).__name__)}")
+        raise ValueError(
+            f"image: expected a (H, W) or (H, W, C) numpy array, got {getattr(image, 'shape', type(image).__name__)}"
+        )
     if image.dtype not in (np.uint8, np.float32):
         raise TypeError(f"image: expected dtype uint8 or float32, got {image.dtype}")
     A = roi_matrix(roi, size)
@@ -128,8 +132,12 @@ def crop_roi(image: np.ndarray, roi, size: int) -> np.ndarray:
         window = cv2.GaussianBlur(window, (k, k), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_REPLICATE)
     A_window = A @ np.array([[1.0, 0.0, c0], [0.0, 1.0, r0], [0.0, 0.0, 1.0]])
     out = cv2.warpAffine(
-        np.ascontiguousarray(window), A_window[:2], (size, size), flags=cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_CONSTANT, borderValue=0,
+        np.ascontiguousarray(window),
+        A_window[:2],
+        (size, size),
+        flags=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=0,
     )
     return out.reshape(shape)
 
@@ -194,11 +202,31 @@ class RoiDataset(torch.utils.data.Dataset):
         (identity first); diameter () mm; visib_fract (); obj_id, scene_id, im_id, inst_id () int64.
     """
 
-    def __init__(self, bop_root, dataset: str, split: str, obj_id: int, *, size: int = 128, pad: float = 1.5,
-                 box: str = "visib", train: bool = True, shift: float = 0.1, scale: float = 0.25,
-                 augment: Augment | None = Augment(), min_visib: float = 0.1, mask: str = "visib",
-                 mask_source: str = "file", scales: int = 3, sigma: float = 5.0, images=None, boxes=None,
-                 model: ObjectModel | None = None, hierarchy=None, seed: int = 0):
+    def __init__(
+        self,
+        bop_root,
+        dataset: str,
+        split: str,
+        obj_id: int,
+        *,
+        size: int = 128,
+        pad: float = 1.5,
+        box: str = "visib",
+        train: bool = True,
+        shift: float = 0.1,
+        scale: float = 0.25,
+        augment: Augment | None = _DEFAULT_AUGMENT,
+        min_visib: float = 0.1,
+        mask: str = "visib",
+        mask_source: str = "file",
+        scales: int = 3,
+        sigma: float = 5.0,
+        images=None,
+        boxes=None,
+        model: ObjectModel | None = None,
+        hierarchy=None,
+        seed: int = 0,
+    ):
         if box not in ("visib", "obj"):
             raise ValueError(f"box: expected 'visib' or 'obj', got {box!r}")
         if mask not in ("visib", "full"):
@@ -232,7 +260,8 @@ class RoiDataset(torch.utils.data.Dataset):
             if mask_source == "file" and (inst.mask_visib_path if mask == "visib" else inst.mask_path) is None:
                 raise FileNotFoundError(
                     f"{self.bop.split_dir}: scene {inst.scene_id}, image {inst.im_id}, instance {inst.inst_id}: no "
-                    f"{'mask_visib' if mask == 'visib' else 'mask'} file; use mask_source='render' for splits without masks")
+                    f"{'mask_visib' if mask == 'visib' else 'mask'} file; use mask_source='render' for splits without masks"
+                )
             if self.boxes is None and inst.bbox_visib is None:
                 raise ValueError(f"{self.bop.split_dir}: no scene_gt_info.json (bbox_visib, bbox_obj); give boxes")
             self._index.append(i)
@@ -292,8 +321,12 @@ class RoiDataset(torch.utils.data.Dataset):
         K, R, t = inst.K, inst.R, inst.t
         p = A @ (K @ t)
         uv = p[:2] / p[2]
-        targets = localizer_targets(torch.from_numpy(mask[None]).float(), torch.from_numpy(uv).float(),
-                                    scales=self.scales, sigma=self.sigma)
+        targets = localizer_targets(
+            torch.from_numpy(mask[None]).float(),
+            torch.from_numpy(uv).float(),
+            scales=self.scales,
+            sigma=self.sigma,
+        )
         R64, t64 = torch.from_numpy(R), torch.from_numpy(t)
         R_allo = ego_to_allo(R64, t64)
         mesh = self.vertices @ R_allo.mT

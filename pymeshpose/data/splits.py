@@ -122,7 +122,7 @@ def select_training_poses(
     N = len(R)
     if N == 0:
         return np.zeros(0, dtype=np.int64)
-    n = max(1, int(round(fraction * N)))
+    n = max(1, round(fraction * N))
     theta = rotation_angles(R, R)
     order = np.random.default_rng(seed).permutation(N)
     greedy: list[int] = []
@@ -163,7 +163,12 @@ def split_sequence(
 
 
 def linemod_split(
-    bop_root, dataset: str, split: str, obj_id: int, fraction: float = 0.15, min_angle: float = np.pi / 12,
+    bop_root,
+    dataset: str,
+    split: str,
+    obj_id: int,
+    fraction: float = 0.15,
+    min_angle: float = np.pi / 12,
     seed: int = 0,
 ) -> dict[str, list[list[int]]]:
     """The LINEMOD protocol on a BOP split: ``obj_id``'s images divided by :func:`select_training_poses`.
@@ -188,8 +193,10 @@ def linemod_split(
         rotations.append(inst.R)
     R = np.array(rotations, dtype=np.float64).reshape(-1, 3, 3)
     train = set(select_training_poses(R, fraction, min_angle, seed).tolist())
-    return {"train": [list(k) for j, k in enumerate(keys) if j in train],
-            "test": [list(k) for j, k in enumerate(keys) if j not in train]}
+    return {
+        "train": [list(k) for j, k in enumerate(keys) if j in train],
+        "test": [list(k) for j, k in enumerate(keys) if j not in train],
+    }
 
 
 def save_split(path: str | os.PathLike, split: dict) -> None:

@@ -128,7 +128,9 @@ def _texture_layer(rng: np.random.Generator, width: int, height: int) -> np.ndar
         return np.stack([_value_noise(rng, width, height) for _ in range(3)], axis=-1)
     if kind == 1:
         period = rng.uniform(6.0, 80.0)
-        s = 0.5 + 0.5 * np.sin(_rotated_coords(rng, width, height) * np.float32(2 * np.pi / period) + rng.uniform(0, 2 * np.pi))
+        s = 0.5 + 0.5 * np.sin(
+            _rotated_coords(rng, width, height) * np.float32(2 * np.pi / period) + rng.uniform(0, 2 * np.pi)
+        )
         if rng.random() < 0.5:
             s = (s > 0.5).astype(np.float32)
         return _blend(s.astype(np.float32), c0, c1)
@@ -339,7 +341,12 @@ def look_at_rotation(azimuth: float, elevation: float, inplane: float = 0.0) -> 
 
 
 def sample_pose(
-    rng: np.random.Generator, K: np.ndarray, width: int, height: int, radius: float, ranges: PoseRanges = PoseRanges()
+    rng: np.random.Generator,
+    K: np.ndarray,
+    width: int,
+    height: int,
+    radius: float,
+    ranges: PoseRanges = PoseRanges(),
 ) -> tuple[np.ndarray, np.ndarray]:
     """A random pose of one object (see :class:`PoseRanges` for the distribution).
 
@@ -412,7 +419,9 @@ class Occlusion:
     def __post_init__(self):
         object.__setattr__(self, "objects", _check_count(self.objects, "objects"))
         object.__setattr__(self, "shapes", _check_count(self.shapes, "shapes"))
-        object.__setattr__(self, "object_distance", _check_pair(self.object_distance, "object_distance", 0.05, 1.0))
+        object.__setattr__(
+            self, "object_distance", _check_pair(self.object_distance, "object_distance", 0.05, 1.0)
+        )
         for name in ("object_offset", "shape_size", "shape_offset"):
             object.__setattr__(self, name, _check_pair(getattr(self, name), name, 0.0))
 
@@ -540,9 +549,16 @@ def _soften_edges(image: np.ndarray, labels: np.ndarray, sigma: float = 0.7) -> 
 
 
 def _finish(
-    image: np.ndarray, K: np.ndarray, meshes: list[_Mesh], poses: list[tuple[np.ndarray, np.ndarray]],
-    ids: np.ndarray, visible: list[np.ndarray], targets: list[int], occlusion: Occlusion,
-    backgrounds: Backgrounds, rng: np.random.Generator,
+    image: np.ndarray,
+    K: np.ndarray,
+    meshes: list[_Mesh],
+    poses: list[tuple[np.ndarray, np.ndarray]],
+    ids: np.ndarray,
+    visible: list[np.ndarray],
+    targets: list[int],
+    occlusion: Occlusion,
+    backgrounds: Backgrounds,
+    rng: np.random.Generator,
 ) -> SynthImage:
     """Draws the occluding shapes over ``image`` and builds the annotations of every instance.
 
@@ -605,9 +621,21 @@ class RenderedScenes:
         seed: the run's seed.
     """
 
-    def __init__(self, objects, targets, K, width: int, height: int, backgrounds: Backgrounds, *,
-                 poses: PoseRanges = PoseRanges(), occlusion: Occlusion = Occlusion(), lighting: Lighting = Lighting(),
-                 source_poses=None, seed: int = 0):
+    def __init__(
+        self,
+        objects,
+        targets,
+        K,
+        width: int,
+        height: int,
+        backgrounds: Backgrounds,
+        *,
+        poses: PoseRanges = PoseRanges(),
+        occlusion: Occlusion = Occlusion(),
+        lighting: Lighting = Lighting(),
+        source_poses=None,
+        seed: int = 0,
+    ):
         self.targets = [int(o) for o in targets]
         if not self.targets:
             raise ValueError("targets: expected at least one obj_id, got none")
@@ -621,14 +649,22 @@ class RenderedScenes:
         self.K = np.asarray(K, dtype=np.float64)
         self.width, self.height = int(width), int(height)
         if (backgrounds.width, backgrounds.height) != (self.width, self.height):
-            raise ValueError(f"backgrounds: expected size {self.width}x{self.height}, got "
-                             f"{backgrounds.width}x{backgrounds.height}")
+            raise ValueError(
+                f"backgrounds: expected size {self.width}x{self.height}, got "
+                f"{backgrounds.width}x{backgrounds.height}"
+            )
         self.backgrounds = backgrounds
         self.poses, self.occlusion, self.lighting = poses, occlusion, lighting
         self.source_poses = None
         if source_poses is not None:
-            kept = [[(int(o), np.asarray(R, np.float64), np.asarray(t, np.float64)) for o, R, t in img if int(o) in self.targets]
-                    for img in source_poses]
+            kept = [
+                [
+                    (int(o), np.asarray(R, np.float64), np.asarray(t, np.float64))
+                    for o, R, t in img
+                    if int(o) in self.targets
+                ]
+                for img in source_poses
+            ]
             self.source_poses = [img for img in kept if img]
             if not self.source_poses:
                 raise ValueError(f"source_poses: no source image holds any of the targets {self.targets}")
@@ -647,7 +683,9 @@ class RenderedScenes:
                 meshes.append(self.meshes[obj_id])
                 poses.append(sample_pose(rng, self.K, self.width, self.height, meshes[-1].radius, self.poses))
         targets = list(range(len(meshes)))
-        n_occ = min(len(self.occluders), int(rng.integers(self.occlusion.objects[0], self.occlusion.objects[1] + 1)))
+        n_occ = min(
+            len(self.occluders), int(rng.integers(self.occlusion.objects[0], self.occlusion.objects[1] + 1))
+        )
         for obj_id in rng.choice(self.occluders, size=n_occ, replace=False) if n_occ else ():
             k = targets[int(rng.integers(len(targets)))]
             occ = self.meshes[int(obj_id)]
@@ -655,19 +693,35 @@ class RenderedScenes:
             d = max(d_t * rng.uniform(*self.occlusion.object_distance), occ.radius + 50.0)
             reach = float(self.K[0, 0]) * (meshes[k].radius / d_t + occ.radius / d)
             phi = rng.uniform(0, 2 * np.pi)
-            uv = _project(self.K, poses[k][1]) + rng.uniform(*self.occlusion.object_offset) * reach * np.array([np.cos(phi), np.sin(phi)])
-            R_a = look_at_rotation(rng.uniform(0, 2 * np.pi), np.arcsin(rng.uniform(-1, 1)), rng.uniform(0, 2 * np.pi))
-            R, t = lift_pose(torch.from_numpy(R_a), torch.from_numpy(uv), torch.tensor(d, dtype=torch.float64),
-                             torch.from_numpy(self.K))
+            uv = _project(self.K, poses[k][1]) + rng.uniform(*self.occlusion.object_offset) * reach * np.array(
+                [np.cos(phi), np.sin(phi)]
+            )
+            R_a = look_at_rotation(
+                rng.uniform(0, 2 * np.pi), np.arcsin(rng.uniform(-1, 1)), rng.uniform(0, 2 * np.pi)
+            )
+            R, t = lift_pose(
+                torch.from_numpy(R_a),
+                torch.from_numpy(uv),
+                torch.tensor(d, dtype=torch.float64),
+                torch.from_numpy(self.K),
+            )
             meshes.append(occ)
             poses.append((R.numpy(), t.numpy()))
         light = self.lighting.sample(rng)
-        r = render([m.posed(R, t) for m, (R, t) in zip(meshes, poses)], self.K, self.height, self.width,
-                   outputs=("rgb", "ids"), **light)
+        r = render(
+            [m.posed(R, t) for m, (R, t) in zip(meshes, poses)],
+            self.K,
+            self.height,
+            self.width,
+            outputs=("rgb", "ids"),
+            **light,
+        )
         drawn = r.ids >= 0
         image[drawn] = r.rgb[drawn]
         visible = [r.ids == k for k in range(len(meshes))]
-        return _finish(image, self.K, meshes, poses, r.ids, visible, targets, self.occlusion, self.backgrounds, rng)
+        return _finish(
+            image, self.K, meshes, poses, r.ids, visible, targets, self.occlusion, self.backgrounds, rng
+        )
 
 
 class PastedScenes:
@@ -706,33 +760,57 @@ class PastedScenes:
         seed: the run's seed.
     """
 
-    def __init__(self, source, objects, targets, backgrounds: Backgrounds, *, images=None, reposition: bool = False,
-                 inside: float = 0.8, occlusion: Occlusion = Occlusion(objects=(0, 0)), min_visib: float = 0.1,
-                 seed: int = 0):
+    def __init__(
+        self,
+        source,
+        objects,
+        targets,
+        backgrounds: Backgrounds,
+        *,
+        images=None,
+        reposition: bool = False,
+        inside: float = 0.8,
+        occlusion: Occlusion = Occlusion(objects=(0, 0)),
+        min_visib: float = 0.1,
+        seed: int = 0,
+    ):
         self.targets = [int(o) for o in targets]
         missing = [o for o in self.targets if o not in objects]
         if not self.targets or missing:
-            raise ValueError(f"targets: expected obj_ids among the objects given ({sorted(objects)}), got {self.targets}")
+            raise ValueError(
+                f"targets: expected obj_ids among the objects given ({sorted(objects)}), got {self.targets}"
+            )
         if not (0.0 <= inside <= 1.0):
             raise ValueError(f"inside: expected 0 <= inside <= 1, got {inside}")
         self.meshes = {o: _Mesh(objects[o]) for o in self.targets}
         self.source, self.backgrounds = source, backgrounds
-        self.reposition, self.inside, self.occlusion, self.seed = bool(reposition), float(inside), occlusion, int(seed)
+        self.reposition, self.inside, self.occlusion, self.seed = (
+            bool(reposition),
+            float(inside),
+            occlusion,
+            int(seed),
+        )
         allowed = None if images is None else {(int(s), int(i)) for s, i in images}
         self.items: list[tuple[tuple[int, int], list[int]]] = []
         for key in source.image_keys:
             if allowed is not None and key not in allowed:
                 continue
             img = source.image(*key)
-            chosen = [inst.inst_id for inst in img.instances
-                      if inst.obj_id in self.meshes and inst.mask_visib_path is not None
-                      and (inst.visib_fract is None or inst.visib_fract >= min_visib)]
+            chosen = [
+                inst.inst_id
+                for inst in img.instances
+                if inst.obj_id in self.meshes
+                and inst.mask_visib_path is not None
+                and (inst.visib_fract is None or inst.visib_fract >= min_visib)
+            ]
             if chosen:
                 self.items.append((key, chosen))
         if not self.items:
-            raise ValueError(f"source: no image of {source.split_dir} holds an instance of {self.targets} with a "
-                             f"mask_visib file and visib_fract >= {min_visib}"
-                             + ("" if allowed is None else f" among the {len(allowed)} images given"))
+            raise ValueError(
+                f"source: no image of {source.split_dir} holds an instance of {self.targets} with a "
+                f"mask_visib file and visib_fract >= {min_visib}"
+                + ("" if allowed is None else f" among the {len(allowed)} images given")
+            )
 
     def __call__(self, index: int) -> SynthImage:
         rng = image_rng(self.seed, index)
@@ -751,14 +829,18 @@ class PastedScenes:
             R, t, pixels, mask = inst.R, inst.t, rgb, inst.mask_visib
             if self.reposition:
                 margin = self.inside * float(K[0, 0]) * mesh.radius / float(np.linalg.norm(t))
-                uv_new = [rng.uniform(margin, n - 1 - margin) if margin < n - 1 - margin else 0.5 * (n - 1)
-                          for n in (width, height)]
+                uv_new = [
+                    rng.uniform(margin, n - 1 - margin) if margin < n - 1 - margin else 0.5 * (n - 1)
+                    for n in (width, height)
+                ]
                 R_old = ray_rotation(torch.from_numpy(_project(K, t)), Kt)
                 R_new = ray_rotation(torch.tensor(uv_new, dtype=torch.float64), Kt)
                 R_d = (R_new @ R_old.mT).numpy()
                 H = K @ R_d @ np.linalg.inv(K)
                 pixels = cv2.warpPerspective(rgb, H, (width, height), flags=cv2.INTER_LINEAR)
-                mask = cv2.warpPerspective(mask.astype(np.float32), H, (width, height), flags=cv2.INTER_LINEAR) >= 0.5
+                mask = (
+                    cv2.warpPerspective(mask.astype(np.float32), H, (width, height), flags=cv2.INTER_LINEAR) >= 0.5
+                )
                 R, t = R_d @ R, R_d @ t
             image[mask] = pixels[mask]
             for v in visible:
@@ -767,8 +849,9 @@ class PastedScenes:
             meshes.append(mesh)
             poses.append((R, t))
             visible.append(mask.copy())
-        return _finish(image, K, meshes, poses, ids, visible, list(range(len(meshes))), self.occlusion,
-                       self.backgrounds, rng)
+        return _finish(
+            image, K, meshes, poses, ids, visible, list(range(len(meshes))), self.occlusion, self.backgrounds, rng
+        )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -809,10 +892,18 @@ def _write_image(split_dir: Path, index: int, sample: SynthImage, image_ext: str
         "scene_id": scene_id,
         "im_id": im_id,
         "cam_K": sample.K.reshape(-1).tolist(),
-        "gts": [{"obj_id": inst.obj_id, "cam_R_m2c": np.asarray(inst.R).reshape(-1).tolist(),
-                 "cam_t_m2c": np.asarray(inst.t).reshape(-1).tolist()} for inst in sample.instances],
-        "gt_info": [{k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in inst.gt_info.items()}
-                    for inst in sample.instances],
+        "gts": [
+            {
+                "obj_id": inst.obj_id,
+                "cam_R_m2c": np.asarray(inst.R).reshape(-1).tolist(),
+                "cam_t_m2c": np.asarray(inst.t).reshape(-1).tolist(),
+            }
+            for inst in sample.instances
+        ],
+        "gt_info": [
+            {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in inst.gt_info.items()}
+            for inst in sample.instances
+        ],
     }
     save_json(_shard_path(split_dir, index), shard)
 
@@ -822,7 +913,11 @@ def _load_shard(path: Path) -> dict | None:
         shard = load_json(path)
     except (FileNotFoundError, ValueError):
         return None
-    return shard if isinstance(shard, dict) and {"scene_id", "im_id", "cam_K", "gts", "gt_info"} <= set(shard) else None
+    return (
+        shard
+        if isinstance(shard, dict) and {"scene_id", "im_id", "cam_K", "gts", "gt_info"} <= set(shard)
+        else None
+    )
 
 
 def _finished(split_dir: Path) -> dict[int, dict]:
@@ -859,11 +954,19 @@ def _merge_shards(split_dir: Path, shards: dict[int, dict]) -> None:
         s = shards[index]
         scene = scenes.setdefault(int(s["scene_id"]), {"gt": {}, "camera": {}, "info": {}})
         im_id = int(s["im_id"])
-        scene["gt"][im_id] = [{"obj_id": int(g["obj_id"]), "cam_R_m2c": np.asarray(g["cam_R_m2c"], np.float64).reshape(3, 3),
-                               "cam_t_m2c": np.asarray(g["cam_t_m2c"], np.float64)} for g in s["gts"]]
+        scene["gt"][im_id] = [
+            {
+                "obj_id": int(g["obj_id"]),
+                "cam_R_m2c": np.asarray(g["cam_R_m2c"], np.float64).reshape(3, 3),
+                "cam_t_m2c": np.asarray(g["cam_t_m2c"], np.float64),
+            }
+            for g in s["gts"]
+        ]
         scene["camera"][im_id] = {"cam_K": np.asarray(s["cam_K"], np.float64).reshape(3, 3), "depth_scale": 1.0}
-        scene["info"][im_id] = [{k: (np.asarray(v, np.int64) if k.startswith("bbox") else v) for k, v in i.items()}
-                                for i in s["gt_info"]]
+        scene["info"][im_id] = [
+            {k: (np.asarray(v, np.int64) if k.startswith("bbox") else v) for k, v in i.items()}
+            for i in s["gt_info"]
+        ]
     for scene_id, scene in scenes.items():
         d = split_dir / f"{scene_id:06d}"
         save_scene_gt(d / "scene_gt.json", scene["gt"])
@@ -871,8 +974,17 @@ def _merge_shards(split_dir: Path, shards: dict[int, dict]) -> None:
         save_scene_gt_info(d / "scene_gt_info.json", scene["info"])
 
 
-def run_generator(generator, split_dir, num_images: int, *, config: dict | None = None, workers: int = 2,
-                  image_ext: str = ".jpg", jpg_quality: int = 95, progress: bool = True) -> list[int]:
+def run_generator(
+    generator,
+    split_dir,
+    num_images: int,
+    *,
+    config: dict | None = None,
+    workers: int = 2,
+    image_ext: str = ".jpg",
+    jpg_quality: int = 95,
+    progress: bool = True,
+) -> list[int]:
     """Makes images ``0 .. num_images - 1`` of ``generator`` into a BOP split folder, resuming.
 
     Images are written by a pool of ``workers`` processes, each making whole images (``workers=1``
@@ -915,8 +1027,10 @@ def run_generator(generator, split_dir, num_images: int, *, config: dict | None 
             old = load_json(path)
             if old != config:
                 diff = sorted(k for k in set(old) | set(config) if old.get(k) != config.get(k))
-                raise ValueError(f"{split_dir}: already holds images made with other settings ({', '.join(diff)} "
-                                 f"differ, see {path}); use another output folder or split to change them")
+                raise ValueError(
+                    f"{split_dir}: already holds images made with other settings ({', '.join(diff)} "
+                    f"differ, see {path}); use another output folder or split to change them"
+                )
         else:
             save_json(path, config)
     done = _finished(split_dir)
@@ -931,10 +1045,20 @@ def run_generator(generator, split_dir, num_images: int, *, config: dict | None 
             ctx.set_forkserver_preload(["pymeshpose.data.synth"])
         else:
             ctx = mp.get_context("spawn")
-        pool = ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx, initializer=_init_worker,
-                                   initargs=(generator, str(split_dir), image_ext, jpg_quality, 1))
-    bar = tqdm(total=int(num_images), initial=int(num_images) - len(todo), desc=f"synth {split_dir.name}",
-               unit="img", disable=not progress or not todo, dynamic_ncols=True)
+        pool = ProcessPoolExecutor(
+            min(workers, len(todo)),
+            mp_context=ctx,
+            initializer=_init_worker,
+            initargs=(generator, str(split_dir), image_ext, jpg_quality, 1),
+        )
+    bar = tqdm(
+        total=int(num_images),
+        initial=int(num_images) - len(todo),
+        desc=f"synth {split_dir.name}",
+        unit="img",
+        disable=not progress or not todo,
+        dynamic_ncols=True,
+    )
     try:
         if pool is None:
             _init_worker(generator, split_dir, image_ext, jpg_quality, None)
@@ -947,8 +1071,10 @@ def run_generator(generator, split_dir, num_images: int, *, config: dict | None 
                 f.result()
                 bar.update()
     except (BrokenProcessPool, BrokenPipeError) as e:
-        raise RuntimeError("a synthesis worker process died; a script that calls this must guard its top level "
-                           "with `if __name__ == '__main__':` (the workers import it), or use workers=1") from e
+        raise RuntimeError(
+            "a synthesis worker process died; a script that calls this must guard its top level "
+            "with `if __name__ == '__main__':` (the workers import it), or use workers=1"
+        ) from e
     finally:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
@@ -965,10 +1091,26 @@ def _copy_if_changed(src: Path, dst: Path) -> None:
 
 
 def synthesize(
-    bop_root, dataset: str, obj_ids, out, num_images: int, *, split: str = "train_synth", mode: str = "render",
-    backgrounds=None, seed: int = 0, workers: int = 2, source_split: str | None = None, source_images=None,
-    poses: PoseRanges = PoseRanges(), occlusion: Occlusion = Occlusion(), lighting: Lighting = Lighting(),
-    occluder_ids=None, reposition: bool = False, min_visib: float = 0.1, image_ext: str = ".jpg",
+    bop_root,
+    dataset: str,
+    obj_ids,
+    out,
+    num_images: int,
+    *,
+    split: str = "train_synth",
+    mode: str = "render",
+    backgrounds=None,
+    seed: int = 0,
+    workers: int = 2,
+    source_split: str | None = None,
+    source_images=None,
+    poses: PoseRanges = PoseRanges(),
+    occlusion: Occlusion = Occlusion(),
+    lighting: Lighting = Lighting(),
+    occluder_ids=None,
+    reposition: bool = False,
+    min_visib: float = 0.1,
+    image_ext: str = ".jpg",
     progress: bool = True,
 ) -> Path:
     """Synthesises a BOP-format training split (the Python API of ``pymeshpose synth``).
@@ -1030,7 +1172,9 @@ def synthesize(
     if not targets or unknown:
         raise ValueError(f"obj_ids: expected objects of {dataset} ({available}), got {targets}")
     if mode == "render" and occlusion.objects[1] > 0:
-        occluders = [o for o in available if o not in targets] if occluder_ids is None else [int(o) for o in occluder_ids]
+        occluders = (
+            [o for o in available if o not in targets] if occluder_ids is None else [int(o) for o in occluder_ids]
+        )
         bad = [o for o in occluders if o not in available or o in targets]
         if bad:
             raise ValueError(f"occluder_ids: expected non-target objects of {dataset}, got {bad}")
@@ -1045,14 +1189,39 @@ def synthesize(
         source_poses = None
         if source_split is not None:
             ds = BopDataset(bop_root, dataset, source_split, obj_ids=targets)
-            keys = ds.image_keys if source_images is None else [k for k in ds.image_keys if k in set(source_images)]
-            source_poses = [[(i.obj_id, i.R, i.t) for i in ds.image(*k).instances if i.obj_id in targets] for k in keys]
-        generator = RenderedScenes(objects, targets, camera["K"], width, height, bg, poses=poses, occlusion=occlusion,
-                                   lighting=lighting, source_poses=source_poses, seed=seed)
+            keys = (
+                ds.image_keys if source_images is None else [k for k in ds.image_keys if k in set(source_images)]
+            )
+            source_poses = [
+                [(i.obj_id, i.R, i.t) for i in ds.image(*k).instances if i.obj_id in targets] for k in keys
+            ]
+        generator = RenderedScenes(
+            objects,
+            targets,
+            camera["K"],
+            width,
+            height,
+            bg,
+            poses=poses,
+            occlusion=occlusion,
+            lighting=lighting,
+            source_poses=source_poses,
+            seed=seed,
+        )
     else:
         ds = BopDataset(bop_root, dataset, source_split)
-        generator = PastedScenes(ds, objects, targets, bg, images=source_images, reposition=reposition,
-                                 inside=poses.inside, occlusion=occlusion, min_visib=min_visib, seed=seed)
+        generator = PastedScenes(
+            ds,
+            objects,
+            targets,
+            bg,
+            images=source_images,
+            reposition=reposition,
+            inside=poses.inside,
+            occlusion=occlusion,
+            min_visib=min_visib,
+            seed=seed,
+        )
     out_dir = Path(out) / dataset
     _copy_if_changed(src / "camera.json", out_dir / "camera.json")
     for folder in ("models", "models_eval"):
@@ -1061,12 +1230,26 @@ def synthesize(
                 if f.is_file():
                     _copy_if_changed(f, out_dir / folder / f.name)
     config = {
-        "pymeshpose": pymeshpose.__version__, "mode": mode, "source": str(src.resolve()), "obj_ids": targets,
-        "occluder_ids": occluders, "seed": int(seed), "backgrounds": None if backgrounds is None else [p.name for p in bg.files],
-        "source_split": source_split, "source_images": source_images, "poses": asdict(poses),
-        "occlusion": asdict(occlusion), "lighting": asdict(lighting), "reposition": bool(reposition),
-        "min_visib": float(min_visib), "K": np.asarray(camera["K"]).reshape(-1).tolist(), "width": width, "height": height,
+        "pymeshpose": pymeshpose.__version__,
+        "mode": mode,
+        "source": str(src.resolve()),
+        "obj_ids": targets,
+        "occluder_ids": occluders,
+        "seed": int(seed),
+        "backgrounds": None if backgrounds is None else [p.name for p in bg.files],
+        "source_split": source_split,
+        "source_images": source_images,
+        "poses": asdict(poses),
+        "occlusion": asdict(occlusion),
+        "lighting": asdict(lighting),
+        "reposition": bool(reposition),
+        "min_visib": float(min_visib),
+        "K": np.asarray(camera["K"]).reshape(-1).tolist(),
+        "width": width,
+        "height": height,
     }
     split_dir = out_dir / split
-    run_generator(generator, split_dir, num_images, config=config, workers=workers, image_ext=image_ext, progress=progress)
+    run_generator(
+        generator, split_dir, num_images, config=config, workers=workers, image_ext=image_ext, progress=progress
+    )
     return split_dir

@@ -6,9 +6,32 @@ from pymeshpose.data.bop import BopDataset, load_json
 
 
 def test_render_mode_writes_a_bop_split(shared_data, tmp_path, capsys):
-    args = ["--bop-root", str(shared_data), "--dataset", "lmo", "--obj", "1", "--out", str(tmp_path),
-            "--backgrounds", str(shared_data / "backgrounds"), "--seed", "3", "--workers", "1",
-            "--occluders", "0", "0", "--shapes", "1", "1", "--distance", "500", "700", "--no-progress"]
+    args = [
+        "--bop-root",
+        str(shared_data),
+        "--dataset",
+        "lmo",
+        "--obj",
+        "1",
+        "--out",
+        str(tmp_path),
+        "--backgrounds",
+        str(shared_data / "backgrounds"),
+        "--seed",
+        "3",
+        "--workers",
+        "1",
+        "--occluders",
+        "0",
+        "0",
+        "--shapes",
+        "1",
+        "1",
+        "--distance",
+        "500",
+        "700",
+        "--no-progress",
+    ]
     assert cli.main(["synth", *args, "--num-images", "2"]) == 0
     assert "--bop-root" in capsys.readouterr().out
     ds = BopDataset(tmp_path, "lmo", "train_synth")

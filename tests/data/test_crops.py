@@ -27,7 +27,7 @@ class TestRoiGeometry:
         np.testing.assert_allclose(A @ [30.5, 20.5, 1], [41.5, 41.5, 1])
 
     def test_crop_samples_the_image_at_the_mapped_points(self):
-        u, v, img = _ramp()
+        _, _, img = _ramp()
         for roi, size in (([40.3, 20.7, 90.3, 70.7], 128), ([20.0, 10.0, 120.0, 110.0], 32)):  # up- and downscaled
             out = crop_roi(img, roi, size)
             A_inv = np.linalg.inv(roi_matrix(roi, size))
@@ -58,7 +58,9 @@ class TestRoiGeometry:
         assert side.min() >= 100 * 2**-0.25 - 1e-9 and side.max() <= 100 * 2**0.25 + 1e-9
         cu = 0.5 * (out[:, 0] + out[:, 2])
         assert np.abs(cu - 60.0).max() <= 10.0 + 1e-9 and np.abs(cu - 60.0).max() > 8.0
-        np.testing.assert_array_equal(jitter_roi(roi, np.random.default_rng(3)), jitter_roi(roi, np.random.default_rng(3)))
+        np.testing.assert_array_equal(
+            jitter_roi(roi, np.random.default_rng(3)), jitter_roi(roi, np.random.default_rng(3))
+        )
         np.testing.assert_array_equal(jitter_roi(roi, rng, 0.0, 0.0), roi)
 
     @pytest.mark.parametrize(
@@ -82,8 +84,17 @@ class TestRoiGeometry:
 def synth_lmo(shared_data, tmp_path_factory):
     """3 synthetic LM-O images of object 1 (no occluding objects), its model and hierarchy (cached in tmp)."""
     out = tmp_path_factory.mktemp("crops")
-    synthesize(shared_data, "lmo", [1], out, 3, occlusion=Occlusion(objects=(0, 0), shapes=(0, 1)),
-               image_ext=".png", workers=1, progress=False)
+    synthesize(
+        shared_data,
+        "lmo",
+        [1],
+        out,
+        3,
+        occlusion=Occlusion(objects=(0, 0), shapes=(0, 1)),
+        image_ext=".png",
+        workers=1,
+        progress=False,
+    )
     model = ObjectModel.from_bop(shared_data / "lmo" / "models", 1)
     hierarchy = model.mesh_hierarchy(cache_dir=out / "cache")
     return out, {"model": model, "hierarchy": hierarchy}
@@ -105,7 +116,9 @@ class TestRoiDataset:
             A = torch.from_numpy(roi_matrix(it["roi"].double().numpy(), 64))
             # the centroid is the projection of the model origin, in ROI pixels
             uv_img = project(torch.zeros(1, 3, dtype=torch.float64), K, R, t)[0]
-            np.testing.assert_allclose((A @ torch.cat([uv_img, torch.ones(1, dtype=torch.float64)]))[:2], it["uv"], atol=1e-3)
+            np.testing.assert_allclose(
+                (A @ torch.cat([uv_img, torch.ones(1, dtype=torch.float64)]))[:2], it["uv"], atol=1e-3
+            )
             # lifting the GT back: R = R_c(centroid) R_allo, R_c from the centroid's ray in the image
             np.testing.assert_allclose(ray_rotation(uv_img, K) @ R_allo, R, atol=1e-5)
             np.testing.assert_allclose(it["K_roi"].double(), A @ K, rtol=1e-6, atol=1e-4)
@@ -136,11 +149,14 @@ class TestRoiDataset:
         ds.set_epoch(1)
         assert not torch.equal(ds[1]["roi"], a["roi"])
         plain = RoiDataset(root, "lmo", "train_synth", 1, size=32, **objs, train=False)
-        jittered = RoiDataset(root, "lmo", "train_synth", 1, size=32, **objs, augment=None, shift=0.0,
-                              scale=0.0)
+        jittered = RoiDataset(root, "lmo", "train_synth", 1, size=32, **objs, augment=None, shift=0.0, scale=0.0)
         torch.testing.assert_close(plain[0]["image"], jittered[0]["image"])  # no augmentation, no jitter
-        torch.testing.assert_close(RoiDataset(root, "lmo", "train_synth", 1, size=32, **objs,
-                                              augment=Augment(), shift=0.0, scale=0.0)[0]["roi"], plain[0]["roi"])
+        torch.testing.assert_close(
+            RoiDataset(root, "lmo", "train_synth", 1, size=32, **objs, augment=Augment(), shift=0.0, scale=0.0)[0][
+                "roi"
+            ],
+            plain[0]["roi"],
+        )
 
     def test_batches(self, synth_lmo):
         root, objs = synth_lmo
@@ -149,7 +165,12 @@ class TestRoiDataset:
         batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=3)))
         assert batch["image"].shape == (3, 3, 32, 32)
         assert [m.shape for m in batch["heatmaps"]] == [(3, 1, 32, 32), (3, 1, 16, 16), (3, 1, 8, 8)]
-        assert batch["mesh"].shape == (3, hierarchy.num_vertices[0], 3) and batch["symmetries"].shape == (3, 1, 3, 3)
+        assert batch["mesh"].shape == (3, hierarchy.num_vertices[0], 3) and batch["symmetries"].shape == (
+            3,
+            1,
+            3,
+            3,
+        )
 
     def test_boxes_and_image_filter(self, synth_lmo):
         root, objs = synth_lmo
@@ -160,8 +181,12 @@ class TestRoiDataset:
 
     def test_bad_arguments(self, synth_lmo, shared_data):
         root, objs = synth_lmo
-        for kwargs, match in (({"box": "full"}, "box"), ({"mask": "all"}, "mask"), ({"size": 30}, "size"),
-                              ({"mask_source": "disk"}, "mask_source")):
+        for kwargs, match in (
+            ({"box": "full"}, "box"),
+            ({"mask": "all"}, "mask"),
+            ({"size": 30}, "size"),
+            ({"mask_source": "disk"}, "mask_source"),
+        ):
             with pytest.raises(ValueError, match=match):
                 RoiDataset(root, "lmo", "train_synth", 1, **objs, **kwargs)
         with pytest.raises(FileNotFoundError, match="no mask_visib file; use mask_source='render'"):
@@ -174,11 +199,23 @@ class TestRoiDataset:
 def test_real_lmo_with_rendered_masks(shared_data, synth_lmo):
     _, objs = synth_lmo
     hierarchy = objs["hierarchy"]
-    ds = RoiDataset(shared_data, "lmo", "test", 1, size=64, train=False, mask="full", mask_source="render",
-                    images=[(2, 79), (2, 102)], **objs)
+    ds = RoiDataset(
+        shared_data,
+        "lmo",
+        "test",
+        1,
+        size=64,
+        train=False,
+        mask="full",
+        mask_source="render",
+        images=[(2, 79), (2, 102)],
+        **objs,
+    )
     assert len(ds) == 2
     for it in (ds[0], ds[1]):
-        uv = project(hierarchy.vertices[0].double(), it["K_roi"].double(), it["R"].double(), it["t"].double()).numpy()
+        uv = project(
+            hierarchy.vertices[0].double(), it["K_roi"].double(), it["R"].double(), it["t"].double()
+        ).numpy()
         cols, rows = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
         mask = F.max_pool2d(it["masks"][0][None], 3, 1, 1)[0, 0].numpy() > 0.5  # decimated vertices: 1 px slack
         assert mask[rows.clip(0, 63), cols.clip(0, 63)].mean() > 0.97

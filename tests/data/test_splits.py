@@ -37,7 +37,9 @@ def _reference_greedy(R, min_angle, seed):
 class TestRotationAngles:
     def test_matches_scipy(self):
         a, b = _random_rotations(5, 1), _random_rotations(7, 2)
-        ref = np.array([[(Rotation.from_matrix(x).inv() * Rotation.from_matrix(y)).magnitude() for y in b] for x in a])
+        ref = np.array(
+            [[(Rotation.from_matrix(x).inv() * Rotation.from_matrix(y)).magnitude() for y in b] for x in a]
+        )
         np.testing.assert_allclose(rotation_angles(a, b), ref, atol=1e-6)
 
     def test_slightly_non_orthonormal_is_finite(self):
@@ -148,6 +150,10 @@ def test_linemod_split_on_a_bop_split(shared_data):
     assert len(keys) == 50 and len(set(keys)) == 50 and all(k[0] == 2 for k in keys)
     assert len(split["train"]) == 8
     gt = json.loads((shared_data / "lmo/test/000002/scene_gt.json").read_text())
-    R = np.array([next(np.array(g["cam_R_m2c"]).reshape(3, 3) for g in gt[str(im)] if g["obj_id"] == 5)
-                  for _, im in split["train"]])
+    R = np.array(
+        [
+            next(np.array(g["cam_R_m2c"]).reshape(3, 3) for g in gt[str(im)] if g["obj_id"] == 5)
+            for _, im in split["train"]
+        ]
+    )
     assert min_pairwise_angle(R) > np.pi / 12

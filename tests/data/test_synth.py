@@ -187,8 +187,12 @@ class TestPoses:
 
     @pytest.mark.parametrize(
         "kwargs, match",
-        [({"distance": (0, 10)}, "distance"), ({"elevation_deg": (0, 100)}, "elevation_deg"),
-         ({"inside": 2.0}, "inside"), ({"inplane_deg": (5, 1)}, "inplane_deg")],
+        [
+            ({"distance": (0, 10)}, "distance"),
+            ({"elevation_deg": (0, 100)}, "elevation_deg"),
+            ({"inside": 2.0}, "inside"),
+            ({"inplane_deg": (5, 1)}, "inplane_deg"),
+        ],
     )
     def test_bad_ranges(self, kwargs, match):
         with pytest.raises(ValueError, match=match):
@@ -225,12 +229,21 @@ class TestRenderedScenes:
     def test_visible_masks_follow_depth_order(self, tiny_root):
         """Independent reference: each object rendered alone, nearest depth wins."""
         objects = _tiny_objects(tiny_root)
-        gen = RenderedScenes(objects, [1], K_TINY, WIDTH, HEIGHT, Backgrounds(WIDTH, HEIGHT), poses=POSES,
-                             occlusion=Occlusion(objects=(2, 2), shapes=(0, 0)), seed=3)
+        gen = RenderedScenes(
+            objects,
+            [1],
+            K_TINY,
+            WIDTH,
+            HEIGHT,
+            Backgrounds(WIDTH, HEIGHT),
+            poses=POSES,
+            occlusion=Occlusion(objects=(2, 2), shapes=(0, 0)),
+            seed=3,
+        )
         fractions = []
         for index in range(6):
             img = gen(index)
-            assert [i.obj_id for i in img.instances][0] == 1 and len(img.instances) == 3
+            assert img.instances[0].obj_id == 1 and len(img.instances) == 3
             depths = np.stack([_alone_depth(objects, i.R, i.t, i.obj_id) for i in img.instances])
             depths[depths == 0] = np.inf
             nearest = depths.argmin(axis=0)
@@ -241,18 +254,35 @@ class TestRenderedScenes:
                 assert inst.gt_info["px_count_visib"] == inst.mask_visib.sum()
                 if inst.gt_info["px_count_all"]:
                     assert inst.gt_info["visib_fract"] == pytest.approx(
-                        inst.mask_visib.sum() / inst.gt_info["px_count_all"])
+                        inst.mask_visib.sum() / inst.gt_info["px_count_all"]
+                    )
             fractions.append(img.instances[0].gt_info["visib_fract"])
         assert min(fractions) < 0.95  # the occluders do occlude the target
 
     def test_shapes_remove_exactly_their_pixels(self, tiny_root):
         """Same index with and without shapes: same render, the shapes only hide what they paint over."""
         objects = _tiny_objects(tiny_root)
-        kw = dict(poses=POSES, lighting=Lighting(), seed=11)
-        bare = RenderedScenes(objects, [1], K_TINY, WIDTH, HEIGHT, Backgrounds(WIDTH, HEIGHT),
-                              occlusion=Occlusion(objects=(0, 0), shapes=(0, 0)), **kw)
-        shaped = RenderedScenes(objects, [1], K_TINY, WIDTH, HEIGHT, Backgrounds(WIDTH, HEIGHT),
-                                occlusion=Occlusion(objects=(0, 0), shapes=(2, 2), shape_offset=(0.0, 0.3)), **kw)
+        kw = {"poses": POSES, "lighting": Lighting(), "seed": 11}
+        bare = RenderedScenes(
+            objects,
+            [1],
+            K_TINY,
+            WIDTH,
+            HEIGHT,
+            Backgrounds(WIDTH, HEIGHT),
+            occlusion=Occlusion(objects=(0, 0), shapes=(0, 0)),
+            **kw,
+        )
+        shaped = RenderedScenes(
+            objects,
+            [1],
+            K_TINY,
+            WIDTH,
+            HEIGHT,
+            Backgrounds(WIDTH, HEIGHT),
+            occlusion=Occlusion(objects=(0, 0), shapes=(2, 2), shape_offset=(0.0, 0.3)),
+            **kw,
+        )
         reduced = 0
         for index in range(6):
             a, b = bare(index), shaped(index)
@@ -269,14 +299,27 @@ class TestRenderedScenes:
 
     def test_object_pixels_come_from_the_render(self, tiny_root):
         objects = _tiny_objects(tiny_root)
-        gen = RenderedScenes(objects, [2], K_TINY, WIDTH, HEIGHT, Backgrounds(WIDTH, HEIGHT), poses=POSES,
-                             occlusion=Occlusion(objects=(0, 0), shapes=(0, 0)),
-                             lighting=Lighting(ambient=(0.3, 0.3), diffuse=(0.7, 0.7), cone_deg=0.0), seed=0)
+        gen = RenderedScenes(
+            objects,
+            [2],
+            K_TINY,
+            WIDTH,
+            HEIGHT,
+            Backgrounds(WIDTH, HEIGHT),
+            poses=POSES,
+            occlusion=Occlusion(objects=(0, 0), shapes=(0, 0)),
+            lighting=Lighting(ambient=(0.3, 0.3), diffuse=(0.7, 0.7), cone_deg=0.0),
+            seed=0,
+        )
         img = gen(0)
         inst = img.instances[0]
         m = objects[2]
-        ref = render(RenderObject(m.vertices, m.faces, inst.R, inst.t, colors=m.colors, normals=m.normals),
-                     K_TINY, HEIGHT, WIDTH)
+        ref = render(
+            RenderObject(m.vertices, m.faces, inst.R, inst.t, colors=m.colors, normals=m.normals),
+            K_TINY,
+            HEIGHT,
+            WIDTH,
+        )
         inner = cv2.erode(inst.mask_visib.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0  # off the softened edge
         assert inner.sum() > 50
         diff = np.abs(img.rgb.astype(int) - ref.rgb.astype(int))[inner]
@@ -285,16 +328,25 @@ class TestRenderedScenes:
     def test_source_poses(self, tiny_root):
         objects = _tiny_objects(tiny_root)
         R0, t0 = look_at_rotation(0.1, 0.4, 0.2), np.array([5.0, -3.0, 380.0])
-        gen = RenderedScenes(objects, [1], K_TINY, WIDTH, HEIGHT, Backgrounds(WIDTH, HEIGHT),
-                             occlusion=Occlusion(objects=(0, 0), shapes=(0, 0)),
-                             source_poses=[[(1, R0, t0), (2, np.eye(3), np.array([0, 0, 400.0]))]], seed=0)
+        gen = RenderedScenes(
+            objects,
+            [1],
+            K_TINY,
+            WIDTH,
+            HEIGHT,
+            Backgrounds(WIDTH, HEIGHT),
+            occlusion=Occlusion(objects=(0, 0), shapes=(0, 0)),
+            source_poses=[[(1, R0, t0), (2, np.eye(3), np.array([0, 0, 400.0]))]],
+            seed=0,
+        )
         inst = gen(0).instances
         assert len(inst) == 1
         np.testing.assert_array_equal(inst[0].R, R0)
         np.testing.assert_array_equal(inst[0].t, t0)
         with pytest.raises(ValueError, match="source_poses: no source image holds"):
-            RenderedScenes(objects, [3], K_TINY, WIDTH, HEIGHT, Backgrounds(WIDTH, HEIGHT),
-                           source_poses=[[(1, R0, t0)]])
+            RenderedScenes(
+                objects, [3], K_TINY, WIDTH, HEIGHT, Backgrounds(WIDTH, HEIGHT), source_poses=[[(1, R0, t0)]]
+            )
 
     def test_bad_targets(self, tiny_root):
         objects = _tiny_objects(tiny_root)
@@ -316,7 +368,9 @@ class TestSynthesize:
     def test_layout_and_consistency(self, tiny_root, tmp_path):
         split = _synth(tiny_root, tmp_path, 4, workers=1, image_ext=".png")
         assert split == tmp_path / "tiny" / "train_synth"
-        assert (tmp_path / "tiny" / "camera.json").read_bytes() == (tiny_root / "tiny" / "camera.json").read_bytes()
+        assert (tmp_path / "tiny" / "camera.json").read_bytes() == (
+            tiny_root / "tiny" / "camera.json"
+        ).read_bytes()
         assert (tmp_path / "tiny" / "models" / "models_info.json").is_file()
         ds = BopDataset(tmp_path, "tiny", "train_synth")
         assert len(ds.image_keys) == 4 and ds.models_info is not None
@@ -373,8 +427,18 @@ class TestSynthesize:
     def test_poses_from_a_split(self, tiny_root, tmp_path):
         _synth(tiny_root, tmp_path, 3, workers=1)
         src = BopDataset(tmp_path, "tiny", "train_synth", obj_ids=[1])
-        split = synthesize(tmp_path, "tiny", [1], tmp_path, 4, split="posed", source_split="train_synth",
-                           occlusion=Occlusion(objects=(0, 0), shapes=(0, 0)), progress=False, workers=1)
+        split = synthesize(
+            tmp_path,
+            "tiny",
+            [1],
+            tmp_path,
+            4,
+            split="posed",
+            source_split="train_synth",
+            occlusion=Occlusion(objects=(0, 0), shapes=(0, 0)),
+            progress=False,
+            workers=1,
+        )
         out = BopDataset(tmp_path, "tiny", split.name)
         poses = {(tuple(i.R.ravel().round(6)), tuple(i.t.round(4))) for i in src}
         assert len(out) == 4
@@ -407,8 +471,15 @@ class TestPaste:
 
     def test_in_place_keeps_pose_and_pixels(self, tiny_root, source):
         ds = BopDataset(source, "tiny", "train_synth")
-        gen = PastedScenes(ds, _tiny_objects(tiny_root), [1], Backgrounds(WIDTH, HEIGHT),
-                           occlusion=Occlusion(objects=(0, 0), shapes=(0, 0)), min_visib=0.0, seed=2)
+        gen = PastedScenes(
+            ds,
+            _tiny_objects(tiny_root),
+            [1],
+            Backgrounds(WIDTH, HEIGHT),
+            occlusion=Occlusion(objects=(0, 0), shapes=(0, 0)),
+            min_visib=0.0,
+            seed=2,
+        )
         for index in range(4):
             img = gen(index)
             (inst,) = img.instances
@@ -424,13 +495,24 @@ class TestPaste:
     def test_reposition_moves_the_pose_consistently(self, tiny_root, source):
         ds = BopDataset(source, "tiny", "train_synth")
         objects = _tiny_objects(tiny_root)
-        gen = PastedScenes(ds, objects, [1], Backgrounds(WIDTH, HEIGHT), reposition=True, inside=1.0,
-                           occlusion=Occlusion(objects=(0, 0), shapes=(0, 0)), min_visib=0.0, seed=5)
+        gen = PastedScenes(
+            ds,
+            objects,
+            [1],
+            Backgrounds(WIDTH, HEIGHT),
+            reposition=True,
+            inside=1.0,
+            occlusion=Occlusion(objects=(0, 0), shapes=(0, 0)),
+            min_visib=0.0,
+            seed=5,
+        )
         moved = 0
         for index in range(4):
             (inst,) = gen(index).instances
             np.testing.assert_allclose(inst.R @ inst.R.T, np.eye(3), atol=1e-9)
-            src = min((i for i in ds if i.obj_id == 1), key=lambda i: abs(np.linalg.norm(i.t) - np.linalg.norm(inst.t)))
+            src = min(
+                (i for i in ds if i.obj_id == 1), key=lambda i: abs(np.linalg.norm(i.t) - np.linalg.norm(inst.t))
+            )
             assert np.linalg.norm(inst.t) == pytest.approx(np.linalg.norm(src.t))
             moved += np.linalg.norm(inst.t - src.t) > 5
             # the warped real mask agrees with the model rendered in the new pose
@@ -440,9 +522,19 @@ class TestPaste:
         assert moved >= 2
 
     def test_through_synthesize(self, tiny_root, source, tmp_path):
-        split = synthesize(source, "tiny", [1], tmp_path, 3, mode="paste", source_split="train_synth",
-                           source_images=[(0, 0), (0, 1)], occlusion=Occlusion(objects=(0, 0), shapes=(0, 1)),
-                           progress=False, workers=1)
+        split = synthesize(
+            source,
+            "tiny",
+            [1],
+            tmp_path,
+            3,
+            mode="paste",
+            source_split="train_synth",
+            source_images=[(0, 0), (0, 1)],
+            occlusion=Occlusion(objects=(0, 0), shapes=(0, 1)),
+            progress=False,
+            workers=1,
+        )
         out = BopDataset(tmp_path, "tiny", split.name)
         assert len(out.image_keys) == 3 and all(i.obj_id == 1 for i in out)
         config = load_json(split / "synth_config.json")
@@ -456,11 +548,20 @@ class TestPaste:
 
 @pytest.mark.slow
 def test_lmo_with_photographs_and_occluders(shared_data, tmp_path):
-    split = synthesize(shared_data, "lmo", [1], tmp_path, 2, backgrounds=shared_data / "backgrounds",
-                       occluder_ids=[5, 9], occlusion=Occlusion(objects=(1, 2), shapes=(1, 1)), workers=2,
-                       progress=False)
+    split = synthesize(
+        shared_data,
+        "lmo",
+        [1],
+        tmp_path,
+        2,
+        backgrounds=shared_data / "backgrounds",
+        occluder_ids=[5, 9],
+        occlusion=Occlusion(objects=(1, 2), shapes=(1, 1)),
+        workers=2,
+        progress=False,
+    )
     ds = BopDataset(tmp_path, "lmo", "train_synth")
-    assert len(ds.image_keys) == 2 and sorted(p.name for p in (tmp_path / "lmo" / "models").iterdir())[-1] == "obj_000012.ply"
+    assert len(ds.image_keys) == 2 and (tmp_path / "lmo" / "models" / "obj_000012.ply").is_file()
     for inst in ds:
         assert inst.image.shape == (480, 640, 3) and not (inst.mask_visib & ~inst.mask).any()
     assert json.loads((split / "synth_config.json").read_text())["occluder_ids"] == [5, 9]
