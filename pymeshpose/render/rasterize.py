@@ -293,7 +293,9 @@ def _pack(objects: list[RenderObject]) -> _Packed:
             return np.ascontiguousarray(parts[0], dtype=dt)
         if not parts:
             return np.zeros((0, 3), dt)
-        return np.concatenate([p if p is not None else np.full((m, 3), fill, dt) for p, m in zip(parts, nv)])
+        # concatenate keeps the inputs' memory order: Fortran-ordered parts would give a Fortran result
+        return np.ascontiguousarray(
+            np.concatenate([p if p is not None else np.full((m, 3), fill, dt) for p, m in zip(parts, nv)]))
 
     any_normals = any(n is not None for n in normals)
     return _Packed(
