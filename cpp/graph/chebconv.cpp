@@ -32,17 +32,20 @@ Rows thread_rows(int64_t n, int tid, int nt) {
   return {begin, begin + chunk + (tid < rest ? 1 : 0)};
 }
 
-// For the rows r = b * V + i in [r0, r1):
-//   dst[r] = (accumulate ? dst[r] : 0) + alpha * sum_p a_ip src[b * V + j_p] - (prev ? prev[r] : 0)
-// over f features; each array is addressed as base + row * stride.
+// One step of a Chebyshev recursion for the rows r = b * V + i in [r0, r1), over f features:
+//   dst[r] = (init ? init[r - r0] : 0) + alpha * sum_p a_ip src[b * V + j_p] - (prev ? prev[r] : 0)
+// Each array is addressed as base + row * stride. prev may be dst itself (an in-place update: a row
+// of prev is read before that row of dst is written); src never overlaps dst.
 template <typename T>
 void recurrence_rows_baseline(const CsrView<T>& a, int64_t vertices, int64_t f, T alpha, const T* src,
-                              int64_t src_stride, T* dst, int64_t dst_stride, const T* prev, int64_t prev_stride,
-                              bool accumulate, int64_t r0, int64_t r1) {
+                              int64_t src_stride, T* dst, int64_t dst_stride, const T* init, int64_t init_stride,
+                              const T* prev, int64_t prev_stride, int64_t r0, int64_t r1) {
   for (int64_t r = r0; r < r1; ++r) {
     const int64_t item = r / vertices, i = r % vertices;
-    T* __restrict d = dst + r * dst_stride;
-    if (!accumulate) std::fill(d, d + f, T(0));
+    T* d = dst + r * dst_stride;
+    const T* in = init ? init + (r - r0) * init_stride : nullptr;
+    const T* q = prev ? prev + r * prev_stride : nullptr;
+    for (int64_t c = 0; c < f; ++c) d[c] = (in ? in[c] : T(0)) - (q ? q[c] : T(0));
     const T* base = src + item * vertices * src_stride;
     for (int64_t p = a.indptr[i]; p < a.indptr[i + 1]; ++p) {
       const T v = alpha * a.values[p];
@@ -50,60 +53,54 @@ void recurrence_rows_baseline(const CsrView<T>& a, int64_t vertices, int64_t f, 
 #pragma omp simd
       for (int64_t c = 0; c < f; ++c) d[c] += v * s[c];
     }
-    if (prev) {
-      const T* __restrict q = prev + r * prev_stride;
-#pragma omp simd
-      for (int64_t c = 0; c < f; ++c) d[c] -= q[c];
-    }
   }
 }
 
 #if PYMESHPOSE_X86_SIMD
-// The float recurrence with AVX2 + FMA: blocks of 32 features are summed in four registers over all
-// neighbours of a row and stored once (not once per neighbour).
+// A block of W * 8 features of one row, summed in W registers over all its neighbours and stored once.
+template <int W>
+__attribute__((target("avx2,fma"), always_inline)) inline void recurrence_block_avx2(
+    const CsrView<float>& a, int64_t p0, int64_t p1, float alpha, const float* base, int64_t src_stride, int64_t c0,
+    float* d, const float* in, const float* q) {
+  __m256 s[W];
+  for (int w = 0; w < W; ++w) s[w] = in ? _mm256_loadu_ps(in + c0 + 8 * w) : _mm256_setzero_ps();
+  if (q)
+    for (int w = 0; w < W; ++w) s[w] = _mm256_sub_ps(s[w], _mm256_loadu_ps(q + c0 + 8 * w));
+  for (int64_t p = p0; p < p1; ++p) {
+    const __m256 v = _mm256_set1_ps(alpha * a.values[p]);
+    const float* x = base + a.indices[p] * src_stride + c0;
+    for (int w = 0; w < W; ++w) s[w] = _mm256_fmadd_ps(v, _mm256_loadu_ps(x + 8 * w), s[w]);
+  }
+  for (int w = 0; w < W; ++w) _mm256_storeu_ps(d + c0 + 8 * w, s[w]);
+}
+
+// The float recurrence step with AVX2 + FMA; the next row's neighbour rows are prefetched (their
+// addresses are data-dependent, which hardware prefetchers cannot follow).
 __attribute__((target("avx2,fma"))) void recurrence_rows_avx2(const CsrView<float>& a, int64_t vertices, int64_t f,
                                                               float alpha, const float* src, int64_t src_stride,
-                                                              float* dst, int64_t dst_stride, const float* prev,
-                                                              int64_t prev_stride, bool accumulate, int64_t r0,
-                                                              int64_t r1) {
+                                                              float* dst, int64_t dst_stride, const float* init,
+                                                              int64_t init_stride, const float* prev,
+                                                              int64_t prev_stride, int64_t r0, int64_t r1) {
   for (int64_t r = r0; r < r1; ++r) {
     const int64_t item = r / vertices, i = r % vertices;
+    if (r + 1 < r1) {
+      const int64_t item_n = (r + 1) / vertices, i_n = (r + 1) % vertices;
+      const float* base_n = src + item_n * vertices * src_stride;
+      for (int64_t p = a.indptr[i_n]; p < a.indptr[i_n + 1]; ++p) {
+        const char* row = reinterpret_cast<const char*>(base_n + a.indices[p] * src_stride);
+        for (int64_t byte = 0; byte < f * 4; byte += 64) _mm_prefetch(row + byte, _MM_HINT_T0);
+      }
+    }
     float* d = dst + r * dst_stride;
+    const float* in = init ? init + (r - r0) * init_stride : nullptr;
     const float* q = prev ? prev + r * prev_stride : nullptr;
     const float* base = src + item * vertices * src_stride;
     const int64_t p0 = a.indptr[i], p1 = a.indptr[i + 1];
     int64_t c0 = 0;
-    for (; c0 + 32 <= f; c0 += 32) {
-      __m256 s0 = _mm256_setzero_ps(), s1 = s0, s2 = s0, s3 = s0;
-      if (accumulate) {
-        s0 = _mm256_loadu_ps(d + c0), s1 = _mm256_loadu_ps(d + c0 + 8);
-        s2 = _mm256_loadu_ps(d + c0 + 16), s3 = _mm256_loadu_ps(d + c0 + 24);
-      }
-      if (q) {
-        s0 = _mm256_sub_ps(s0, _mm256_loadu_ps(q + c0)), s1 = _mm256_sub_ps(s1, _mm256_loadu_ps(q + c0 + 8));
-        s2 = _mm256_sub_ps(s2, _mm256_loadu_ps(q + c0 + 16)), s3 = _mm256_sub_ps(s3, _mm256_loadu_ps(q + c0 + 24));
-      }
-      for (int64_t p = p0; p < p1; ++p) {
-        const __m256 v = _mm256_set1_ps(alpha * a.values[p]);
-        const float* x = base + a.indices[p] * src_stride + c0;
-        s0 = _mm256_fmadd_ps(v, _mm256_loadu_ps(x), s0);
-        s1 = _mm256_fmadd_ps(v, _mm256_loadu_ps(x + 8), s1);
-        s2 = _mm256_fmadd_ps(v, _mm256_loadu_ps(x + 16), s2);
-        s3 = _mm256_fmadd_ps(v, _mm256_loadu_ps(x + 24), s3);
-      }
-      _mm256_storeu_ps(d + c0, s0), _mm256_storeu_ps(d + c0 + 8, s1);
-      _mm256_storeu_ps(d + c0 + 16, s2), _mm256_storeu_ps(d + c0 + 24, s3);
-    }
-    for (; c0 + 8 <= f; c0 += 8) {
-      __m256 s0 = accumulate ? _mm256_loadu_ps(d + c0) : _mm256_setzero_ps();
-      if (q) s0 = _mm256_sub_ps(s0, _mm256_loadu_ps(q + c0));
-      for (int64_t p = p0; p < p1; ++p)
-        s0 = _mm256_fmadd_ps(_mm256_set1_ps(alpha * a.values[p]),
-                             _mm256_loadu_ps(base + a.indices[p] * src_stride + c0), s0);
-      _mm256_storeu_ps(d + c0, s0);
-    }
+    for (; c0 + 64 <= f; c0 += 64) recurrence_block_avx2<8>(a, p0, p1, alpha, base, src_stride, c0, d, in, q);
+    for (; c0 + 8 <= f; c0 += 8) recurrence_block_avx2<1>(a, p0, p1, alpha, base, src_stride, c0, d, in, q);
     for (int64_t c = c0; c < f; ++c) {
-      float s = (accumulate ? d[c] : 0.0f) - (q ? q[c] : 0.0f);
+      float s = (in ? in[c] : 0.0f) - (q ? q[c] : 0.0f);
       for (int64_t p = p0; p < p1; ++p) s += alpha * a.values[p] * base[a.indices[p] * src_stride + c];
       d[c] = s;
     }
@@ -141,18 +138,18 @@ bool use_simd() {
 
 template <typename T>
 void recurrence_rows(const CsrView<T>& a, int64_t vertices, int64_t f, T alpha, const T* src, int64_t src_stride,
-                     T* dst, int64_t dst_stride, const T* prev, int64_t prev_stride, bool accumulate, int64_t r0,
-                     int64_t r1) {
+                     T* dst, int64_t dst_stride, const T* init, int64_t init_stride, const T* prev,
+                     int64_t prev_stride, int64_t r0, int64_t r1) {
 #if PYMESHPOSE_X86_SIMD
   if constexpr (std::is_same<T, float>::value)
     if (use_simd<T>()) {
-      recurrence_rows_avx2(a, vertices, f, alpha, src, src_stride, dst, dst_stride, prev, prev_stride, accumulate, r0,
-                         r1);
+      recurrence_rows_avx2(a, vertices, f, alpha, src, src_stride, dst, dst_stride, init, init_stride, prev,
+                           prev_stride, r0, r1);
       return;
     }
 #endif
-  recurrence_rows_baseline(a, vertices, f, alpha, src, src_stride, dst, dst_stride, prev, prev_stride, accumulate,
-                           r0, r1);
+  recurrence_rows_baseline(a, vertices, f, alpha, src, src_stride, dst, dst_stride, init, init_stride, prev,
+                           prev_stride, r0, r1);
 }
 
 #if PYMESHPOSE_X86_SIMD
@@ -276,13 +273,17 @@ void product_rows(const T* a, int64_t m, const Rhs<T>& b, const T* bias, T* c) {
 #if PYMESHPOSE_X86_SIMD
   if constexpr (std::is_same<T, float>::value) {
     if (b.simd) {
+      // A block of kMC rows of A stays in L2 while each packed panel of B (in L1) sweeps over it.
+      constexpr int64_t kMC = 16 * kMR;
       const int64_t panels = (n + kNR - 1) / kNR;
-      for (int64_t i = 0; i < m; i += kMR) {
-        const int mr = static_cast<int>(std::min<int64_t>(kMR, m - i));
+      for (int64_t i0 = 0; i0 < m; i0 += kMC) {
+        const int64_t i1 = std::min(m, i0 + kMC);
         for (int64_t q = 0; q < panels; ++q) {
           const int nr = static_cast<int>(std::min<int64_t>(kNR, n - q * kNR));
-          tile_6x16(kk, a + i * kk, kk, 1, b.packed.data() + q * kk * kNR, c + i * n + q * kNR, n, mr, nr, false,
-                    bias ? b.bias_packed.data() + q * kNR : nullptr);
+          for (int64_t i = i0; i < i1; i += kMR)
+            tile_6x16(kk, a + i * kk, kk, 1, b.packed.data() + q * kk * kNR, c + i * n + q * kNR, n,
+                      static_cast<int>(std::min<int64_t>(kMR, i1 - i)), nr, false,
+                      bias ? b.bias_packed.data() + q * kNR : nullptr);
         }
       }
       return;
@@ -364,6 +365,8 @@ void cheb_conv_forward(const Array<int64_t>& indptr, const Array<int64_t>& indic
   const bool has_bias = bias.shape(0) == fout && fout > 0;
   T* zp = out_ptr(z, "z", {nb, nv, nk, fin});
   T* yp = out_ptr(y, "y", {nb, nv, fout});
+  advise_huge_pages(zp, sizeof(T) * z.size());
+  advise_huge_pages(yp, sizeof(T) * y.size());
   const T* xp = x.data();
   const int64_t rows = nb * nv, kf = nk * fin;
   const double flops = 2.0 * nb * (nk - 1) * lap.nnz() * fin + 2.0 * rows * kf * fout;
@@ -376,7 +379,8 @@ void cheb_conv_forward(const Array<int64_t>& indptr, const Array<int64_t>& indic
     for (int64_t k = 1; k < nk; ++k) {
 #pragma omp barrier
       recurrence_rows(lap, nv, fin, T(k == 1 ? 1 : 2), zp + (k - 1) * fin, kf, zp + k * fin, kf,
-                      k >= 2 ? zp + (k - 2) * fin : nullptr, kf, false, own.begin, own.end);
+                      static_cast<const T*>(nullptr), 0, k >= 2 ? zp + (k - 2) * fin : nullptr, kf, own.begin,
+                      own.end);
     }
     // Only this thread's rows of Z enter its block of the product: no barrier needed.
     product_rows(zp + own.begin * kf, own.end - own.begin, wf, bp, yp + own.begin * fout);
@@ -405,15 +409,18 @@ void cheb_conv_backward(const Array<int64_t>& indptr, const Array<int64_t>& indi
   const T* zp = gw ? in_ptr(z, "z", {nb, nv, nk, fin}) : nullptr;
   const int64_t rows = nb * nv, kf = nk * fin;
 
+  // A_k overwrites A_{k+2} in place (row by row), so two buffers suffice: A_k for even k in grad_x
+  // (where A_0 must end), for odd k in one scratch buffer.
   CsrMatrix<T> lap_t;
   std::unique_ptr<T[]> work;
-  T* buf[3] = {gx, nullptr, nullptr};  // A_k lives in buf[k % 3], so A_0 lands in grad_x
+  T* buf[2] = {gx, nullptr};
   if (gx && nk > 1) {
     lap_t = transpose(lap);
-    work.reset(new T[static_cast<size_t>(2 * rows * fin)]);
+    work.reset(new T[static_cast<size_t>(rows * fin)]);
     buf[1] = work.get();
-    buf[2] = work.get() + rows * fin;
+    advise_huge_pages(buf[1], sizeof(T) * rows * fin);
   }
+  if (gx) advise_huge_pages(gx, sizeof(T) * rows * fin);
   const CsrView<T> lt = lap_t.view();
   const int nthreads_max = get_num_threads();
   std::vector<RowMatrix<T>> partial_w(gw ? nthreads_max : 0);
@@ -439,17 +446,21 @@ void cheb_conv_backward(const Array<int64_t>& indptr, const Array<int64_t>& indi
       // Row blocks small enough that the block of grad_y W_k^T is still in cache when the sparse
       // part is added to it.
       constexpr int64_t kBlock = 128;
+      std::vector<T> direct(static_cast<size_t>(kBlock * fin));
       for (int64_t k = nk - 1; k >= 0; --k) {
         if (k + 1 < nk) {
 #pragma omp barrier
         }
-        T* ak = buf[k % 3];
+        T* ak = buf[k % 2];
         for (int64_t r0 = own.begin; r0 < own.end; r0 += kBlock) {
           const int64_t r1 = std::min(own.end, r0 + kBlock);
-          product_rows(gy + r0 * fout, r1 - r0, wt[k], static_cast<const T*>(nullptr), ak + r0 * fin);
-          if (k + 1 < nk)
-            recurrence_rows(lt, nv, fin, T(k >= 1 ? 2 : 1), buf[(k + 1) % 3], fin, ak, fin,
-                            k + 2 < nk ? buf[(k + 2) % 3] : nullptr, fin, true, r0, r1);
+          if (k + 1 == nk) {
+            product_rows(gy + r0 * fout, r1 - r0, wt[k], static_cast<const T*>(nullptr), ak + r0 * fin);
+            continue;
+          }
+          product_rows(gy + r0 * fout, r1 - r0, wt[k], static_cast<const T*>(nullptr), direct.data());
+          recurrence_rows(lt, nv, fin, T(k >= 1 ? 2 : 1), buf[(k + 1) % 2], fin, ak, fin,
+                          static_cast<const T*>(direct.data()), fin, k + 2 < nk ? ak : nullptr, fin, r0, r1);
         }
       }
     }

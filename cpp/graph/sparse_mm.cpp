@@ -3,9 +3,26 @@
 #include <algorithm>
 #include <string>
 
+#if defined(__linux__)
+#include <sys/mman.h>
+#endif
+
 #include "common/parallel.hpp"
 
 namespace pymeshpose {
+
+void advise_huge_pages(const void* data, size_t bytes) {
+#if defined(__linux__) && defined(MADV_HUGEPAGE)
+  constexpr uintptr_t kHuge = uintptr_t(1) << 21;
+  if (bytes < (size_t(4) << 20)) return;
+  const uintptr_t begin = (reinterpret_cast<uintptr_t>(data) + kHuge - 1) & ~(kHuge - 1);
+  const uintptr_t end = (reinterpret_cast<uintptr_t>(data) + bytes) & ~(kHuge - 1);
+  if (end > begin) madvise(reinterpret_cast<void*>(begin), end - begin, MADV_HUGEPAGE);  // a hint: errors ignored
+#else
+  (void)data;
+  (void)bytes;
+#endif
+}
 
 template <typename T>
 CsrView<T> check_csr(const Array<int64_t>& indptr, const Array<int64_t>& indices, const Array<T>& values,
@@ -86,6 +103,7 @@ void sparse_mm_forward(const Array<int64_t>& indptr, const Array<int64_t>& indic
   const int64_t batch = x.shape(0), n = x.shape(1), f = x.shape(2);
   const CsrView<T> a = check_csr(indptr, indices, values, n, "a");
   T* o = out_ptr(out, "out", {batch, a.rows, f});
+  advise_huge_pages(o, sizeof(T) * batch * a.rows * f);
   csr_times_dense(a, x.data(), o, batch, f, false);
 }
 
@@ -97,6 +115,7 @@ void sparse_mm_backward(const Array<int64_t>& indptr, const Array<int64_t>& indi
   const CsrView<T> a = check_csr(indptr, indices, values, n, "a");
   const T* g = in_ptr(grad_out, "grad_out", {batch, a.rows, f});
   T* gx = out_ptr(grad_x, "grad_x", {batch, n, f});
+  advise_huge_pages(gx, sizeof(T) * batch * n * f);
   const CsrMatrix<T> at = transpose(a);
   csr_times_dense(at.view(), g, gx, batch, f, false);
 }

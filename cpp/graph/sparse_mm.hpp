@@ -5,12 +5,18 @@
 // within a row need not be sorted and may repeat (repeats add up, as in torch and scipy).
 #pragma once
 
+#include <cstddef>
 #include <cstdint>
 #include <vector>
 
 #include "common/array.hpp"
 
 namespace pymeshpose {
+
+// Asks the OS to back a large output buffer with transparent huge pages before its first write: on
+// some (virtualised) machines faulting in 4 KiB pages costs more than the kernel's arithmetic. A hint
+// (madvise on Linux, nothing elsewhere); buffers under 4 MiB are left alone.
+void advise_huge_pages(const void* data, size_t bytes);
 
 template <typename T>
 struct CsrView {
