@@ -32,6 +32,31 @@ Rows thread_rows(int64_t n, int tid, int nt) {
   return {begin, begin + chunk + (tid < rest ? 1 : 0)};
 }
 
+// ---- SIMD dispatch ---------------------------------------------------------------------------------
+// The wheel is built for baseline x86-64, where Eigen's GEMM only has SSE2. On a CPU with AVX2 and
+// FMA, the float kernels (the recursion step and a 6x16 register-blocked product) instead run code
+// compiled for that target only, chosen at run time; no Eigen template is instantiated with those
+// flags, so nothing is shared between the two. double, and other CPUs, use plain loops and Eigen.
+
+std::atomic<bool> g_simd_allowed{true};
+
+bool cpu_has_avx2_fma() {
+#if PYMESHPOSE_X86_SIMD
+  static const bool has = [] {
+    __builtin_cpu_init();
+    return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+  }();
+  return has;
+#else
+  return false;
+#endif
+}
+
+template <typename T>
+bool use_simd() {
+  return std::is_same<T, float>::value && cpu_has_avx2_fma() && g_simd_allowed.load(std::memory_order_relaxed);
+}
+
 // One step of a Chebyshev recursion for the rows r = b * V + i in [r0, r1), over f features:
 //   dst[r] = (init ? init[r - r0] : 0) + alpha * sum_p a_ip src[b * V + j_p] - (prev ? prev[r] : 0)
 // Each array is addressed as base + row * stride. prev may be dst itself (an in-place update: a row
@@ -108,34 +133,6 @@ __attribute__((target("avx2,fma"))) void recurrence_rows_avx2(const CsrView<floa
 }
 #endif
 
-// ---- Dense products -------------------------------------------------------------------------------
-// The wheel is built for baseline x86-64, where Eigen's GEMM only has SSE2. On a CPU with AVX2 and
-// FMA, float products instead run a hand-written 6x16 register-blocked kernel, chosen at run time; the
-// kernel lives in functions compiled for that target only (no Eigen template is ever instantiated with
-// other flags, so nothing is shared across the two). double, and other CPUs, use Eigen.
-
-constexpr int kMR = 6;   // rows of a register tile
-constexpr int kNR = 16;  // columns of a register tile (two 8-float AVX registers)
-
-std::atomic<bool> g_simd_allowed{true};
-
-bool cpu_has_avx2_fma() {
-#if PYMESHPOSE_X86_SIMD
-  static const bool has = [] {
-    __builtin_cpu_init();
-    return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
-  }();
-  return has;
-#else
-  return false;
-#endif
-}
-
-template <typename T>
-bool use_simd() {
-  return std::is_same<T, float>::value && cpu_has_avx2_fma() && g_simd_allowed.load(std::memory_order_relaxed);
-}
-
 template <typename T>
 void recurrence_rows(const CsrView<T>& a, int64_t vertices, int64_t f, T alpha, const T* src, int64_t src_stride,
                      T* dst, int64_t dst_stride, const T* init, int64_t init_stride, const T* prev,
@@ -151,6 +148,11 @@ void recurrence_rows(const CsrView<T>& a, int64_t vertices, int64_t f, T alpha, 
   recurrence_rows_baseline(a, vertices, f, alpha, src, src_stride, dst, dst_stride, init, init_stride, prev,
                            prev_stride, r0, r1);
 }
+
+// ---- Dense products --------------------------------------------------------------------------------
+
+constexpr int kMR = 6;   // rows of a register tile
+constexpr int kNR = 16;  // columns of a register tile (two 8-float AVX registers)
 
 #if PYMESHPOSE_X86_SIMD
 // C[0..mr, 0..nr) = (accumulate ? C : 0) + sum_{p<kk} A(i, p) Bp[p][0..16) + bias[0..16), where

@@ -81,16 +81,18 @@ def cheb_conv(
 
     CPU tensors run the C++ kernel: the recursion threads over the B*V rows, the T_k are stacked into
     Z (B*V, K*F_in) and y = Z W.reshape(K*F_in, F_out) is one dense product (row blocks per thread).
+    float32 uses AVX2/FMA kernels where the CPU has them (chosen at run time), Eigen otherwise.
     The backward pass is C++ too: grad_W = Z^T grad_y from the Z kept by the forward pass (memory:
-    K times that of x; kept only when ``weight`` needs a gradient), grad_b = sum grad_y, and grad_x by
-    the transposed recursion with L~^T (L~ need not be symmetric). Other devices run the equivalent
+    K times that of x, e.g. 126 MB for B=8, V=10242, K=6, F_in=64 in float32, instead of redoing the
+    recursion; kept only when ``weight`` needs a gradient), grad_b = sum grad_y, and grad_x by the
+    transposed recursion with L~^T (L~ need not be symmetric). Other devices run the equivalent
     pure-PyTorch ops (``torch.sparse.mm`` on features folded to (V, B*F_in), one matmul). Double
     backward is not supported on the CPU path.
 
     Args:
         x: (B, V, F_in) or (V, F_in) float32 or float64 vertex features (not checked for NaN: that would
             cost a pass over x every call).
-        lap: (V, V) ``torch.sparse_csr_tensor`` (a sparse COO one is converted), the scaled Laplacian
+        lap: (V, V) ``torch.sparse_csr_tensor`` (a sparse COO one is converted on every call), the scaled Laplacian
             L~ of :func:`pymeshpose.graph.scaled_laplacian` or any other CSR matrix, dtype and device of
             ``x``. Its values are constants: no gradient flows to them.
         weight: (K, F_in, F_out), K >= 1 Chebyshev terms, dtype and device of ``x``.

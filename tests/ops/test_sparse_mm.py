@@ -16,6 +16,10 @@ def random_csr(m, n, density=0.1, dtype=torch.float64, seed=0):
     return dense.to_sparse_csr(), dense
 
 
+def with_values(a, values):
+    return torch.sparse_csr_tensor(a.crow_indices(), a.col_indices(), values, size=a.shape, check_invariants=False)
+
+
 class TestSparseMM:
     @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
     def test_matches_dense_product(self, dtype):
@@ -94,14 +98,16 @@ class TestSparseMM:
     @pytest.mark.parametrize(
         "make, error, match",
         [
-            (lambda a, x: (a.to_dense(), x), TypeError, r"a: expected layout torch.sparse_csr \(or sparse_coo\), got torch.strided"),
+            (lambda a, x: (a.to_dense(), x), TypeError,
+             r"a: expected layout torch.sparse_csr \(or sparse_coo\), got torch.strided"),
             (lambda a, x: (a, x.int()), TypeError, r"x: expected dtype float32 or float64, got int32"),
             (lambda a, x: (a, x.float()), TypeError, r"a: expected dtype float32 \(that of x\), got float64"),
-            (lambda a, x: (a, x[:, :4]), ValueError, r"x: expected 5 rows on axis -2 \(the columns of a, shape \(6, 5\)\), got shape \(2, 4, 3\)"),
+            (lambda a, x: (a, x[:, :4]), ValueError,
+             r"x: expected 5 rows on axis -2 \(the columns of a, shape \(6, 5\)\), got shape \(2, 4, 3\)"),
             (lambda a, x: (a, x[None]), ValueError, r"x: expected shape \(B, N, F\) or \(N, F\), got \(1, 2, 5, 3\)"),
             (lambda a, x: (a, [1.0]), TypeError, r"x: expected a torch.Tensor, got list"),
-            (lambda a, x: (torch.sparse_csr_tensor(a.crow_indices(), a.col_indices(), a.values() * float("nan"), size=a.shape, check_invariants=False), x),
-             ValueError, r"a: expected finite values, got NaN or inf"),
+            (lambda a, x: (with_values(a, a.values() * float("nan")), x), ValueError,
+             r"a: expected finite values, got NaN or inf"),
         ],
     )
     def test_bad_input(self, make, error, match):

@@ -1,0 +1,121 @@
+"""Benchmark section "cheb": Chebyshev graph convolution, the GraphCNN's hot path.
+
+Cases: B=8 feature maps of 64 -> 64 channels on icospheres with V = 642, 2562, 10242 vertices
+(subdivisions 3, 4, 5), K = 3 and 6, forward (no grad) and forward + backward (grads for x, W, b).
+References, in the same run:
+  (a) torch_geometric's ChebConv, when installed (``pip install torch_geometric``; not a dependency of
+      pymeshpose), with the same weights and lambda_max. It takes (N, F) features with an edge_index,
+      so the batch runs either as one disjoint-union graph of B*V nodes or as a loop over the B items:
+      both are timed once and the faster is measured and named in the row.
+  (b) the best pure-PyTorch formulation, pymeshpose.ops.chebconv._cheb_conv_torch: one CSR
+      torch.sparse.mm per T_k on the shared graph with features folded to (V, B*F), the T_k stacked,
+      one fused matmul (the path pymeshpose runs on a GPU).
+Targets on forward + backward: >= 5x faster than (a), >= 1.5x faster than (b).
+
+All three do the same dense products, 3 x 2*B*V*K*F_in*F_out flops for forward + backward (forward,
+grad_W, grad_x), and at F = 64 they dominate: the speedup over (a) is bounded by PyG's total time over
+the time of those products at BLAS speed (about 3 to 3.5x on a 2-core AMD EPYC (Zen 1), in CPU
+time), so the 5x target is out of reach there unless PyG's own BLAS is slow.
+"""
+
+from __future__ import annotations
+
+import torch
+import trimesh
+
+from _timing import median_ms, row
+from pymeshpose.graph import laplacian, largest_eigenvalue, scaled_laplacian
+from pymeshpose.ops import cheb_conv
+from pymeshpose.ops.chebconv import _cheb_conv_torch
+
+BATCH, CHANNELS = 8, 64
+TARGET_VS_PYG, TARGET_VS_TORCH = 5.0, 1.5
+
+
+def _pyg_runners(faces, num_vertices: int, lam: float, weight: torch.Tensor):
+    """PyG ChebConv closures (name -> fn(x (B, V, F)) -> (B, V, F)) with our weights, or {} without PyG."""
+    try:
+        from torch_geometric.nn import ChebConv as PygChebConv
+    except ImportError:
+        return {}
+    k = weight.shape[0]
+    conv = PygChebConv(CHANNELS, CHANNELS, K=k, normalization="sym", bias=True)
+    with torch.no_grad():
+        for lin, w in zip(conv.lins, weight):
+            lin.weight.copy_(w.T)
+        conv.bias.zero_()
+    e = torch.as_tensor(trimesh.Trimesh(vertices=torch.zeros(num_vertices, 3).numpy(), faces=faces,
+                                        process=False).edges_unique.T, dtype=torch.int64)
+    edge_index = torch.cat([e, e.flip(0)], dim=1)
+    offsets = torch.arange(BATCH).repeat_interleave(edge_index.shape[1]) * num_vertices
+    union = edge_index.repeat(1, BATCH) + offsets
+    lam_t = torch.tensor(lam)
+
+    def disjoint_union(x):
+        return conv(x.reshape(-1, CHANNELS), union, lambda_max=lam_t).reshape(x.shape)
+
+    def loop(x):
+        return torch.stack([conv(xb, edge_index, lambda_max=lam_t) for xb in x])
+
+    return {"PyG ChebConv (disjoint union)": disjoint_union, "PyG ChebConv (loop over B)": loop}
+
+
+def _fwd(fn, x):
+    def run():
+        with torch.no_grad():
+            fn(x)
+    return run
+
+
+def _fwd_bwd(fn, x, params, grad):
+    def run():
+        for p in params:
+            p.grad = None
+        fn(x).backward(grad)
+    return run
+
+
+def cases(threads: int, quick: bool) -> list[dict]:
+    rows = []
+    for subdivisions in (3,) if quick else (3, 4, 5):
+        mesh = trimesh.creation.icosphere(subdivisions=subdivisions)
+        faces, nv = mesh.faces, len(mesh.vertices)
+        lam = largest_eigenvalue(laplacian(faces, nv, dtype=torch.float64))
+        lap = scaled_laplacian(faces, nv, lambda_max=lam)
+        repeat = 3 if quick else {642: 20, 2562: 10}.get(nv, 5)
+        warmup = 1 if quick or nv > 5000 else 3
+        for k in (3, 6):
+            g = torch.Generator().manual_seed(0)
+            x = torch.randn(BATCH, nv, CHANNELS, generator=g).requires_grad_()
+            weight = (torch.randn(k, CHANNELS, CHANNELS, generator=g) / CHANNELS**0.5).requires_grad_()
+            bias = torch.zeros(CHANNELS, requires_grad=True)
+            grad = torch.randn(BATCH, nv, CHANNELS, generator=g)
+
+            def ours(x):
+                return cheb_conv(x, lap, weight, bias)
+
+            def torch_path(x):
+                return _cheb_conv_torch(x, lap, weight, bias)
+
+            pyg = _pyg_runners(faces, nv, lam, weight.detach())
+            with torch.no_grad():
+                y = ours(x)
+                torch.testing.assert_close(torch_path(x), y, rtol=1e-3, atol=1e-3)
+                for fn in pyg.values():
+                    torch.testing.assert_close(fn(x), y, rtol=1e-3, atol=1e-3)
+            if pyg:  # one untimed-in-the-table run each, to pick the faster batching for PyG
+                choice = min(pyg, key=lambda name: median_ms(_fwd_bwd(pyg[name], x, (x, weight), grad), 1, 0))
+                pyg = {choice: pyg[choice]}
+            case = f"B={BATCH} V={nv} {CHANNELS}->{CHANNELS} K={k}"
+            params = (x, weight, bias)
+            for mode, make, target_pyg, target_torch in (
+                ("fwd", lambda fn: _fwd(fn, x), None, None),
+                ("fwd+bwd", lambda fn: _fwd_bwd(fn, x, params, grad), TARGET_VS_PYG, TARGET_VS_TORCH),
+            ):
+                ours_ms = median_ms(make(ours), repeat, warmup)
+                torch_ms = median_ms(make(torch_path), repeat, warmup)
+                rows.append(row(f"cheb_conv {mode}", case, ours_ms, "torch sparse.mm+matmul", torch_ms, target_torch))
+                for name, fn in pyg.items():
+                    rows.append(row(f"cheb_conv {mode}", case, ours_ms, name, median_ms(make(fn), repeat, warmup),
+                                    target_pyg))
+    return rows
