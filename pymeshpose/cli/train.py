@@ -65,6 +65,8 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     # Imported here: --help and usage errors stay fast and need no torch.
+    import torch
+
     import pymeshpose
     from pymeshpose.train import CheckpointError, TrainConfig, load_config
     from pymeshpose.train.task import DatasetError, train
@@ -79,6 +81,8 @@ def main(argv: list[str] | None = None) -> int:
             config = load_config(saved).replace(**given)
         else:
             config = TrainConfig(**given)
+        if config.device.startswith("cuda") and not torch.cuda.is_available():
+            return _fail("--device cuda: torch sees no CUDA device (a CPU-only torch build, or no GPU)")
         if "threads" in args:
             pymeshpose.set_num_threads(args.threads)
     except (ValueError, TypeError) as e:

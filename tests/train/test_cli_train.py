@@ -2,6 +2,7 @@ import subprocess
 import sys
 
 import pytest
+import torch
 
 from pymeshpose.cli import train as cli
 
@@ -51,6 +52,12 @@ def test_bad_values_exit_2(tmp_path, capsys):
     assert e.value.code == 2 and "--out" in capsys.readouterr().err
 
 
+@pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
+def test_cuda_without_a_gpu_is_a_clear_error(tmp_path, capsys):
+    assert cli.main(["--out", str(tmp_path / "run"), "--device", "cuda"]) == 2
+    assert "--device cuda: torch sees no CUDA device" in capsys.readouterr().err
+
+
 def test_resume_without_a_run(tmp_path, capsys):
     assert cli.main(["--out", str(tmp_path / "run"), "--resume"]) == 2
     assert "nothing to resume" in capsys.readouterr().err
@@ -59,8 +66,6 @@ def test_resume_without_a_run(tmp_path, capsys):
 @pytest.mark.slow
 def test_one_epoch_run_then_resume(tmp_path, shared_data, monkeypatch):
     import csv
-
-    import torch
 
     import pymeshpose
 

@@ -153,3 +153,13 @@ def test_without_validation_best_is_lowest_training_loss(tmp_path, tiny_task, ti
     result = fit(task, tiny_cfg(epochs=3), tmp_path / "run")
     assert result.best == min(result.history, key=lambda r: r["train_total"])
     assert not any(k.startswith("val_") for r in result.history for k in r)
+
+
+@pytest.mark.gpu
+def test_cuda_run_resumes_like_an_uninterrupted_one(tmp_path, tiny_task, tiny_cfg):
+    full = fit(tiny_task(dropout=0.3), tiny_cfg(epochs=2, device="cuda"), tmp_path / "full")
+    assert next(full.model.parameters()).is_cuda
+    fit(tiny_task(dropout=0.3), tiny_cfg(epochs=1, device="cuda"), tmp_path / "cut")
+    resumed = fit(tiny_task(dropout=0.3), tiny_cfg(epochs=2, device="cuda"), tmp_path / "cut", resume=True)
+    _assert_same_weights(full.model.state_dict(), resumed.model.state_dict())
+    assert not load_checkpoint(tmp_path / "cut" / "last.pt")["model"]["body.0.weight"].is_cuda

@@ -114,3 +114,17 @@ def test_overfitting_four_samples_lowers_the_losses_and_the_rotation_error(synth
     peak = max(r["train_L_e"] for r in result.history)
     assert last["train_L_e"] < 0.5 * peak and last["train_L_e"] < 2 * first["train_L_e"]
     assert last["val_rot_err_deg"] < 5.0
+
+
+@pytest.mark.gpu
+@pytest.mark.slow
+def test_cuda_training_runs_the_pure_pytorch_paths(synth_root, tmp_path):
+    from pymeshpose.train import TrainConfig, fit, load_checkpoint
+    from pymeshpose.train.task import build_task
+
+    config = TrainConfig(bop_root=str(synth_root), **{**SMALL, "epochs": 2, "device": "cuda"})
+    result = fit(build_task(config), config, tmp_path / "run")
+    assert next(result.model.parameters()).is_cuda
+    last = result.history[-1]
+    assert last["train_total"] < result.history[0]["train_total"] and 0 <= last["val_rot_err_deg"] <= 180
+    assert load_checkpoint(tmp_path / "run" / "last.pt", obj_id=1)["epoch"] == 2
