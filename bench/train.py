@@ -27,6 +27,7 @@ from _timing import machine, median_ms, print_table, write_json
 
 import pymeshpose
 from pymeshpose.train import TrainConfig
+from pymeshpose.train.loop import make_optimizer
 from pymeshpose.train.task import build_task
 
 COLUMNS = ["case", "threads", "batch", "roi", "vertices", "ms_per_batch", "samples_per_s"]
@@ -63,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
                              roi_size=args.roi_size, val_fraction=0.2, progress=False)
         task = build_task(config)
         model, losses = task.model, task.losses
-        optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+        optimizer = make_optimizer(model, config)
         loader = torch.utils.data.DataLoader(task.train_set, batch_size=args.batch, shuffle=True,
                                              generator=torch.Generator().manual_seed(0))
         val_loader = torch.utils.data.DataLoader(task.val_set, batch_size=args.batch)

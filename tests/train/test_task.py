@@ -59,10 +59,10 @@ def one_thread():
 
 
 @pytest.mark.slow
-def test_build_task_then_a_few_dozen_steps_lower_the_losses(synth_root, tmp_path, one_thread):
+def test_build_task_then_a_few_dozen_steps_lower_every_loss(synth_root, tmp_path, one_thread):
     from pymeshpose.data.bop import BopDataset
     from pymeshpose.train import TrainConfig, fit
-    from pymeshpose.train.task import build_task
+    from pymeshpose.train.task import LOSS_NAMES, build_task
 
     config = TrainConfig(bop_root=str(synth_root), **{**SMALL, "epochs": 12, "val_every": 12})
     task = build_task(config)
@@ -79,17 +79,14 @@ def test_build_task_then_a_few_dozen_steps_lower_the_losses(synth_root, tmp_path
     result = fit(task, config, tmp_path / "run")
     first, last = result.history[0], result.history[-1]
     assert last["step"] == 12 * -(-len(task.train_set) // 4) >= 24
-    # With jittered, augmented crops the mesh regularisers L_e and L_l start near their value for
-    # the initial (nearly collapsed) mesh and rise while the mesh unfolds; the overfitting test
-    # below checks that they come down again.
-    for name in ("total", "L_s", "L_m", "L_c", "L_g", "L_v", "L_a"):
+    for name in ("total", *LOSS_NAMES):
         assert last[f"train_{name}"] < first[f"train_{name}"], name
     for name in ("val_add_recall", "val_proj_recall", "val_rot_err_deg"):
         assert name in last and name not in first
 
 
 @pytest.mark.slow
-def test_overfitting_four_samples_lowers_the_losses_and_the_rotation_error(synth_root, tmp_path, one_thread):
+def test_overfitting_four_samples_gets_the_rotation_within_5_degrees(synth_root, tmp_path, one_thread):
     # Four fixed crops (no jitter, no augmentation), 60 steps of batch 4; validated in eval mode
     # (BatchNorm running statistics) on the same four, through the full pose lifting.
     from torch.utils.data import Subset
@@ -105,14 +102,7 @@ def test_overfitting_four_samples_lowers_the_losses_and_the_rotation_error(synth
     first, last = result.history[0], result.history[-1]
     assert last["step"] == 60
     for name in ("total", *LOSS_NAMES):
-        if name == "L_e":
-            continue
         assert last[f"train_{name}"] < first[f"train_{name}"], name
-    # L_e of the initial, nearly collapsed mesh (edges ~0 against edges ~d / 8: ~(1/8)^4) is
-    # already close to what a trained mesh reaches; it first rises several-fold as the mesh
-    # unfolds, then comes back to that level.
-    peak = max(r["train_L_e"] for r in result.history)
-    assert last["train_L_e"] < 0.5 * peak and last["train_L_e"] < 2 * first["train_L_e"]
     assert last["val_rot_err_deg"] < 5.0
 
 
