@@ -68,8 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     import pymeshpose
-    from pymeshpose.train import CheckpointError, TrainConfig, load_config
-    from pymeshpose.train.task import DatasetError, train
+    from pymeshpose.train import CheckpointError, DatasetError, TrainConfig, load_config, train
 
     run_dir = Path(args.out)
     given = {_FIELDS[k]: v for k, v in vars(args).items() if k in _FIELDS}
@@ -91,6 +90,9 @@ def main(argv: list[str] | None = None) -> int:
         train(config, run_dir, resume=args.resume)
     except (DatasetError, CheckpointError, FileExistsError) as e:
         return _fail(str(e))
+    except FloatingPointError as e:
+        print(f"pymeshpose train: error: {e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"pymeshpose train: interrupted; continue with: pymeshpose train --out {run_dir} --resume",
               file=sys.stderr)

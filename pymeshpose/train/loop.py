@@ -214,6 +214,8 @@ def fit(
         CheckpointError: resuming from a missing, corrupt or incompatible checkpoint.
         FileExistsError: ``run_dir`` holds a run and ``resume`` is False.
         ValueError: ``batch_size`` not divisible by the number of processes, an empty training set.
+        FloatingPointError: the loss became NaN or infinite (on any process); last.pt is left as it
+            was before that step.
     """
     ctx = ctx or D.init_distributed(config.device, rank=0, world_size=1, local_rank=0)
     run_dir = Path(run_dir)
@@ -287,6 +289,11 @@ def fit(
             losses = task.losses(ddp_model, batch)
             if "total" not in losses:
                 raise KeyError(f"losses: expected a 'total' entry, got {sorted(losses)}")
+            if not _all_finite(losses["total"], ctx):
+                bad = sorted(k for k, v in losses.items() if not bool(torch.isfinite(v.detach()).all()))
+                raise FloatingPointError(
+                    f"step {step + 1}: the training loss is not finite (on this process: {', '.join(bad) or 'none'}); "
+                    f"{last_path} holds the last checkpoint before it (try a lower lr or check the data)")
             optimizer.zero_grad(set_to_none=True)
             losses["total"].backward()
             if config.grad_clip > 0:
@@ -404,6 +411,12 @@ def _mean_losses(sums: dict[str, float], ctx: D.DistContext) -> dict[str, float]
     return {f"train_{k}": float(totals[i]) / steps for i, k in enumerate(names)}
 
 
+def _all_finite(loss: torch.Tensor, ctx: D.DistContext) -> bool:
+    # Every process must take the same decision, else the others wait forever in backward.
+    bad = torch.tensor([0.0 if bool(torch.isfinite(loss.detach())) else 1.0], dtype=torch.float64)
+    return float(D.all_reduce_sum(bad, ctx)) == 0.0
+
+
 def _has_validation(task: TrainTask) -> bool:
     return task.val_set is not None and task.evaluate is not None and len(task.val_set) > 0
 
@@ -434,7 +447,8 @@ def _to_device(batch: Any, device: torch.device) -> Any:
         return batch.to(device, non_blocking=True)
     if isinstance(batch, Mapping):
         return {k: _to_device(v, device) for k, v in batch.items()}
+    if isinstance(batch, tuple) and hasattr(batch, "_fields"):  # a NamedTuple
+        return type(batch)(*(_to_device(v, device) for v in batch))
     if isinstance(batch, (list, tuple)):
-        return type(batch)(_to_device(v, device) for v in batch) if not hasattr(batch, "_fields") \
-            else type(batch)(*(_to_device(v, device) for v in batch))
+        return type(batch)(_to_device(v, device) for v in batch)
     return batch

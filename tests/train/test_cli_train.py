@@ -76,9 +76,12 @@ def test_one_epoch_run_then_resume(tmp_path, shared_data, monkeypatch):
     threads = pymeshpose.get_num_threads(), torch.get_num_threads()
     synthesize(shared_data, "lmo", [1], tmp_path / "bop", 6, seed=1, workers=1, progress=False)
     run = tmp_path / "run"
-    args = ["--bop-root", str(tmp_path / "bop"), "--dataset", "lmo", "--obj", "1", "--out", str(run),
-            "--roi-size", "64", "--mesh-vertices", "100", "--mesh-levels", "2", "--batch-size", "4",
-            "--val-fraction", "0.34", "--threads", "1", "--no-progress"]
+    def args_for(out):
+        return ["--bop-root", str(tmp_path / "bop"), "--dataset", "lmo", "--obj", "1", "--out", str(out),
+                "--roi-size", "64", "--mesh-vertices", "100", "--mesh-levels", "2", "--batch-size", "4",
+                "--val-fraction", "0.34", "--threads", "1", "--no-progress"]
+
+    args = args_for(run)
     assert cli.main(args + ["--epochs", "1"]) == 0
     assert sorted(p.name for p in run.iterdir()) == ["best.pt", "config.json", "last.pt", "log.csv", "log.json"]
     rows = list(csv.DictReader((run / "log.csv").open()))
@@ -91,6 +94,11 @@ def test_one_epoch_run_then_resume(tmp_path, shared_data, monkeypatch):
     assert len(list(csv.DictReader((run / "log.csv").open()))) == 2
     state = load_checkpoint(run / "last.pt", obj_id=1)
     assert state["epoch"] == 2 and state["config"]["epochs"] == 2 and state["config"]["roi_size"] == 64
+    # the interrupted-and-resumed run ends with the weights of an uninterrupted one
+    assert cli.main(args_for(tmp_path / "full") + ["--epochs", "2"]) == 0
+    full = load_checkpoint(tmp_path / "full" / "last.pt", obj_id=1)
+    for k, v in full["model"].items():
+        assert torch.equal(state["model"][k], v), k
     # resuming with another training setting is refused
     assert cli.main(["--out", str(run), "--resume", "--epochs", "3", "--lr", "0.5"]) == 2
     torch.set_num_threads(threads[1])

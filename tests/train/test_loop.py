@@ -163,3 +163,20 @@ def test_cuda_run_resumes_like_an_uninterrupted_one(tmp_path, tiny_task, tiny_cf
     resumed = fit(tiny_task(dropout=0.3), tiny_cfg(epochs=2, device="cuda"), tmp_path / "cut", resume=True)
     _assert_same_weights(full.model.state_dict(), resumed.model.state_dict())
     assert not load_checkpoint(tmp_path / "cut" / "last.pt")["model"]["body.0.weight"].is_cuda
+
+
+def test_non_finite_loss_stops_with_a_clear_error(tmp_path, tiny_task, tiny_cfg):
+    task = tiny_task()
+    losses, calls = task.losses, {"n": 0}
+
+    def diverging(model, batch):
+        calls["n"] += 1
+        out = dict(losses(model, batch))
+        if calls["n"] == 5:
+            out["total"] = out["total"] * float("nan")
+        return out
+
+    task.losses = diverging
+    with pytest.raises(FloatingPointError, match=r"step 5: the training loss is not finite \(on this process: total\)"):
+        fit(task, tiny_cfg(epochs=2), tmp_path / "run")
+    assert load_checkpoint(tmp_path / "run" / "last.pt")["step"] == 3  # the epoch-1 checkpoint, intact
