@@ -65,9 +65,10 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     # Imported here: --help and usage errors stay fast and need no torch.
+    import torch
+
     import pymeshpose
-    from pymeshpose.train import CheckpointError, TrainConfig, load_config
-    from pymeshpose.train.task import DatasetError, train
+    from pymeshpose.train import CheckpointError, DatasetError, TrainConfig, load_config, train
 
     run_dir = Path(args.out)
     given = {_FIELDS[k]: v for k, v in vars(args).items() if k in _FIELDS}
@@ -79,6 +80,8 @@ def main(argv: list[str] | None = None) -> int:
             config = load_config(saved).replace(**given)
         else:
             config = TrainConfig(**given)
+        if config.device.startswith("cuda") and not torch.cuda.is_available():
+            return _fail("--device cuda: torch sees no CUDA device (a CPU-only torch build, or no GPU)")
         if "threads" in args:
             pymeshpose.set_num_threads(args.threads)
     except (ValueError, TypeError) as e:
@@ -87,6 +90,9 @@ def main(argv: list[str] | None = None) -> int:
         train(config, run_dir, resume=args.resume)
     except (DatasetError, CheckpointError, FileExistsError) as e:
         return _fail(str(e))
+    except FloatingPointError as e:
+        print(f"pymeshpose train: error: {e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"pymeshpose train: interrupted; continue with: pymeshpose train --out {run_dir} --resume",
               file=sys.stderr)
