@@ -120,17 +120,27 @@ class Pose:
         import cv2
 
         A = roi_matrix(self.roi, self.mask.shape[0])
-        warped = cv2.warpAffine(self.mask, np.linalg.inv(A)[:2], (int(width), int(height)), flags=cv2.INTER_LINEAR,
-                                borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        warped = cv2.warpAffine(
+            self.mask,
+            np.linalg.inv(A)[:2],
+            (int(width), int(height)),
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0,
+        )
         return warped > threshold
 
     def to_dict(self) -> dict:
         """JSON-ready summary: obj_id, R (9, row-major), t (mm), score, box, centroid, residual."""
         return {
-            "obj_id": int(self.obj_id), "R": [float(x) for x in self.R.reshape(-1)],
-            "t": [float(x) for x in self.t], "score": float(self.score),
-            "box": [float(x) for x in self.box], "centroid": [float(x) for x in self.centroid],
-            "residual_mm": float(self.residual), "reconstruction_score": float(self.reconstruction_score),
+            "obj_id": int(self.obj_id),
+            "R": [float(x) for x in self.R.reshape(-1)],
+            "t": [float(x) for x in self.t],
+            "score": float(self.score),
+            "box": [float(x) for x in self.box],
+            "centroid": [float(x) for x in self.centroid],
+            "residual_mm": float(self.residual),
+            "reconstruction_score": float(self.reconstruction_score),
             "detection_score": float(self.detection_score),
         }
 
@@ -170,21 +180,26 @@ def parse_detections(detections) -> list[tuple[int, np.ndarray, float | None]]:
             out.append((int(detections.obj_ids[k]), boxes[k], float(detections.scores[k])))
         return out
     if isinstance(detections, (np.ndarray, torch.Tensor)):
-        arr = np.asarray(detections.detach().cpu() if isinstance(detections, torch.Tensor) else detections,
-                         dtype=np.float64)
+        arr = np.asarray(
+            detections.detach().cpu() if isinstance(detections, torch.Tensor) else detections, dtype=np.float64
+        )
         if arr.size == 0:
             return out
         if arr.ndim != 2 or arr.shape[1] not in (5, 6):
-            raise ValueError(f"detections: expected an array (N, 5) [obj_id, x0, y0, x1, y1] or (N, 6) [..., score], "
-                             f"got shape {arr.shape}")
+            raise ValueError(
+                f"detections: expected an array (N, 5) [obj_id, x0, y0, x1, y1] or (N, 6) [..., score], "
+                f"got shape {arr.shape}"
+            )
         for k, row in enumerate(arr):
             if row[0] != round(row[0]):
                 raise ValueError(f"detections[{k}]: expected an integer obj_id, got {row[0]}")
             out.append((int(row[0]), _check_box(row[1:5], k), None if arr.shape[1] == 5 else float(row[5])))
         return out
     if not isinstance(detections, (list, tuple)):
-        raise TypeError(f"detections: expected None, a list of dicts, an (N, 5|6) array or Detections, "
-                        f"got {type(detections).__name__}")
+        raise TypeError(
+            f"detections: expected None, a list of dicts, an (N, 5|6) array or Detections, "
+            f"got {type(detections).__name__}"
+        )
     for k, d in enumerate(detections):
         if not isinstance(d, Mapping):
             raise TypeError(f"detections[{k}]: expected a dict, got {type(d).__name__}")
@@ -197,8 +212,9 @@ def parse_detections(detections) -> list[tuple[int, np.ndarray, float | None]]:
             x, y, w, h = _check_box(d["bbox"], k, xywh=True)
             box = np.array([x - 0.5, y - 0.5, x + w - 0.5, y + h - 0.5])
         else:
-            raise ValueError(f"detections[{k}]: expected a 'box' (x0, y0, x1, y1) or a 'bbox' [x, y, w, h], "
-                             f"got keys {sorted(d)}")
+            raise ValueError(
+                f"detections[{k}]: expected a 'box' (x0, y0, x1, y1) or a 'bbox' [x, y, w, h], got keys {sorted(d)}"
+            )
         score = d.get("score")
         out.append((int(obj_id), box, None if score is None else float(score)))
     return out
@@ -281,10 +297,21 @@ class PoseEstimator:
             its mesh hierarchy), for pictures of the reconstruction.
     """
 
-    def __init__(self, networks: Mapping[int, torch.nn.Module], objects: Mapping[int, ObjectModel], detector=None, *,
-                 pad: float = ROI_PAD, score_alpha: float = SCORE_ALPHA, lift_iterations: int = 3,
-                 reference_distance: float = 1000.0, mask_threshold: float = 0.5, detector_threshold: float = 0.3,
-                 max_detections: int = 20, mesh_faces: Mapping[int, Any] | None = None):
+    def __init__(
+        self,
+        networks: Mapping[int, torch.nn.Module],
+        objects: Mapping[int, ObjectModel],
+        detector=None,
+        *,
+        pad: float = ROI_PAD,
+        score_alpha: float = SCORE_ALPHA,
+        lift_iterations: int = 3,
+        reference_distance: float = 1000.0,
+        mask_threshold: float = 0.5,
+        detector_threshold: float = 0.3,
+        max_detections: int = 20,
+        mesh_faces: Mapping[int, Any] | None = None,
+    ):
         missing = sorted(set(networks) - set(objects))
         if missing:
             raise ValueError(f"objects: expected an ObjectModel for every network, missing obj_id {missing}")
@@ -308,8 +335,17 @@ class PoseEstimator:
     # -- construction ---------------------------------------------------------------------------
 
     @classmethod
-    def load(cls, checkpoints, *, objects: Mapping[int, ObjectModel] | None = None, models_dir=None, detector=None,
-             device: str = "cpu", fuse: bool = True, **options) -> "PoseEstimator":
+    def load(
+        cls,
+        checkpoints,
+        *,
+        objects: Mapping[int, ObjectModel] | None = None,
+        models_dir=None,
+        detector=None,
+        device: str = "cpu",
+        fuse: bool = True,
+        **options,
+    ) -> "PoseEstimator":
         """Loads pose networks from training checkpoints (``pymeshpose train``'s best.pt / last.pt).
 
         The network is rebuilt from the object's model and the checkpoint's config (ROI size, mesh
@@ -351,30 +387,42 @@ class PoseEstimator:
             if objects is not None and obj_id in objects:
                 model = objects[obj_id]
             else:
-                folder = Path(models_dir) if models_dir is not None else Path(config.bop_root) / config.dataset / "models"
+                folder = (
+                    Path(models_dir) if models_dir is not None else Path(config.bop_root) / config.dataset / "models"
+                )
                 ply = folder / f"obj_{obj_id:06d}.ply"
                 if not ply.is_file():
-                    raise FileNotFoundError(f"{path}: the model of object {obj_id} is not at {ply} (the training "
-                                            "dataset's models folder); pass models_dir or objects")
+                    raise FileNotFoundError(
+                        f"{path}: the model of object {obj_id} is not at {ply} (the training "
+                        "dataset's models folder); pass models_dir or objects"
+                    )
                 model = ObjectModel.from_bop(folder, obj_id)
-            hierarchy = build_mesh_hierarchy(model.vertices, model.faces, config.mesh_vertices, config.mesh_levels,
-                                             config.mesh_factor)
+            hierarchy = build_mesh_hierarchy(
+                model.vertices, model.faces, config.mesh_vertices, config.mesh_levels, config.mesh_factor
+            )
             if state["fingerprint"] and hierarchy.key != state["fingerprint"]:
-                raise CheckpointError(f"{path}: trained on mesh hierarchy {state['fingerprint'][:12]}..., the model "
-                                      f"of object {obj_id} gives {hierarchy.key[:12]}... (another mesh or settings)")
+                raise CheckpointError(
+                    f"{path}: trained on mesh hierarchy {state['fingerprint'][:12]}..., the model "
+                    f"of object {obj_id} gives {hierarchy.key[:12]}... (another mesh or settings)"
+                )
             from pymeshpose.models.posenet import MeshPoseNet
 
             net = MeshPoseNet.from_hierarchy(hierarchy, model.diameter, roi_size=config.roi_size)
             try:
                 net.load_state_dict(state["model"])
             except RuntimeError as e:
-                raise CheckpointError(f"{path}: the weights do not fit the network ({str(e).splitlines()[0]})") from None
+                raise CheckpointError(
+                    f"{path}: the weights do not fit the network ({str(e).splitlines()[0]})"
+                ) from None
             net = net.to(device).eval()
             if fuse:
                 net.fuse_batchnorm()
             networks[obj_id], models[obj_id] = net, model
-            faces[obj_id] = hierarchy.faces[0].cpu().numpy() if torch.is_tensor(hierarchy.faces[0]) \
+            faces[obj_id] = (
+                hierarchy.faces[0].cpu().numpy()
+                if torch.is_tensor(hierarchy.faces[0])
                 else np.asarray(hierarchy.faces[0])
+            )
             if detector is None and detector_state is None and isinstance(state.get("detector"), dict):
                 detector_state = (path, state["detector"])
         if isinstance(detector, (str, Path)):
@@ -432,8 +480,10 @@ class PoseEstimator:
         t_detect = 0.0
         if detections is None:
             if self.detector is None:
-                raise ValueError("detections: this estimator has no detector (its checkpoints hold none); pass "
-                                 "detections, e.g. [{'obj_id': 1, 'box': (x0, y0, x1, y1)}]")
+                raise ValueError(
+                    "detections: this estimator has no detector (its checkpoints hold none); pass "
+                    "detections, e.g. [{'obj_id': 1, 'box': (x0, y0, x1, y1)}]"
+                )
             t0 = time.perf_counter()
             detections = self.detect(image)
             t_detect = time.perf_counter() - t0
@@ -463,8 +513,18 @@ class PoseEstimator:
         return self.detector.detect(x, k=self.max_detections, score_threshold=self.detector_threshold)[0]
 
     @torch.inference_mode()
-    def estimate(self, image: np.ndarray, K, obj_id: int, boxes=None, *, rois=None,
-                 detection_scores: Sequence[float | None] | None = None, gt_masks=None, gt_centroids=None) -> list[Pose]:
+    def estimate(
+        self,
+        image: np.ndarray,
+        K,
+        obj_id: int,
+        boxes=None,
+        *,
+        rois=None,
+        detection_scores: Sequence[float | None] | None = None,
+        gt_masks=None,
+        gt_centroids=None,
+    ) -> list[Pose]:
         """Poses of one object from several boxes, run as one batch (what :meth:`predict` does per object).
 
         Ground-truth priors (the paper's Table 4 ablation) replace the network's intermediate
@@ -536,15 +596,22 @@ class PoseEstimator:
         K_roi = torch.from_numpy(A @ K).to(device=device, dtype=f64)
         # the network's float32 rotation, made exactly orthonormal in float64 (|det - 1| ~ 1e-7 otherwise)
         R_a = orthonormalize(out["R_a"].to(f64))
-        R, t = lift_from_mask_box(R_a, uv.to(f64), mask_box_diagonal(mask.to(f64)[:, 0],
-                                  self.mask_threshold), K_roi, net.hull.to(device), self.reference_distance,
-                                  self.lift_iterations)
+        R, t = lift_from_mask_box(
+            R_a,
+            uv.to(f64),
+            mask_box_diagonal(mask.to(f64)[:, 0], self.mask_threshold),
+            K_roi,
+            net.hull.to(device),
+            self.reference_distance,
+            self.lift_iterations,
+        )
         t_lift = time.perf_counter()
 
         residual = out["residual"].to(f64).cpu().numpy()
         rec = np.exp(-residual / (self.score_alpha * net.diameter))
-        uv_img = np.einsum("bij,bj->bi", np.linalg.inv(A), np.concatenate([uv.to(f64).cpu().numpy(),
-                                                                             np.ones((n, 1))], axis=1))[:, :2]
+        uv_img = np.einsum(
+            "bij,bj->bi", np.linalg.inv(A), np.concatenate([uv.to(f64).cpu().numpy(), np.ones((n, 1))], axis=1)
+        )[:, :2]
         R, t, R_a = R.cpu().numpy(), t.cpu().numpy(), R_a.cpu().numpy()
         masks = mask[:, 0].float().cpu().numpy()
         heatmaps = heatmap[:, 0].float().cpu().numpy()
@@ -554,12 +621,31 @@ class PoseEstimator:
             det = 1.0 if scores[k] is None else float(scores[k])
             # exp underflows to 0 for absurd residuals; the score stays in (0, 1]
             score = max(float(rec[k]) * det, np.finfo(np.float64).tiny) if det > 0 else np.finfo(np.float64).tiny
-            poses.append(Pose(obj_id=int(obj_id), R=R[k], t=t[k], score=min(score, 1.0), box=b[k].copy(),
-                              roi=rois[k].copy(), centroid=uv_img[k], mask=masks[k], heatmap=heatmaps[k],
-                              mesh=meshes[k], R_allo=R_a[k], residual=float(residual[k]),
-                              reconstruction_score=float(rec[k]), detection_score=det, roi_image=crops[k]))
-        self.last_timings = {"crop": t_crop - t_start, "network": t_net - t_crop, "lift": t_lift - t_net,
-                             "total": time.perf_counter() - t_start}
+            poses.append(
+                Pose(
+                    obj_id=int(obj_id),
+                    R=R[k],
+                    t=t[k],
+                    score=min(score, 1.0),
+                    box=b[k].copy(),
+                    roi=rois[k].copy(),
+                    centroid=uv_img[k],
+                    mask=masks[k],
+                    heatmap=heatmaps[k],
+                    mesh=meshes[k],
+                    R_allo=R_a[k],
+                    residual=float(residual[k]),
+                    reconstruction_score=float(rec[k]),
+                    detection_score=det,
+                    roi_image=crops[k],
+                )
+            )
+        self.last_timings = {
+            "crop": t_crop - t_start,
+            "network": t_net - t_crop,
+            "lift": t_lift - t_net,
+            "total": time.perf_counter() - t_start,
+        }
         return poses
 
 
@@ -573,7 +659,9 @@ def load_checkpoint_any(path, device: str = "cpu") -> dict[str, Any]:
     try:
         state = torch.load(path, map_location=device, weights_only=True)
     except Exception as e:  # noqa: BLE001 - any failure to read is reported with the file's name
-        raise CheckpointError(f"{path}: unreadable ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
+        raise CheckpointError(
+            f"{path}: unreadable ({str(e).splitlines()[0] if str(e) else type(e).__name__})"
+        ) from None
     if not isinstance(state, dict):
         raise CheckpointError(f"{path}: expected a dict, got {type(state).__name__}")
     return state

@@ -45,8 +45,13 @@ class OracleNet(nn.Module):
             res.append(r)
         R_a = torch.stack(Rs)
         mesh = self.canonical[None] @ R_a.mT
-        return {"masks": [torch.stack(masks)], "heatmaps": [torch.stack(heats)], "mesh": mesh, "R_a": R_a,
-                "residual": torch.tensor(res, dtype=torch.float32)}
+        return {
+            "masks": [torch.stack(masks)],
+            "heatmaps": [torch.stack(heats)],
+            "mesh": mesh,
+            "R_a": R_a,
+            "residual": torch.tensor(res, dtype=torch.float32),
+        }
 
 
 @pytest.fixture(scope="module")
@@ -129,7 +134,7 @@ def test_batched_equals_one_by_one(obj):
     est = PoseEstimator({1: _oracle(obj, image, masks, boxes)}, {1: obj})
     both = est.estimate(image, K, 1, boxes)
     for k in range(2):
-        one = est.estimate(image, K, 1, boxes[k:k + 1])[0]
+        one = est.estimate(image, K, 1, boxes[k : k + 1])[0]
         np.testing.assert_allclose(one.R, both[k].R, atol=1e-9)
         np.testing.assert_allclose(one.t, both[k].t, atol=1e-6)
 
@@ -137,7 +142,7 @@ def test_batched_equals_one_by_one(obj):
 def test_ground_truth_priors_replace_the_network_outputs(obj):
     image, masks, boxes = _scene(obj, POSES)
     net = _oracle(obj, image, masks, boxes)
-    for key, (mask, uv, R_a, r) in list(net.targets.items()):
+    for key, (mask, _, R_a, r) in list(net.targets.items()):
         net.targets[key] = (np.zeros_like(mask), np.array([3.0, 3.0]), R_a, r)  # a useless mask and centroid
     est = PoseEstimator({1: net}, {1: obj})
     centroids = np.stack([(K @ t)[:2] / (K @ t)[2] for _, t in POSES])
@@ -207,18 +212,21 @@ def test_parse_detections_formats():
     assert parse_detections([]) == [] and parse_detections(np.zeros((0, 6))) == []
 
 
-@pytest.mark.parametrize("bad, error, match", [
-    ([{"box": [0, 0, 1, 1]}], ValueError, "obj_id"),
-    ([{"obj_id": 1}], ValueError, "'box'"),
-    ([{"obj_id": 1, "box": [5, 5, 1, 9]}], ValueError, "x1 > x0"),
-    ([{"obj_id": 1, "box": [0, 0, 1]}], ValueError, "4 finite"),
-    ([{"obj_id": 1, "bbox": [0, 0, 0, 3]}], ValueError, "w, h > 0"),
-    ([{"obj_id": 1, "box": [0, 0, np.nan, 1]}], ValueError, "4 finite"),
-    (np.zeros((2, 4)), ValueError, r"\(N, 5\)"),
-    (np.array([[1.5, 0, 0, 1, 1]]), ValueError, "integer obj_id"),
-    ("boxes", TypeError, "list of dicts"),
-    ([(1, 0, 0, 1, 1)], TypeError, "expected a dict"),
-])
+@pytest.mark.parametrize(
+    "bad, error, match",
+    [
+        ([{"box": [0, 0, 1, 1]}], ValueError, "obj_id"),
+        ([{"obj_id": 1}], ValueError, "'box'"),
+        ([{"obj_id": 1, "box": [5, 5, 1, 9]}], ValueError, "x1 > x0"),
+        ([{"obj_id": 1, "box": [0, 0, 1]}], ValueError, "4 finite"),
+        ([{"obj_id": 1, "bbox": [0, 0, 0, 3]}], ValueError, "w, h > 0"),
+        ([{"obj_id": 1, "box": [0, 0, np.nan, 1]}], ValueError, "4 finite"),
+        (np.zeros((2, 4)), ValueError, r"\(N, 5\)"),
+        (np.array([[1.5, 0, 0, 1, 1]]), ValueError, "integer obj_id"),
+        ("boxes", TypeError, "list of dicts"),
+        ([(1, 0, 0, 1, 1)], TypeError, "expected a dict"),
+    ],
+)
 def test_parse_detections_errors(bad, error, match):
     with pytest.raises(error, match=match):
         parse_detections(bad)
@@ -240,16 +248,30 @@ def _fresh_checkpoint(path, bop_root, dataset, obj_id, roi_size=32, mesh_vertice
     from pymeshpose.models.posenet import MeshPoseNet
     from pymeshpose.train import TrainConfig, save_checkpoint
 
-    config = TrainConfig(bop_root=str(bop_root), dataset=dataset, obj_id=obj_id, roi_size=roi_size,
-                         mesh_vertices=mesh_vertices)
+    config = TrainConfig(
+        bop_root=str(bop_root), dataset=dataset, obj_id=obj_id, roi_size=roi_size, mesh_vertices=mesh_vertices
+    )
     model = ObjectModel.from_bop(bop_root / dataset / "models", obj_id)
-    hierarchy = build_mesh_hierarchy(model.vertices, model.faces, mesh_vertices, config.mesh_levels,
-                                     config.mesh_factor)
+    hierarchy = build_mesh_hierarchy(model.vertices, model.faces, mesh_vertices, config.mesh_levels, config.mesh_factor)
     torch.manual_seed(0)
     net = MeshPoseNet.from_hierarchy(hierarchy, model.diameter, roi_size=roi_size)
-    save_checkpoint(path, {"obj_id": obj_id, "fingerprint": hierarchy.key, "config": config.to_dict(), "epoch": 0,
-                           "epoch_step": 0, "step": 0, "model": net.state_dict(), "optimizer": {}, "rng": [],
-                           "history": [], "best": None, "epoch_sums": {}})
+    save_checkpoint(
+        path,
+        {
+            "obj_id": obj_id,
+            "fingerprint": hierarchy.key,
+            "config": config.to_dict(),
+            "epoch": 0,
+            "epoch_step": 0,
+            "step": 0,
+            "model": net.state_dict(),
+            "optimizer": {},
+            "rng": [],
+            "history": [],
+            "best": None,
+            "epoch_sums": {},
+        },
+    )
     return path
 
 

@@ -17,12 +17,17 @@ from pathlib import Path
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="pymeshpose bench",
-                                description="Run the benchmark scripts under bench/ (of a pymeshpose source checkout).",
-                                epilog="Arguments after -- are passed to every script.")
+    p = argparse.ArgumentParser(
+        prog="pymeshpose bench",
+        description="Run the benchmark scripts under bench/ (of a pymeshpose source checkout).",
+        epilog="Arguments after -- are passed to every script.",
+    )
     p.add_argument("names", nargs="*", metavar="NAME", help="scripts to run, e.g. fps (default: all)")
-    p.add_argument("--bench-dir", metavar="DIR",
-                   help="the bench folder (default: ./bench, else the one beside the installed package's source)")
+    p.add_argument(
+        "--bench-dir",
+        metavar="DIR",
+        help="the bench folder (default: ./bench, else the one beside the installed package's source)",
+    )
     p.add_argument("--list", action="store_true", help="list the available scripts and exit")
     return p
 
@@ -46,8 +51,8 @@ def find_bench_dir(given: str | None = None) -> Path | None:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    extra = argv[argv.index("--") + 1:] if "--" in argv else []
-    argv = argv[:argv.index("--")] if "--" in argv else argv
+    extra = argv[argv.index("--") + 1 :] if "--" in argv else []
+    argv = argv[: argv.index("--")] if "--" in argv else argv
     try:
         args = _parser().parse_args(argv)
     except SystemExit as e:
@@ -63,8 +68,10 @@ def main(argv: list[str] | None = None) -> int:
     names = args.names or available
     missing = [n for n in names if n not in available]
     if missing:
-        return _fail(f"{', '.join(str(folder / (n + '.py')) for n in missing)} not found (available: "
-                     f"{', '.join(available) or 'none'})")
+        return _fail(
+            f"{', '.join(str(folder / (n + '.py')) for n in missing)} not found (available: "
+            f"{', '.join(available) or 'none'})"
+        )
     if not names:
         return _fail(f"no benchmark scripts in {folder}")
     status = 0

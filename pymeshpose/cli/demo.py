@@ -35,26 +35,47 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="pymeshpose demo",
         description="Build (or pick) an object, synthesise training data, train for a few minutes, evaluate and "
-                    "write a report folder with tables and pictures.")
+        "write a report folder with tables and pictures.",
+    )
     p.add_argument("--out", default="pymeshpose-demo", metavar="DIR", help="output folder (default ./pymeshpose-demo)")
-    p.add_argument("--minutes", type=float, default=6.0, metavar="M",
-                   help="training budget in minutes of wall-clock time (default 6; the whole demo takes ~10)")
+    p.add_argument(
+        "--minutes",
+        type=float,
+        default=6.0,
+        metavar="M",
+        help="training budget in minutes of wall-clock time (default 6; the whole demo takes ~10)",
+    )
     p.add_argument("--bop-root", metavar="ROOT", help="use an object of this BOP root instead of the demo object")
     p.add_argument("--dataset", metavar="NAME", help="BOP dataset name with --bop-root, e.g. lmo")
     p.add_argument("--obj", type=int, default=1, metavar="ID", help="BOP object id with --bop-root (default 1)")
-    p.add_argument("--backgrounds", metavar="DIR",
-                   help="folder of background photographs (default: procedural textures)")
+    p.add_argument(
+        "--backgrounds", metavar="DIR", help="folder of background photographs (default: procedural textures)"
+    )
     p.add_argument("--train-images", type=int, metavar="N", help="synthetic training images (default: from --minutes)")
-    p.add_argument("--test-images", type=int, default=60, metavar="N",
-                   help="synthetic test images when the dataset has no real test split (default 60)")
-    p.add_argument("--roi-size", type=int, default=64, metavar="S",
-                   help="ROI side in pixels, a multiple of 32 (default 64: small, for a CPU)")
-    p.add_argument("--mesh-vertices", type=int, default=500, metavar="V",
-                   help="vertices of the reconstructed mesh (default 500)")
+    p.add_argument(
+        "--test-images",
+        type=int,
+        default=60,
+        metavar="N",
+        help="synthetic test images when the dataset has no real test split (default 60)",
+    )
+    p.add_argument(
+        "--roi-size",
+        type=int,
+        default=64,
+        metavar="S",
+        help="ROI side in pixels, a multiple of 32 (default 64: small, for a CPU)",
+    )
+    p.add_argument(
+        "--mesh-vertices", type=int, default=500, metavar="V", help="vertices of the reconstructed mesh (default 500)"
+    )
     p.add_argument("--workers", type=int, default=2, metavar="N", help="processes for data synthesis (default 2)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--quick", action="store_true",
-                   help="a smoke test: 8 training and 4 test images, one epoch, 32-pixel ROIs, no worker processes")
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="a smoke test: 8 training and 4 test images, one epoch, 32-pixel ROIs, no worker processes",
+    )
     p.add_argument("--threads", type=int, metavar="N", help="torch and native-core threads")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bars")
     return p
@@ -117,18 +138,34 @@ def _training_curve(run_dir: Path, folder: Path) -> Path | None:
     if not rows:
         return None
     epochs = [r.get("epoch", k + 1) for k, r in enumerate(rows)]
-    curves = {k: (epochs, [r[k] for r in rows]) for k in ("train_total", "train_L_s", "train_L_g", "train_L_a")
-              if all(k in r and r[k] is not None for r in rows)}
+    curves = {
+        k: (epochs, [r[k] for r in rows])
+        for k in ("train_total", "train_L_s", "train_L_g", "train_L_a")
+        if all(k in r and r[k] is not None for r in rows)
+    }
     if not curves:
         return None
     image = plot_curves(curves, "epoch", "loss", "Training losses")
     return save_png(folder / "training.png", image)
 
 
-def run_demo(out, *, bop_root=None, dataset: str | None = None, obj_id: int = 1, minutes: float = 6.0,
-             backgrounds=None, train_images: int | None = None, test_images: int = 60, roi_size: int = 64,
-             mesh_vertices: int = 500, workers: int = 2, seed: int = 0, progress: bool = True,
-             quick: bool = False) -> dict:
+def run_demo(
+    out,
+    *,
+    bop_root=None,
+    dataset: str | None = None,
+    obj_id: int = 1,
+    minutes: float = 6.0,
+    backgrounds=None,
+    train_images: int | None = None,
+    test_images: int = 60,
+    roi_size: int = 64,
+    mesh_vertices: int = 500,
+    workers: int = 2,
+    seed: int = 0,
+    progress: bool = True,
+    quick: bool = False,
+) -> dict:
     """Runs the demo (module docstring) and returns a summary dict (also written to report/summary.json)."""
     from pymeshpose.cli.eval import evaluate_checkpoints
     from pymeshpose.data.demo_object import DEMO_DATASET, DEMO_OBJ_ID, write_demo_dataset
@@ -168,23 +205,60 @@ def run_demo(out, *, bop_root=None, dataset: str | None = None, obj_id: int = 1,
     clock.done(detail)
 
     clock.step(f"2. synthesising {train_images} training images")
-    synthesize(src_root, dataset, [obj_id], data, train_images, split="train_synth", backgrounds=backgrounds,
-               seed=seed, workers=workers, poses=poses, occluder_ids=occluders, progress=progress)
+    synthesize(
+        src_root,
+        dataset,
+        [obj_id],
+        data,
+        train_images,
+        split="train_synth",
+        backgrounds=backgrounds,
+        seed=seed,
+        workers=workers,
+        poses=poses,
+        occluder_ids=occluders,
+        progress=progress,
+    )
     real_test = bop_root is not None and (Path(bop_root) / dataset / "test").is_dir()
     if real_test:
         test_root, test_split = Path(bop_root), "test"
     else:
-        synthesize(src_root, dataset, [obj_id], data, test_images, split="test_synth", backgrounds=backgrounds,
-                   seed=seed + 1_000_003, workers=workers, poses=poses, occluder_ids=occluders, progress=progress)
+        synthesize(
+            src_root,
+            dataset,
+            [obj_id],
+            data,
+            test_images,
+            split="test_synth",
+            backgrounds=backgrounds,
+            seed=seed + 1_000_003,
+            workers=workers,
+            poses=poses,
+            occluder_ids=occluders,
+            progress=progress,
+        )
         test_root, test_split = data, "test_synth"
-    clock.done(f"test images: {'the real ' + str(test_root / dataset / 'test') if real_test else f'{test_images} synthetic'}")
+    clock.done(
+        f"test images: {'the real ' + str(test_root / dataset / 'test') if real_test else f'{test_images} synthetic'}"
+    )
 
     budget = 60.0 * minutes
     clock.step(f"3. training for ~{budget / 60:.1f} min")
     run_dir = out / "run"
-    config = TrainConfig(bop_root=str(data), dataset=dataset, obj_id=obj_id, split="train_synth", epochs=1,
-                         batch_size=8, roi_size=roi_size, mesh_vertices=mesh_vertices, val_fraction=0.0, seed=seed,
-                         workers=0, progress=progress)
+    config = TrainConfig(
+        bop_root=str(data),
+        dataset=dataset,
+        obj_id=obj_id,
+        split="train_synth",
+        epochs=1,
+        batch_size=8,
+        roi_size=roi_size,
+        mesh_vertices=mesh_vertices,
+        val_fraction=0.0,
+        seed=seed,
+        workers=0,
+        progress=progress,
+    )
     if (run_dir / "last.pt").exists():
         raise FileExistsError(f"{run_dir}: holds a previous demo run; remove {out} or choose another --out")
     training = _train_for(config, run_dir, budget, progress)
@@ -194,21 +268,38 @@ def run_demo(out, *, bop_root=None, dataset: str | None = None, obj_id: int = 1,
     # no validation split (the test split is the evaluation): the last checkpoint is the most trained
     checkpoint = run_dir / "last.pt"
     estimator = PoseEstimator.load(checkpoint, models_dir=data / dataset / "models")
-    result = evaluate_checkpoints(estimator, test_root, dataset, report, split=test_split,
-                                  targets="bop19" if real_test else None, obj_ids=[obj_id], progress=progress,
-                                  title=f"pymeshpose demo: {detail}",
-                                  names={obj_id: "demo object"} if bop_root is None else None)
+    result = evaluate_checkpoints(
+        estimator,
+        test_root,
+        dataset,
+        report,
+        split=test_split,
+        targets="bop19" if real_test else None,
+        obj_ids=[obj_id],
+        progress=progress,
+        title=f"pymeshpose demo: {detail}",
+        names={obj_id: "demo object"} if bop_root is None else None,
+    )
     evaluation = result["evaluation"]
     clock.done()
 
     clock.step("5. report")
     curve = _training_curve(run_dir, report)
     summary = {
-        "object": detail, "dataset": dataset, "obj_id": obj_id, "train_images": train_images,
-        "test": f"{test_root / dataset / test_split}", "roi_size": roi_size, "mesh_vertices": mesh_vertices,
-        "training": training, "checkpoint": str(checkpoint), "metrics": evaluation.per_object[obj_id],
+        "object": detail,
+        "dataset": dataset,
+        "obj_id": obj_id,
+        "train_images": train_images,
+        "test": f"{test_root / dataset / test_split}",
+        "roi_size": roi_size,
+        "mesh_vertices": mesh_vertices,
+        "training": training,
+        "checkpoint": str(checkpoint),
+        "metrics": evaluation.per_object[obj_id],
         "self_validation": {k: evaluation.self_validation[k] for k in ("spearman_score_rot", "spearman_residual_rot")},
-        "timing": result["timing"], "steps_s": dict(clock.steps), "total_s": clock.total,
+        "timing": result["timing"],
+        "steps_s": dict(clock.steps),
+        "total_s": clock.total,
     }
     from pymeshpose.eval.evaluate import _jsonable
 
@@ -217,8 +308,10 @@ def run_demo(out, *, bop_root=None, dataset: str | None = None, obj_id: int = 1,
     clock.done(str(report / "README.md"))
     m = evaluation.per_object[obj_id]
     print(f"\n{metrics_table(evaluation)}")
-    print(f"ADD(-S) recall {100 * m['add_recall']:.1f}%, 2D projection recall {100 * m['proj_recall']:.1f}%, "
-          f"mean rotation error {m['mean_rot_deg']:.1f} deg, in {clock.total / 60:.1f} min; report: {report}")
+    print(
+        f"ADD(-S) recall {100 * m['add_recall']:.1f}%, 2D projection recall {100 * m['proj_recall']:.1f}%, "
+        f"mean rotation error {m['mean_rot_deg']:.1f} deg, in {clock.total / 60:.1f} min; report: {report}"
+    )
     return summary
 
 
@@ -226,23 +319,36 @@ def _write_readme(report: Path, summary: dict, table: str, files: dict, curve: P
     t = summary["training"]
     timing = summary["timing"]
     lines = [
-        "# pymeshpose demo report", "",
+        "# pymeshpose demo report",
+        "",
         f"Object: {summary['object']}. Training: {summary['train_images']} synthetic images, "
         f"{t['epochs']} epochs in {t['seconds'] / 60:.1f} min (ROI {summary['roi_size']} px, "
         f"{summary['mesh_vertices']}-vertex mesh). Test images: `{summary['test']}`, ROIs from the ground-truth "
-        "visible boxes.", "",
+        "visible boxes.",
+        "",
         "A few minutes of CPU training gives a rough model: these numbers show the pipeline working, not the "
-        "accuracy of a full training (the paper trains 20 epochs on a GPU).", "",
-        "## Metrics", "", table, "",
+        "accuracy of a full training (the paper trains 20 epochs on a GPU).",
+        "",
+        "## Metrics",
+        "",
+        table,
+        "",
         f"Estimation: {1000 * timing['mean_image_s']:.1f} ms per image; per estimate "
-        + ", ".join(f"{k} {1e3 * v:.2f} ms" for k, v in timing["per_estimate_s"].items() if v > 0) + ".", "",
+        + ", ".join(f"{k} {1e3 * v:.2f} ms" for k, v in timing["per_estimate_s"].items() if v > 0)
+        + ".",
+        "",
         f"Self-validation: Spearman correlation of the score with the rotation error "
-        f"{summary['self_validation']['spearman_score_rot']:.3f} (negative is useful).", "",
+        f"{summary['self_validation']['spearman_score_rot']:.3f} (negative is useful).",
+        "",
         "Details: [metrics.md](metrics.md), [metrics.csv](metrics.csv), [results.json](results.json); BOP results: "
-        f"[{files['bop_csv'].name}]({files['bop_csv'].name}).", "",
-        "## Pictures", "",
-        "![accuracy-threshold curve](accuracy_curve.png)", "",
-        "![pose error per residual band](residual_hist.png)", "",
+        f"[{files['bop_csv'].name}]({files['bop_csv'].name}).",
+        "",
+        "## Pictures",
+        "",
+        "![accuracy-threshold curve](accuracy_curve.png)",
+        "",
+        "![pose error per residual band](residual_hist.png)",
+        "",
     ]
     if curve is not None:
         lines += ["![training losses](training.png)", ""]
@@ -278,10 +384,22 @@ def main(argv: list[str] | None = None) -> int:
     if args.threads is not None:
         pymeshpose.set_num_threads(args.threads)
     try:
-        run_demo(args.out, bop_root=args.bop_root, dataset=args.dataset, obj_id=args.obj, minutes=args.minutes,
-                 backgrounds=args.backgrounds, train_images=args.train_images, test_images=args.test_images,
-                 roi_size=args.roi_size, mesh_vertices=args.mesh_vertices, workers=args.workers, seed=args.seed,
-                 progress=args.progress, quick=args.quick)
+        run_demo(
+            args.out,
+            bop_root=args.bop_root,
+            dataset=args.dataset,
+            obj_id=args.obj,
+            minutes=args.minutes,
+            backgrounds=args.backgrounds,
+            train_images=args.train_images,
+            test_images=args.test_images,
+            roi_size=args.roi_size,
+            mesh_vertices=args.mesh_vertices,
+            workers=args.workers,
+            seed=args.seed,
+            progress=args.progress,
+            quick=args.quick,
+        )
     except (FileNotFoundError, FileExistsError, ValueError, DatasetError, CheckpointError) as e:
         return _fail(str(e))
     except KeyboardInterrupt:

@@ -22,21 +22,33 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="pymeshpose eval",
         description="Evaluate checkpoints on a BOP split: per-object ADD(-S), 2D projection, AUC, rotation and "
-                    "translation errors, self-validation; tables, BOP results CSV and pictures in --out.")
+        "translation errors, self-validation; tables, BOP results CSV and pictures in --out.",
+    )
     p.add_argument("--checkpoint", nargs="+", required=True, metavar="CKPT", help="checkpoint(s), one per object")
     p.add_argument("--bop-root", required=True, metavar="ROOT", help="folder holding BOP datasets")
     p.add_argument("--dataset", required=True, metavar="NAME", help="BOP dataset name, e.g. lmo")
     p.add_argument("--split", default="test", help="split folder (default test)")
-    p.add_argument("--targets", default="bop19", metavar="bop19|all|FILE",
-                   help="bop19: the dataset's test_targets_bop19.json when present (default); all: every GT "
-                        "instance; or a targets file")
+    p.add_argument(
+        "--targets",
+        default="bop19",
+        metavar="bop19|all|FILE",
+        help="bop19: the dataset's test_targets_bop19.json when present (default); all: every GT "
+        "instance; or a targets file",
+    )
     p.add_argument("--obj", type=int, nargs="+", metavar="ID", help="objects to evaluate (default: all checkpoints')")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    p.add_argument("--boxes", default="gt", metavar="gt|detector|FILE",
-                   help="ROIs from the ground-truth visible boxes (default), the checkpoint's detector, or a BOP "
-                        "detections JSON file")
-    p.add_argument("--gt-mask", action="store_true",
-                   help="ground-truth mask prior (mask_visib files; rendered from the GT poses when the split has none)")
+    p.add_argument(
+        "--boxes",
+        default="gt",
+        metavar="gt|detector|FILE",
+        help="ROIs from the ground-truth visible boxes (default), the checkpoint's detector, or a BOP "
+        "detections JSON file",
+    )
+    p.add_argument(
+        "--gt-mask",
+        action="store_true",
+        help="ground-truth mask prior (mask_visib files; rendered from the GT poses when the split has none)",
+    )
     p.add_argument("--gt-centroid", action="store_true", help="ground-truth centroid prior (projected model origin)")
     p.add_argument("--models-dir", metavar="DIR", help="models folder (default: ROOT/NAME/models)")
     p.add_argument("--pictures", type=int, default=6, metavar="N", help="pictures to draw (default 6, 0: none)")
@@ -51,10 +63,25 @@ def _fail(message: str) -> int:
     return 2
 
 
-def evaluate_checkpoints(estimator, bop_root, dataset: str, out, *, split: str = "test", targets="bop19",
-                         obj_ids=None, boxes="gt", gt_mask: bool = False, gt_centroid: bool = False, pictures: int = 6,
-                         max_images: int | None = None, progress: bool = True, title: str | None = None,
-                         notes: str = "", names: dict | None = None) -> dict:
+def evaluate_checkpoints(
+    estimator,
+    bop_root,
+    dataset: str,
+    out,
+    *,
+    split: str = "test",
+    targets="bop19",
+    obj_ids=None,
+    boxes="gt",
+    gt_mask: bool = False,
+    gt_centroid: bool = False,
+    pictures: int = 6,
+    max_images: int | None = None,
+    progress: bool = True,
+    title: str | None = None,
+    notes: str = "",
+    names: dict | None = None,
+) -> dict:
     """Runs the estimator on a split and writes the whole evaluation folder (what the command does).
 
     ``names``: {obj_id: name} for the tables (default: LINEMOD's names on lm / lmo).
@@ -67,25 +94,42 @@ def evaluate_checkpoints(estimator, bop_root, dataset: str, out, *, split: str =
     from pymeshpose.eval.run import bop_results_rows, run_evaluation, timing_summary, write_pictures
 
     out = Path(out)
-    run = run_evaluation(estimator, bop_root, dataset, split, targets=targets, obj_ids=obj_ids, boxes=boxes,
-                         gt_mask=gt_mask, gt_centroid=gt_centroid, progress=progress, max_images=max_images)
+    run = run_evaluation(
+        estimator,
+        bop_root,
+        dataset,
+        split,
+        targets=targets,
+        obj_ids=obj_ids,
+        boxes=boxes,
+        gt_mask=gt_mask,
+        gt_centroid=gt_centroid,
+        progress=progress,
+        max_images=max_images,
+    )
     if names is None:
         names = LMO_NAMES if dataset in ("lm", "lmo") else {}
-    objects = {o: EvalObject.from_model(estimator.object(o), names.get(o, "")) for o in
-               {g["obj_id"] for g in run.ground_truth}}
+    objects = {
+        o: EvalObject.from_model(estimator.object(o), names.get(o, "")) for o in {g["obj_id"] for g in run.ground_truth}
+    }
     evaluation = evaluate_poses(run.predictions, run.ground_truth, objects)
     timing = timing_summary(run)
     priors = [n for n, on in (("GT mask", gt_mask), ("GT centroid", gt_centroid)) if on]
-    box_text = {"gt": "ground-truth visible boxes", "detector": "the checkpoint's detector"}.get(str(boxes),
-                                                                                                  f"detections {boxes}")
+    box_text = {"gt": "ground-truth visible boxes", "detector": "the checkpoint's detector"}.get(
+        str(boxes), f"detections {boxes}"
+    )
     text = (f"{notes}\n\n" if notes else "") + (
         f"Dataset `{dataset}`, split `{split}`, {timing['images']} images, ROIs from {box_text}"
-        + (f", priors: {', '.join(priors)}" if priors else "") + ". "
+        + (f", priors: {', '.join(priors)}" if priors else "")
+        + ". "
         f"Estimation time: {1000 * timing['mean_image_s']:.1f} ms per image; per estimate "
-        + ", ".join(f"{k} {1e3 * v:.2f} ms" for k, v in timing["per_estimate_s"].items() if v > 0) + ".")
+        + ", ".join(f"{k} {1e3 * v:.2f} ms" for k, v in timing["per_estimate_s"].items() if v > 0)
+        + "."
+    )
     paper = PAPER_OCCLUSION_PROJ2D if dataset == "lmo" else None
-    files = write_report(evaluation, out, title=title or f"pymeshpose evaluation: {dataset} {split}", paper=paper,
-                         notes=text)
+    files = write_report(
+        evaluation, out, title=title or f"pymeshpose evaluation: {dataset} {split}", paper=paper, notes=text
+    )
     bop_csv = out / f"pymeshpose_{dataset}-{split}.csv"
     save_bop_results(bop_csv, bop_results_rows(run))
     files["bop_csv"] = bop_csv
@@ -123,10 +167,21 @@ def main(argv: list[str] | None = None) -> int:
         estimator = pymeshpose.PoseEstimator.load(args.checkpoint, models_dir=args.models_dir or root / "models")
         if boxes == "detector" and estimator.detector is None:
             return _fail("--boxes detector: the checkpoints hold no detector")
-        result = evaluate_checkpoints(estimator, args.bop_root, args.dataset, args.out, split=args.split,
-                                      targets=targets, obj_ids=args.obj, boxes=boxes, gt_mask=args.gt_mask,
-                                      gt_centroid=args.gt_centroid, pictures=args.pictures,
-                                      max_images=args.max_images, progress=args.progress)
+        result = evaluate_checkpoints(
+            estimator,
+            args.bop_root,
+            args.dataset,
+            args.out,
+            split=args.split,
+            targets=targets,
+            obj_ids=args.obj,
+            boxes=boxes,
+            gt_mask=args.gt_mask,
+            gt_centroid=args.gt_centroid,
+            pictures=args.pictures,
+            max_images=args.max_images,
+            progress=args.progress,
+        )
     except (CheckpointError, FileNotFoundError, ValueError, TypeError) as e:
         return _fail(str(e))
     print(metrics_table(result["evaluation"]), end="")

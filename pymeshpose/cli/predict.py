@@ -20,18 +20,40 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="pymeshpose predict",
         description="Estimate the 6D poses (R, t in mm, camera frame) of known objects in one RGB image. "
-                    "Boxes come from --box / --detections, or from the checkpoint's detector.")
-    p.add_argument("--checkpoint", nargs="+", required=True, metavar="CKPT",
-                   help="trained checkpoint(s) (pymeshpose train's best.pt), one per object")
+        "Boxes come from --box / --detections, or from the checkpoint's detector.",
+    )
+    p.add_argument(
+        "--checkpoint",
+        nargs="+",
+        required=True,
+        metavar="CKPT",
+        help="trained checkpoint(s) (pymeshpose train's best.pt), one per object",
+    )
     p.add_argument("--image", required=True, metavar="PATH", help="RGB image (PNG/JPEG)")
-    p.add_argument("--camera", required=True, metavar="CAMERA.json",
-                   help="BOP camera file (fx, fy, cx, cy), or a JSON object with 'cam_K' (9 numbers, row-major)")
-    p.add_argument("--box", nargs=5, action="append", type=float, metavar=("OBJ", "X0", "Y0", "X1", "Y1"),
-                   help="a detection: object id and box corners in pixels (repeatable)")
-    p.add_argument("--detections", metavar="FILE",
-                   help="JSON list of detections: {obj_id|category_id, box [x0, y0, x1, y1] | bbox [x, y, w, h], score}")
-    p.add_argument("--models-dir", metavar="DIR",
-                   help="BOP models folder of the objects (default: the training dataset's, from the checkpoint)")
+    p.add_argument(
+        "--camera",
+        required=True,
+        metavar="CAMERA.json",
+        help="BOP camera file (fx, fy, cx, cy), or a JSON object with 'cam_K' (9 numbers, row-major)",
+    )
+    p.add_argument(
+        "--box",
+        nargs=5,
+        action="append",
+        type=float,
+        metavar=("OBJ", "X0", "Y0", "X1", "Y1"),
+        help="a detection: object id and box corners in pixels (repeatable)",
+    )
+    p.add_argument(
+        "--detections",
+        metavar="FILE",
+        help="JSON list of detections: {obj_id|category_id, box [x0, y0, x1, y1] | bbox [x, y, w, h], score}",
+    )
+    p.add_argument(
+        "--models-dir",
+        metavar="DIR",
+        help="BOP models folder of the objects (default: the training dataset's, from the checkpoint)",
+    )
     p.add_argument("--out-image", metavar="PNG", help="also write the image with the estimated contours (blue)")
     p.add_argument("--threads", type=int, metavar="N", help="torch and native-core threads")
     return p
@@ -92,7 +114,9 @@ def main(argv: list[str] | None = None) -> int:
             detections = (detections or []) + extra
         estimator = pymeshpose.PoseEstimator.load(args.checkpoint, models_dir=args.models_dir)
         if detections is None and estimator.detector is None:
-            return _fail("no detections: the checkpoint has no detector; give --box OBJ X0 Y0 X1 Y1 or --detections FILE")
+            return _fail(
+                "no detections: the checkpoint has no detector; give --box OBJ X0 Y0 X1 Y1 or --detections FILE"
+            )
         poses = estimator.predict(image, K, detections)
     except (CheckpointError, FileNotFoundError, ValueError, TypeError) as e:
         return _fail(str(e))

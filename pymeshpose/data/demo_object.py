@@ -40,9 +40,9 @@ DEMO_CAMERA = {
 _SEMI_AXES = np.array([55.0, 39.0, 28.0])
 # (amplitude, unit centre direction (unnormalised here), width) of each bump
 _BUMPS = (
-    (0.80, (0.8, 0.5, 0.3), 0.30),    # a horn towards +x +y
+    (0.80, (0.8, 0.5, 0.3), 0.30),  # a horn towards +x +y
     (0.35, (-0.3, -0.9, 0.4), 0.30),  # a knob towards -y
-    (0.70, (-0.2, 0.1, 1.0), 0.22),   # a fin on top
+    (0.70, (-0.2, 0.1, 1.0), 0.22),  # a fin on top
     (0.25, (-0.9, 0.3, -0.3), 0.45),  # a wide bulge at the back
 )
 _SPOTS = (  # (centre direction, RGB), saturated spots on the surface
@@ -105,8 +105,13 @@ def make_demo_object(subdivisions: int = 4, obj_id: int = DEMO_OBJ_ID) -> Object
         w = np.exp(-((n - _unit(centre)) ** 2).sum(axis=1) / (2 * 0.12**2))[:, None]
         rgb = (1 - w) * rgb + w * (np.array(color) / 255.0)
     colors = np.round(255 * np.clip(rgb, 0, 1)).astype(np.uint8)
-    return ObjectModel(vertices, np.asarray(sphere.faces, dtype=np.int64), colors=colors, obj_id=obj_id,
-                       source="pymeshpose demo object")
+    return ObjectModel(
+        vertices,
+        np.asarray(sphere.faces, dtype=np.int64),
+        colors=colors,
+        obj_id=obj_id,
+        source="pymeshpose demo object",
+    )
 
 
 def write_demo_dataset(root, dataset: str = DEMO_DATASET, obj: ObjectModel | None = None) -> Path:

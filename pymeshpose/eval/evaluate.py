@@ -113,11 +113,16 @@ class Evaluation:
 
     def to_dict(self) -> dict:
         """JSON-ready dict (infinities as None)."""
-        return _jsonable({
-            "settings": self.settings, "per_object": {str(k): v for k, v in self.per_object.items()},
-            "mean": self.mean, "self_validation": self.self_validation, "false_positives": self.false_positives,
-            "instances": self.instances,
-        })
+        return _jsonable(
+            {
+                "settings": self.settings,
+                "per_object": {str(k): v for k, v in self.per_object.items()},
+                "mean": self.mean,
+                "self_validation": self.self_validation,
+                "false_positives": self.false_positives,
+                "instances": self.instances,
+            }
+        )
 
 
 def _jsonable(x: Any) -> Any:
@@ -146,8 +151,9 @@ def _as_pose(d: Mapping, where: str) -> tuple[np.ndarray, np.ndarray]:
     return R, t
 
 
-def pose_errors(obj: EvalObject, R: np.ndarray, t: np.ndarray, R_gt: np.ndarray, t_gt: np.ndarray,
-                K: np.ndarray) -> dict[str, np.ndarray]:
+def pose_errors(
+    obj: EvalObject, R: np.ndarray, t: np.ndarray, R_gt: np.ndarray, t_gt: np.ndarray, K: np.ndarray
+) -> dict[str, np.ndarray]:
     """Errors of P estimated poses against P ground-truth poses of one object.
 
     Args:
@@ -213,8 +219,13 @@ def rank_correlation(x: Sequence[float], y: Sequence[float]) -> float:
     return float((ra * rb).sum() / den) if den > 0 else math.nan
 
 
-def residual_bands(z: Sequence[float], rot_deg: Sequence[float], add_rel: Sequence[float],
-                   add_correct: Sequence[bool], edges: Sequence[float] = RESIDUAL_BANDS) -> list[dict]:
+def residual_bands(
+    z: Sequence[float],
+    rot_deg: Sequence[float],
+    add_rel: Sequence[float],
+    add_correct: Sequence[bool],
+    edges: Sequence[float] = RESIDUAL_BANDS,
+) -> list[dict]:
     """Mean pose errors per band of standardised residual (the paper's Fig. 6 histogram).
 
     Args:
@@ -231,12 +242,16 @@ def residual_bands(z: Sequence[float], rot_deg: Sequence[float], add_rel: Sequen
     for lo, hi in zip(edges[:-1], edges[1:]):
         sel = (z >= lo) & (z < hi)
         n = int(sel.sum())
-        bands.append({
-            "low": lo, "high": hi, "count": n,
-            "mean_rot_deg": float(rot[sel].mean()) if n else math.nan,
-            "mean_add_rel": float(rel[sel].mean()) if n else math.nan,
-            "add_recall": float(ok[sel].mean()) if n else math.nan,
-        })
+        bands.append(
+            {
+                "low": lo,
+                "high": hi,
+                "count": n,
+                "mean_rot_deg": float(rot[sel].mean()) if n else math.nan,
+                "mean_add_rel": float(rel[sel].mean()) if n else math.nan,
+                "add_recall": float(ok[sel].mean()) if n else math.nan,
+            }
+        )
     return bands
 
 
@@ -253,13 +268,19 @@ def _summarise(rows: list[dict], obj: EvalObject, auc_max: float) -> dict:
         return float(f([r[key] for r in found])) if found else math.nan
 
     return {
-        "obj_id": obj.obj_id, "name": obj.name, "symmetric": obj.symmetric, "diameter": obj.diameter,
-        "count": n, "found": len(found),
+        "obj_id": obj.obj_id,
+        "name": obj.name,
+        "symmetric": obj.symmetric,
+        "diameter": obj.diameter,
+        "count": n,
+        "found": len(found),
         "add_recall": float(np.mean([r["add_correct"] for r in rows])) if n else math.nan,
         "proj_recall": float(np.mean([r["proj_correct"] for r in rows])) if n else math.nan,
         "auc": metrics.auc(add, auc_max) if n else math.nan,
-        "mean_add_mm": mean("add_mm"), "mean_proj_px": mean("proj_px"),
-        "mean_rot_deg": mean("rot_deg"), "median_rot_deg": mean("rot_deg", np.median),
+        "mean_add_mm": mean("add_mm"),
+        "mean_proj_px": mean("proj_px"),
+        "mean_rot_deg": mean("rot_deg"),
+        "median_rot_deg": mean("rot_deg", np.median),
         "mean_trans_mm": mean("trans_mm"),
     }
 
@@ -314,8 +335,9 @@ def evaluate_poses(
     for k, p in enumerate(predictions):
         key = (int(p["scene_id"]), int(p["im_id"]), int(p["obj_id"]))
         R, t = _as_pose(p, f"predictions[{k}]")
-        preds.setdefault(key, []).append({"R": R, "t": t, "score": float(p.get("score", 1.0)),
-                                          "residual": float(p.get("residual", math.nan))})
+        preds.setdefault(key, []).append(
+            {"R": R, "t": t, "score": float(p.get("score", 1.0)), "residual": float(p.get("residual", math.nan))}
+        )
 
     # every (prediction, ground truth) pair of an image and object, batched per object over all images
     pairs: dict[int, list[tuple[dict, dict]]] = {}
@@ -324,9 +346,14 @@ def evaluate_poses(
             pairs.setdefault(key[2], []).extend((c, g) for g in gts[key])
     errors: dict[tuple[int, int], dict[str, float]] = {}
     for obj_id, items in pairs.items():
-        err = pose_errors(objs[obj_id], np.stack([c["R"] for c, _ in items]), np.stack([c["t"] for c, _ in items]),
-                          np.stack([g["R"] for _, g in items]), np.stack([g["t"] for _, g in items]),
-                          np.stack([g["K"] for _, g in items]))
+        err = pose_errors(
+            objs[obj_id],
+            np.stack([c["R"] for c, _ in items]),
+            np.stack([c["t"] for c, _ in items]),
+            np.stack([g["R"] for _, g in items]),
+            np.stack([g["t"] for _, g in items]),
+            np.stack([g["K"] for _, g in items]),
+        )
         for k, (c, g) in enumerate(items):
             errors[(id(c), id(g))] = {name: float(v[k]) for name, v in err.items()}
 
@@ -349,8 +376,15 @@ def evaluate_poses(
                 cand, e = assigned[j]
                 row.update(found=True, **e, score=cand["score"], residual=cand["residual"])
             else:
-                row.update(found=False, add_mm=math.inf, proj_px=math.inf, rot_deg=math.inf, trans_mm=math.inf,
-                           score=math.nan, residual=math.nan)
+                row.update(
+                    found=False,
+                    add_mm=math.inf,
+                    proj_px=math.inf,
+                    rot_deg=math.inf,
+                    trans_mm=math.inf,
+                    score=math.nan,
+                    residual=math.nan,
+                )
             row["add_correct"] = bool(row["add_mm"] < add_threshold * obj.diameter)
             row["proj_correct"] = bool(row["proj_px"] < proj_threshold)
             rows.append(row)
@@ -358,13 +392,24 @@ def evaluate_poses(
     per_object = {}
     for obj_id in sorted({r["obj_id"] for r in rows}):
         per_object[obj_id] = _summarise([r for r in rows if r["obj_id"] == obj_id], objs[obj_id], auc_max)
-    keys = ("add_recall", "proj_recall", "auc", "mean_rot_deg", "median_rot_deg", "mean_trans_mm", "mean_add_mm",
-            "mean_proj_px")
+    keys = (
+        "add_recall",
+        "proj_recall",
+        "auc",
+        "mean_rot_deg",
+        "median_rot_deg",
+        "mean_trans_mm",
+        "mean_add_mm",
+        "mean_proj_px",
+    )
     mean = {k: float(np.nanmean([m[k] for m in per_object.values()])) if per_object else math.nan for k in keys}
     mean.update(count=len(rows), found=sum(r["found"] for r in rows), objects=len(per_object))
     return Evaluation(
-        instances=rows, per_object=per_object, mean=mean,
-        self_validation=_self_validation(rows, objs), false_positives=int(false_positives),
+        instances=rows,
+        per_object=per_object,
+        mean=mean,
+        self_validation=_self_validation(rows, objs),
+        false_positives=int(false_positives),
         settings={"add_threshold": add_threshold, "proj_threshold": proj_threshold, "auc_max": auc_max},
     )
 

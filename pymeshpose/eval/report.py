@@ -29,8 +29,21 @@ from pymeshpose.eval.viz import plot_bars, plot_curves, save_png
 __all__ = ["LMO_NAMES", "PAPER_OCCLUSION_PROJ2D", "metrics_table", "write_report"]
 
 #: Object names of LINEMOD / LM-O by BOP obj_id.
-LMO_NAMES = {1: "ape", 2: "benchvise", 4: "camera", 5: "can", 6: "cat", 8: "driller", 9: "duck", 10: "eggbox",
-             11: "glue", 12: "holepuncher", 13: "iron", 14: "lamp", 15: "phone"}
+LMO_NAMES = {
+    1: "ape",
+    2: "benchvise",
+    4: "camera",
+    5: "can",
+    6: "cat",
+    8: "driller",
+    9: "duck",
+    10: "eggbox",
+    11: "glue",
+    12: "holepuncher",
+    13: "iron",
+    14: "lamp",
+    15: "phone",
+}
 #: The paper's Table 3: 2D projection accuracy (%) on OCCLUSION (LM-O), by BOP obj_id.
 PAPER_OCCLUSION_PROJ2D = {1: 42.50, 5: 30.72, 6: 22.32, 8: 44.89, 9: 16.80, 10: 15.57, 11: 4.28, 12: 57.5}
 
@@ -73,8 +86,9 @@ def _name(m: Mapping) -> str:
     return name + ("*" if m.get("symmetric") else "")
 
 
-def metrics_table(evaluation: Evaluation, paper: Mapping[int, float] | None = None,
-                  paper_label: str = "paper 2D proj [%]") -> str:
+def metrics_table(
+    evaluation: Evaluation, paper: Mapping[int, float] | None = None, paper_label: str = "paper 2D proj [%]"
+) -> str:
     """The per-object table in markdown (symmetric objects marked *, as in the paper).
 
     Args:
@@ -116,8 +130,10 @@ def _self_validation_text(evaluation: Evaluation) -> str:
         "|---|---:|---:|---:|---:|",
     ]
     for b in sv["bands"]:
-        lines.append(f"| [{_band(b['low'])}, {_band(b['high'])}) | {b['count']} | {num(b['mean_rot_deg'], '{:.2f}')} | "
-                     f"{num(b['mean_add_rel'])} | {num(100 * b['add_recall'] if b['count'] else math.nan, '{:.1f}')} |")
+        lines.append(
+            f"| [{_band(b['low'])}, {_band(b['high'])}) | {b['count']} | {num(b['mean_rot_deg'], '{:.2f}')} | "
+            f"{num(b['mean_add_rel'])} | {num(100 * b['add_recall'] if b['count'] else math.nan, '{:.1f}')} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -132,7 +148,9 @@ def _csv(evaluation: Evaluation) -> str:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["obj_id", "name", "symmetric", "diameter_mm"] + keys + extra)
     for obj_id, m in evaluation.per_object.items():
-        w.writerow([obj_id, m["name"], int(m["symmetric"]), f"{m['diameter']:.3f}"] + [_num(m[k]) for k in keys + extra])
+        w.writerow(
+            [obj_id, m["name"], int(m["symmetric"]), f"{m['diameter']:.3f}"] + [_num(m[k]) for k in keys + extra]
+        )
     mean = evaluation.mean
     w.writerow(["mean", "", "", ""] + [_num(mean.get(k)) for k in keys + extra])
     return buf.getvalue()
@@ -161,12 +179,19 @@ def residual_histogram_image(evaluation: Evaluation):
     labels = [f"[{_band(b['low'])},{_band(b['high'])})" for b in bands]
     values = [b["mean_rot_deg"] for b in bands]
     notes = [f"n={b['count']}" for b in bands]
-    return plot_bars(labels, values, "standardised reconstruction residual z (std. dev.)", "mean rot err [deg]",
-                     "Pose error vs reconstruction residual", annotations=notes)
+    return plot_bars(
+        labels,
+        values,
+        "standardised reconstruction residual z (std. dev.)",
+        "mean rot err [deg]",
+        "Pose error vs reconstruction residual",
+        annotations=notes,
+    )
 
 
-def write_report(evaluation: Evaluation, folder, title: str = "Evaluation", paper: Mapping[int, float] | None = None,
-                 notes: str = "") -> dict[str, Path]:
+def write_report(
+    evaluation: Evaluation, folder, title: str = "Evaluation", paper: Mapping[int, float] | None = None, notes: str = ""
+) -> dict[str, Path]:
     """Writes metrics.md, metrics.csv, results.json and the two plots into ``folder`` (module docstring).
 
     Args:
@@ -185,14 +210,21 @@ def write_report(evaluation: Evaluation, folder, title: str = "Evaluation", pape
     md = [f"# {title}", ""]
     if notes:
         md += [notes.strip(), ""]
-    md += [metrics_table(evaluation, paper), "",
-           f"{evaluation.mean['count']} ground-truth instances, {evaluation.mean['found']} with a prediction, "
-           f"{evaluation.false_positives} unmatched predictions. Thresholds: ADD(-S) < {s['add_threshold']:g} x diameter "
-           f"(ADI for objects marked *), 2D projection < {s['proj_threshold']:g} px, AUC up to {s['auc_max']:g} mm.",
-           "", _self_validation_text(evaluation)]
+    md += [
+        metrics_table(evaluation, paper),
+        "",
+        f"{evaluation.mean['count']} ground-truth instances, {evaluation.mean['found']} with a prediction, "
+        f"{evaluation.false_positives} unmatched predictions. Thresholds: ADD(-S) < {s['add_threshold']:g} x diameter "
+        f"(ADI for objects marked *), 2D projection < {s['proj_threshold']:g} px, AUC up to {s['auc_max']:g} mm.",
+        "",
+        _self_validation_text(evaluation),
+    ]
     paths = {
-        "markdown": folder / "metrics.md", "csv": folder / "metrics.csv", "json": folder / "results.json",
-        "curve": folder / "accuracy_curve.png", "histogram": folder / "residual_hist.png",
+        "markdown": folder / "metrics.md",
+        "csv": folder / "metrics.csv",
+        "json": folder / "results.json",
+        "curve": folder / "accuracy_curve.png",
+        "histogram": folder / "residual_hist.png",
     }
     paths["markdown"].write_text("\n".join(md))
     paths["csv"].write_text(_csv(evaluation))

@@ -78,12 +78,17 @@ def load_detections(path) -> dict[tuple[int, int], list[dict]]:
     for k, d in enumerate(entries):
         try:
             key = (int(d["scene_id"]), int(d.get("image_id", d.get("im_id"))))
-            out.setdefault(key, []).append({"obj_id": int(d.get("category_id", d.get("obj_id"))),
-                                            "bbox": [float(x) for x in d["bbox"]],
-                                            "score": float(d.get("score", 1.0))})
+            out.setdefault(key, []).append(
+                {
+                    "obj_id": int(d.get("category_id", d.get("obj_id"))),
+                    "bbox": [float(x) for x in d["bbox"]],
+                    "score": float(d.get("score", 1.0)),
+                }
+            )
         except (KeyError, TypeError, ValueError) as e:
-            raise ValueError(f"{path}: detection {k}: expected scene_id, image_id, category_id, bbox, score ({e})") \
-                from None
+            raise ValueError(
+                f"{path}: detection {k}: expected scene_id, image_id, category_id, bbox, score ({e})"
+            ) from None
     return out
 
 
@@ -94,9 +99,21 @@ def _visible_masks(bop_image, objects: dict, height: int, width: int) -> np.ndar
     return render_masks(objs, bop_image.K, height, width).visible
 
 
-def run_evaluation(estimator, bop_root, dataset: str, split: str = "test", *, targets="bop19", obj_ids=None,
-                   boxes="gt", gt_mask: bool = False, gt_centroid: bool = False, keep_poses: int = 200,
-                   progress: bool = True, max_images: int | None = None) -> EvalRun:
+def run_evaluation(
+    estimator,
+    bop_root,
+    dataset: str,
+    split: str = "test",
+    *,
+    targets="bop19",
+    obj_ids=None,
+    boxes="gt",
+    gt_mask: bool = False,
+    gt_centroid: bool = False,
+    keep_poses: int = 200,
+    progress: bool = True,
+    max_images: int | None = None,
+) -> EvalRun:
     """Runs the estimator over the target instances of a BOP split (module docstring).
 
     Args:
@@ -142,15 +159,28 @@ def run_evaluation(estimator, bop_root, dataset: str, split: str = "test", *, ta
             cache[obj_id] = ObjectModel.from_bop(ds.models_dir, obj_id)
         return cache[obj_id]
 
-    run = EvalRun(predictions=[], ground_truth=[], dataset=ds,
-                  stage_times={"crop": 0.0, "network": 0.0, "lift": 0.0, "detect": 0.0})
+    run = EvalRun(
+        predictions=[],
+        ground_truth=[],
+        dataset=ds,
+        stage_times={"crop": 0.0, "network": 0.0, "lift": 0.0, "detect": 0.0},
+    )
     keys = ds.image_keys if max_images is None else ds.image_keys[:max_images]
     for scene_id, im_id in tqdm(keys, desc="evaluating", unit="image", disable=not progress):
         img = ds.image(scene_id, im_id)
         chosen = [img.instances[i] for i in img.target_inst_ids]
         for inst in chosen:
-            run.ground_truth.append({"scene_id": scene_id, "im_id": im_id, "obj_id": inst.obj_id,
-                                     "inst_id": inst.inst_id, "R": inst.R, "t": inst.t, "K": img.K})
+            run.ground_truth.append(
+                {
+                    "scene_id": scene_id,
+                    "im_id": im_id,
+                    "obj_id": inst.obj_id,
+                    "inst_id": inst.inst_id,
+                    "R": inst.R,
+                    "t": inst.t,
+                    "K": img.K,
+                }
+            )
         image = img.image
         h, w = image.shape[:2]
         results: list[tuple[object, object]] = []  # (pose, instance or None)
@@ -181,8 +211,18 @@ def run_evaluation(estimator, bop_root, dataset: str, split: str = "test", *, ta
             results += [(p, None) for p in poses if p.obj_id in objects]
         run.image_times.append(elapsed)
         for pose, inst in results:
-            run.predictions.append({"scene_id": scene_id, "im_id": im_id, "obj_id": pose.obj_id, "R": pose.R,
-                                    "t": pose.t, "score": pose.score, "residual": pose.residual, "time": elapsed})
+            run.predictions.append(
+                {
+                    "scene_id": scene_id,
+                    "im_id": im_id,
+                    "obj_id": pose.obj_id,
+                    "R": pose.R,
+                    "t": pose.t,
+                    "score": pose.score,
+                    "residual": pose.residual,
+                    "time": elapsed,
+                }
+            )
             if inst is not None and len(run.poses) < keep_poses:
                 run.poses[(scene_id, im_id, inst.obj_id, inst.inst_id)] = pose
         if boxes != "gt" and len(run.poses) < keep_poses:
@@ -203,8 +243,10 @@ def _visible_box(inst, img, models) -> np.ndarray:
     """The instance's BOP bbox_visib; rendered from the GT poses when the split has no scene_gt_info."""
     if inst.bbox_visib is not None:
         if inst.bbox_visib[2] < 0:
-            raise ValueError(f"scene {inst.scene_id}, image {inst.im_id}, instance {inst.inst_id}: the object is not "
-                             "visible (bbox_visib -1); it cannot be a target")
+            raise ValueError(
+                f"scene {inst.scene_id}, image {inst.im_id}, instance {inst.inst_id}: the object is not "
+                "visible (bbox_visib -1); it cannot be a target"
+            )
         return inst.bbox_visib
     from pymeshpose.render import RenderObject, render_masks
 
@@ -253,8 +295,9 @@ def write_pictures(run: EvalRun, evaluation: Evaluation, estimator, folder, coun
         obj = estimator.object(row["obj_id"])
         img = run.dataset.image(row["scene_id"], row["im_id"])
         image = img.image
-        drawn = viz.draw_pose_contours(image, obj.vertices, obj.faces, img.K,
-                                       [(gt["R"], gt["t"], viz.GREEN), (pose.R, pose.t, viz.BLUE)])
+        drawn = viz.draw_pose_contours(
+            image, obj.vertices, obj.faces, img.K, [(gt["R"], gt["t"], viz.GREEN), (pose.R, pose.t, viz.BLUE)]
+        )
         x0, y0, x1, y1 = pose.roi
         side = 1.3 * (x1 - x0)
         cu, cv = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
@@ -262,18 +305,29 @@ def write_pictures(run: EvalRun, evaluation: Evaluation, estimator, folder, coun
         S = pose.mask.shape[0]
         A = _roi_matrix(pose.roi, S)
         p = A @ (img.K @ gt["t"])
-        b = viz.overlay_localization(pose.roi_image, pose.mask, pose.heatmap, _to_roi(A, pose.centroid),
-                                     p[:2] / p[2], scale=max(1, 256 // S))
+        b = viz.overlay_localization(
+            pose.roi_image, pose.mask, pose.heatmap, _to_roi(A, pose.centroid), p[:2] / p[2], scale=max(1, 256 // S)
+        )
         faces = estimator.mesh_faces(row["obj_id"])
         radius = 0.55 * obj.diameter
         c = viz.render_mesh(pose.mesh, faces, size=256, radius=radius)
         R_a = ego_to_allo(torch.from_numpy(gt["R"]), torch.from_numpy(gt["t"])).numpy()
         canonical = estimator.mesh_vertices(row["obj_id"])
         d = viz.render_mesh(canonical @ R_a.T, faces, size=256, radius=radius)
-        caption = (f"{label}: ADD(-S) {row['add_mm']:.1f} mm, 2D {row['proj_px']:.1f} px, rot {row['rot_deg']:.1f} deg,"
-                   f" score {pose.score:.3g}")
-        figure = viz.tile([a, b, c, d], height=256, labels=["(a) GT green / estimate blue", "(b) mask + centroid",
-                                                             "(c) reconstructed mesh", "(d) ground-truth mesh"])
+        caption = (
+            f"{label}: ADD(-S) {row['add_mm']:.1f} mm, 2D {row['proj_px']:.1f} px, rot {row['rot_deg']:.1f} deg,"
+            f" score {pose.score:.3g}"
+        )
+        figure = viz.tile(
+            [a, b, c, d],
+            height=256,
+            labels=[
+                "(a) GT green / estimate blue",
+                "(b) mask + centroid",
+                "(c) reconstructed mesh",
+                "(d) ground-truth mesh",
+            ],
+        )
         figure = _caption(figure, caption)
         name = f"pose_{k:02d}_{row['scene_id']:06d}_{row['im_id']:06d}_obj{row['obj_id']:02d}.png"
         paths.append(viz.save_png(folder / name, figure))
@@ -309,7 +363,8 @@ def timing_summary(run: EvalRun) -> dict:
     n_img = max(1, len(run.image_times))
     n_est = max(1, len(run.predictions))
     return {
-        "images": len(run.image_times), "estimates": len(run.predictions),
+        "images": len(run.image_times),
+        "estimates": len(run.predictions),
         "mean_image_s": float(np.sum(run.image_times) / n_img),
         "per_estimate_s": {k: float(v / n_est) for k, v in run.stage_times.items()},
         "total_s": float(np.sum(run.image_times)) if run.image_times else 0.0,

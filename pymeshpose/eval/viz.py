@@ -41,7 +41,9 @@ _FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 def _check_rgb(image, name: str = "image") -> np.ndarray:
     if not isinstance(image, np.ndarray) or image.ndim != 3 or image.shape[2] != 3:
-        raise ValueError(f"{name}: expected an (H, W, 3) numpy array, got {getattr(image, 'shape', type(image).__name__)}")
+        raise ValueError(
+            f"{name}: expected an (H, W, 3) numpy array, got {getattr(image, 'shape', type(image).__name__)}"
+        )
     if image.dtype != np.uint8:
         raise TypeError(f"{name}: expected dtype uint8, got {image.dtype}")
     return image
@@ -124,12 +126,14 @@ def _marker(image: np.ndarray, uv, color, size: int = 6) -> None:
         return
     p = tuple(int(round(float(x) * 16)) for x in uv)
     cv2.drawMarker(image, (p[0] >> 4, p[1] >> 4), (0, 0, 0), cv2.MARKER_CROSS, size * 2 + 3, 4, cv2.LINE_AA)
-    cv2.drawMarker(image, (p[0] >> 4, p[1] >> 4), tuple(int(c) for c in color), cv2.MARKER_CROSS, size * 2, 2,
-                   cv2.LINE_AA)
+    cv2.drawMarker(
+        image, (p[0] >> 4, p[1] >> 4), tuple(int(c) for c in color), cv2.MARKER_CROSS, size * 2, 2, cv2.LINE_AA
+    )
 
 
-def overlay_localization(roi_image: np.ndarray, mask, heatmap=None, centroid=None, gt_centroid=None,
-                         scale: int = 2) -> np.ndarray:
+def overlay_localization(
+    roi_image: np.ndarray, mask, heatmap=None, centroid=None, gt_centroid=None, scale: int = 2
+) -> np.ndarray:
     """The ROI with the predicted mask and centroid heatmap blended on it (the paper's Fig. 3 (a)).
 
     The mask probability tints the ROI magenta (alpha 0.5 p), the heatmap (clipped to [0, 1]) is laid
@@ -171,8 +175,9 @@ def overlay_localization(roi_image: np.ndarray, mask, heatmap=None, centroid=Non
     return out
 
 
-def render_mesh(vertices, faces, R=None, size: int = 256, colors=None, background=(255, 255, 255),
-                radius: float | None = None) -> np.ndarray:
+def render_mesh(
+    vertices, faces, R=None, size: int = 256, colors=None, background=(255, 255, 255), radius: float | None = None
+) -> np.ndarray:
     """A shaded rendering of a mesh seen along +z from a camera looking at its centroid.
 
     The mesh (rotated by R about its centroid, if given) is placed so that a sphere of ``radius``
@@ -209,12 +214,24 @@ def render_mesh(vertices, faces, R=None, size: int = 256, colors=None, backgroun
         for k in np.argsort(-z):  # far first, so near dots stay on top
             cv2.circle(out, (int(round(uv[k, 0])), int(round(uv[k, 1]))), 2, tuple(int(x) for x in c[k] // 2), -1)
         return out
-    return render(RenderObject(v, np.asarray(faces, np.int64), np.eye(3), np.array([0, 0, distance]), colors=c),
-                  K, size, size, outputs=("rgb",), background=background, light=(0.3, -0.4, -1.0)).rgb
+    return render(
+        RenderObject(v, np.asarray(faces, np.int64), np.eye(3), np.array([0, 0, distance]), colors=c),
+        K,
+        size,
+        size,
+        outputs=("rgb",),
+        background=background,
+        light=(0.3, -0.4, -1.0),
+    ).rgb
 
 
-def tile(images: Sequence[np.ndarray], height: int | None = None, gap: int = 4, labels: Sequence[str] | None = None,
-         background=(255, 255, 255)) -> np.ndarray:
+def tile(
+    images: Sequence[np.ndarray],
+    height: int | None = None,
+    gap: int = 4,
+    labels: Sequence[str] | None = None,
+    background=(255, 255, 255),
+) -> np.ndarray:
     """Places images side by side, each resized to ``height`` (default the first's), with optional captions.
 
     Returns:
@@ -300,7 +317,7 @@ class _Axes:
         label = np.full((20, ph, 3), 255, np.uint8)
         tw = cv2.getTextSize(ylabel, _FONT, 0.45, 1)[0][0]
         cv2.putText(label, ylabel, (max(0, (ph - tw) // 2), 14), _FONT, 0.45, black, 1, cv2.LINE_AA)
-        self.img[self.top:self.top + ph, 2:22] = np.rot90(label)
+        self.img[self.top : self.top + ph, 2:22] = np.rot90(label)
 
     def u(self, x: float) -> int:
         return int(round(self.left + (x - self.x0) / (self.x1 - self.x0) * self.pw))
@@ -318,8 +335,9 @@ class _Axes:
             y += 18
 
 
-def plot_curves(curves: Mapping[str, tuple], xlabel: str, ylabel: str, title: str = "", ylim=None,
-                size=(640, 420)) -> np.ndarray:
+def plot_curves(
+    curves: Mapping[str, tuple], xlabel: str, ylabel: str, title: str = "", ylim=None, size=(640, 420)
+) -> np.ndarray:
     """Line plot of one or more curves (e.g. the accuracy-threshold curve of ADD(-S)).
 
     Args:
@@ -341,8 +359,14 @@ def plot_curves(curves: Mapping[str, tuple], xlabel: str, ylabel: str, title: st
     entries = []
     for k, (label, (x, y)) in enumerate(curves.items()):
         color = _PALETTE[k % len(_PALETTE)]
-        pts = np.array([(ax.u(a) * 16, ax.v(b) * 16) for a, b in zip(np.asarray(x, float), np.asarray(y, float))
-                        if np.isfinite(a) and np.isfinite(b)], np.int32)
+        pts = np.array(
+            [
+                (ax.u(a) * 16, ax.v(b) * 16)
+                for a, b in zip(np.asarray(x, float), np.asarray(y, float))
+                if np.isfinite(a) and np.isfinite(b)
+            ],
+            np.int32,
+        )
         if len(pts) >= 2:
             cv2.polylines(ax.img, [pts.reshape(-1, 1, 2)], False, color, 2, cv2.LINE_AA, shift=4)
         entries.append((label, color))
@@ -350,8 +374,15 @@ def plot_curves(curves: Mapping[str, tuple], xlabel: str, ylabel: str, title: st
     return ax.img
 
 
-def plot_bars(labels: Sequence[str], values: Sequence[float], xlabel: str, ylabel: str, title: str = "",
-              annotations: Sequence[str] | None = None, size=(640, 420)) -> np.ndarray:
+def plot_bars(
+    labels: Sequence[str],
+    values: Sequence[float],
+    xlabel: str,
+    ylabel: str,
+    title: str = "",
+    annotations: Sequence[str] | None = None,
+    size=(640, 420),
+) -> np.ndarray:
     """Bar chart (e.g. the mean rotation error per band of standardised reconstruction residual).
 
     Args:
@@ -370,7 +401,7 @@ def plot_bars(labels: Sequence[str], values: Sequence[float], xlabel: str, ylabe
     top = float(np.nanmax(vals)) * 1.15 if np.isfinite(vals).any() and np.nanmax(vals) > 0 else 1.0
     ax = _Axes((0.0, float(len(vals))), (0.0, top), xlabel, ylabel, title, size)
     # the x "ticks" of _Axes are meaningless here: paint over them with the category labels
-    ax.img[ax.top + ax.ph + 1:ax.h - 24, ax.left + 1:] = 255
+    ax.img[ax.top + ax.ph + 1 : ax.h - 24, ax.left + 1 :] = 255
     for k, v in enumerate(vals):
         u0, u1 = ax.u(k + 0.15), ax.u(k + 0.85)
         if np.isfinite(v):

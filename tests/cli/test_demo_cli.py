@@ -40,6 +40,7 @@ def test_demo_dataset_reads_back(tmp_path):
     np.testing.assert_array_equal(load_camera(folder / "camera.json")["K"], DEMO_CAMERA["K"])
 
 
+@pytest.mark.slow
 def test_quick_demo_runs_every_step(tmp_path, capfd):
     out = tmp_path / "demo"
     assert demo.main(["--quick", "--out", str(out), "--no-progress"]) == 0
@@ -47,8 +48,16 @@ def test_quick_demo_runs_every_step(tmp_path, capfd):
     for step in ("1. object", "2. synthesising", "3. training", "4. evaluating", "5. report"):
         assert step in printed
     report = out / "report"
-    for name in ("README.md", "metrics.md", "metrics.csv", "results.json", "summary.json", "accuracy_curve.png",
-                 "residual_hist.png", "pymeshpose_demo-test_synth.csv"):
+    for name in (
+        "README.md",
+        "metrics.md",
+        "metrics.csv",
+        "results.json",
+        "summary.json",
+        "accuracy_curve.png",
+        "residual_hist.png",
+        "pymeshpose_demo-test_synth.csv",
+    ):
         assert (report / name).is_file(), name
     assert list((report / "pictures").glob("pose_*.png"))
     summary = json.loads((report / "summary.json").read_text())
@@ -60,13 +69,16 @@ def test_quick_demo_runs_every_step(tmp_path, capfd):
     assert "previous demo run" in capfd.readouterr().err
 
 
-@pytest.mark.parametrize("args, match", [
-    (["--minutes", "0"], "--minutes"),
-    (["--roi-size", "48"], "--roi-size"),
-    (["--bop-root", "/nonexistent/x", "--dataset", "lmo"], "--bop-root"),
-    (["--bop-root", "."], "--dataset"),
-    (["--backgrounds", "/nonexistent/bg"], "--backgrounds"),
-])
+@pytest.mark.parametrize(
+    "args, match",
+    [
+        (["--minutes", "0"], "--minutes"),
+        (["--roi-size", "48"], "--roi-size"),
+        (["--bop-root", "/nonexistent/x", "--dataset", "lmo"], "--bop-root"),
+        (["--bop-root", "."], "--dataset"),
+        (["--backgrounds", "/nonexistent/bg"], "--backgrounds"),
+    ],
+)
 def test_bad_arguments_exit_2(tmp_path, capfd, args, match):
     assert demo.main(args + ["--out", str(tmp_path / "d")]) == 2
     err = capfd.readouterr().err

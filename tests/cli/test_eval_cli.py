@@ -8,16 +8,37 @@ from pymeshpose.data.bop import load_bop_results
 
 
 def _args(root, ckpt, out, *extra):
-    return ["--checkpoint", str(ckpt), "--bop-root", str(root), "--dataset", "demo", "--split", "test_synth",
-            "--out", str(out), "--no-progress", "--pictures", "2", *extra]
+    return [
+        "--checkpoint",
+        str(ckpt),
+        "--bop-root",
+        str(root),
+        "--dataset",
+        "demo",
+        "--split",
+        "test_synth",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--pictures",
+        "2",
+        *extra,
+    ]
 
 
 def test_eval_writes_tables_results_and_pictures(tiny_dataset, tiny_checkpoint, tmp_path, capfd):
     out = tmp_path / "ev"
     assert eval_cli.main(_args(tiny_dataset, tiny_checkpoint, out)) == 0
     assert "ADD(-S)" in capfd.readouterr().out
-    for name in ("metrics.md", "metrics.csv", "results.json", "timing.json", "accuracy_curve.png",
-                 "residual_hist.png", "pymeshpose_demo-test_synth.csv"):
+    for name in (
+        "metrics.md",
+        "metrics.csv",
+        "results.json",
+        "timing.json",
+        "accuracy_curve.png",
+        "residual_hist.png",
+        "pymeshpose_demo-test_synth.csv",
+    ):
         assert (out / name).is_file(), name
     assert len(list((out / "pictures").glob("*.png"))) == 2
     results = json.loads((out / "results.json").read_text())
@@ -40,8 +61,14 @@ def test_eval_writes_tables_results_and_pictures(tiny_dataset, tiny_checkpoint, 
 
 def test_eval_with_ground_truth_priors(tiny_dataset, tiny_checkpoint, tmp_path):
     out = tmp_path / "priors"
-    assert eval_cli.main(_args(tiny_dataset, tiny_checkpoint, out, "--gt-mask", "--gt-centroid", "--pictures", "0",
-                               "--max-images", "2")) == 0
+    assert (
+        eval_cli.main(
+            _args(
+                tiny_dataset, tiny_checkpoint, out, "--gt-mask", "--gt-centroid", "--pictures", "0", "--max-images", "2"
+            )
+        )
+        == 0
+    )
     rows = json.loads((out / "results.json").read_text())["instances"]
     assert len(rows) == 2
     md = (out / "metrics.md").read_text()
@@ -56,13 +83,16 @@ def test_eval_with_ground_truth_priors(tiny_dataset, tiny_checkpoint, tmp_path):
         np.testing.assert_allclose(row["t"] / np.linalg.norm(row["t"]), gt.t / np.linalg.norm(gt.t), atol=1e-3)
 
 
-@pytest.mark.parametrize("change, match", [
-    ({"--dataset": "nope"}, "no such dataset folder"),
-    ({"--split": "nope"}, "--split: .*no such split folder"),
-    ({"--checkpoint": "missing.pt"}, "missing.pt: no such checkpoint file"),
-    ({"--targets": "missing.json"}, "--targets: missing.json: no such file"),
-    ({"--boxes": "detector"}, "hold no detector"),
-])
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        ({"--dataset": "nope"}, "no such dataset folder"),
+        ({"--split": "nope"}, "--split: .*no such split folder"),
+        ({"--checkpoint": "missing.pt"}, "missing.pt: no such checkpoint file"),
+        ({"--targets": "missing.json"}, "--targets: missing.json: no such file"),
+        ({"--boxes": "detector"}, "hold no detector"),
+    ],
+)
 def test_bad_input_exits_2(tiny_dataset, tiny_checkpoint, tmp_path, capfd, change, match):
     import re
 

@@ -21,19 +21,36 @@ def test_help(capfd):
     assert "--checkpoint" in capfd.readouterr().out
 
 
-@pytest.mark.parametrize("which, match", [
-    ("image", "--image: .*nope.png: no such file"),
-    ("camera", "--camera: .*nope.json: no such file"),
-    ("checkpoint", "nope.pt: no such checkpoint file"),
-])
+@pytest.mark.parametrize(
+    "which, match",
+    [
+        ("image", "--image: .*nope.png: no such file"),
+        ("camera", "--camera: .*nope.json: no such file"),
+        ("checkpoint", "nope.pt: no such checkpoint file"),
+    ],
+)
 def test_bad_files_exit_2_with_one_line(files, tmp_path, capfd, which, match):
     import re
 
     image, camera = files
     args = {"image": str(image), "camera": str(camera), "checkpoint": str(tmp_path / "nope.pt")}
     args[which] = str(tmp_path / {"image": "nope.png", "camera": "nope.json", "checkpoint": "nope.pt"}[which])
-    rc = predict.main(["--checkpoint", args["checkpoint"], "--image", args["image"], "--camera", args["camera"],
-                       "--box", "1", "0", "0", "10", "10"])
+    rc = predict.main(
+        [
+            "--checkpoint",
+            args["checkpoint"],
+            "--image",
+            args["image"],
+            "--camera",
+            args["camera"],
+            "--box",
+            "1",
+            "0",
+            "0",
+            "10",
+            "10",
+        ]
+    )
     err = capfd.readouterr().err
     assert rc == 2
     assert re.search(match, err), err
@@ -60,9 +77,24 @@ def test_predict_prints_poses(tiny_dataset, tiny_checkpoint, tmp_path, capfd):
     inst = BopDataset(tiny_dataset, "demo", "test_synth")[0]
     x, y, w, h = inst.bbox_visib
     out_image = tmp_path / "drawn.png"
-    rc = predict.main(["--checkpoint", str(tiny_checkpoint), "--image", str(inst.rgb_path), "--camera",
-                       str(tiny_dataset / "demo" / "camera.json"), "--box", "1", str(x - 0.5), str(y - 0.5),
-                       str(x + w + 0.5), str(y + h + 0.5), "--out-image", str(out_image)])
+    rc = predict.main(
+        [
+            "--checkpoint",
+            str(tiny_checkpoint),
+            "--image",
+            str(inst.rgb_path),
+            "--camera",
+            str(tiny_dataset / "demo" / "camera.json"),
+            "--box",
+            "1",
+            str(x - 0.5),
+            str(y - 0.5),
+            str(x + w + 0.5),
+            str(y + h + 0.5),
+            "--out-image",
+            str(out_image),
+        ]
+    )
     captured = capfd.readouterr()
     assert rc == 0, captured.err
     poses = json.loads(captured.out)
@@ -70,6 +102,17 @@ def test_predict_prints_poses(tiny_dataset, tiny_checkpoint, tmp_path, capfd):
     R = np.array(poses[0]["R"]).reshape(3, 3)
     assert abs(np.linalg.det(R) - 1) < 1e-9 and len(poses[0]["t"]) == 3 and 0 < poses[0]["score"] <= 1
     assert out_image.is_file()
-    assert predict.main(["--checkpoint", str(tiny_checkpoint), "--image", str(inst.rgb_path), "--camera",
-                         str(tiny_dataset / "demo" / "camera.json")]) == 2
+    assert (
+        predict.main(
+            [
+                "--checkpoint",
+                str(tiny_checkpoint),
+                "--image",
+                str(inst.rgb_path),
+                "--camera",
+                str(tiny_dataset / "demo" / "camera.json"),
+            ]
+        )
+        == 2
+    )
     assert "no detections" in capfd.readouterr().err

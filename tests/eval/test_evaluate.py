@@ -89,8 +89,9 @@ def test_a_rotation_of_known_angle(obj):
 def test_symmetric_objects_use_adi_and_the_closest_symmetry():
     corners = np.array([[x, y, z] for x in (-30, 30) for y in (-30, 30) for z in (-20, 20)], float)
     sym = np.stack([_rot([0, 0, 1], k * math.pi / 2) for k in range(4)])
-    cube = EvalObject(obj_id=4, points=corners, diameter=float(np.linalg.norm([60, 60, 40])), symmetric=True,
-                      symmetries=sym)
+    cube = EvalObject(
+        obj_id=4, points=corners, diameter=float(np.linalg.norm([60, 60, 40])), symmetric=True, symmetries=sym
+    )
     gt = _gt(3, obj_id=4)
     preds = [dict(g, R=g["R"] @ sym[1]) for g in gt]  # a symmetric pose: indistinguishable
     ev = evaluate_poses(preds, gt, [cube])
@@ -106,7 +107,8 @@ def test_matching_missing_and_extra_predictions(obj):
     gt0 = dict(gt[0], inst_id=0)
     ground_truth = [gt0, twin, gt[1], gt[2]]
     preds = [
-        dict(twin, score=0.9), dict(gt0, score=0.8),  # two instances of one object, order swapped
+        dict(twin, score=0.9),
+        dict(gt0, score=0.8),  # two instances of one object, order swapped
         dict(gt0, score=0.1),  # a third estimate in that image: a false positive
         dict(gt[1], im_id=99),  # an image without targets: a false positive
         dict(gt[2], t=gt[2]["t"] + 1.0),
@@ -196,8 +198,9 @@ def test_report_files(obj, tmp_path):
     from pymeshpose.data.bop import load_image
 
     gt = _gt(6)
-    preds = [dict(g, t=g["t"] + np.array([2.0 * k, 0, 0]), residual=1.0 + k, score=1 / (1 + k))
-             for k, g in enumerate(gt)]
+    preds = [
+        dict(g, t=g["t"] + np.array([2.0 * k, 0, 0]), residual=1.0 + k, score=1 / (1 + k)) for k, g in enumerate(gt)
+    ]
     ev = evaluate_poses(preds, gt, [obj])
     files = write_report(ev, tmp_path / "rep", title="T", paper={1: 42.5}, notes="some notes")
     md = files["markdown"].read_text()

@@ -36,8 +36,9 @@ def test_contours_outline_the_silhouette(obj):
 
 def test_contours_of_an_object_behind_the_camera_draw_nothing(obj):
     image = np.full((60, 80, 3), 7, np.uint8)
-    out = viz.draw_pose_contours(image, obj.vertices, obj.faces, DEMO_CAMERA["K"], [(np.eye(3), np.array([0, 0, -500.0]),
-                                                                                     viz.BLUE)])
+    out = viz.draw_pose_contours(
+        image, obj.vertices, obj.faces, DEMO_CAMERA["K"], [(np.eye(3), np.array([0, 0, -500.0]), viz.BLUE)]
+    )
     np.testing.assert_array_equal(out, image)
 
 
