@@ -4,10 +4,19 @@ import numpy as np
 import pytest
 import torch
 import trimesh
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import pymeshpose
 from pymeshpose import _core
-from pymeshpose.render import MAX_PIXELS, MAX_SIDE, RenderObject, Rendering, render, render_masks
+from pymeshpose.render import (
+    MAX_PIXELS,
+    MAX_SIDE,
+    Rendering,
+    RenderObject,
+    render,
+    render_masks,
+)
 
 IM_ID = "102"  # an LM-O test image of scene 2 with all 8 objects annotated
 H, W = 480, 640
@@ -281,6 +290,22 @@ class TestNearPlane:
         np.testing.assert_allclose(out.depth[both], z[both], rtol=1e-4)
 
 
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([1e-3, 1.0, 100.0]))
+def test_random_extreme_triangles_are_drawn_safely(seed, near):
+    # Coordinates from micrometres to kilometres, many crossing the camera plane or projecting far
+    # outside the guard band: whatever is drawn is finite, in front of the near plane, consistent.
+    rng = np.random.default_rng(seed)
+    v = rng.normal(size=(90, 3)) * 10.0 ** rng.uniform(-3, 6, (90, 1))
+    faces = rng.integers(0, 90, (60, 3))
+    obj = RenderObject(v, faces, np.eye(3), [0.0, 0.0, float(rng.uniform(-10, 100))])
+    out = render([obj, obj], plane_K(50.0), 24, 32, near=near, origin=(-16, -12))
+    drawn = out.ids >= 0
+    np.testing.assert_array_equal(drawn, out.depth > 0)
+    assert np.isfinite(out.depth).all() and (out.depth[drawn] >= near * (1 - 1e-5)).all()
+    assert set(np.unique(out.ids)) <= {-1, 0}  # the second copy never beats the first at a tie
+
+
 # ---------------------------------------------------------------- instances and shading
 
 
@@ -478,9 +503,9 @@ class TestApi:
     def test_bad_input_raises(self, change, error, match):
         rng = np.random.default_rng(0)
         v = rng.uniform(-10, 10, (10, 3)) + [0, 0, 100]
-        obj = dict(vertices=v, faces=rng.integers(0, 10, (6, 3)), R=np.eye(3), t=np.zeros(3),
-                   colors=rng.random((10, 3)), normals=rng.normal(size=(10, 3)))
-        kw = dict(K=plane_K(), height=8, width=8)
+        obj = {"vertices": v, "faces": rng.integers(0, 10, (6, 3)), "R": np.eye(3), "t": np.zeros(3),
+               "colors": rng.random((10, 3)), "normals": rng.normal(size=(10, 3))}
+        kw = {"K": plane_K(), "height": 8, "width": 8}
         (key, what), = change.items()
         if key in obj:
             x = obj[key].copy()
@@ -517,11 +542,13 @@ class TestApi:
     def test_core_rejects_bad_packing(self):
         v = np.zeros((3, 3), np.float32)
         f = np.array([[0, 1, 2]])
-        args = dict(vertices=v, faces=f, vertex_offsets=np.array([0, 3]), face_offsets=np.array([0, 1]),
-                    rotations=np.eye(3)[None], translations=np.zeros((1, 3)), colors=None, normals=None,
-                    smooth=None, K=plane_K(), height=4, width=4, origin_x=0, origin_y=0, near=1.0,
-                    light=np.array([0, 0, -1.0]), ambient=0.3, diffuse=0.7, background=np.zeros(3, np.uint8),
-                    rgb=None, depth=None, ids=np.empty((4, 4), np.int32))
+        args = {
+            "vertices": v, "faces": f, "vertex_offsets": np.array([0, 3]), "face_offsets": np.array([0, 1]),
+            "rotations": np.eye(3)[None], "translations": np.zeros((1, 3)), "colors": None, "normals": None,
+            "smooth": None, "K": plane_K(), "height": 4, "width": 4, "origin_x": 0, "origin_y": 0, "near": 1.0,
+            "light": np.array([0, 0, -1.0]), "ambient": 0.3, "diffuse": 0.7, "background": np.zeros(3, np.uint8),
+            "rgb": None, "depth": None, "ids": np.empty((4, 4), np.int32),
+        }
         _core.rasterize(**args)
         for key, value, match in [
             ("vertex_offsets", np.array([0, 2]), "vertex_offsets: expected to end at the number of vertices"),
