@@ -401,7 +401,7 @@ def plot_bars(
     top = float(np.nanmax(vals)) * 1.15 if np.isfinite(vals).any() and np.nanmax(vals) > 0 else 1.0
     ax = _Axes((0.0, float(len(vals))), (0.0, top), xlabel, ylabel, title, size)
     # the x "ticks" of _Axes are meaningless here: paint over them with the category labels
-    ax.img[ax.top + ax.ph + 1 : ax.h - 24, ax.left + 1 :] = 255
+    ax.img[ax.top + ax.ph + 1 : ax.h - 24, ax.left - 6 :] = 255
     for k, v in enumerate(vals):
         u0, u1 = ax.u(k + 0.15), ax.u(k + 0.85)
         if np.isfinite(v):
