@@ -19,17 +19,17 @@ from pymeshpose.metrics.pose_error import (
 )
 
 __all__ = [
+    "ADD_DIAMETER_FRACTION",
+    "AUC_MAX_THRESHOLD_MM",
+    "PROJ2D_THRESHOLD_PX",
     "ModelIndex",
     "add",
-    "adi",
     "add_s",
+    "adi",
+    "auc",
     "proj2d",
-    "rotation_error_deg",
-    "translation_error_mm",
     "recall",
     "recall_at_diameter",
-    "auc",
-    "ADD_DIAMETER_FRACTION",
-    "PROJ2D_THRESHOLD_PX",
-    "AUC_MAX_THRESHOLD_MM",
+    "rotation_error_deg",
+    "translation_error_mm",
 ]
