@@ -144,7 +144,7 @@ def _model_index(points) -> ModelIndex:
     if isinstance(points, ModelIndex):
         return points
     pts = _points_array(points)
-    # Hashing is ~20x cheaper than building the tree, and a content key stays right if the caller
+    # Hashing is ~10x cheaper than building the tree, and a content key stays right if the caller
     # modifies the array between calls.
     key = (pts.dtype.str, pts.shape, hashlib.blake2b(memoryview(pts).cast("B"), digest_size=16).digest())
     with _cache_lock:
