@@ -7,6 +7,7 @@ message naming the argument, the expected and the actual value, e.g.
 
 from __future__ import annotations
 
+import os
 from typing import Sequence
 
 import torch
@@ -75,3 +76,23 @@ def batched(x: torch.Tensor, ndim: int) -> tuple[torch.Tensor, bool]:
     if x.dim() == ndim - 1:
         return x.unsqueeze(0), True
     return x, False
+
+
+def physical_memory() -> int | None:
+    """The machine's physical memory in bytes, None where the OS does not say."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def check_memory(nbytes: int, name: str, what: str) -> None:
+    """Raises ValueError naming ``name`` when ``what`` would need more than the physical memory.
+
+    For sizes given as numbers (not as arrays that already exist): Linux hands out memory lazily,
+    so an oversized request succeeds and the OOM killer ends the process once the pages are written.
+    """
+    total = physical_memory()
+    if total is not None and nbytes > total:
+        raise ValueError(f"{name}: {what} would need {nbytes / 2**30:.1f} GiB, more than this machine's "
+                         f"{total / 2**30:.1f} GiB of memory")

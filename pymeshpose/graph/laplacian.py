@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from pymeshpose import _core
-from pymeshpose._checks import FLOAT_DTYPES, check_tensor
+from pymeshpose._checks import FLOAT_DTYPES, check_memory, check_tensor
 
 INDEX_DTYPES = (torch.int32, torch.int64)
 
@@ -90,6 +90,10 @@ def mesh_edges(faces, num_vertices: int | None = None) -> torch.Tensor:
 
 def _laplacian_csr(edges: torch.Tensor, num_vertices: int, scale: float, shift: float, dtype: torch.dtype):
     nnz = 2 * edges.shape[0] + num_vertices
+    # the CSR arrays, and the core's five per-vertex work arrays
+    itemsize = torch.empty(0, dtype=dtype).element_size()
+    check_memory((num_vertices + 1) * 8 + nnz * (8 + itemsize) + 40 * num_vertices, "num_vertices",
+                 f"a Laplacian of {num_vertices} vertices")
     indptr = torch.empty(num_vertices + 1, dtype=torch.int64)
     indices = torch.empty(nnz, dtype=torch.int64)
     values = torch.empty(nnz, dtype=dtype)
@@ -111,7 +115,8 @@ def laplacian(faces, num_vertices: int, dtype: torch.dtype = torch.float32) -> t
 
     Raises:
         TypeError: ``faces`` is not integer, ``dtype`` is not a float dtype.
-        ValueError: ``faces`` is not (F, 3) or holds an index outside [0, ``num_vertices``).
+        ValueError: ``faces`` is not (F, 3) or holds an index outside [0, ``num_vertices``); the
+            matrix would need more than the machine's memory.
     """
     num_vertices = _check_num_vertices(num_vertices)
     dtype = _check_dtype(dtype)
@@ -144,7 +149,7 @@ def scaled_laplacian(
     Raises:
         TypeError: ``faces`` is not integer, ``dtype`` is not a float dtype.
         ValueError: ``faces`` is not (F, 3) or holds an index outside [0, ``num_vertices``);
-            ``lambda_max`` is not a finite number > 0.
+            ``lambda_max`` is not a finite number > 0; the matrix would need more than the machine's memory.
     """
     num_vertices = _check_num_vertices(num_vertices)
     dtype = _check_dtype(dtype)

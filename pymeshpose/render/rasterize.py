@@ -35,6 +35,7 @@ import numpy as np
 import torch
 
 from pymeshpose import _core
+from pymeshpose._checks import check_memory
 
 #: Largest accepted image side in pixels; larger requests raise ValueError instead of exhausting memory.
 MAX_SIDE = 16384
@@ -452,13 +453,18 @@ def render_masks(
 
     Returns:
         ``Masks`` (see its docstring); ``Masks.gt_info()`` gives BOP ``scene_gt_info`` entries.
+
+    Raises:
+        TypeError, ValueError: as ``render``; ValueError also when the (N, H, W) masks would need more
+            than the machine's memory.
     """
     objs = _as_objects(objects)
     k = _check_K(K)
     height, width = _check_size(height, width)
     near = _check_near(near)
-    ids = render(objs, k, height, width, outputs=("ids",), near=near).ids
     n = len(objs)
+    check_memory(2 * n * height * width, "objects", f"the masks of {n} objects of {height} x {width} pixels")
+    ids = render(objs, k, height, width, outputs=("ids",), near=near).ids
     full = np.zeros((n, height, width), bool)
     visible = np.zeros((n, height, width), bool)
     px_all = np.zeros(n, np.int64)
