@@ -1138,3 +1138,37 @@ def test_fuzz_group_never_crashes_and_only_raises_documented_errors(group, fuzz_
     for name, outcomes in counts.items():
         assert outcomes.get("ok", 0) > 0, f"{name}: no case gave a result ({outcomes})"
         assert sum(outcomes.values()) - outcomes.get("ok", 0) > 0, f"{name}: no case was rejected ({outcomes})"
+
+
+# ---------------------------------------------------------------- regressions found by the fuzzer
+
+
+@pytest.mark.parametrize("num_vertices", [2**31, 3_000_000_000])
+@pytest.mark.parametrize("build", [graph.laplacian, graph.scaled_laplacian])
+def test_a_laplacian_larger_than_memory_is_refused_before_allocating(build, num_vertices, monkeypatch):
+    # Below the core's int64 limit (3e9 vertices) the arrays were allocated lazily and then written:
+    # the OOM killer, not an error. The machine is made small so that the test never allocates.
+    monkeypatch.setattr("pymeshpose._checks.physical_memory", lambda: 2**30)
+    with pytest.raises(ValueError, match=r"^num_vertices: a Laplacian of \d+ vertices would need .* GiB"):
+        build(np.zeros((0, 3), np.int64), num_vertices)
+
+
+def test_masks_larger_than_memory_are_refused_before_allocating(monkeypatch):
+    monkeypatch.setattr("pymeshpose._checks.physical_memory", lambda: 2**30)
+    empty = rendering.RenderObject(np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.eye(3), np.array([0, 0, 100.0]))
+    K = np.array([[100.0, 0, 50], [0, 100, 50], [0, 0, 1]])
+    with pytest.raises(ValueError, match=r"^objects: the masks of 100 objects of 8192 x 8192 pixels would need"):
+        rendering.render_masks([empty] * 100, K, 8192, 8192)
+
+
+def test_render_accepts_fortran_ordered_arrays_among_several_objects():
+    rng = np.random.default_rng(0)
+    K = np.array([[40.0, 0, 8], [0, 40, 8], [0, 0, 1]])
+    faces = np.array([[0, 1, 2]], np.int64)
+    c_order = rendering.RenderObject(rng.normal(size=(3, 3)), faces, np.eye(3), np.array([0, 0, 30.0]))
+    f_order = rendering.RenderObject(np.asfortranarray(c_order.vertices), faces, np.eye(3), np.array([0, 0, 20.0]))
+    both = rendering.render([c_order, f_order], K, 16, 16, outputs=("depth",)).depth
+    alone = rendering.render(rendering.RenderObject(c_order.vertices, faces, np.eye(3), np.array([0, 0, 20.0])), K,
+                             16, 16, outputs=("depth",)).depth
+    assert (alone > 0).any()
+    np.testing.assert_array_equal(both[alone > 0], alone[alone > 0])
