@@ -538,7 +538,10 @@ def _imread(path, flags: int) -> np.ndarray:
     if not path.is_file():
         raise FileNotFoundError(f"{path}: file not found")
     # imdecode on the bytes instead of imread: imread silently returns None on unicode paths too
-    im = cv2.imdecode(np.fromfile(str(path), dtype=np.uint8), flags)
+    try:
+        im = cv2.imdecode(np.fromfile(str(path), dtype=np.uint8), flags)
+    except cv2.error:  # an empty file fails OpenCV's assertion instead of returning None
+        im = None
     if im is None:
         raise ValueError(f"{path}: cannot decode the image (corrupt or unsupported format)")
     return im
