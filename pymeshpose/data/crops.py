@@ -317,7 +317,13 @@ class RoiDataset(torch.utils.data.Dataset):
         image = crop_roi(inst.image, roi, S).astype(np.float32) / np.float32(255.0)
         if self.train and self.augment is not None:
             image = self.augment(image, rng)
-        mask = crop_roi(self._instance_mask(inst).astype(np.float32), roi, S) >= 0.5
+        full_mask = self._instance_mask(inst)
+        if full_mask.shape != inst.image.shape[:2]:
+            # cropped at the same ROI, a mask of another size would silently be a wrong target
+            path = inst.mask_visib_path if self.mask == "visib" else inst.mask_path
+            (h, w), (hi, wi) = full_mask.shape, inst.image.shape[:2]
+            raise ValueError(f"{path}: mask of {w} x {h} pixels, its image {inst.rgb_path} is {wi} x {hi}")
+        mask = crop_roi(full_mask.astype(np.float32), roi, S) >= 0.5
         K, R, t = inst.K, inst.R, inst.t
         p = A @ (K @ t)
         uv = p[:2] / p[2]
