@@ -1,4 +1,5 @@
-"""Fixtures of the reliability tests: fuzz groups run in a child interpreter (see _crashguard.py)."""
+"""Fixtures of the reliability tests: fuzz groups in a child interpreter (see _crashguard.py), and a
+tiny synthetic dataset with a trained run for the tests of faults and bad checkpoints."""
 
 from __future__ import annotations
 
@@ -7,6 +8,8 @@ import os
 import signal
 import subprocess
 import sys
+import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -63,3 +66,73 @@ def pytest_terminal_summary(terminalreporter):
     for name, outcomes in sorted(_counts.items()):
         detail = ", ".join(f"{k} {v}" for k, v in sorted(outcomes.items()))
         terminalreporter.write_line(f"{name:<45} {sum(outcomes.values()):>5}  ({detail})")
+
+
+# ---------------------------------------------------------------- a tiny dataset and training run
+
+OBJ_ID = 1
+SYNTH_IMAGES = 8
+#: ``pymeshpose train`` options of the tiny run (after --bop-root and --out): 3 epochs of 3 steps,
+#: last.pt written after every step, so that a kill at a random moment often lands in a write.
+TRAIN_OPTIONS = ["--dataset", "lmo", "--obj", str(OBJ_ID), "--roi-size", "32", "--mesh-vertices", "60",
+                 "--mesh-levels", "2", "--batch-size", "2", "--val-fraction", "0.25", "--epochs", "3",
+                 "--checkpoint-every", "1", "--seed", "5", "--threads", "1", "--no-progress"]
+
+
+def pymeshpose_command(*args: str) -> list[str]:
+    """The ``pymeshpose`` command line run by this interpreter (children start in a scratch folder, so
+    they import the installed package, not a source tree in the working directory)."""
+    return [sys.executable, "-m", "pymeshpose.cli.main", *args]
+
+
+def child_env(cache: Path) -> dict[str, str]:
+    return {**os.environ, "PYMESHPOSE_CACHE_DIR": str(cache)}
+
+
+def run_command(args: list[str], cwd: Path, cache: Path, timeout: float = 300) -> subprocess.CompletedProcess:
+    proc = subprocess.run(args, cwd=cwd, env=child_env(cache), capture_output=True, text=True, timeout=timeout,
+                          check=False)
+    assert proc.returncode == 0, f"{' '.join(args)} failed ({proc.returncode}):\n{proc.stderr[-4000:]}"
+    return proc
+
+
+@dataclass(frozen=True)
+class TinyRun:
+    """A synthetic LM-O split of one object and an uninterrupted ``pymeshpose train`` run on it."""
+
+    bop_root: Path  # holds lmo/{models, train_synth}
+    models: Path
+    run: Path  # last.pt, best.pt, config.json, log.*
+    cache: Path  # PYMESHPOSE_CACHE_DIR of every child (mesh hierarchies)
+    scratch: Path  # working folder of the children
+    obj_id: int
+    synth_seconds: float
+    train_seconds: float
+
+    def synth_args(self, out: Path, num_images: int = SYNTH_IMAGES) -> list[str]:
+        return ["synth", "--bop-root", str(self.bop_root.parent / "source"), "--dataset", "lmo", "--obj",
+                str(self.obj_id), "--out", str(out), "--num-images", str(num_images), "--seed", "3", "--workers",
+                "1", "--no-progress"]
+
+    def train_args(self, out: Path) -> list[str]:
+        return ["train", "--bop-root", str(self.bop_root), "--out", str(out), *TRAIN_OPTIONS]
+
+
+@pytest.fixture(scope="session")
+def tiny_run(shared_data, tmp_path_factory) -> TinyRun:
+    base = tmp_path_factory.mktemp("tiny")
+    # the source dataset without its 50 test images: synth copies what it needs from it
+    source = base / "source" / "lmo"
+    source.mkdir(parents=True)
+    for name in ("camera.json", "models", "models_eval"):
+        if (shared_data / "lmo" / name).exists():
+            os.symlink(shared_data / "lmo" / name, source / name)
+    run = TinyRun(bop_root=base / "bop", models=base / "bop" / "lmo" / "models", run=base / "run",
+                  cache=base / "cache", scratch=base, obj_id=OBJ_ID, synth_seconds=0.0, train_seconds=0.0)
+    started = time.perf_counter()
+    run_command(pymeshpose_command(*run.synth_args(run.bop_root)), base, run.cache)
+    synth_seconds = time.perf_counter() - started
+    started = time.perf_counter()
+    run_command(pymeshpose_command(*run.train_args(run.run)), base, run.cache)
+    return TinyRun(**{**run.__dict__, "synth_seconds": synth_seconds,
+                      "train_seconds": time.perf_counter() - started})
