@@ -253,6 +253,10 @@ def fit(
             raise FileExistsError(f"{run_dir}: already holds a run (last.pt); resume it or choose another folder")
         _seed_all(config.seed + ctx.rank)
     if ctx.is_main:
+        # the temporary files of writes that a kill interrupted (nothing else can remove them)
+        for name in ("last.pt", "best.pt", "config.json", "log.csv", "log.json"):
+            for stale in run_dir.glob(f".{name}.*.tmp"):
+                stale.unlink(missing_ok=True)
         save_config(config, run_dir / "config.json")
     D.barrier(ctx)
 
