@@ -79,23 +79,6 @@ TRAIN_OPTIONS = ["--dataset", "lmo", "--obj", str(OBJ_ID), "--roi-size", "32", "
                  "--checkpoint-every", "1", "--seed", "5", "--threads", "1", "--no-progress"]
 
 
-def pymeshpose_command(*args: str) -> list[str]:
-    """The ``pymeshpose`` command line run by this interpreter (children start in a scratch folder, so
-    they import the installed package, not a source tree in the working directory)."""
-    return [sys.executable, "-m", "pymeshpose.cli.main", *args]
-
-
-def child_env(cache: Path) -> dict[str, str]:
-    return {**os.environ, "PYMESHPOSE_CACHE_DIR": str(cache)}
-
-
-def run_command(args: list[str], cwd: Path, cache: Path, timeout: float = 300) -> subprocess.CompletedProcess:
-    proc = subprocess.run(args, cwd=cwd, env=child_env(cache), capture_output=True, text=True, timeout=timeout,
-                          check=False)
-    assert proc.returncode == 0, f"{' '.join(args)} failed ({proc.returncode}):\n{proc.stderr[-4000:]}"
-    return proc
-
-
 @dataclass(frozen=True)
 class TinyRun:
     """A synthetic LM-O split of one object and an uninterrupted ``pymeshpose train`` run on it."""
@@ -117,6 +100,29 @@ class TinyRun:
     def train_args(self, out: Path) -> list[str]:
         return ["train", "--bop-root", str(self.bop_root), "--out", str(out), *TRAIN_OPTIONS]
 
+    def command(self, *args: str) -> list[str]:
+        """The ``pymeshpose`` command line, run by this interpreter (children start in ``scratch``, so
+        they import the installed package, not a source tree in the working directory)."""
+        return [sys.executable, "-m", "pymeshpose.cli.main", *args]
+
+    def env(self) -> dict[str, str]:
+        env = {**os.environ, "PYMESHPOSE_CACHE_DIR": str(self.cache)}
+        if env.get("PYTHONPATH"):  # relative entries would resolve against the children's folder
+            env["PYTHONPATH"] = os.pathsep.join(str(Path(p).resolve()) for p in env["PYTHONPATH"].split(os.pathsep))
+        return env
+
+    def start(self, *args: str) -> subprocess.Popen:
+        """Starts ``pymeshpose ARGS`` in a session of its own (a kill of the group reaches its workers)."""
+        return subprocess.Popen(self.command(*args), cwd=self.scratch, env=self.env(), stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE, start_new_session=True)
+
+    def check_run(self, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+        """Runs ``pymeshpose ARGS`` to completion; fails the test on a non-zero exit."""
+        proc = subprocess.run(self.command(*args), cwd=self.scratch, env=self.env(), capture_output=True, text=True,
+                              timeout=timeout, check=False)
+        assert proc.returncode == 0, f"pymeshpose {' '.join(args)} failed ({proc.returncode}):\n{proc.stderr[-4000:]}"
+        return proc
+
 
 @pytest.fixture(scope="session")
 def tiny_run(shared_data, tmp_path_factory) -> TinyRun:
@@ -130,9 +136,9 @@ def tiny_run(shared_data, tmp_path_factory) -> TinyRun:
     run = TinyRun(bop_root=base / "bop", models=base / "bop" / "lmo" / "models", run=base / "run",
                   cache=base / "cache", scratch=base, obj_id=OBJ_ID, synth_seconds=0.0, train_seconds=0.0)
     started = time.perf_counter()
-    run_command(pymeshpose_command(*run.synth_args(run.bop_root)), base, run.cache)
+    run.check_run(*run.synth_args(run.bop_root))
     synth_seconds = time.perf_counter() - started
     started = time.perf_counter()
-    run_command(pymeshpose_command(*run.train_args(run.run)), base, run.cache)
+    run.check_run(*run.train_args(run.run))
     return TinyRun(**{**run.__dict__, "synth_seconds": synth_seconds,
                       "train_seconds": time.perf_counter() - started})
