@@ -1033,6 +1033,9 @@ def run_generator(
                 )
         else:
             save_json(path, config)
+    # the temporary files of atomic writes that a kill interrupted (readers skip them; they only pile up)
+    for stale in split_dir.rglob(".*.tmp"):
+        stale.unlink(missing_ok=True)
     done = _finished(split_dir)
     todo = [i for i in range(int(num_images)) if i not in done]
     pool = None
