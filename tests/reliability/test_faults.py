@@ -140,3 +140,18 @@ def test_a_resume_removes_the_temporary_files_of_killed_writes(tiny_run, tmp_pat
     tiny_run.check_run("train", "--out", str(run), "--resume", "--threads", "1", "--no-progress")
     assert not [p for p in stale if p.exists()]
     assert (run / "notes.tmp").read_text() == "mine"
+
+
+@pytest.mark.slow
+def test_a_restarted_synthesis_removes_the_temporary_files_of_killed_writes(tiny_run, tmp_path):
+    import shutil
+
+    out = tmp_path / "synth"
+    shutil.copytree(tiny_run.bop_root, out, symlinks=True)
+    scene_dir = out / "lmo" / "train_synth" / "000000"
+    stale = [scene_dir / "rgb" / ".000003.jpg.k1ll3d.tmp", scene_dir / ".scene_gt.json.x7.tmp",
+             scene_dir / "shards" / ".000001.json.q.tmp"]
+    for path in stale:
+        path.write_bytes(b"\xff\xd8 half an image")
+    tiny_run.check_run(*tiny_run.synth_args(out))
+    assert not [p for p in stale if p.exists()]
