@@ -4,6 +4,8 @@
 #include <pybind11/stl.h>
 
 #include "common/parallel.hpp"
+#include "geometry/camera.hpp"
+#include "geometry/procrustes.hpp"
 #include "graph/chebconv.hpp"
 #include "graph/laplacian.hpp"
 #include "graph/sparse_mm.hpp"
@@ -12,6 +14,8 @@
 #include "metrics/kdtree.hpp"
 #include "metrics/pose_error.hpp"
 #include "render/rasterizer.hpp"
+#include "metrics/kdtree.hpp"
+#include "metrics/pose_error.hpp"
 
 namespace py = pybind11;
 using namespace pybind11::literals;
