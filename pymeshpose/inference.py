@@ -17,7 +17,7 @@ Pipeline, per detection:
    the reconstructed mesh, ``R_a`` by Procrustes and the reconstruction residual (mm).
 3. Centroid: the heatmap's sub-pixel peak (:func:`pymeshpose.models.localizer.decode_centroid`), in
    ROI pixels; in the image, ``c = A^-1 (u_roi, v_roi, 1)``.
-4. Lifting (:func:`pymeshpose.train.lifting.lift_from_mask_box`, the one implementation shared with
+4. Lifting (:func:`pymeshpose.geometry.lifting.lift_from_mask_box`, the one implementation shared with
    validation): ``R = R_c R_a``, ``t = d r`` with r the centroid's ray and d refined until the model,
    turned by R and placed at d, projects to a box whose diagonal equals that of the predicted mask's
    box (``mask > 0.5``). The model's projected box is that of its convex hull's vertices (a
@@ -61,7 +61,7 @@ from pymeshpose.data.crops import crop_roi, roi_matrix
 from pymeshpose.data.objects import ObjectModel
 from pymeshpose.geometry import orthonormalize
 from pymeshpose.models.localizer import decode_centroid, gaussian_heatmap
-from pymeshpose.train.lifting import lift_from_mask_box, mask_box_diagonal
+from pymeshpose.geometry.lifting import lift_from_mask_box, mask_box_diagonal
 
 __all__ = ["Pose", "PoseEstimator", "parse_detections", "roi_from_box"]
 

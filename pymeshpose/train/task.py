@@ -5,7 +5,7 @@ when launched by torchrun, builds the :class:`~pymeshpose.train.loop.TrainTask` 
 :func:`build_task` and hands it to :func:`~pymeshpose.train.loop.fit`.
 
 Validation (each epoch, on ROI crops around the ground-truth boxes, without augmentation) lifts the
-predicted pose with :func:`pymeshpose.train.lifting.lift_from_mask_box` and reports, per sample
+predicted pose with :func:`pymeshpose.geometry.lifting.lift_from_mask_box` and reports, per sample
 averaged over the held-out set:
 
     add_recall   ADD (ADI for symmetric objects) < add_threshold x diameter
@@ -25,7 +25,7 @@ from torch import nn
 
 from pymeshpose.train import distributed as D
 from pymeshpose.train.config import TrainConfig
-from pymeshpose.train.lifting import lift_from_mask_box, mask_box_diagonal
+from pymeshpose.geometry.lifting import lift_from_mask_box, mask_box_diagonal
 from pymeshpose.train.loop import FitResult, TrainTask, fit
 
 LOSS_NAMES = ("L_s", "L_m", "L_c", "L_g", "L_v", "L_e", "L_l", "L_a")

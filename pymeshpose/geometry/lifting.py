@@ -1,4 +1,4 @@
-"""From the network's ROI outputs to a 6D pose (paper section 3.3), as validation needs it.
+"""From the network's ROI outputs to a 6D pose (paper section 3.3), for training validation and inference.
 
 Everything happens in the ROI's own camera ``K_roi = A K`` (A: image pixels -> ROI pixels, see
 :mod:`pymeshpose.data.crops`): a ray through an ROI pixel under K_roi is the ray through the
@@ -26,7 +26,7 @@ from __future__ import annotations
 import torch
 
 from pymeshpose._checks import check_tensor
-from pymeshpose.geometry import lift_pose, project
+from pymeshpose.geometry.camera import lift_pose, project
 
 
 def mask_box_diagonal(mask: torch.Tensor, threshold: float = 0.5) -> torch.Tensor:

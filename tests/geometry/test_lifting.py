@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from pymeshpose.geometry import ego_to_allo, project, random_rotations
-from pymeshpose.train.lifting import lift_from_mask_box, mask_box_diagonal, projected_box_diagonal
+from pymeshpose.geometry.lifting import lift_from_mask_box, mask_box_diagonal, projected_box_diagonal
 
 K = torch.tensor([[572.4, 0.0, 325.3], [0.0, 573.6, 242.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
 
