@@ -6,9 +6,7 @@ import json
 import os
 import platform
 import statistics
-import tempfile
 import time
-from pathlib import Path
 from typing import Callable, Iterable
 
 
@@ -57,13 +55,10 @@ def print_table(rows: Iterable[dict], columns: list[str]) -> None:
 
 
 def write_json(path: str | os.PathLike, payload: dict) -> None:
-    """Writes ``payload`` as JSON atomically (temporary file in the same folder, then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(payload, f, indent=1)
-    os.replace(tmp, path)
+    """Writes ``payload`` as JSON atomically (:func:`pymeshpose._io.atomic_write_text`)."""
+    from pymeshpose._io import atomic_write_text
+
+    atomic_write_text(path, json.dumps(payload, indent=1))
 
 
 def row(kernel: str, case: str, ours_ms: float, ref: str, ref_ms: float | None, target: float | None) -> dict:

@@ -37,7 +37,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -45,6 +44,8 @@ from typing import Any, Iterator, Sequence
 
 import cv2
 import numpy as np
+
+from pymeshpose._io import atomic_write_bytes
 
 __all__ = [
     "load_json",
@@ -85,26 +86,6 @@ _MODELS_INFO_NUMBERS = ("diameter", "min_x", "min_y", "min_z", "size_x", "size_y
 # ----------------------------------------------------------------------------------------------
 # Atomic writes
 # ----------------------------------------------------------------------------------------------
-
-
-def atomic_write_bytes(path, data: bytes) -> None:
-    """Writes ``data`` to ``path`` atomically (temporary file in the same folder, then os.replace).
-
-    Creates the parent folders. On any error the temporary file is removed and ``path`` is untouched.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
 
 
 # ----------------------------------------------------------------------------------------------

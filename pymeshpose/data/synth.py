@@ -41,8 +41,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from pymeshpose._io import atomic_write_bytes
 from pymeshpose.data.bop import (
-    atomic_write_bytes,
     gt_info_from_masks,
     load_camera,
     load_json,

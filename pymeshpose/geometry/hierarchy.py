@@ -22,7 +22,6 @@ import hashlib
 import io
 import json
 import os
-import tempfile
 import warnings
 import zipfile
 from dataclasses import dataclass, field
@@ -30,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
+from pymeshpose._io import atomic_write_bytes
 
 __all__ = [
     "MeshHierarchy",
@@ -361,16 +362,7 @@ class MeshHierarchy:
         """Saves to an .npz file, atomically (temporary file in the same folder + os.replace)."""
         buf = io.BytesIO()
         np.savez(buf, **self._arrays())
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                fh.write(buf.getvalue())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        atomic_write_bytes(path, buf.getvalue())
 
     @classmethod
     def load(cls, path) -> "MeshHierarchy":

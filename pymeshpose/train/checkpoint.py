@@ -24,13 +24,14 @@ from __future__ import annotations
 import os
 import pickle
 import random
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 import torch
+
+from pymeshpose._io import atomic_write
 
 FORMAT_VERSION = 1
 REQUIRED_KEYS = ("format_version", "obj_id", "fingerprint", "config", "epoch", "epoch_step", "step",
@@ -39,35 +40,6 @@ REQUIRED_KEYS = ("format_version", "obj_id", "fingerprint", "config", "epoch", "
 
 class CheckpointError(Exception):
     """A checkpoint file that cannot be used: unreadable, truncated, unsafe, or of another run."""
-
-
-def atomic_write_bytes(path: str | os.PathLike, write) -> None:
-    """Creates ``path`` atomically: ``write(f)`` fills a temporary file in the same folder, then rename.
-
-    A crash (or an exception from ``write``) at any point leaves either the previous file or the
-    new complete one, never a partial file; the temporary file is removed on failure.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    _fsync_dir(path.parent)
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Writes ``text`` (UTF-8) to ``path`` atomically, like :func:`atomic_write_bytes`."""
-    atomic_write_bytes(path, lambda f: f.write(text.encode("utf-8")))
 
 
 def save_checkpoint(path: str | os.PathLike, state: Mapping[str, Any]) -> None:
@@ -83,7 +55,7 @@ def save_checkpoint(path: str | os.PathLike, state: Mapping[str, Any]) -> None:
     """
     payload = {"format_version": FORMAT_VERSION, **state}
     _check_plain(payload, "state")
-    atomic_write_bytes(path, lambda f: torch.save(payload, f))
+    atomic_write(path, lambda f: torch.save(payload, f), durable=True)
 
 
 def load_checkpoint(
@@ -190,16 +162,3 @@ def _first_line(e: BaseException) -> str:
     return lines[0] if lines else type(e).__name__
 
 
-def _fsync_dir(folder: Path) -> None:
-    # The rename itself is durable only once the folder's entry is on disk (POSIX); Windows has no
-    # directory handles to sync, which is harmless: os.replace is still atomic there.
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)

@@ -155,7 +155,7 @@ class TrainConfig:
 
 def save_config(config: TrainConfig, path: str | Path) -> None:
     """Writes the config as JSON, atomically (temporary file in the same folder, then rename)."""
-    from pymeshpose.train.checkpoint import atomic_write_text
+    from pymeshpose._io import atomic_write_text
 
     atomic_write_text(path, json.dumps(config.to_dict(), indent=1) + "\n")
 

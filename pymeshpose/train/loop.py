@@ -41,10 +41,10 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 from tqdm.auto import tqdm
 
+from pymeshpose._io import atomic_write_text
 from pymeshpose.train import distributed as D
 from pymeshpose.train.checkpoint import (
     CheckpointError,
-    atomic_write_text,
     load_checkpoint,
     rng_state,
     save_checkpoint,
