@@ -1,3 +1,4 @@
+import os
 import subprocess
 import sys
 
@@ -17,9 +18,12 @@ def test_help(capsys):
         assert flag in out
 
 
-def test_dispatcher_help():
+def test_dispatcher_help(tmp_path):
+    # Run outside the source tree, so `-m` imports the installed package (a relative PYTHONPATH of a
+    # developer build is made absolute first).
+    path = os.pathsep.join(os.path.abspath(p) for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p)
     out = subprocess.run([sys.executable, "-m", "pymeshpose.cli.main", "train", "--help"], capture_output=True,
-                         text=True, timeout=120)
+                         text=True, timeout=120, cwd=tmp_path, env={**os.environ, "PYTHONPATH": path})
     assert out.returncode == 0 and "--bop-root" in out.stdout
 
 
