@@ -20,8 +20,9 @@ Pipeline, per detection:
 4. Lifting (:func:`pymeshpose.train.lifting.lift_from_mask_box`, the one implementation shared with
    validation): ``R = R_c R_a``, ``t = d r`` with r the centroid's ray and d refined until the model,
    turned by R and placed at d, projects to a box whose diagonal equals that of the predicted mask's
-   box (``mask > 0.5``). The model's projected box is that of its convex hull's vertices (a
-   perspective projection's extremes over a convex body are at its vertices), a few hundred points.
+   box (``mask > 0.5``, without its speckle: :func:`clean_masks`). The model's projected box is
+   that of its convex hull's vertices (a perspective projection's extremes over a convex body are
+   at its vertices).
 5. Score (self-validation, paper section 5.2): the reconstruction residual r (mean distance, mm,
    between the reconstructed mesh and the canonical mesh rigidly aligned to it) mapped to (0, 1],
 
@@ -63,12 +64,14 @@ from pymeshpose.geometry import orthonormalize
 from pymeshpose.models.localizer import decode_centroid, gaussian_heatmap
 from pymeshpose.train.lifting import lift_from_mask_box, mask_box_diagonal
 
-__all__ = ["Pose", "PoseEstimator", "parse_detections", "roi_from_box"]
+__all__ = ["Pose", "PoseEstimator", "clean_masks", "parse_detections", "roi_from_box"]
 
 #: Residual scale of the score, as a fraction of the object's diameter (module docstring).
 SCORE_ALPHA = 0.05
 #: ROI padding factor (the one the training crops use, :class:`pymeshpose.data.crops.RoiDataset`).
 ROI_PAD = 1.5
+#: Mask components smaller than this fraction of the largest are speckle (:func:`clean_masks`).
+MASK_MIN_FRACTION = 0.2
 
 
 @dataclass(frozen=True, eq=False)
@@ -143,6 +146,34 @@ class Pose:
             "reconstruction_score": float(self.reconstruction_score),
             "detection_score": float(self.detection_score),
         }
+
+
+def clean_masks(masks: np.ndarray, threshold: float = 0.5, min_fraction: float = MASK_MIN_FRACTION) -> np.ndarray:
+    """Drops speckle from predicted masks before their box is measured.
+
+    Of the 8-connected components of ``mask > threshold``, those smaller than ``min_fraction`` times
+    the largest are removed (an object cut in two by an occluder keeps both parts); the other
+    pixels keep their values.
+
+    Args:
+        masks: (B, S, S) float mask probabilities.
+        threshold: the object's probability threshold.
+        min_fraction: in [0, 1].
+
+    Returns:
+        (B, S, S) array of the input's dtype, removed pixels set to 0.
+    """
+    import cv2
+
+    out = np.array(masks, copy=True)
+    for k in range(out.shape[0]):
+        n, labels, stats, _ = cv2.connectedComponentsWithStats((out[k] > threshold).astype(np.uint8), connectivity=8)
+        if n <= 2:
+            continue
+        area = stats[1:, cv2.CC_STAT_AREA]
+        small = np.flatnonzero(area < min_fraction * area.max()) + 1
+        out[k][np.isin(labels, small)] = 0
+    return out
 
 
 def roi_from_box(box, pad: float = ROI_PAD) -> np.ndarray:
@@ -594,12 +625,15 @@ class PoseEstimator:
 
         f64 = torch.float64
         K_roi = torch.from_numpy(A @ K).to(device=device, dtype=f64)
+        box_mask = mask.to(f64)[:, 0]
+        if gt_mask is None:
+            box_mask = torch.from_numpy(clean_masks(box_mask.cpu().numpy(), self.mask_threshold)).to(device, f64)
         # the network's float32 rotation, made exactly orthonormal in float64 (|det - 1| ~ 1e-7 otherwise)
         R_a = orthonormalize(out["R_a"].to(f64))
         R, t = lift_from_mask_box(
             R_a,
             uv.to(f64),
-            mask_box_diagonal(mask.to(f64)[:, 0], self.mask_threshold),
+            mask_box_diagonal(box_mask, self.mask_threshold),
             K_roi,
             net.hull.to(device),
             self.reference_distance,

@@ -315,3 +315,20 @@ def test_load_refuses_another_mesh(shared_data, tmp_path):
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="junk.pt"):
         PoseEstimator.load(tmp_path / "junk.pt")
+
+
+def test_clean_masks_drops_speckle_and_keeps_split_objects():
+    from pymeshpose.inference import clean_masks
+
+    m = np.zeros((2, 32, 32), np.float32)
+    m[0, 8:20, 8:20] = 0.9  # the object
+    m[0, 0, 31] = 0.7  # speckle, far away
+    m[0, 30:32, 0:2] = 0.6
+    m[1, 4:14, 4:14] = 0.8  # an object cut in two by an occluder
+    m[1, 16:24, 4:14] = 0.8
+    out = clean_masks(m, 0.5)
+    assert out[0, 0, 31] == 0 and not out[0, 30:, :2].any()
+    np.testing.assert_array_equal(out[0, 8:20, 8:20], m[0, 8:20, 8:20])
+    np.testing.assert_array_equal(out[1], m[1])
+    assert m[0, 0, 31] == 0.7, "the input is not modified"
+    np.testing.assert_array_equal(clean_masks(np.zeros((1, 4, 4))), np.zeros((1, 4, 4)))

@@ -76,7 +76,12 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="a smoke test: 8 training and 4 test images, one epoch, 32-pixel ROIs, no worker processes",
     )
-    p.add_argument("--threads", type=int, metavar="N", help="torch and native-core threads")
+    p.add_argument(
+        "--threads",
+        type=int,
+        metavar="N",
+        help="torch and native-core threads (default: torch's, or 1 when the machine is already busy)",
+    )
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bars")
     return p
 
@@ -108,6 +113,25 @@ class _Clock:
     @property
     def total(self) -> float:
         return time.perf_counter() - self.start
+
+
+def _busy_machine_threads() -> int | None:
+    """1 when other processes already keep every core busy, else None (torch's default).
+
+    OpenMP threads that wait for each other on oversubscribed cores make small convolutions ~5-10x
+    slower than one thread (measured on 2 busy cores), so the demo then runs on one.
+    """
+    import os
+
+    try:
+        load = os.getloadavg()[0]
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    except OSError:
+        return None
+    if cores > 1 and load >= cores:
+        print(f"machine busy (load {load:.1f} on {cores} cores): using 1 thread (set --threads to override)")
+        return 1
+    return None
 
 
 def _train_for(config, run_dir: Path, seconds: float, progress: bool) -> dict:
@@ -381,8 +405,9 @@ def main(argv: list[str] | None = None) -> int:
     from pymeshpose.train.checkpoint import CheckpointError
     from pymeshpose.train.task import DatasetError
 
-    if args.threads is not None:
-        pymeshpose.set_num_threads(args.threads)
+    threads = args.threads if args.threads is not None else _busy_machine_threads()
+    if threads is not None:
+        pymeshpose.set_num_threads(threads)
     try:
         run_demo(
             args.out,
