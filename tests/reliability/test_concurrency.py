@@ -40,8 +40,9 @@ def _run_threads(work, n: int = THREADS) -> list:
     return results
 
 
-def test_four_threads_calling_every_kernel_match_sequential_calls(workload, same_result):
-    calls = [workload(seed) for seed in range(THREADS)]
+def test_four_threads_calling_every_kernel_match_sequential_calls(workload_module):
+    same_result = workload_module.same
+    calls = [workload_module.kernel_workload(seed) for seed in range(THREADS)]
     names = list(calls[0])
     expected = [{name: call[name]() for name in names} for call in calls]
 
