@@ -206,7 +206,8 @@ def largest_eigenvalue(lap: torch.Tensor, tol: float = 1e-8, max_iter: int = 100
 def csr_arrays(a: torch.Tensor, name: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The CSR arrays (indptr, indices int64, values) of a 2-D sparse CSR (or COO) float matrix, on the CPU.
 
-    Raises TypeError naming ``name`` for a dense, non-2-D-sparse or non-float matrix.
+    Raises TypeError naming ``name`` for a dense, non-2-D-sparse or non-float matrix, ValueError for
+    crow_indices whose length is not rows + 1.
     """
     if not isinstance(a, torch.Tensor):
         raise TypeError(f"{name}: expected a torch.sparse_csr_tensor, got {type(a).__name__}")
@@ -218,8 +219,8 @@ def csr_arrays(a: torch.Tensor, name: str) -> tuple[torch.Tensor, torch.Tensor, 
         raise ValueError(f"{name}: expected a 2-D matrix, got shape {tuple(a.shape)}")
     if a.dtype not in FLOAT_DTYPES:
         raise TypeError(f"{name}: expected dtype float32 or float64, got {str(a.dtype).replace('torch.', '')}")
-    return (
-        a.crow_indices().to("cpu", torch.int64).contiguous(),
-        a.col_indices().to("cpu", torch.int64).contiguous(),
-        a.values().detach().cpu().contiguous(),
-    )
+    crow = a.crow_indices().to("cpu", torch.int64).contiguous()
+    # a tensor built with check_invariants=False can disagree with its own shape
+    if crow.numel() != a.shape[0] + 1:
+        raise ValueError(f"{name}: expected crow_indices of length {a.shape[0] + 1} (rows + 1), got {crow.numel()}")
+    return crow, a.col_indices().to("cpu", torch.int64).contiguous(), a.values().detach().cpu().contiguous()
