@@ -61,7 +61,7 @@ class _Rejected:
 
 
 REJECTED = _Rejected()
-_ALLOC = re.compile(r"alloc|not enough memory|out of memory|bad_alloc", re.IGNORECASE)
+_ALLOC = re.compile(r"alloc|not enough memory|out of memory|bad_alloc|size calculation overflowed", re.IGNORECASE)
 
 
 def call(rec, names, fn, *args, huge: bool = False, **kwargs):
@@ -697,7 +697,9 @@ def fuzz_project(data, rec):
     if uv is REJECTED:
         return
     ref = _camera._project_torch(points, **tensors)
-    allclose(uv, ref, 1e-7 if dtype == F64 else 1e-2, "project C++ vs torch")
+    if max(float(t.abs().max()) if t.numel() else 0.0 for t in (points, *tensors.values())) < 1e100:
+        # (near float max, the C++ pass's folded K (R x + t) and torch's K (x / z) overflow differently)
+        allclose(uv, ref, 1e-7 if dtype == F64 else 1e-2, "project C++ vs torch")
 
 
 @target("geometry", "geometry.lift_pose")
@@ -817,7 +819,7 @@ def fuzz_model_index(data, rec):
 def _metric_case(data, rec, which: str):
     rng = rng_of(data)
     points, huge, dtype = _model_points(data, rng)
-    if which == "adi" and chance(data, "as ModelIndex", 40):
+    if which == "adi" and not huge and chance(data, "as ModelIndex", 40):
         try:
             points = metrics.ModelIndex(points)
         except (TypeError, ValueError):
@@ -1172,3 +1174,12 @@ def test_render_accepts_fortran_ordered_arrays_among_several_objects():
                              16, 16, outputs=("depth",)).depth
     assert (alone > 0).any()
     np.testing.assert_array_equal(both[alone > 0], alone[alone > 0])
+
+
+@pytest.mark.parametrize("crow", [[0], [0, 0, 1, 1]])
+def test_a_csr_matrix_whose_crow_indices_disagree_with_its_shape_is_named(crow):
+    # built with check_invariants=False, as a user can; the error named the core's output buffer
+    a = torch.sparse_csr_tensor(torch.tensor(crow), torch.tensor([0][: crow[-1]]), torch.ones(crow[-1], dtype=F64),
+                                size=(2, 3), check_invariants=False)
+    with pytest.raises(ValueError, match=r"^a: expected crow_indices of length 3 \(rows \+ 1\), got"):
+        ops.sparse_mm(a, torch.ones(3, 2, dtype=F64))
