@@ -33,6 +33,12 @@ inline void require(bool condition, const std::string& message) {
   if (!condition) throw std::invalid_argument(message);
 }
 
+// A literal message is turned into a std::string only when the check fails: checks in per-element
+// loops would otherwise allocate a string per element.
+inline void require(bool condition, const char* message) {
+  if (!condition) throw std::invalid_argument(message);
+}
+
 inline std::string shape_string(const py::array& a) {
   std::ostringstream s;
   s << "(";

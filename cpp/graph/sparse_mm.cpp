@@ -25,9 +25,11 @@ CsrView<T> check_csr(const Array<int64_t>& indptr, const Array<int64_t>& indices
   require(values.shape(0) == nnz, n + ": expected as many values as indices (" + std::to_string(nnz) + "), got " +
                                       std::to_string(values.shape(0)));
   require(a.indptr[0] == 0, n + ": expected indptr[0] == 0, got " + std::to_string(a.indptr[0]));
+  // The message is built only on failure: building it per row cost more than the product itself.
   for (int64_t i = 0; i < a.rows; ++i)
-    require(a.indptr[i + 1] >= a.indptr[i], n + ": expected a nondecreasing indptr, got indptr[" +
-                                                std::to_string(i + 1) + "] < indptr[" + std::to_string(i) + "]");
+    if (a.indptr[i + 1] < a.indptr[i])
+      throw std::invalid_argument(n + ": expected a nondecreasing indptr, got indptr[" + std::to_string(i + 1) +
+                                  "] < indptr[" + std::to_string(i) + "]");
   require(a.indptr[a.rows] == nnz, n + ": expected indptr[-1] == nnz == " + std::to_string(nnz) + ", got " +
                                        std::to_string(a.indptr[a.rows]));
   for (int64_t p = 0; p < nnz; ++p)
