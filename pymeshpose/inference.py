@@ -331,7 +331,6 @@ class PoseEstimator:
             CheckpointError: a missing, corrupt or incompatible checkpoint (names the file).
             FileNotFoundError: the object's model cannot be found (names the path).
         """
-        from pymeshpose.geometry.hierarchy import build_mesh_hierarchy
         from pymeshpose.train.checkpoint import CheckpointError, load_checkpoint
         from pymeshpose.train.config import TrainConfig
 
@@ -357,14 +356,10 @@ class PoseEstimator:
                     raise FileNotFoundError(f"{path}: the model of object {obj_id} is not at {ply} (the training "
                                             "dataset's models folder); pass models_dir or objects")
                 model = ObjectModel.from_bop(folder, obj_id)
-            hierarchy = build_mesh_hierarchy(model.vertices, model.faces, config.mesh_vertices, config.mesh_levels,
-                                             config.mesh_factor)
+            net, hierarchy = _build_network(model, config)
             if state["fingerprint"] and hierarchy.key != state["fingerprint"]:
                 raise CheckpointError(f"{path}: trained on mesh hierarchy {state['fingerprint'][:12]}..., the model "
                                       f"of object {obj_id} gives {hierarchy.key[:12]}... (another mesh or settings)")
-            from pymeshpose.models.posenet import MeshPoseNet
-
-            net = MeshPoseNet.from_hierarchy(hierarchy, model.diameter, roi_size=config.roi_size)
             try:
                 net.load_state_dict(state["model"])
             except RuntimeError as e:
@@ -373,8 +368,7 @@ class PoseEstimator:
             if fuse:
                 net.fuse_batchnorm()
             networks[obj_id], models[obj_id] = net, model
-            faces[obj_id] = hierarchy.faces[0].cpu().numpy() if torch.is_tensor(hierarchy.faces[0]) \
-                else np.asarray(hierarchy.faces[0])
+            faces[obj_id] = _level0_faces(hierarchy)
             if detector is None and detector_state is None and isinstance(state.get("detector"), dict):
                 detector_state = (path, state["detector"])
         if isinstance(detector, (str, Path)):
@@ -385,6 +379,43 @@ class PoseEstimator:
         if detector_state is not None:
             detector = _build_detector(*detector_state, device=device, fuse=fuse)
         return cls(networks, models, detector, mesh_faces=faces, **options)
+
+    @classmethod
+    def from_config(cls, config, objects: Mapping[int, ObjectModel], *, detector: bool = True, device: str = "cpu",
+                    fuse: bool = True, **options) -> "PoseEstimator":
+        """An estimator of the architecture ``pymeshpose train`` builds, with freshly initialised weights.
+
+        Each object's network is what training starts from: the mesh hierarchy and ROI size of
+        ``config``, initialised from ``config.seed`` (as :func:`pymeshpose.train.task.build_task`
+        does). Untrained, so its poses are meaningless: for benchmarks and tests of the pipeline.
+        The global torch random state is left as it was.
+
+        Args:
+            config: a :class:`pymeshpose.train.TrainConfig` (its model fields: roi_size,
+                mesh_vertices, mesh_levels, mesh_factor, seed).
+            objects: {obj_id: ObjectModel}, one network each.
+            detector: also build a :class:`pymeshpose.models.detector.CenterNetDetector` of the
+                default architecture for these objects (fresh weights too).
+            device, fuse, **options: as for :meth:`load`.
+        """
+        from pymeshpose.models.detector import CenterNetDetector
+
+        if not objects:
+            raise ValueError("objects: expected at least one ObjectModel, got none")
+        networks, faces = {}, {}
+        with torch.random.fork_rng(devices=[]):
+            for obj_id, model in objects.items():
+                torch.manual_seed(config.seed)
+                net, hierarchy = _build_network(model, config)
+                net = net.to(device).eval()
+                networks[int(obj_id)] = net.fuse_batchnorm() if fuse else net
+                faces[int(obj_id)] = _level0_faces(hierarchy)
+            det = None
+            if detector:
+                torch.manual_seed(config.seed)
+                det = CenterNetDetector(sorted(networks)).to(device).eval()
+                det = det.fuse_batchnorm() if fuse else det
+        return cls(networks, {int(k): v for k, v in objects.items()}, det, mesh_faces=faces, **options)
 
     @property
     def obj_ids(self) -> tuple[int, ...]:
@@ -577,6 +608,22 @@ def load_checkpoint_any(path, device: str = "cpu") -> dict[str, Any]:
     if not isinstance(state, dict):
         raise CheckpointError(f"{path}: expected a dict, got {type(state).__name__}")
     return state
+
+
+def _build_network(model: ObjectModel, config):
+    """The object's MeshPoseNet as training builds it from ``config`` (weights from the current torch
+    random state), and its mesh hierarchy."""
+    from pymeshpose.geometry.hierarchy import build_mesh_hierarchy
+    from pymeshpose.models.posenet import MeshPoseNet
+
+    hierarchy = build_mesh_hierarchy(model.vertices, model.faces, config.mesh_vertices, config.mesh_levels,
+                                     config.mesh_factor)
+    return MeshPoseNet.from_hierarchy(hierarchy, model.diameter, roi_size=config.roi_size), hierarchy
+
+
+def _level0_faces(hierarchy) -> np.ndarray:
+    f = hierarchy.faces[0]
+    return f.cpu().numpy() if torch.is_tensor(f) else np.asarray(f)
 
 
 def _build_detector(path, entry: Mapping, device: str, fuse: bool):

@@ -293,3 +293,31 @@ def test_load_refuses_another_mesh(shared_data, tmp_path):
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="junk.pt"):
         PoseEstimator.load(tmp_path / "junk.pt")
+
+
+def test_from_config_builds_the_training_architecture_with_fresh_weights(obj):
+    from pymeshpose.geometry.hierarchy import build_mesh_hierarchy
+    from pymeshpose.models.posenet import MeshPoseNet
+    from pymeshpose.train import TrainConfig
+
+    config = TrainConfig(roi_size=32, mesh_vertices=100, seed=3)
+    rng_before = torch.get_rng_state()
+    est = PoseEstimator.from_config(config, {2: obj}, fuse=False)
+    assert torch.equal(torch.get_rng_state(), rng_before)
+    assert est.obj_ids == (2,) and est.detector.object_ids.tolist() == [2]
+    hierarchy = build_mesh_hierarchy(obj.vertices, obj.faces, 100, config.mesh_levels, config.mesh_factor)
+    torch.manual_seed(3)
+    expected = MeshPoseNet.from_hierarchy(hierarchy, obj.diameter, roi_size=32).state_dict()
+    got = est._net(2).network.state_dict()
+    assert got.keys() == expected.keys()
+    assert all(torch.equal(got[k], expected[k]) for k in expected)
+    np.testing.assert_array_equal(est.mesh_faces(2), np.asarray(hierarchy.faces[0]))
+    image = np.full((H, W, 3), 90, np.uint8)
+    poses = est.predict(image, K, [{"obj_id": 2, "box": (100, 80, 180, 150)}])
+    assert len(poses) == 1 and poses[0].mask.shape == (32, 32) and np.isfinite(poses[0].t).all()
+    fused = PoseEstimator.from_config(config, {2: obj}, detector=False)
+    assert fused.detector is None
+    np.testing.assert_allclose(fused.predict(image, K, [{"obj_id": 2, "box": (100, 80, 180, 150)}])[0].t, poses[0].t,
+                               rtol=1e-4)
+    with pytest.raises(ValueError, match="objects"):
+        PoseEstimator.from_config(config, {})
