@@ -30,6 +30,8 @@ from pymeshpose.graph.laplacian import csr_arrays
 from pymeshpose.models._blocks import conv_bn_relu, fuse_batchnorm
 from pymeshpose.nn import ChebConv
 from pymeshpose.ops import sparse_mm
+from pymeshpose.ops.chebconv import _cheb_conv_trusted
+from pymeshpose.ops.sparse_mm import _sparse_mm_trusted
 
 
 class _CsrBuffer(nn.Module):
@@ -126,6 +128,8 @@ class MeshDecoder(nn.Module):
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         """(B, latent) float -> (B, V_0, 3) float, vertex positions in units of the object's diameter."""
+        if not torch.is_grad_enabled() and z.device.type == "cpu" and z.dtype == self.fc.weight.dtype:
+            return self._forward_inference(z)
         levels = len(self.num_vertices)
         f = F.relu(self.fc(z)).reshape(z.shape[0], self.num_vertices[-1], self.hidden[0])
         for j, conv in enumerate(self.convs):
@@ -134,6 +138,23 @@ class MeshDecoder(nn.Module):
             if l > 0:
                 f = sparse_mm(self.upsample[l - 1].matrix(), f)
         return self.out(f, self.laplacians[0].matrix())
+
+    def _forward_inference(self, z: torch.Tensor) -> torch.Tensor:
+        # The same computation straight on the C++ kernels: the operators and parameters are this
+        # module's own, valid by construction, so the per-call checks of the public ops (a NaN test
+        # of every constant operand) and the sparse-tensor wrapping are skipped. That overhead was
+        # half of the decoder's time at batch 1 (3.9 -> 1.9 ms, 1 thread, loaded machine).
+        levels = len(self.num_vertices)
+        f = F.relu(self.fc(z)).reshape(z.shape[0], self.num_vertices[-1], self.hidden[0])
+        for j, conv in enumerate(self.convs):
+            l = levels - 1 - j
+            lap = self.laplacians[l]
+            f = _cheb_conv_trusted(lap.indptr, lap.indices, lap.values, f, conv.weight, conv.bias).relu_()
+            if l > 0:
+                up = self.upsample[l - 1]
+                f = _sparse_mm_trusted(up.indptr, up.indices, up.values, up.shape[0], f)
+        lap = self.laplacians[0]
+        return _cheb_conv_trusted(lap.indptr, lap.indices, lap.values, f, self.out.weight, self.out.bias)
 
 
 class GraphCNN(nn.Module):

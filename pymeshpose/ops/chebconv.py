@@ -54,6 +54,24 @@ class _ChebConv(torch.autograd.Function):
         return None, None, None, grad_x if need_x else None, grad_w if need_w else None, grad_b if need_b else None
 
 
+def _cheb_conv_trusted(indptr, indices, values, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None):
+    """Forward-only :func:`cheb_conv` on CPU for callers whose operands are valid by construction.
+
+    For a model's own inference (no autograd): x (B, V, F_in) contiguous, the CSR arrays of L~, weight
+    and bias of x's dtype. It skips the Python checks (a NaN test of the constant operands on every
+    call) and the sparse-tensor wrapping; the C++ kernel still validates sizes and indices.
+    """
+    b, v, fin = x.shape
+    k, _, fout = weight.shape
+    z = torch.empty((b, v, k, fin), dtype=x.dtype)
+    y = torch.empty((b, v, fout), dtype=x.dtype)
+    bias_arr = bias if bias is not None else x.new_empty(0)
+    _core.cheb_conv_forward(
+        _np(indptr), _np(indices), _np(values), _np(x), _np(weight), _np(bias_arr), _np(z), _np(y)
+    )
+    return y
+
+
 def _cheb_conv_torch(x: torch.Tensor, lap: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None):
     """The pure-PyTorch path (any device, autograd through torch ops), x (B, V, F_in) -> (B, V, F_out).
 

@@ -60,6 +60,15 @@ class _SparseMM(torch.autograd.Function):
         return None, None, None, None, grad_x
 
 
+def _sparse_mm_trusted(indptr, indices, values, rows: int, x: torch.Tensor) -> torch.Tensor:
+    """Forward-only :func:`sparse_mm` on CPU for callers whose operands are valid by construction
+    (a model's own constant matrices, no autograd): x (B, N, F) contiguous, the CSR arrays of A
+    (rows x N) in x's dtype. Skips the Python checks; the C++ kernel still validates sizes and indices."""
+    out = torch.empty((x.shape[0], rows, x.shape[2]), dtype=x.dtype)
+    _core.sparse_mm_forward(indptr.numpy(), indices.numpy(), values.numpy(), x.numpy(), out.numpy())
+    return out
+
+
 def _sparse_mm_torch(a: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     """The pure-PyTorch path (any device): (B, N, F) folded to (N, B*F), one torch.sparse.mm."""
     b, n, f = x.shape

@@ -86,3 +86,22 @@ def test_gradients_reach_every_parameter(hierarchy):
     (out**2).mean().backward()
     missing = [n for n, p in net.named_parameters() if p.grad is None or p.grad.abs().sum() == 0]
     assert not missing
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("batch", [0, 1, 3])
+def test_decoder_inference_path_equals_the_checked_one(hierarchy, dtype, batch):
+    # without autograd the decoder calls the kernels directly; the result must be the same bits
+    h = hierarchy
+    torch.manual_seed(1)
+    dec = MeshDecoder(h.laplacians, h.upsample, latent=12, hidden=(8, 8, 4), K=3).to(dtype)
+    z = torch.rand(batch, 12, dtype=dtype)
+    with torch.enable_grad():
+        checked = dec(z)
+    assert checked.requires_grad
+    with torch.inference_mode():
+        fast = dec(z)
+    with torch.no_grad():
+        fast_no_grad = dec(z)
+    assert torch.equal(fast, checked.detach()) and torch.equal(fast_no_grad, fast)
+    assert fast.shape == (batch, h.num_vertices[0], 3) and fast.dtype == dtype
