@@ -9,6 +9,7 @@
 #include "graph/sparse_mm.hpp"
 #include "geometry/camera.hpp"
 #include "geometry/procrustes.hpp"
+#include "geometry/rotations.hpp"
 #include "metrics/kdtree.hpp"
 #include "metrics/pose_error.hpp"
 #include "render/rasterizer.hpp"
@@ -49,6 +50,9 @@ PYBIND11_MODULE(_core, m) {
   m.def("ray_rotation_backward", &ray_rotation_backward<double>, "uv"_a.noconvert(), "K"_a.noconvert(), "grad_rays"_a.noconvert(), "grad_rot"_a.noconvert(), "grad_uv"_a.noconvert(), "grad_K"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   m.def("project_points", &project_points<float>, "points"_a.noconvert(), "K"_a.noconvert(), "R"_a.noconvert(), "t"_a.noconvert(), "uv"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   m.def("project_points", &project_points<double>, "points"_a.noconvert(), "K"_a.noconvert(), "R"_a.noconvert(), "t"_a.noconvert(), "uv"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  // -- rotations --
+  m.def("special_polar_forward", &special_polar_forward<float>, "m"_a.noconvert(), "rot"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("special_polar_forward", &special_polar_forward<double>, "m"_a.noconvert(), "rot"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   // -- metrics --
   py::class_<KDTree<double>>(m, "KDTree64", "Exact nearest-neighbour index over (N, 3) float64 points")
       .def(py::init<const Array<double>&>(), "points"_a.noconvert(), py::call_guard<py::gil_scoped_release>())

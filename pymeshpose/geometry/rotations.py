@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import torch
 
+from pymeshpose import _core
 from pymeshpose._checks import FLOAT_DTYPES, check_same, check_tensor
 from pymeshpose.ops.procrustes import _special_polar
 
@@ -57,7 +58,17 @@ def orthonormalize(R: torch.Tensor) -> torch.Tensor:
 
     Returns:
         (..., 3, 3), same dtype and device, orthonormal with det +1.
+
+    Without a gradient to compute, CPU tensors run the C++ kernel (cpp/geometry/rotations.cpp,
+    Eigen's JacobiSVD; it checks the values itself); otherwise PyTorch's SVD with the analytic backward.
     """
+    if isinstance(R, torch.Tensor) and R.device.type == "cpu" and not (torch.is_grad_enabled() and R.requires_grad):
+        check_tensor(R, "R", dtypes=FLOAT_DTYPES)
+        if R.dim() < 2 or R.shape[-2:] != (3, 3):
+            raise ValueError(f"R: expected shape (..., 3, 3), got {tuple(R.shape)}")
+        out = torch.empty(R.shape, dtype=R.dtype)
+        _core.special_polar_forward(R.detach().reshape(-1, 3, 3).contiguous().numpy(), out.view(-1, 3, 3).numpy())
+        return out
     _check_matrices(R, "R")
     flat = R.reshape(-1, 3, 3)
     return _special_polar(flat).reshape(R.shape)

@@ -204,3 +204,26 @@ class TestRandomRotations:
             random_rotations(2, dtype=torch.long)
         with pytest.raises(TypeError, match="generator: expected a torch.Generator or None, got int"):
             random_rotations(2, 0)
+
+
+class TestOrthonormalizeKernel:
+    def test_cpu_kernel_equals_the_torch_path(self):
+        from pymeshpose.ops.procrustes import _special_polar
+
+        m = torch.randn(30, 3, 3, generator=gen(5), dtype=F64)
+        m[0] = 0
+        m[1] = torch.diag(torch.tensor([1.0, 2.0, -3.0], dtype=F64))
+        with torch.no_grad():
+            fast = orthonormalize(m)
+        assert_close(fast, _special_polar(m), atol=1e-12, rtol=0)
+        fast32 = orthonormalize(m.float())
+        assert fast32.dtype == torch.float32
+        assert_close(fast32, _special_polar(m.float()), atol=1e-6, rtol=0)
+        assert orthonormalize(m.reshape(5, 6, 3, 3)).shape == (5, 6, 3, 3)
+
+    def test_gradient_takes_the_differentiable_path(self):
+        m = torch.randn(2, 3, 3, generator=gen(6), dtype=F64, requires_grad=True)
+        out = orthonormalize(m)
+        assert out.requires_grad
+        with torch.no_grad():
+            assert not orthonormalize(m).requires_grad
