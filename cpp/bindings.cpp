@@ -8,6 +8,7 @@
 #include "graph/laplacian.hpp"
 #include "graph/sparse_mm.hpp"
 #include "geometry/camera.hpp"
+#include "geometry/lifting.hpp"
 #include "geometry/procrustes.hpp"
 #include "geometry/rotations.hpp"
 #include "metrics/kdtree.hpp"
@@ -53,6 +54,11 @@ PYBIND11_MODULE(_core, m) {
   // -- rotations --
   m.def("special_polar_forward", &special_polar_forward<float>, "m"_a.noconvert(), "rot"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   m.def("special_polar_forward", &special_polar_forward<double>, "m"_a.noconvert(), "rot"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  // -- lifting --
+  m.def("mask_box_diagonal", &mask_box_diagonal<float>, "mask"_a.noconvert(), "threshold"_a, "out"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("mask_box_diagonal", &mask_box_diagonal<double>, "mask"_a.noconvert(), "threshold"_a, "out"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("lift_mask_box", &lift_mask_box<float>, "R_allo"_a.noconvert(), "uv"_a.noconvert(), "box_diagonal"_a.noconvert(), "K"_a.noconvert(), "points"_a.noconvert(), "reference_distance"_a, "iterations"_a, "R"_a.noconvert(), "t"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("lift_mask_box", &lift_mask_box<double>, "R_allo"_a.noconvert(), "uv"_a.noconvert(), "box_diagonal"_a.noconvert(), "K"_a.noconvert(), "points"_a.noconvert(), "reference_distance"_a, "iterations"_a, "R"_a.noconvert(), "t"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   // -- metrics --
   py::class_<KDTree<double>>(m, "KDTree64", "Exact nearest-neighbour index over (N, 3) float64 points")
       .def(py::init<const Array<double>&>(), "points"_a.noconvert(), py::call_guard<py::gil_scoped_release>())

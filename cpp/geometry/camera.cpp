@@ -30,7 +30,14 @@ void check_lead(const py::array& a, const char* name, py::ssize_t B) {
   }
 }
 
-// Same checks and messages as pymeshpose.geometry.camera._check_intrinsics.
+template <typename T>
+T* optional_out(const Array<T>& a, const char* name, std::initializer_list<py::ssize_t> shape) {
+  if (a.ndim() == 1 && a.shape(0) == 0) return nullptr;
+  return out_ptr(a, name, shape);
+}
+
+}  // namespace
+
 template <typename T>
 void check_intrinsics(const T* K, py::ssize_t count) {
   for (py::ssize_t b = 0; b < count; ++b) {
@@ -52,13 +59,15 @@ void check_intrinsics(const T* K, py::ssize_t count) {
   }
 }
 
-template <typename T>
-T* optional_out(const Array<T>& a, const char* name, std::initializer_list<py::ssize_t> shape) {
-  if (a.ndim() == 1 && a.shape(0) == 0) return nullptr;
-  return out_ptr(a, name, shape);
+void ray_frame(const double* K, double u, double v, double* ray, double* rot) {
+  const Mat3 Kinv = Eigen::Map<const Mat3>(K).inverse();
+  const Vec3 r = (Kinv * Vec3(u, v, 1.0)).normalized();
+  const double q = 1.0 / (1.0 + r[2]);
+  const double m[9] = {1 - r[0] * r[0] * q, -r[0] * r[1] * q, r[0], -r[0] * r[1] * q, 1 - r[1] * r[1] * q, r[1],
+                       -r[0], -r[1], r[2]};
+  for (int k = 0; k < 3; ++k) ray[k] = r[k];
+  for (int k = 0; k < 9; ++k) rot[k] = m[k];
 }
-
-}  // namespace
 
 template <typename T>
 void ray_rotation_forward(const Array<T>& uv, const Array<T>& K, const Array<T>& rays, const Array<T>& rot) {
@@ -74,11 +83,9 @@ void ray_rotation_forward(const Array<T>& uv, const Array<T>& K, const Array<T>&
   for (py::ssize_t i = 0; i < 2 * B; ++i)
     require(std::isfinite(static_cast<double>(px[i])), "uv: expected finite values, got NaN or inf");
   for (py::ssize_t b = 0; b < B; ++b) {
-    const Mat3 Kinv = load3x3(K.data() + 9 * (Bk == 1 ? 0 : b)).inverse();
-    const Vec3 r = (Kinv * Vec3(px[2 * b], px[2 * b + 1], 1.0)).normalized();
-    const double q = 1.0 / (1.0 + r[2]);
-    const double m[9] = {1 - r[0] * r[0] * q, -r[0] * r[1] * q, r[0], -r[0] * r[1] * q, 1 - r[1] * r[1] * q, r[1],
-                         -r[0], -r[1], r[2]};
+    const Mat3 Kb = load3x3(K.data() + 9 * (Bk == 1 ? 0 : b));
+    double r[3], m[9];
+    ray_frame(Kb.data(), px[2 * b], px[2 * b + 1], r, m);
     for (int k = 0; k < 3; ++k) r_out[3 * b + k] = static_cast<T>(r[k]);
     for (int k = 0; k < 9; ++k) R_out[9 * b + k] = static_cast<T>(m[k]);
   }
@@ -178,6 +185,7 @@ void project_points(const Array<T>& points, const Array<T>& K, const Array<T>& R
 }
 
 #define PYMESHPOSE_CAMERA(T)                                                                                    \
+  template void check_intrinsics<T>(const T*, py::ssize_t);                                                     \
   template void ray_rotation_forward<T>(const Array<T>&, const Array<T>&, const Array<T>&, const Array<T>&);    \
   template void ray_rotation_backward<T>(const Array<T>&, const Array<T>&, const Array<T>&, const Array<T>&,    \
                                          const Array<T>&, const Array<T>&);                                     \

@@ -18,6 +18,14 @@
 
 namespace pymeshpose {
 
+// K: count (3, 3) row-major matrices; throws std::invalid_argument unless each is finite, has the
+// last row (0, 0, 1) and is invertible (the messages of pymeshpose.geometry.camera._check_intrinsics).
+template <typename T>
+void check_intrinsics(const T* K, py::ssize_t count);
+
+// The unit ray r (3) through pixel (u, v) and R_c (9, row-major), the formula above; K row-major.
+void ray_frame(const double* K, double u, double v, double* ray, double* rot);
+
 // uv: (B, 2) pixels; K: (1, 3, 3) shared or (B, 3, 3). Validates K (finite, last row (0, 0, 1),
 // invertible) and uv (finite), then writes rays (B, 3) (unit, camera frame) and rot (B, 3, 3).
 template <typename T>

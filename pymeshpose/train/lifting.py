@@ -25,7 +25,8 @@ from __future__ import annotations
 
 import torch
 
-from pymeshpose._checks import check_tensor
+from pymeshpose import _core
+from pymeshpose._checks import FLOAT_DTYPES, check_tensor
 from pymeshpose.geometry import lift_pose, project
 
 
@@ -41,13 +42,23 @@ def mask_box_diagonal(mask: torch.Tensor, threshold: float = 0.5) -> torch.Tenso
         threshold: pixels with ``mask > threshold`` belong to the object.
 
     Returns:
-        (B,) float, same dtype and device as ``mask``.
+        (B,) float, same dtype and device as ``mask`` (not differentiable). CPU tensors run the C++
+        kernel (cpp/geometry/lifting.cpp), others the same computation in PyTorch.
     """
     check_tensor(mask, "mask")
     if mask.dim() == 4 and mask.shape[1] == 1:
         mask = mask[:, 0]
     if mask.dim() != 3:
         raise ValueError(f"mask: expected shape (B, H, W) or (B, 1, H, W), got {tuple(mask.shape)}")
+    if mask.device.type == "cpu":
+        out = torch.empty(mask.shape[0], dtype=mask.dtype)
+        _core.mask_box_diagonal(mask.detach().contiguous().numpy(), float(threshold), out.numpy())
+        return out
+    return _mask_box_diagonal_torch(mask, threshold)
+
+
+def _mask_box_diagonal_torch(mask: torch.Tensor, threshold: float) -> torch.Tensor:
+    """The PyTorch path of :func:`mask_box_diagonal` on (B, H, W) masks (any device)."""
     on = mask > threshold
     rows, cols = on.any(2), on.any(1)
 
@@ -101,12 +112,41 @@ def lift_from_mask_box(
 
     Returns:
         R: (B, 3, 3) and t: (B, 3) mm, camera frame; x_cam = R @ x_model + t.
+
+    Without a gradient to compute, CPU tensors of one dtype with these batched shapes run one C++
+    kernel (cpp/geometry/lifting.cpp, in double); otherwise differentiable PyTorch ops.
     """
     check_tensor(box_diagonal, "box_diagonal", shape=("B",))
     if not (isinstance(iterations, int) and iterations >= 1):
         raise ValueError(f"iterations: expected an integer >= 1, got {iterations!r}")
     if not reference_distance > 0:
         raise ValueError(f"reference_distance: expected a distance > 0 (mm), got {reference_distance!r}")
+    if _core_lift_applies(R_allo, uv, box_diagonal, K, points):
+        b = R_allo.shape[0]
+        R, t = torch.empty_like(R_allo), torch.empty(b, 3, dtype=R_allo.dtype)
+        k = K.reshape(-1, 3, 3)
+        _core.lift_mask_box(*(x.detach().contiguous().numpy() for x in (R_allo, uv, box_diagonal, k, points)),
+                            float(reference_distance), iterations, R.numpy(), t.numpy())
+        return R, t
+    return _lift_from_mask_box_torch(R_allo, uv, box_diagonal, K, points, reference_distance, iterations)
+
+
+def _core_lift_applies(R_allo, uv, box_diagonal, K, points) -> bool:
+    """Whether :func:`lift_from_mask_box` can run the C++ kernel: CPU tensors of one float dtype,
+    the batched shapes, at least one point, and no gradient needed. Anything else takes the PyTorch
+    path, which raises the documented errors."""
+    args = (R_allo, uv, box_diagonal, K, points)
+    if not all(isinstance(x, torch.Tensor) and x.device.type == "cpu" and x.dtype == R_allo.dtype for x in args):
+        return False
+    if R_allo.dtype not in FLOAT_DTYPES or (torch.is_grad_enabled() and any(x.requires_grad for x in args)):
+        return False
+    b = R_allo.shape[0] if R_allo.dim() == 3 else -1
+    return (R_allo.shape[1:] == (3, 3) and uv.shape == (b, 2) and K.shape in ((3, 3), (b, 3, 3))
+            and points.dim() == 2 and points.shape[0] >= 1 and points.shape[1] == 3)
+
+
+def _lift_from_mask_box_torch(R_allo, uv, box_diagonal, K, points, reference_distance: float, iterations: int):
+    """The PyTorch path of :func:`lift_from_mask_box` (differentiable, any device, any batching)."""
     target = box_diagonal.clamp(min=1.0)
     distance = torch.full_like(box_diagonal, float(reference_distance))
     R, t = lift_pose(R_allo, uv, distance, K)

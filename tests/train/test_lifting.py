@@ -103,3 +103,61 @@ def test_bad_input():
         mask_box_diagonal(torch.zeros(4, 4))
     with pytest.raises(TypeError, match="mask: expected dtype"):
         mask_box_diagonal(torch.zeros(1, 4, 4, dtype=torch.int64))
+
+
+def test_cpu_kernels_equal_the_torch_paths():
+    from pymeshpose.train.lifting import _lift_from_mask_box_torch, _mask_box_diagonal_torch
+
+    rng = np.random.default_rng(1)
+    for dtype in (torch.float32, torch.float64):
+        masks = torch.from_numpy(rng.random((5, 16, 21)) ** 6).to(dtype)
+        masks[1] = 0
+        masks[3, 4, 7] = float("nan")
+        assert torch.equal(mask_box_diagonal(masks), _mask_box_diagonal_torch(masks, 0.5))
+    assert mask_box_diagonal(torch.zeros(0, 4, 4)).shape == (0,)
+    points, R, t = _scene(b=4, seed=2)
+    uv = project(torch.zeros(1, 3, dtype=torch.float64), K, R, t)[:, 0]
+    R_a = ego_to_allo(R, t)
+    box = projected_box_diagonal(points, R, t, K) * torch.tensor([1.0, 0.7, 1.3, 0.0], dtype=torch.float64)
+    for k in (K, K.expand(4, 3, 3)):
+        got = lift_from_mask_box(R_a, uv, box, k, points, 900.0, 3)
+        ref = _lift_from_mask_box_torch(R_a, uv, box, k, points, 900.0, 3)
+        torch.testing.assert_close(got[0], ref[0], atol=1e-14, rtol=0)
+        torch.testing.assert_close(got[1], ref[1], atol=1e-9, rtol=1e-13)
+    got32 = lift_from_mask_box(R_a.float(), uv.float(), box.float(), K.float(), points.float())
+    assert got32[1].dtype == torch.float32
+    torch.testing.assert_close(got32[1], lift_from_mask_box(R_a, uv, box, K, points)[1].float(), rtol=1e-6, atol=0)
+    # a point at or behind the camera has no projection: a NaN distance after one step, and the next
+    # step's projection refuses it, on both paths
+    eye, centre = torch.eye(3, dtype=torch.float64)[None], K[:2, 2][None]
+    near = points + torch.tensor([0.0, 0.0, -2000.0], dtype=torch.float64)
+    assert torch.isnan(lift_from_mask_box(eye, centre, box[:1], K, near, iterations=1)[1]).all()
+    assert torch.isnan(_lift_from_mask_box_torch(eye, centre, box[:1], K, near, 1000.0, 1)[1]).all()
+    for lift in (lift_from_mask_box, lambda *a: _lift_from_mask_box_torch(*a, 1000.0, 2)):
+        with pytest.raises(ValueError, match="t: expected finite values"):
+            lift(eye, centre, box[:1], K, near)
+    empty = lift_from_mask_box(R_a[:0], uv[:0], box[:0], K, points)
+    assert empty[0].shape == (0, 3, 3) and empty[1].shape == (0, 3)
+
+
+def test_cpu_kernel_validates_like_the_torch_path():
+    points, R, t = _scene(b=2)
+    uv = torch.zeros(2, 2, dtype=torch.float64) + 300
+    box = torch.ones(2, dtype=torch.float64)
+    bad = R.clone()
+    bad[0, 0, 0] = float("nan")
+    with pytest.raises(ValueError, match="R_allo: expected finite values"):
+        lift_from_mask_box(bad, uv, box, K, points)
+    with pytest.raises(ValueError, match="uv: expected finite values"):
+        lift_from_mask_box(R, uv * float("inf"), box, K, points)
+    with pytest.raises(ValueError, match=r"K: expected a pinhole matrix with last row \(0, 0, 1\)"):
+        lift_from_mask_box(R, uv, box, K * 2, points)
+    with pytest.raises(ValueError, match=r"K: expected an invertible matrix"):
+        lift_from_mask_box(R, uv, box, K * torch.tensor([[0.0], [1.0], [1.0]], dtype=torch.float64), points)
+    with pytest.raises(ValueError, match="points: expected finite values"):
+        lift_from_mask_box(R, uv, box, K, points * float("nan"))
+    with pytest.raises(TypeError, match="expected dtype float64"):
+        lift_from_mask_box(R, uv.float(), box, K, points)
+    # a gradient to compute takes the differentiable path
+    R_a = R.clone().requires_grad_()
+    assert lift_from_mask_box(R_a, uv, box, K, points)[1].requires_grad

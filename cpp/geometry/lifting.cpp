@@ -1,0 +1,123 @@
+#include "geometry/lifting.hpp"
+
+#include <Eigen/Core>
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <string>
+
+#include "geometry/camera.hpp"
+
+namespace pymeshpose {
+
+namespace {
+
+using Mat3 = Eigen::Matrix<double, 3, 3, Eigen::RowMajor>;
+using Vec3 = Eigen::Vector3d;
+
+// Diagonal of the box of the points x projected by K (R x + t); NaN when a point has z <= 0.
+template <typename T>
+double projected_diagonal(const T* points, py::ssize_t n, const Mat3& K, const Mat3& R, const Vec3& t) {
+  const Mat3 KR = K * R;
+  const Vec3 Kt = K * t;
+  const double inf = std::numeric_limits<double>::infinity();
+  double u0 = inf, u1 = -inf, v0 = inf, v1 = -inf;
+  bool behind = false;
+  for (py::ssize_t i = 0; i < n; ++i) {
+    const double x = points[3 * i], y = points[3 * i + 1], z = points[3 * i + 2];
+    const double zc = R(2, 0) * x + R(2, 1) * y + R(2, 2) * z + t[2];
+    behind |= !(zc > 0);
+    const double inv = 1.0 / zc;
+    const double u = (KR(0, 0) * x + KR(0, 1) * y + KR(0, 2) * z + Kt[0]) * inv;
+    const double v = (KR(1, 0) * x + KR(1, 1) * y + KR(1, 2) * z + Kt[1]) * inv;
+    u0 = std::min(u0, u), u1 = std::max(u1, u), v0 = std::min(v0, v), v1 = std::max(v1, v);
+  }
+  if (behind || n == 0) return std::numeric_limits<double>::quiet_NaN();
+  return std::hypot(u1 - u0, v1 - v0);
+}
+
+}  // namespace
+
+template <typename T>
+void mask_box_diagonal(const Array<T>& mask, double threshold, const Array<T>& out) {
+  check_shape(mask, "mask", {-1, -1, -1});
+  const py::ssize_t B = mask.shape(0), H = mask.shape(1), W = mask.shape(2);
+  T* o = out_ptr(out, "out", {B});
+  const T thr = static_cast<T>(threshold);
+  for (py::ssize_t b = 0; b < B; ++b) {
+    const T* m = mask.data() + b * H * W;
+    py::ssize_t i0 = H, i1 = -1, j0 = W, j1 = -1;
+    // each row is scanned from both ends up to its outermost object pixels only
+    for (py::ssize_t i = 0; i < H; ++i) {
+      const T* row = m + i * W;
+      py::ssize_t first = 0;
+      while (first < W && !(row[first] > thr)) ++first;
+      if (first == W) continue;
+      py::ssize_t last = W - 1;
+      while (!(row[last] > thr)) --last;
+      i0 = std::min(i0, i), i1 = i;
+      j0 = std::min(j0, first), j1 = std::max(j1, last);
+    }
+    o[b] = i1 < 0 ? T(0) : static_cast<T>(std::hypot(static_cast<double>(j1 - j0 + 1), static_cast<double>(i1 - i0 + 1)));
+  }
+}
+
+template <typename T>
+void lift_mask_box(const Array<T>& R_allo, const Array<T>& uv, const Array<T>& box_diagonal, const Array<T>& K,
+                   const Array<T>& points, double reference_distance, int64_t iterations, const Array<T>& R,
+                   const Array<T>& t) {
+  check_shape(R_allo, "R_allo", {-1, 3, 3});
+  const py::ssize_t B = R_allo.shape(0);
+  check_shape(uv, "uv", {B, 2});
+  check_shape(box_diagonal, "box_diagonal", {B});
+  check_shape(K, "K", {-1, 3, 3});
+  require(K.shape(0) == 1 || K.shape(0) == B,
+          "K: expected leading size 1 or " + std::to_string(B) + ", got " + std::to_string(K.shape(0)));
+  check_shape(points, "points", {-1, 3});
+  require(iterations >= 1, "iterations: expected an integer >= 1, got " + std::to_string(iterations));
+  require(reference_distance > 0 && std::isfinite(reference_distance),
+          "reference_distance: expected a distance > 0 (mm), got " + std::to_string(reference_distance));
+  T* R_out = out_ptr(R, "R", {B, 3, 3});
+  T* t_out = out_ptr(t, "t", {B, 3});
+  check_intrinsics(K.data(), K.shape(0));
+  const T* ra = R_allo.data();
+  const T* px = uv.data();
+  const T* pts = points.data();
+  const T* box = box_diagonal.data();
+  const py::ssize_t n = points.shape(0);
+  for (py::ssize_t i = 0; i < 9 * B; ++i)
+    require(std::isfinite(static_cast<double>(ra[i])), "R_allo: expected finite values, got NaN or inf");
+  for (py::ssize_t i = 0; i < 2 * B; ++i)
+    require(std::isfinite(static_cast<double>(px[i])), "uv: expected finite values, got NaN or inf");
+  for (py::ssize_t i = 0; i < 3 * n; ++i)
+    require(std::isfinite(static_cast<double>(pts[i])), "points: expected finite values, got NaN or inf");
+  for (py::ssize_t b = 0; b < B; ++b) {
+    Mat3 Kb, Ra;
+    const T* kp = K.data() + 9 * (K.shape(0) == 1 ? 0 : b);
+    for (int k = 0; k < 9; ++k) Kb.data()[k] = kp[k], Ra.data()[k] = ra[9 * b + k];
+    double ray[3];
+    Mat3 Rc;
+    ray_frame(Kb.data(), px[2 * b], px[2 * b + 1], ray, Rc.data());
+    const Mat3 Rb = Rc * Ra;
+    const Vec3 r(ray[0], ray[1], ray[2]);
+    const double target = std::max(static_cast<double>(box[b]), 1.0);
+    double d = reference_distance;
+    for (int64_t k = 0; k < iterations; ++k) {
+      // as the PyTorch path, whose projection refuses a translation made non-finite by a step before
+      require(std::isfinite(d), "t: expected finite values, got NaN or inf");
+      d = d * projected_diagonal(pts, n, Kb, Rb, d * r) / target;
+    }
+    for (int k = 0; k < 9; ++k) R_out[9 * b + k] = static_cast<T>(Rb.data()[k]);
+    for (int k = 0; k < 3; ++k) t_out[3 * b + k] = static_cast<T>(d * r[k]);
+  }
+}
+
+#define PYMESHPOSE_LIFTING(T)                                                                              \
+  template void mask_box_diagonal<T>(const Array<T>&, double, const Array<T>&);                           \
+  template void lift_mask_box<T>(const Array<T>&, const Array<T>&, const Array<T>&, const Array<T>&,      \
+                                 const Array<T>&, double, int64_t, const Array<T>&, const Array<T>&);
+PYMESHPOSE_LIFTING(float)
+PYMESHPOSE_LIFTING(double)
+#undef PYMESHPOSE_LIFTING
+
+}  // namespace pymeshpose

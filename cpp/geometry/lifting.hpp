@@ -1,0 +1,30 @@
+// The pose from the network's ROI outputs (pymeshpose/train/lifting.py, formulas there), forward only.
+//
+// mask_box_diagonal: over the pixels (row i, column j) with mask > threshold,
+//   diag = sqrt((j1 - j0 + 1)^2 + (i1 - i0 + 1)^2)  (0 when there is none).
+// lift_mask_box: with the unit ray r through uv and R_c (cpp/geometry/camera.hpp),
+//   R = R_c R_a,  d_0 = reference distance,  d_{k+1} = d_k l(d_k) / max(l^, 1),  t = d_n r,
+//   l(d) = |box extent| of K (R x_i + d r) projected over the points x_i; a point at or behind the
+//   camera (z <= 0) makes l NaN (as its projection is NaN), and a step from a non-finite d throws
+//   (as projecting a non-finite t does). Computed in double whatever T.
+#pragma once
+
+#include <cstdint>
+
+#include "common/array.hpp"
+
+namespace pymeshpose {
+
+// mask: (B, H, W); writes out (B,).
+template <typename T>
+void mask_box_diagonal(const Array<T>& mask, double threshold, const Array<T>& out);
+
+// R_allo (B, 3, 3), uv (B, 2), box_diagonal (B,), K (1 or B, 3, 3), points (N, 3); writes R (B, 3, 3)
+// and t (B, 3). Validates K (pinhole, invertible), R_allo, uv and points (finite), iterations >= 1,
+// reference_distance > 0.
+template <typename T>
+void lift_mask_box(const Array<T>& R_allo, const Array<T>& uv, const Array<T>& box_diagonal, const Array<T>& K,
+                   const Array<T>& points, double reference_distance, int64_t iterations, const Array<T>& R,
+                   const Array<T>& t);
+
+}  // namespace pymeshpose
