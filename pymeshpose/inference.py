@@ -69,6 +69,8 @@ __all__ = ["Pose", "PoseEstimator", "parse_detections", "roi_from_box"]
 SCORE_ALPHA = 0.05
 #: ROI padding factor (the one the training crops use, :class:`pymeshpose.data.crops.RoiDataset`).
 ROI_PAD = 1.5
+#: The timed stages of :meth:`PoseEstimator.estimate` (``last_timings``), in order.
+_STAGES = ("crop", "network", "centroid", "lift", "output")
 
 
 @dataclass(frozen=True, eq=False)
@@ -302,7 +304,9 @@ class PoseEstimator:
         self.mask_threshold = float(mask_threshold)
         self.detector_threshold = float(detector_threshold)
         self.max_detections = int(max_detections)
-        #: seconds spent in each stage by the last call: detect, crop, network, lift, total
+        #: seconds spent in each stage by the last call: detect (the detector), crop (ROIs to a
+        #: tensor), network (localizer, GraphCNN, Procrustes), centroid (mask sigmoid, heatmap peak),
+        #: lift (rotation and distance), output (Pose objects), total; summed over the objects
         self.last_timings: dict[str, float] = {}
 
     # -- construction ---------------------------------------------------------------------------
@@ -470,14 +474,14 @@ class PoseEstimator:
             t_detect = time.perf_counter() - t0
         parsed = [d for d in parse_detections(detections) if d[0] in self._nets]
         poses: list[Pose | None] = [None] * len(parsed)
-        timings = {"detect": t_detect, "crop": 0.0, "network": 0.0, "lift": 0.0}
+        timings = {"detect": t_detect, **dict.fromkeys(_STAGES, 0.0)}
         for obj_id in sorted({d[0] for d in parsed}):
             idx = [k for k, d in enumerate(parsed) if d[0] == obj_id]
             boxes = np.stack([parsed[k][1] for k in idx])
             scores = [parsed[k][2] for k in idx]
             for k, pose in zip(idx, self.estimate(image, K, obj_id, boxes, detection_scores=scores)):
                 poses[k] = pose
-            for name in ("crop", "network", "lift"):
+            for name in _STAGES:
                 timings[name] += self.last_timings[name]
         timings["total"] = time.perf_counter() - start
         self.last_timings = timings
@@ -531,7 +535,7 @@ class PoseEstimator:
             b = rois
         n = len(rois)
         if n == 0:
-            self.last_timings = {"crop": 0.0, "network": 0.0, "lift": 0.0, "total": 0.0}
+            self.last_timings = dict.fromkeys(_STAGES + ("total",), 0.0)
             return []
         scores = [None] * n if detection_scores is None else list(detection_scores)
         if len(scores) != n:
@@ -558,10 +562,11 @@ class PoseEstimator:
         t_crop = time.perf_counter()
 
         out = net.network(x, gt_mask=gt_mask, gt_heatmap=gt_heatmap)
+        t_net = time.perf_counter()
         heatmap = out["heatmaps"][0]
         mask = torch.sigmoid(out["masks"][0]) if gt_mask is None else gt_mask
         uv = decode_centroid(heatmap)[0] if gt_uv is None else gt_uv.to(heatmap.dtype)
-        t_net = time.perf_counter()
+        t_centroid = time.perf_counter()
 
         f64 = torch.float64
         K_roi = torch.from_numpy(A @ K).to(device=device, dtype=f64)
@@ -589,7 +594,8 @@ class PoseEstimator:
                               roi=rois[k].copy(), centroid=uv_img[k], mask=masks[k], heatmap=heatmaps[k],
                               mesh=meshes[k], R_allo=R_a[k], residual=float(residual[k]),
                               reconstruction_score=float(rec[k]), detection_score=det, roi_image=crops[k]))
-        self.last_timings = {"crop": t_crop - t_start, "network": t_net - t_crop, "lift": t_lift - t_net,
+        self.last_timings = {"crop": t_crop - t_start, "network": t_net - t_crop, "centroid": t_centroid - t_net,
+                             "lift": t_lift - t_centroid, "output": time.perf_counter() - t_lift,
                              "total": time.perf_counter() - t_start}
         return poses
 
