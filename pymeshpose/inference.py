@@ -544,7 +544,11 @@ class PoseEstimator:
         A = np.stack([roi_matrix(r, S) for r in rois])
         crops = np.stack([crop_roi(image, r, S) for r in rois])
         device = net.network.canonical.device
-        x = torch.from_numpy(crops).to(device).permute(0, 3, 1, 2).float().div_(255.0).contiguous()
+        # channels-last, as the crops already are: oneDNN runs the localizer's small convolutions and
+        # upsamplings faster so (MeshPoseNet 14.8 -> 13.7 ms at batch 1, 1 thread); the outputs differ
+        # from an NCHW batch by float rounding only, as between thread counts (bench/fps.py prints both)
+        x = torch.from_numpy(crops).to(device).permute(0, 3, 1, 2).float().div_(255.0)
+        x = x.contiguous(memory_format=torch.channels_last)
         gt_mask = gt_heatmap = gt_uv = None
         if gt_masks is not None:
             m = np.asarray(gt_masks)
