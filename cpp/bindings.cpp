@@ -4,8 +4,6 @@
 #include <pybind11/stl.h>
 
 #include "common/parallel.hpp"
-#include "geometry/camera.hpp"
-#include "geometry/procrustes.hpp"
 #include "graph/chebconv.hpp"
 #include "graph/laplacian.hpp"
 #include "graph/sparse_mm.hpp"
@@ -14,8 +12,11 @@
 #include "metrics/kdtree.hpp"
 #include "metrics/pose_error.hpp"
 #include "render/rasterizer.hpp"
+#include "geometry/lifting.hpp"
+#include "geometry/rotations.hpp"
 #include "metrics/kdtree.hpp"
 #include "metrics/pose_error.hpp"
+#include "render/rasterizer.hpp"
 
 namespace py = pybind11;
 using namespace pybind11::literals;
@@ -53,6 +54,14 @@ PYBIND11_MODULE(_core, m) {
   m.def("ray_rotation_backward", &ray_rotation_backward<double>, "uv"_a.noconvert(), "K"_a.noconvert(), "grad_rays"_a.noconvert(), "grad_rot"_a.noconvert(), "grad_uv"_a.noconvert(), "grad_K"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   m.def("project_points", &project_points<float>, "points"_a.noconvert(), "K"_a.noconvert(), "R"_a.noconvert(), "t"_a.noconvert(), "uv"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   m.def("project_points", &project_points<double>, "points"_a.noconvert(), "K"_a.noconvert(), "R"_a.noconvert(), "t"_a.noconvert(), "uv"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  // -- rotations --
+  m.def("special_polar_forward", &special_polar_forward<float>, "m"_a.noconvert(), "rot"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("special_polar_forward", &special_polar_forward<double>, "m"_a.noconvert(), "rot"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  // -- lifting --
+  m.def("mask_box_diagonal", &mask_box_diagonal<float>, "mask"_a.noconvert(), "threshold"_a, "out"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("mask_box_diagonal", &mask_box_diagonal<double>, "mask"_a.noconvert(), "threshold"_a, "out"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("lift_mask_box", &lift_mask_box<float>, "R_allo"_a.noconvert(), "uv"_a.noconvert(), "box_diagonal"_a.noconvert(), "K"_a.noconvert(), "points"_a.noconvert(), "reference_distance"_a, "iterations"_a, "R"_a.noconvert(), "t"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("lift_mask_box", &lift_mask_box<double>, "R_allo"_a.noconvert(), "uv"_a.noconvert(), "box_diagonal"_a.noconvert(), "K"_a.noconvert(), "points"_a.noconvert(), "reference_distance"_a, "iterations"_a, "R"_a.noconvert(), "t"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   // -- metrics --
   py::class_<KDTree<double>>(m, "KDTree64", "Exact nearest-neighbour index over (N, 3) float64 points")
       .def(py::init<const Array<double>&>(), "points"_a.noconvert(), py::call_guard<py::gil_scoped_release>())
