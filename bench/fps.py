@@ -247,7 +247,7 @@ def lifting_agreement(estimator: PoseEstimator, scenes: list[dict], count: int =
     mask; the result is compared with the pose predict returned.
     """
     from pymeshpose.data.crops import roi_matrix
-    from pymeshpose.train.lifting import _lift_from_mask_box_torch, _mask_box_diagonal_torch
+    from pymeshpose.geometry.lifting import _lift_from_mask_box_torch, _mask_box_diagonal_torch
 
     f64 = torch.float64
     dR = dt = 0.0
