@@ -21,17 +21,23 @@ def _np(t: torch.Tensor):
     return t.detach().numpy()
 
 
+def _forward_cpu(indptr, indices, values, x, weight, bias):
+    """The C++ forward: returns Z = [T_0 x | ... | T_{K-1} x] (B, V, K, F_in) and y (B, V, F_out)."""
+    b, v, fin = x.shape
+    k, _, fout = weight.shape
+    z = torch.empty((b, v, k, fin), dtype=x.dtype)
+    y = torch.empty((b, v, fout), dtype=x.dtype)
+    bias_arr = bias if bias is not None else x.new_empty(0)
+    _core.cheb_conv_forward(
+        _np(indptr), _np(indices), _np(values), _np(x), _np(weight), _np(bias_arr), _np(z), _np(y)
+    )
+    return z, y
+
+
 class _ChebConv(torch.autograd.Function):
     @staticmethod
     def forward(ctx, indptr, indices, values, x, weight, bias):
-        b, v, fin = x.shape
-        k, _, fout = weight.shape
-        z = torch.empty((b, v, k, fin), dtype=x.dtype)
-        y = torch.empty((b, v, fout), dtype=x.dtype)
-        bias_arr = bias if bias is not None else x.new_empty(0)
-        _core.cheb_conv_forward(
-            _np(indptr), _np(indices), _np(values), _np(x), _np(weight), _np(bias_arr), _np(z), _np(y)
-        )
+        z, y = _forward_cpu(indptr, indices, values, x, weight, bias)
         # Z = [T_0 | ... | T_{K-1}] (K times the size of x) is what grad_W = Z^T grad_y needs; keeping it
         # saves redoing the recursion in the backward pass. It is kept only when W needs a gradient.
         ctx.save_for_backward(indptr, indices, values, weight, z if ctx.needs_input_grad[4] else None)
@@ -61,15 +67,7 @@ def _cheb_conv_trusted(indptr, indices, values, x: torch.Tensor, weight: torch.T
     and bias of x's dtype. It skips the Python checks (a NaN test of the constant operands on every
     call) and the sparse-tensor wrapping; the C++ kernel still validates sizes and indices.
     """
-    b, v, fin = x.shape
-    k, _, fout = weight.shape
-    z = torch.empty((b, v, k, fin), dtype=x.dtype)
-    y = torch.empty((b, v, fout), dtype=x.dtype)
-    bias_arr = bias if bias is not None else x.new_empty(0)
-    _core.cheb_conv_forward(
-        _np(indptr), _np(indices), _np(values), _np(x), _np(weight), _np(bias_arr), _np(z), _np(y)
-    )
-    return y
+    return _forward_cpu(indptr, indices, values, x, weight, bias)[1]
 
 
 def _cheb_conv_torch(x: torch.Tensor, lap: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None):
