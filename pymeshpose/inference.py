@@ -70,6 +70,8 @@ __all__ = ["Pose", "PoseEstimator", "clean_masks", "parse_detections", "roi_from
 SCORE_ALPHA = 0.05
 #: ROI padding factor (the one the training crops use, :class:`pymeshpose.data.crops.RoiDataset`).
 ROI_PAD = 1.5
+#: The timed stages of :meth:`PoseEstimator.estimate` (``last_timings``), in order.
+_STAGES = ("crop", "network", "centroid", "lift", "output")
 #: Mask components smaller than this fraction of the largest are speckle (:func:`clean_masks`).
 MASK_MIN_FRACTION = 0.2
 
@@ -360,7 +362,9 @@ class PoseEstimator:
         self.mask_threshold = float(mask_threshold)
         self.detector_threshold = float(detector_threshold)
         self.max_detections = int(max_detections)
-        #: seconds spent in each stage by the last call: detect, crop, network, lift, total
+        #: seconds spent in each stage by the last call: detect (the detector), crop (ROIs to a
+        #: tensor), network (localizer, GraphCNN, Procrustes), centroid (mask sigmoid, heatmap peak),
+        #: lift (rotation and distance), output (Pose objects), total; summed over the objects
         self.last_timings: dict[str, float] = {}
 
     # -- construction ---------------------------------------------------------------------------
@@ -398,7 +402,6 @@ class PoseEstimator:
             CheckpointError: a missing, corrupt or incompatible checkpoint (names the file).
             FileNotFoundError: the object's model cannot be found (names the path).
         """
-        from pymeshpose.geometry.hierarchy import build_mesh_hierarchy
         from pymeshpose.train.checkpoint import CheckpointError, load_checkpoint
         from pymeshpose.train.config import TrainConfig
 
@@ -428,17 +431,10 @@ class PoseEstimator:
                         "dataset's models folder); pass models_dir or objects"
                     )
                 model = ObjectModel.from_bop(folder, obj_id)
-            hierarchy = build_mesh_hierarchy(
-                model.vertices, model.faces, config.mesh_vertices, config.mesh_levels, config.mesh_factor
-            )
+            net, hierarchy = _build_network(model, config)
             if state["fingerprint"] and hierarchy.key != state["fingerprint"]:
-                raise CheckpointError(
-                    f"{path}: trained on mesh hierarchy {state['fingerprint'][:12]}..., the model "
-                    f"of object {obj_id} gives {hierarchy.key[:12]}... (another mesh or settings)"
-                )
-            from pymeshpose.models.posenet import MeshPoseNet
-
-            net = MeshPoseNet.from_hierarchy(hierarchy, model.diameter, roi_size=config.roi_size)
+                raise CheckpointError(f"{path}: trained on mesh hierarchy {state['fingerprint'][:12]}..., the model "
+                                      f"of object {obj_id} gives {hierarchy.key[:12]}... (another mesh or settings)")
             try:
                 net.load_state_dict(state["model"])
             except RuntimeError as e:
@@ -449,11 +445,7 @@ class PoseEstimator:
             if fuse:
                 net.fuse_batchnorm()
             networks[obj_id], models[obj_id] = net, model
-            faces[obj_id] = (
-                hierarchy.faces[0].cpu().numpy()
-                if torch.is_tensor(hierarchy.faces[0])
-                else np.asarray(hierarchy.faces[0])
-            )
+            faces[obj_id] = _level0_faces(hierarchy)
             if detector is None and detector_state is None and isinstance(state.get("detector"), dict):
                 detector_state = (path, state["detector"])
         if isinstance(detector, (str, Path)):
@@ -464,6 +456,43 @@ class PoseEstimator:
         if detector_state is not None:
             detector = _build_detector(*detector_state, device=device, fuse=fuse)
         return cls(networks, models, detector, mesh_faces=faces, **options)
+
+    @classmethod
+    def from_config(cls, config, objects: Mapping[int, ObjectModel], *, detector: bool = True, device: str = "cpu",
+                    fuse: bool = True, **options) -> "PoseEstimator":
+        """An estimator of the architecture ``pymeshpose train`` builds, with freshly initialised weights.
+
+        Each object's network is what training starts from: the mesh hierarchy and ROI size of
+        ``config``, initialised from ``config.seed`` (as :func:`pymeshpose.train.task.build_task`
+        does). Untrained, so its poses are meaningless: for benchmarks and tests of the pipeline.
+        The global torch random state is left as it was.
+
+        Args:
+            config: a :class:`pymeshpose.train.TrainConfig` (its model fields: roi_size,
+                mesh_vertices, mesh_levels, mesh_factor, seed).
+            objects: {obj_id: ObjectModel}, one network each.
+            detector: also build a :class:`pymeshpose.models.detector.CenterNetDetector` of the
+                default architecture for these objects (fresh weights too).
+            device, fuse, **options: as for :meth:`load`.
+        """
+        from pymeshpose.models.detector import CenterNetDetector
+
+        if not objects:
+            raise ValueError("objects: expected at least one ObjectModel, got none")
+        networks, faces = {}, {}
+        with torch.random.fork_rng(devices=[]):
+            for obj_id, model in objects.items():
+                torch.manual_seed(config.seed)
+                net, hierarchy = _build_network(model, config)
+                net = net.to(device).eval()
+                networks[int(obj_id)] = net.fuse_batchnorm() if fuse else net
+                faces[int(obj_id)] = _level0_faces(hierarchy)
+            det = None
+            if detector:
+                torch.manual_seed(config.seed)
+                det = CenterNetDetector(sorted(networks)).to(device).eval()
+                det = det.fuse_batchnorm() if fuse else det
+        return cls(networks, {int(k): v for k, v in objects.items()}, det, mesh_faces=faces, **options)
 
     @property
     def obj_ids(self) -> tuple[int, ...]:
@@ -520,14 +549,14 @@ class PoseEstimator:
             t_detect = time.perf_counter() - t0
         parsed = [d for d in parse_detections(detections) if d[0] in self._nets]
         poses: list[Pose | None] = [None] * len(parsed)
-        timings = {"detect": t_detect, "crop": 0.0, "network": 0.0, "lift": 0.0}
+        timings = {"detect": t_detect, **dict.fromkeys(_STAGES, 0.0)}
         for obj_id in sorted({d[0] for d in parsed}):
             idx = [k for k, d in enumerate(parsed) if d[0] == obj_id]
             boxes = np.stack([parsed[k][1] for k in idx])
             scores = [parsed[k][2] for k in idx]
             for k, pose in zip(idx, self.estimate(image, K, obj_id, boxes, detection_scores=scores)):
                 poses[k] = pose
-            for name in ("crop", "network", "lift"):
+            for name in _STAGES:
                 timings[name] += self.last_timings[name]
         timings["total"] = time.perf_counter() - start
         self.last_timings = timings
@@ -591,7 +620,7 @@ class PoseEstimator:
             b = rois
         n = len(rois)
         if n == 0:
-            self.last_timings = {"crop": 0.0, "network": 0.0, "lift": 0.0, "total": 0.0}
+            self.last_timings = dict.fromkeys(_STAGES + ("total",), 0.0)
             return []
         scores = [None] * n if detection_scores is None else list(detection_scores)
         if len(scores) != n:
@@ -600,7 +629,11 @@ class PoseEstimator:
         A = np.stack([roi_matrix(r, S) for r in rois])
         crops = np.stack([crop_roi(image, r, S) for r in rois])
         device = net.network.canonical.device
-        x = torch.from_numpy(crops).to(device).permute(0, 3, 1, 2).float().div_(255.0).contiguous()
+        # channels-last, as the crops already are: oneDNN runs the localizer's small convolutions and
+        # upsamplings faster so (MeshPoseNet 14.8 -> 13.7 ms at batch 1, 1 thread); the outputs differ
+        # from an NCHW batch by float rounding only, as between thread counts (bench/fps.py prints both)
+        x = torch.from_numpy(crops).to(device).permute(0, 3, 1, 2).float().div_(255.0)
+        x = x.contiguous(memory_format=torch.channels_last)
         gt_mask = gt_heatmap = gt_uv = None
         if gt_masks is not None:
             m = np.asarray(gt_masks)
@@ -618,10 +651,11 @@ class PoseEstimator:
         t_crop = time.perf_counter()
 
         out = net.network(x, gt_mask=gt_mask, gt_heatmap=gt_heatmap)
+        t_net = time.perf_counter()
         heatmap = out["heatmaps"][0]
         mask = torch.sigmoid(out["masks"][0]) if gt_mask is None else gt_mask
         uv = decode_centroid(heatmap)[0] if gt_uv is None else gt_uv.to(heatmap.dtype)
-        t_net = time.perf_counter()
+        t_centroid = time.perf_counter()
 
         f64 = torch.float64
         K_roi = torch.from_numpy(A @ K).to(device=device, dtype=f64)
@@ -655,31 +689,13 @@ class PoseEstimator:
             det = 1.0 if scores[k] is None else float(scores[k])
             # exp underflows to 0 for absurd residuals; the score stays in (0, 1]
             score = max(float(rec[k]) * det, np.finfo(np.float64).tiny) if det > 0 else np.finfo(np.float64).tiny
-            poses.append(
-                Pose(
-                    obj_id=int(obj_id),
-                    R=R[k],
-                    t=t[k],
-                    score=min(score, 1.0),
-                    box=b[k].copy(),
-                    roi=rois[k].copy(),
-                    centroid=uv_img[k],
-                    mask=masks[k],
-                    heatmap=heatmaps[k],
-                    mesh=meshes[k],
-                    R_allo=R_a[k],
-                    residual=float(residual[k]),
-                    reconstruction_score=float(rec[k]),
-                    detection_score=det,
-                    roi_image=crops[k],
-                )
-            )
-        self.last_timings = {
-            "crop": t_crop - t_start,
-            "network": t_net - t_crop,
-            "lift": t_lift - t_net,
-            "total": time.perf_counter() - t_start,
-        }
+            poses.append(Pose(obj_id=int(obj_id), R=R[k], t=t[k], score=min(score, 1.0), box=b[k].copy(),
+                              roi=rois[k].copy(), centroid=uv_img[k], mask=masks[k], heatmap=heatmaps[k],
+                              mesh=meshes[k], R_allo=R_a[k], residual=float(residual[k]),
+                              reconstruction_score=float(rec[k]), detection_score=det, roi_image=crops[k]))
+        self.last_timings = {"crop": t_crop - t_start, "network": t_net - t_crop, "centroid": t_centroid - t_net,
+                             "lift": t_lift - t_centroid, "output": time.perf_counter() - t_lift,
+                             "total": time.perf_counter() - t_start}
         return poses
 
 
@@ -699,6 +715,22 @@ def load_checkpoint_any(path, device: str = "cpu") -> dict[str, Any]:
     if not isinstance(state, dict):
         raise CheckpointError(f"{path}: expected a dict, got {type(state).__name__}")
     return state
+
+
+def _build_network(model: ObjectModel, config):
+    """The object's MeshPoseNet as training builds it from ``config`` (weights from the current torch
+    random state), and its mesh hierarchy."""
+    from pymeshpose.geometry.hierarchy import build_mesh_hierarchy
+    from pymeshpose.models.posenet import MeshPoseNet
+
+    hierarchy = build_mesh_hierarchy(model.vertices, model.faces, config.mesh_vertices, config.mesh_levels,
+                                     config.mesh_factor)
+    return MeshPoseNet.from_hierarchy(hierarchy, model.diameter, roi_size=config.roi_size), hierarchy
+
+
+def _level0_faces(hierarchy) -> np.ndarray:
+    f = hierarchy.faces[0]
+    return f.cpu().numpy() if torch.is_tensor(f) else np.asarray(f)
 
 
 def _build_detector(path, entry: Mapping, device: str, fuse: bool):
