@@ -31,6 +31,14 @@ import time
 from pathlib import Path
 
 
+#: The mask loss weight of the demo's training. L_m is a per-pixel mean of the BCE while L_c is a
+#: per-pixel sum (paper eqs. 2-3); with lambda_m = 1 the mask head gets ~1/S^2 of the heatmap's
+#: gradient and a few minutes of training leave it soft (measured: mean probability 0.5 on the
+#: object, the mask box ~1.6x too small, so the distance ~1.6x too far). Weighting the mean by
+#: about the pixel count of a 32-64 px ROI balances the two.
+DEMO_LAMBDA_M = 1000.0
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="pymeshpose demo",
@@ -279,6 +287,7 @@ def run_demo(
         roi_size=roi_size,
         mesh_vertices=mesh_vertices,
         val_fraction=0.0,
+        lambda_m=DEMO_LAMBDA_M,
         seed=seed,
         workers=0,
         progress=progress,
