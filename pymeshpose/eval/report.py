@@ -170,7 +170,9 @@ def accuracy_curve_image(evaluation: Evaluation, steps: int = 201):
     for obj_id, m in evaluation.per_object.items():
         errs = [r["add_mm"] for r in evaluation.instances if r["obj_id"] == obj_id]
         curves[f"{_name(m)} (AUC {100 * m['auc']:.1f})"] = (x, 100.0 * accuracy_curve(errs, x))
-    return plot_curves(curves, "ADD(-S) threshold [mm]", "accuracy [%]", "Accuracy-threshold curve", ylim=(0, 100))
+    return plot_curves(
+        curves, "ADD(-S) threshold [mm]", "accuracy [%]", "Accuracy-threshold curve", ylim=(0, 100), legend_lower=True
+    )
 
 
 def residual_histogram_image(evaluation: Evaluation):

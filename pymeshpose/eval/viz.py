@@ -325,8 +325,10 @@ class _Axes:
     def v(self, y: float) -> int:
         return int(round(self.top + self.ph - (y - self.y0) / (self.y1 - self.y0) * self.ph))
 
-    def legend(self, entries: Sequence[tuple[str, tuple]]) -> None:
+    def legend(self, entries: Sequence[tuple[str, tuple]], lower: bool = False) -> None:
         x, y = self.left + self.pw - 10, self.top + 16
+        if lower:
+            y = self.top + self.ph - 10 - 18 * (len(entries) - 1)
         widths = [cv2.getTextSize(t, _FONT, 0.42, 1)[0][0] for t, _ in entries]
         x0 = x - max(widths, default=0) - 30
         for (text, color), _ in zip(entries, widths):
@@ -336,7 +338,13 @@ class _Axes:
 
 
 def plot_curves(
-    curves: Mapping[str, tuple], xlabel: str, ylabel: str, title: str = "", ylim=None, size=(640, 420)
+    curves: Mapping[str, tuple],
+    xlabel: str,
+    ylabel: str,
+    title: str = "",
+    ylim=None,
+    size=(640, 420),
+    legend_lower: bool = False,
 ) -> np.ndarray:
     """Line plot of one or more curves (e.g. the accuracy-threshold curve of ADD(-S)).
 
@@ -345,6 +353,7 @@ def plot_curves(
         xlabel, ylabel, title: texts.
         ylim: (low, high); default from the data.
         size: (width, height) pixels.
+        legend_lower: put the legend in the lower right corner (for rising curves) instead of the upper.
 
     Returns:
         (height, width, 3) uint8 RGB.
@@ -370,7 +379,7 @@ def plot_curves(
         if len(pts) >= 2:
             cv2.polylines(ax.img, [pts.reshape(-1, 1, 2)], False, color, 2, cv2.LINE_AA, shift=4)
         entries.append((label, color))
-    ax.legend(entries)
+    ax.legend(entries, lower=legend_lower)
     return ax.img
 
 
