@@ -122,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(str(e))
     timing = estimator.last_timings.get("total", float("nan"))
     out = [dict(p.to_dict(), time_s=timing) for p in poses]
-    print(json.dumps(out, indent=1))
+    # one pose per line: readable, and still one JSON list
+    print("[" + ",\n ".join(json.dumps(p) for p in out) + "]")
     if args.out_image:
         from pymeshpose.eval import viz
 
