@@ -14,9 +14,6 @@
 #include "render/rasterizer.hpp"
 #include "geometry/lifting.hpp"
 #include "geometry/rotations.hpp"
-#include "metrics/kdtree.hpp"
-#include "metrics/pose_error.hpp"
-#include "render/rasterizer.hpp"
 
 namespace py = pybind11;
 using namespace pybind11::literals;
