@@ -60,6 +60,8 @@ def mask_box_diagonal(mask: torch.Tensor, threshold: float = 0.5) -> torch.Tenso
 def _mask_box_diagonal_torch(mask: torch.Tensor, threshold: float) -> torch.Tensor:
     """The PyTorch path of :func:`mask_box_diagonal` on (B, H, W) masks (any device)."""
     on = mask > threshold
+    if on.shape[1] == 0 or on.shape[2] == 0:  # no pixels (amin/amax below have nothing to reduce)
+        return torch.zeros(on.shape[0], dtype=mask.dtype, device=mask.device)
     rows, cols = on.any(2), on.any(1)
 
     def extent(hit: torch.Tensor) -> torch.Tensor:
