@@ -119,6 +119,9 @@ def lift_from_mask_box(
     kernel (cpp/geometry/lifting.cpp, in double); otherwise differentiable PyTorch ops.
     """
     check_tensor(box_diagonal, "box_diagonal", shape=("B",))
+    check_tensor(points, "points", shape=("N", 3))
+    if points.shape[0] == 0:
+        raise ValueError("points: expected at least one model point, got shape (0, 3)")
     if not (isinstance(iterations, int) and iterations >= 1):
         raise ValueError(f"iterations: expected an integer >= 1, got {iterations!r}")
     if not reference_distance > 0:
