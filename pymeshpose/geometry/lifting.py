@@ -128,7 +128,7 @@ def lift_from_mask_box(
         raise ValueError(f"reference_distance: expected a distance > 0 (mm), got {reference_distance!r}")
     if _core_lift_applies(R_allo, uv, box_diagonal, K, points):
         b = R_allo.shape[0]
-        R, t = torch.empty_like(R_allo), torch.empty(b, 3, dtype=R_allo.dtype)
+        R, t = torch.empty(b, 3, 3, dtype=R_allo.dtype), torch.empty(b, 3, dtype=R_allo.dtype)
         k = K.reshape(-1, 3, 3)
         _core.lift_mask_box(*(x.detach().contiguous().numpy() for x in (R_allo, uv, box_diagonal, k, points)),
                             float(reference_distance), iterations, R.numpy(), t.numpy())
