@@ -36,6 +36,8 @@ from pymeshpose.geometry import camera as _camera
 # pymeshpose.ops re-exports the functions under their modules' names: fetch the modules themselves.
 _chebconv = importlib.import_module("pymeshpose.ops.chebconv")
 _procrustes = importlib.import_module("pymeshpose.ops.procrustes")
+_rotations = importlib.import_module("pymeshpose.geometry.rotations")
+_lifting = importlib.import_module("pymeshpose.geometry.lifting")
 
 # Sizes no machine can hold: for scalar size arguments, and (the views' ones, whose element counts
 # still fit in int64) for dimensions of expanded views.
@@ -721,6 +723,86 @@ def fuzz_lift_pose(data, rec):
     allclose(R, Rc @ R_allo, tol, "lift_pose R = R_c R_a")
     allclose(t, (Rc @ torch.tensor([0.0, 0.0, 1.0], dtype=uv.dtype)) * dist[..., None], tol * 1e3, "lift_pose t")
 
+@target("geometry", "geometry.orthonormalize")
+def fuzz_orthonormalize(data, rec):
+    rng = rng_of(data)
+    lead = choose(data, "batch shape", ((), (4,), (2, 3), (0,)))
+    kind = choose(data, "matrices", ("noisy rotations", "random", "zero", "rank 1", "reflections"))  # all valid
+    m = rotations(rng, int(np.prod(lead, dtype=np.int64)) or 1)[: int(np.prod(lead, dtype=np.int64))].reshape(
+        lead + (3, 3))
+    if kind == "noisy rotations":
+        m = m + rng.normal(size=m.shape) * 0.05
+    elif kind == "random":
+        m = rng.normal(size=m.shape) * 10
+    elif kind == "zero":
+        m = np.zeros_like(m)
+    elif kind == "rank 1":
+        m = rng.normal(size=lead + (3, 1)) * rng.normal(size=lead + (1, 3))
+    else:
+        m = -m
+    R, huge = float_tensor(data, "R", m)
+    R = not_a_tensor(data, "R", R)
+    note(rec, R=R, matrices=kind)
+    out = call(rec, ("R",), geometry.orthonormalize, R, huge=huge)
+    if out is REJECTED:
+        return
+    assert out.shape == R.shape and out.dtype == R.dtype
+    o = out.to(F64).reshape(-1, 3, 3).numpy()
+    tol = 1e-9 if R.dtype == F64 else 1e-5
+    allclose(o @ np.swapaxes(o, 1, 2), np.broadcast_to(np.eye(3), o.shape), tol, "R R^T = I")
+    allclose(np.linalg.det(o), np.ones(len(o)), tol, "det R = 1")
+    m64 = R.to(F64).reshape(-1, 3, 3).numpy()
+    sv = np.linalg.svd(m64, compute_uv=False) if R.numel() else np.ones((0, 3))
+    if R.numel() and (sv[:, 1] + np.sign(np.linalg.det(m64)) * sv[:, 2] > 1e-6 * sv[:, 0]).all() \
+            and R.abs().max() < 1e100:
+        # the special polar factor is unique iff s_2 + det(M) s_3 > 0 (not for an expanded view's rank-1
+        # matrix, nor for a reflected rotation): there the torch path must agree
+        ref = _rotations._special_polar(R.reshape(-1, 3, 3)).reshape(R.shape)
+        allclose(out, ref, 1e-7 if R.dtype == F64 else 1e-3, "orthonormalize C++ vs torch")
+
+
+@target("geometry", "geometry.lifting.mask_box_diagonal")
+def fuzz_mask_box_diagonal(data, rec):
+    rng = rng_of(data)
+    shape = (size(data, 0, 3, "B"),) + choose(data, "channel", ((), (1,))) + (size(data, 0, 9, "H"),
+                                                                            size(data, 0, 9, "W"))
+    m = rng.random(shape) * (rng.random(shape) < choose(data, "density", (0.3, 0.0, 1.0)))
+    mask, huge = float_tensor(data, "mask", m)
+    threshold = defect(data, "threshold", (0.5, 0.0, -1.0, float("nan"), float("inf")))
+    mask = not_a_tensor(data, "mask", mask)
+    note(rec, mask=mask, threshold=threshold)
+    out = call(rec, ("mask",), _lifting.mask_box_diagonal, mask, threshold, huge=huge)
+    if out is REJECTED:
+        return
+    flat = mask[:, 0] if mask.dim() == 4 else mask
+    allclose(out, _lifting._mask_box_diagonal_torch(flat, threshold), 1e-6, "mask_box_diagonal C++ vs torch")
+
+
+@target("geometry", "geometry.lifting.lift_from_mask_box")
+def fuzz_lift_from_mask_box(data, rec):
+    rng = rng_of(data)
+    uv, K, huge = _pixels_and_K(data, rng)
+    b = uv.shape[0] if uv.dim() == 2 else 1
+    R_allo, h1 = float_tensor(data, "R_allo", rotations(rng, b), dtype=like(data, "R_allo", uv.dtype))
+    box, h2 = float_tensor(data, "box_diagonal", rng.uniform(-5, 80, (b,)), dtype=like(data, "box", uv.dtype))
+    pts = rng.normal(size=(size(data, 0, 12, "N points"), 3)) * 20
+    points, h3 = float_tensor(data, "points", pts, dtype=like(data, "points", uv.dtype))
+    distance = defect(data, "reference_distance", (1000.0, 0.0, -5.0, float("nan"), float("inf")))
+    # iterations are a loop count, not a size: no huge values (the loop would take that long)
+    iterations = defect(data, "iterations", (3, 1, 0, -1, 1.5, True))
+    huge = huge or h1 or h2 or h3
+    note(rec, R_allo=R_allo, uv=uv, box_diagonal=box, K=K, points=points, reference_distance=distance,
+         iterations=iterations)
+    names = ("R_allo", "uv", "box_diagonal", "K", "points", "reference_distance", "iterations", "t")
+    out = call(rec, names, _lifting.lift_from_mask_box, R_allo, uv, box, K, points, distance, iterations, huge=huge)
+    if out is REJECTED:
+        return
+    ref = _lifting._lift_from_mask_box_torch(R_allo, uv, box, K, points, distance, iterations)
+    tol = 1e-6 if uv.dtype == F64 else 1e-2
+    allclose(out[0], ref[0], tol, "lift R C++ vs torch")
+    allclose(out[1], ref[1], tol, "lift t C++ vs torch")
+
+
 # ---------------------------------------------------------------- metrics
 
 
@@ -1045,13 +1127,20 @@ def _core_calls(rng, dt) -> dict[str, tuple]:
             0.3, 0.7, np.zeros(3, np.uint8), e(12, 10, 3, dtype=np.uint8), e(12, 10, dtype=np.float32),
             e(12, 10, dtype=np.int32)]),
         "set_num_threads": (_core.set_num_threads, [2]),
+        "special_polar_forward": (_core.special_polar_forward, [f(B, 3, 3), e(B, 3, 3)]),
+        "mask_box_diagonal": (_core.mask_box_diagonal, [rng.random((B, 6, 7)).astype(dt), 0.5, e(B)]),
+        "lift_mask_box": (_core.lift_mask_box, [rotations(rng, B).astype(dt), f(B, 2) + 30, np.abs(f(B)) * 20,
+                                                Kb, pts, 1000.0, 3, e(B, 3, 3), e(B, 3)]),
     }
 
 
 CORE_ENTRIES = ("mesh_edges", "laplacian_csr", "csr_largest_eigenvalue", "sparse_mm_forward", "sparse_mm_backward",
                 "cheb_conv_forward", "cheb_conv_backward", "procrustes_forward", "procrustes_backward",
                 "ray_rotation_forward", "ray_rotation_backward", "project_points", "KDTree", "kdtree_nearest",
-                "pose_error_add", "pose_error_adi", "pose_error_proj", "rasterize", "set_num_threads")
+                "pose_error_add", "pose_error_adi", "pose_error_proj", "rasterize", "set_num_threads",
+                "special_polar_forward", "mask_box_diagonal", "lift_mask_box")
+# Loop counts, not sizes: a huge value would only make the call take that long.
+NO_HUGE = {("lift_mask_box", 6)}
 
 
 def _mutate_array(data, a: np.ndarray, label: str, others: list):
@@ -1095,9 +1184,9 @@ def _mutate_array(data, a: np.ndarray, label: str, others: list):
     return a
 
 
-def _mutate_scalar(data, x, label: str):
-    return choose(data, f"{label} value", (x, -1, 0, 2**62, 2**63 - 1, -(2**63), float("nan"), float("inf"), 1.5, "3",
-                                           None))
+def _mutate_scalar(data, x, label: str, huge: bool = True):
+    big = (2**62, 2**63 - 1, -(2**63)) if huge else (7, -(2**63))
+    return choose(data, f"{label} value", (x, -1, 0, *big, float("nan"), float("inf"), 1.5, "3", None))
 
 
 def _core_case(entry: str):
@@ -1113,7 +1202,7 @@ def _core_case(entry: str):
             if isinstance(args[i], np.ndarray):
                 args[i] = _mutate_array(data, args[i], f"arg {i}", arrays)
             elif isinstance(args[i], (int, float)):
-                args[i] = _mutate_scalar(data, args[i], f"arg {i}")
+                args[i] = _mutate_scalar(data, args[i], f"arg {i}", huge=(entry, i) not in NO_HUGE)
             else:
                 args[i] = choose(data, f"arg {i} replacement", (None, "tree", *arrays[:1]))
         for i, a in enumerate(args):
@@ -1183,3 +1272,24 @@ def test_a_csr_matrix_whose_crow_indices_disagree_with_its_shape_is_named(crow):
                                 size=(2, 3), check_invariants=False)
     with pytest.raises(ValueError, match=r"^a: expected crow_indices of length 3 \(rows \+ 1\), got"):
         ops.sparse_mm(a, torch.ones(3, 2, dtype=F64))
+
+
+def test_lift_from_mask_box_takes_non_contiguous_rotations_and_names_missing_points():
+    rng = np.random.default_rng(0)
+    R_allo = torch.from_numpy(rotations(rng, 2)).mT  # a transposed view: torch.empty_like kept its strides
+    uv = torch.tensor([[30.0, 20.0], [10.0, 40.0]], dtype=F64)
+    box = torch.tensor([40.0, 25.0], dtype=F64)
+    K = torch.from_numpy(intrinsics(rng, None))
+    points = torch.from_numpy(rng.normal(size=(20, 3)) * 20)
+    R, t = _lifting.lift_from_mask_box(R_allo, uv, box, K, points)
+    R_ref, t_ref = _lifting._lift_from_mask_box_torch(R_allo, uv, box, K, points, 1000.0, 3)
+    allclose(R, R_ref, 1e-9, "R")
+    allclose(t, t_ref, 1e-6, "t")
+    with pytest.raises(ValueError, match=r"^points: expected at least one model point"):
+        _lifting.lift_from_mask_box(R_allo, uv, box, K, points[:0])
+
+
+def test_mask_box_diagonal_of_masks_without_pixels_is_zero_on_both_paths():
+    empty = torch.zeros(2, 0, 5)
+    assert _lifting.mask_box_diagonal(empty).tolist() == [0.0, 0.0]
+    assert _lifting._mask_box_diagonal_torch(empty, 0.5).tolist() == [0.0, 0.0]
