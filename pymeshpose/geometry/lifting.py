@@ -23,6 +23,8 @@ placed at d^ projects to a box of diagonal l^ (to ~1e-4 relative after 3 steps).
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from pymeshpose import _core
@@ -124,8 +126,8 @@ def lift_from_mask_box(
         raise ValueError("points: expected at least one model point, got shape (0, 3)")
     if not (isinstance(iterations, int) and iterations >= 1):
         raise ValueError(f"iterations: expected an integer >= 1, got {iterations!r}")
-    if not reference_distance > 0:
-        raise ValueError(f"reference_distance: expected a distance > 0 (mm), got {reference_distance!r}")
+    if not (reference_distance > 0 and math.isfinite(reference_distance)):
+        raise ValueError(f"reference_distance: expected a distance > 0 (mm), finite, got {reference_distance!r}")
     if _core_lift_applies(R_allo, uv, box_diagonal, K, points):
         b = R_allo.shape[0]
         R, t = torch.empty(b, 3, 3, dtype=R_allo.dtype), torch.empty(b, 3, dtype=R_allo.dtype)
