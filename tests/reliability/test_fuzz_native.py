@@ -708,7 +708,7 @@ def fuzz_project(data, rec):
 def fuzz_lift_pose(data, rec):
     rng = rng_of(data)
     uv, K, huge = _pixels_and_K(data, rng)
-    b = uv.shape[0] if uv.dim() == 2 else None
+    b = uv.shape[0] if uv.dim() == 2 and uv.shape[0] <= 64 else None
     R_allo, h1 = float_tensor(data, "R_allo", rotations(rng, b or 1) if b is not None else rotations(rng, 1)[0],
                               dtype=uv.dtype)
     dist, h2 = float_tensor(data, "distance", rng.uniform(-10, 1000, () if b is None else (b,)), dtype=uv.dtype)
@@ -720,8 +720,10 @@ def fuzz_lift_pose(data, rec):
     R, t = out
     Rc = _camera._ray_rotation_torch(uv, K)
     tol = 1e-9 if uv.dtype == F64 else 1e-4
-    allclose(R, Rc @ R_allo, tol, "lift_pose R = R_c R_a")
-    allclose(t, (Rc @ torch.tensor([0.0, 0.0, 1.0], dtype=uv.dtype)) * dist[..., None], tol * 1e3, "lift_pose t")
+    # a batch of one in any argument makes the result batched: compare broadcast
+    allclose(R, torch.broadcast_to(Rc @ R_allo, R.shape), tol, "lift_pose R = R_c R_a")
+    t_ref = (Rc @ torch.tensor([0.0, 0.0, 1.0], dtype=uv.dtype)) * dist[..., None]
+    allclose(t, torch.broadcast_to(t_ref, t.shape), tol * 1e3, "lift_pose t")
 
 @target("geometry", "geometry.orthonormalize")
 def fuzz_orthonormalize(data, rec):
@@ -782,7 +784,7 @@ def fuzz_mask_box_diagonal(data, rec):
 def fuzz_lift_from_mask_box(data, rec):
     rng = rng_of(data)
     uv, K, huge = _pixels_and_K(data, rng)
-    b = uv.shape[0] if uv.dim() == 2 else 1
+    b = uv.shape[0] if uv.dim() == 2 and uv.shape[0] <= 64 else 1
     R_allo, h1 = float_tensor(data, "R_allo", rotations(rng, b), dtype=like(data, "R_allo", uv.dtype))
     box, h2 = float_tensor(data, "box_diagonal", rng.uniform(-5, 80, (b,)), dtype=like(data, "box", uv.dtype))
     pts = rng.normal(size=(size(data, 0, 12, "N points"), 3)) * 20
