@@ -59,9 +59,8 @@ import torch
 
 from pymeshpose.data.crops import crop_roi, roi_matrix
 from pymeshpose.data.objects import ObjectModel
-from pymeshpose.geometry import orthonormalize
 from pymeshpose.models.localizer import decode_centroid, gaussian_heatmap
-from pymeshpose.train.lifting import lift_from_mask_box, mask_box_diagonal
+from pymeshpose.train.lifting import lift_network_outputs
 
 __all__ = ["Pose", "PoseEstimator", "parse_detections", "roi_from_box"]
 
@@ -574,11 +573,9 @@ class PoseEstimator:
 
         f64 = torch.float64
         K_roi = torch.from_numpy(A @ K).to(device=device, dtype=f64)
-        # the network's float32 rotation, made exactly orthonormal in float64 (|det - 1| ~ 1e-7 otherwise)
-        R_a = orthonormalize(out["R_a"].to(f64))
-        R, t = lift_from_mask_box(R_a, uv.to(f64), mask_box_diagonal(mask.to(f64)[:, 0],
-                                  self.mask_threshold), K_roi, net.hull.to(device), self.reference_distance,
-                                  self.lift_iterations)
+        # the network's float32 rotation is made exactly orthonormal in float64 (|det - 1| ~ 1e-7 otherwise)
+        R_a, R, t = lift_network_outputs(out["R_a"], uv, mask, K_roi, net.hull.to(device), self.mask_threshold,
+                                         self.reference_distance, self.lift_iterations)
         t_lift = time.perf_counter()
 
         residual = out["residual"].to(f64).cpu().numpy()

@@ -23,11 +23,12 @@ placed at d^ projects to a box of diagonal l^ (to ~1e-4 relative after 3 steps).
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from pymeshpose import _core
 from pymeshpose._checks import FLOAT_DTYPES, check_tensor
-from pymeshpose.geometry import lift_pose, project
+from pymeshpose.geometry import lift_pose, orthonormalize, project
 
 
 def mask_box_diagonal(mask: torch.Tensor, threshold: float = 0.5) -> torch.Tensor:
@@ -154,3 +155,79 @@ def _lift_from_mask_box_torch(R_allo, uv, box_diagonal, K, points, reference_dis
     for _ in range(iterations):
         distance = distance * projected_box_diagonal(points, R, distance[:, None] * ray, K) / target
     return R, distance[:, None] * ray
+
+
+def lift_network_outputs(
+    R_allo: torch.Tensor,
+    uv: torch.Tensor,
+    mask: torch.Tensor,
+    K: torch.Tensor,
+    points: torch.Tensor,
+    threshold: float = 0.5,
+    reference_distance: float = 1000.0,
+    iterations: int = 3,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The pose from a pose network's raw outputs, in float64, in one call:
+
+    ``R_a = orthonormalize(R_allo)``, ``l^ = mask_box_diagonal(mask, threshold)``,
+    ``R, t = lift_from_mask_box(R_a, uv, l^, K, points, reference_distance, iterations)``.
+
+    Args:
+        R_allo: (B, 3, 3) float, the network's allocentric rotation (float32 rotations are only
+            orthonormal to ~1e-7; R_a is exactly so in float64).
+        uv: (B, 2) float, the centroid in pixels of the image of K.
+        mask: (B, H, W) or (B, 1, H, W) float, mask probabilities in that image.
+        K: (3, 3) or (B, 3, 3) float64 intrinsics (e.g. the ROIs' K_roi).
+        points: (N, 3) float64 model points, mm (e.g. the convex hull's vertices).
+        threshold, reference_distance, iterations: as for :func:`mask_box_diagonal` and
+            :func:`lift_from_mask_box`.
+
+    Returns:
+        ``(R_a, R, t)``: (B, 3, 3), (B, 3, 3) and (B, 3) mm, float64, on the device of the inputs;
+        x_cam = R @ x_model + t.
+
+    Without a gradient to compute, CPU tensors run the three C++ kernels back to back on float64
+    buffers (the kernels check the values); the three functions' per-call Python cost was most of
+    the lifting's time at batch 1. Otherwise the three public functions, which give the same values.
+    """
+    f64 = torch.float64
+    args = (R_allo, uv, mask, K, points)
+    if not _lift_kernels_apply(*args):
+        for name, x in (("R_allo", R_allo), ("uv", uv), ("mask", mask), ("K", K), ("points", points)):
+            check_tensor(x, name)
+        R_a = orthonormalize(R_allo.to(f64))
+        R, t = lift_from_mask_box(R_a, uv.to(f64), mask_box_diagonal(mask.to(f64), threshold), K, points,
+                                  reference_distance, iterations)
+        return R_a, R, t
+    if not (isinstance(iterations, int) and iterations >= 1):
+        raise ValueError(f"iterations: expected an integer >= 1, got {iterations!r}")
+    if not reference_distance > 0:
+        raise ValueError(f"reference_distance: expected a distance > 0 (mm), got {reference_distance!r}")
+    b = R_allo.shape[0]
+    ra = R_allo.detach().to(f64).contiguous().numpy()
+    if not np.isfinite(ra).all():  # checked here, as the kernel would name it R
+        raise ValueError("R_allo: expected finite values, got NaN or inf")
+    R_a, R, t, diagonal = np.empty((b, 3, 3)), np.empty((b, 3, 3)), np.empty((b, 3)), np.empty(b)
+    m = mask.detach().to(f64)
+    _core.special_polar_forward(ra, R_a)
+    _core.mask_box_diagonal((m[:, 0] if m.dim() == 4 else m).contiguous().numpy(), float(threshold), diagonal)
+    _core.lift_mask_box(R_a, uv.detach().to(f64).contiguous().numpy(), diagonal,
+                        K.detach().reshape(-1, 3, 3).contiguous().numpy(), points.detach().contiguous().numpy(),
+                        float(reference_distance), iterations, R, t)
+    return torch.from_numpy(R_a), torch.from_numpy(R), torch.from_numpy(t)
+
+
+def _lift_kernels_apply(R_allo, uv, mask, K, points) -> bool:
+    """Whether :func:`lift_network_outputs` can run the kernels: CPU float tensors of the batched
+    shapes, K and points float64, no gradient needed (anything else takes the public functions,
+    which raise the documented errors)."""
+    args = (R_allo, uv, mask, K, points)
+    if not all(isinstance(x, torch.Tensor) and x.dtype in FLOAT_DTYPES and not x.is_cuda for x in args):
+        return False
+    if any(x.device.type != "cpu" for x in args) or (torch.is_grad_enabled() and any(x.requires_grad for x in args)):
+        return False
+    b = R_allo.shape[0] if R_allo.dim() == 3 else -1
+    m = mask.shape[:1] + mask.shape[2:] if mask.dim() == 4 and mask.shape[1] == 1 else mask.shape
+    return (R_allo.shape[1:] == (3, 3) and uv.shape == (b, 2) and len(m) == 3 and m[0] == b
+            and K.dtype == points.dtype == torch.float64 and K.shape in ((3, 3), (b, 3, 3))
+            and points.dim() == 2 and points.shape[0] >= 1 and points.shape[1] == 3)

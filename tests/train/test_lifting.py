@@ -161,3 +161,32 @@ def test_cpu_kernel_validates_like_the_torch_path():
     # a gradient to compute takes the differentiable path
     R_a = R.clone().requires_grad_()
     assert lift_from_mask_box(R_a, uv, box, K, points)[1].requires_grad
+
+
+def test_lift_network_outputs_is_the_three_steps():
+    from pymeshpose.geometry import orthonormalize
+    from pymeshpose.train.lifting import lift_network_outputs
+
+    points, R, t = _scene(b=3, seed=4)
+    uv = project(torch.zeros(1, 3, dtype=torch.float64), K, R, t)[:, 0].float()
+    R_raw = (ego_to_allo(R, t) + 1e-4 * torch.randn(3, 3, 3, generator=torch.Generator().manual_seed(0))).float()
+    rng = np.random.default_rng(3)
+    mask = torch.from_numpy(rng.random((3, 1, 20, 30)) ** 4).float()
+    with torch.no_grad():
+        R_a, R2, t2 = lift_network_outputs(R_raw, uv, mask, K, points, 0.4, 800.0, 2)
+    ref_a = orthonormalize(R_raw.double())
+    ref = lift_from_mask_box(ref_a, uv.double(), mask_box_diagonal(mask.double(), 0.4), K, points, 800.0, 2)
+    assert R_a.dtype == R2.dtype == t2.dtype == torch.float64
+    assert torch.equal(R_a, ref_a) and torch.equal(R2, ref[0]) and torch.equal(t2, ref[1])
+    # with a gradient to compute, the composition of the public functions (same values)
+    grad = lift_network_outputs(R_raw.requires_grad_(), uv, mask, K, points, 0.4, 800.0, 2)
+    assert grad[2].requires_grad
+    torch.testing.assert_close(grad[2].detach(), t2, atol=1e-9, rtol=1e-12)
+    empty = lift_network_outputs(R_raw[:0].detach(), uv[:0], mask[:0], K, points)
+    assert [x.shape for x in empty] == [(0, 3, 3), (0, 3, 3), (0, 3)]
+    with pytest.raises(ValueError, match="iterations: expected an integer >= 1"):
+        lift_network_outputs(R_raw.detach(), uv, mask, K, points, iterations=0)
+    with pytest.raises(TypeError, match="mask: expected dtype"):
+        lift_network_outputs(R_raw.detach(), uv, mask.long(), K, points)
+    with pytest.raises(ValueError, match="R_allo: expected finite values"):
+        lift_network_outputs(R_raw.detach() * float("nan"), uv, mask, K, points)
