@@ -12,6 +12,7 @@
 #include "geometry/procrustes.hpp"
 #include "geometry/rotations.hpp"
 #include "metrics/kdtree.hpp"
+#include "models/centroid.hpp"
 #include "metrics/pose_error.hpp"
 #include "render/rasterizer.hpp"
 
@@ -59,6 +60,9 @@ PYBIND11_MODULE(_core, m) {
   m.def("mask_box_diagonal", &mask_box_diagonal<double>, "mask"_a.noconvert(), "threshold"_a, "out"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   m.def("lift_mask_box", &lift_mask_box<float>, "R_allo"_a.noconvert(), "uv"_a.noconvert(), "box_diagonal"_a.noconvert(), "K"_a.noconvert(), "points"_a.noconvert(), "reference_distance"_a, "iterations"_a, "R"_a.noconvert(), "t"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   m.def("lift_mask_box", &lift_mask_box<double>, "R_allo"_a.noconvert(), "uv"_a.noconvert(), "box_diagonal"_a.noconvert(), "K"_a.noconvert(), "points"_a.noconvert(), "reference_distance"_a, "iterations"_a, "R"_a.noconvert(), "t"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  // -- models --
+  m.def("decode_centroid_forward", &decode_centroid_forward<float>, "heatmap"_a.noconvert(), "radius"_a, "uv"_a.noconvert(), "peak"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("decode_centroid_forward", &decode_centroid_forward<double>, "heatmap"_a.noconvert(), "radius"_a, "uv"_a.noconvert(), "peak"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   // -- metrics --
   py::class_<KDTree<double>>(m, "KDTree64", "Exact nearest-neighbour index over (N, 3) float64 points")
       .def(py::init<const Array<double>&>(), "points"_a.noconvert(), py::call_guard<py::gil_scoped_release>())

@@ -20,6 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from pymeshpose import _core
 from pymeshpose._checks import batched, check_tensor
 from pymeshpose.models._blocks import conv_bn_relu, fuse_batchnorm, separable_block
 
@@ -187,6 +188,10 @@ def decode_centroid(heatmap: torch.Tensor, radius: int = 4) -> tuple[torch.Tenso
     Returns:
         ``(uv, peak)``: (B, 2) (u, v) in pixels of ``heatmap`` (pixel centres at integers) and (B,)
         the heatmap's maximum (a confidence).
+
+    CPU tensors without a gradient to compute run one C++ pass (cpp/models/centroid.cpp, the fit in
+    double); otherwise PyTorch ops in the heatmap's dtype (differentiable). The two agree to the
+    rounding of that dtype.
     """
     heatmap, squeeze = batched(heatmap, 4)
     check_tensor(heatmap, "heatmap", shape=("B", 1, "H", "W"))
@@ -195,6 +200,20 @@ def decode_centroid(heatmap: torch.Tensor, radius: int = 4) -> tuple[torch.Tenso
     b, _, h, w = heatmap.shape
     if h * w == 0:
         raise ValueError(f"heatmap: expected a non-empty map, got {h}x{w}")
+    if heatmap.device.type == "cpu" and not (torch.is_grad_enabled() and heatmap.requires_grad):
+        uv = torch.empty(b, 2, dtype=heatmap.dtype)
+        peak = torch.empty(b, dtype=heatmap.dtype)
+        _core.decode_centroid_forward(heatmap.detach()[:, 0].contiguous().numpy(), radius, uv.numpy(), peak.numpy())
+    else:
+        uv, peak = _decode_centroid_torch(heatmap, radius)
+    if squeeze:
+        return uv[0], peak[0]
+    return uv, peak
+
+
+def _decode_centroid_torch(heatmap: torch.Tensor, radius: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The PyTorch path of :func:`decode_centroid` on a (B, 1, H, W) heatmap (any device, differentiable)."""
+    b, _, h, w = heatmap.shape
     dtype, device = heatmap.dtype, heatmap.device
     peak, index = heatmap.reshape(b, -1).max(dim=1)
     row, col = index // w, index % w
@@ -221,6 +240,4 @@ def decode_centroid(heatmap: torch.Tensor, radius: int = 4) -> tuple[torch.Tenso
     offset = torch.stack([-coef[:, 1] / (2 * safe_d), -coef[:, 2] / (2 * safe_e)], dim=1)
     offset = torch.where(ok.unsqueeze(1), offset, torch.zeros_like(offset)).clamp(-radius, radius)
     uv = torch.stack([col, row], dim=1).to(dtype) + offset
-    if squeeze:
-        return uv[0], peak[0]
     return uv, peak

@@ -138,3 +138,26 @@ def test_training_lowers_loss_and_reaches_every_parameter():
 def test_decode_centroid_radius_validation():
     with pytest.raises(ValueError, match="radius: expected an integer >= 1"):
         decode_centroid(torch.zeros(1, 1, 8, 8), radius=0)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_decode_centroid_cpu_kernel_equals_the_torch_path(dtype):
+    from pymeshpose.models.localizer import _decode_centroid_torch
+
+    g = torch.Generator().manual_seed(3)
+    uv = torch.rand(12, 2, generator=g, dtype=torch.float64) * 40 - 2  # some peaks near or past the border
+    h = (gaussian_heatmap(uv, (36, 40), 4.0) + 0.02 * torch.randn(12, 1, 36, 40, generator=g, dtype=torch.float64))
+    h = h.to(dtype)
+    h[0] = torch.randn(1, 36, 40, generator=g).to(dtype)  # noise: the fit may fail and fall back
+    h[1] = 0.0  # no usable pixel
+    h[2, 0, 5, 7] = float("nan")  # a NaN is the maximum, as torch.max has it
+    h[3, 0, 10:12, 20] = h[3].max() + 1  # two equal maxima: the first one
+    est, peak = decode_centroid(h, radius=3)
+    ref, ref_peak = _decode_centroid_torch(h, 3)
+    assert est.dtype == dtype and torch.equal(peak.isnan(), ref_peak.isnan())
+    torch.testing.assert_close(est, ref, atol=1e-4 if dtype == torch.float32 else 1e-9, rtol=0, equal_nan=True)
+    torch.testing.assert_close(peak, ref_peak, equal_nan=True)
+    assert est[3].tolist() == pytest.approx([20.0, 10.0], abs=3)
+    assert decode_centroid(torch.zeros(0, 1, 8, 8, dtype=dtype))[0].shape == (0, 2)
+    # a gradient to compute takes the differentiable path
+    assert decode_centroid(h[4:].clone().requires_grad_())[0].requires_grad
