@@ -385,7 +385,7 @@ class PoseEstimator:
 
     @classmethod
     def from_config(cls, config, objects: Mapping[int, ObjectModel], *, detector: bool = True, device: str = "cpu",
-                    fuse: bool = True, **options) -> "PoseEstimator":
+                    fuse: bool = True, **options) -> PoseEstimator:
         """An estimator of the architecture ``pymeshpose train`` builds, with freshly initialised weights.
 
         Each object's network is what training starts from: the mesh hierarchy and ROI size of

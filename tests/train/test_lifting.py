@@ -141,7 +141,7 @@ def test_cpu_kernels_equal_the_torch_paths():
 
 
 def test_cpu_kernel_validates_like_the_torch_path():
-    points, R, t = _scene(b=2)
+    points, R, _ = _scene(b=2)
     uv = torch.zeros(2, 2, dtype=torch.float64) + 300
     box = torch.ones(2, dtype=torch.float64)
     bad = R.clone()
