@@ -47,7 +47,7 @@ class EvalRun:
         poses: {(scene_id, im_id, obj_id, inst_id): Pose} for up to ``keep_poses`` target instances
             (GT boxes: the estimate of that instance), for pictures.
         image_times: seconds per image (estimator only, no file reading).
-        stage_times: summed seconds per stage (crop, network, lift, detect).
+        stage_times: summed seconds per stage (detect, crop, network, centroid, lift, output).
         dataset: the BopDataset evaluated.
     """
 
@@ -143,7 +143,7 @@ def run_evaluation(estimator, bop_root, dataset: str, split: str = "test", *, ta
         return cache[obj_id]
 
     run = EvalRun(predictions=[], ground_truth=[], dataset=ds,
-                  stage_times={"crop": 0.0, "network": 0.0, "lift": 0.0, "detect": 0.0})
+                  stage_times=dict.fromkeys(_STAGES, 0.0))
     keys = ds.image_keys if max_images is None else ds.image_keys[:max_images]
     for scene_id, im_id in tqdm(keys, desc="evaluating", unit="image", disable=not progress):
         img = ds.image(scene_id, im_id)
@@ -194,8 +194,12 @@ def run_evaluation(estimator, bop_root, dataset: str, split: str = "test", *, ta
     return run
 
 
+#: the stages of PoseEstimator.last_timings
+_STAGES = ("detect", "crop", "network", "centroid", "lift", "output")
+
+
 def _add_stages(total: dict, last: dict) -> None:
-    for k in ("crop", "network", "lift", "detect"):
+    for k in _STAGES:
         total[k] = total.get(k, 0.0) + float(last.get(k, 0.0))
 
 
