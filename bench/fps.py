@@ -239,32 +239,36 @@ def run_case(estimator: PoseEstimator, scenes: list[dict], case: str, frames: in
 # -- agreement with the reference paths ---------------------------------------------------------
 
 
-def lifting_agreement(estimator: PoseEstimator, scenes: list[dict], count: int = 10) -> dict:
-    """The C++ lifting kernels against their PyTorch reference, on predict's own outputs.
+def postprocess_agreement(estimator: PoseEstimator, scenes: list[dict], count: int = 10) -> dict:
+    """The C++ post-processing kernels against their PyTorch reference, on predict's own outputs.
 
-    For every pose of the all-objects case on ``count`` images, the lifting is recomputed by the
-    PyTorch path (mask box, distance iteration) from the pose's allocentric rotation, centroid and
-    mask; the result is compared with the pose predict returned.
+    For every pose of the all-objects case on ``count`` images, the centroid (sub-pixel peak of the
+    pose's heatmap) and the lifting (mask box, distance iteration) are recomputed by the PyTorch
+    paths from the pose's heatmap, mask and allocentric rotation, and compared with what predict
+    returned.
     """
     from pymeshpose.data.crops import roi_matrix
+    from pymeshpose.models.localizer import _decode_centroid_torch
     from pymeshpose.geometry.lifting import _lift_from_mask_box_torch, _mask_box_diagonal_torch
 
     f64 = torch.float64
-    dR = dt = 0.0
+    duv = dR = dt = 0.0
     n = 0
     for s in scenes[:count]:
         for pose in estimator.predict(s["image"], s["K"], s["boxes"]):
             net = estimator._net(pose.obj_id)
             A = roi_matrix(pose.roi, net.roi_size)
-            uv = A @ np.append(pose.centroid, 1.0)
+            uv_roi = (A @ np.append(pose.centroid, 1.0))[:2]
+            uv = _decode_centroid_torch(torch.from_numpy(pose.heatmap)[None, None], 4)[0]
+            duv = max(duv, float(np.abs(uv[0].double().numpy() - uv_roi).max()))
             diag = _mask_box_diagonal_torch(torch.from_numpy(pose.mask).to(f64)[None], estimator.mask_threshold)
-            R, t = _lift_from_mask_box_torch(torch.from_numpy(pose.R_allo)[None], torch.from_numpy(uv[None, :2] / uv[2]),
-                                             diag, torch.from_numpy(A @ s["K"])[None], net.hull,
+            R, t = _lift_from_mask_box_torch(torch.from_numpy(pose.R_allo)[None], uv.to(f64), diag,
+                                             torch.from_numpy(A @ s["K"])[None], net.hull,
                                              estimator.reference_distance, estimator.lift_iterations)
             dR = max(dR, float(np.abs(R[0].numpy() - pose.R).max()))
             dt = max(dt, float(np.abs(t[0].numpy() - pose.t).max()))
             n += 1
-    return {"poses": n, "max_abs_dR": dR, "max_abs_dt_mm": dt}
+    return {"poses": n, "max_abs_duv_px": duv, "max_abs_dR": dR, "max_abs_dt_mm": dt}
 
 
 def _network_outputs(net, x: torch.Tensor) -> dict:
@@ -340,7 +344,7 @@ def targets(cases: list[dict], threads: int) -> list[dict]:
     rows = []
     if one is not None:
         rows += [
-            {"target": f"end to end >= 30 FPS (median <= 33.3 ms), {threads} threads, one object",
+            {"target": f"end to end >= 30 FPS (median <= 33.3 ms), {threads} thread{'s' * (threads > 1)}, one object",
              "value": f"{one['fps']:.1f} FPS ({one['median_ms']:.1f} ms)", "met": one["median_ms"] <= 1e3 / 30},
             {"target": "lifting (after Procrustes) <= 0.2 ms", "value": f"{one['parts_ms']['lift']:.3f} ms",
              "met": one["parts_ms"]["lift"] <= 0.2},
@@ -380,9 +384,10 @@ def print_report(cases: list[dict], target_rows: list[dict], memory: dict, agree
               f"({leak['growth_mb']:+.1f} MiB)")
     else:
         print()
-    lift = agreement["lifting"]
-    print(f"\nagreement: C++ lifting vs the PyTorch path on the same outputs ({lift['poses']} poses): "
-          f"max |dR| {lift['max_abs_dR']:.1e}, max |dt| {lift['max_abs_dt_mm']:.1e} mm")
+    post = agreement["postprocess"]
+    print(f"\nagreement: C++ centroid + lifting vs the PyTorch paths on the same network outputs ({post['poses']} "
+          f"poses): max |d centroid| {post['max_abs_duv_px']:.1e} px, max |dR| {post['max_abs_dR']:.1e}, "
+          f"max |dt| {post['max_abs_dt_mm']:.1e} mm")
     net = agreement["network"]
     print(f"agreement: MeshPoseNet on predict's crops ({net['poses']} ROIs), max |difference| of each output")
     print_table([{"variant": name, **{k: f"{v:.1e}" for k, v in net[key].items()}}
@@ -403,10 +408,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--warmup", type=int, default=20, help="untimed frames before each case")
     parser.add_argument("--threads", default="1,2", help="comma-separated thread counts")
     parser.add_argument("--leak-frames", type=int, default=1000, help="frames of the memory-growth check (0: skip)")
+    parser.add_argument("--agreement-images", type=int, default=10,
+                        help="images of the comparisons with the reference paths")
     parser.add_argument("--json", type=Path, default=None, help="also write the results there")
     args = parser.parse_args(argv)
-    if args.frames < 1 or args.warmup < 0 or args.leak_frames < 0:
-        parser.error("--frames must be >= 1, --warmup and --leak-frames >= 0")
+    if args.frames < 1 or args.warmup < 0 or args.leak_frames < 0 or args.agreement_images < 1:
+        parser.error("--frames and --agreement-images must be >= 1, --warmup and --leak-frames >= 0")
     try:
         threads = [int(t) for t in args.threads.split(",")]
     except ValueError:
@@ -448,7 +455,8 @@ def main(argv: list[str] | None = None) -> int:
         pymeshpose.set_num_threads(max(threads))
         leak = leak_check(estimator, scenes, args.leak_frames)
     memory = {"peak_rss_mb": peak_rss_mb(), "leak": leak}
-    agreement = {"lifting": lifting_agreement(estimator, scenes), "network": network_agreement(estimator, scenes)}
+    agreement = {"postprocess": postprocess_agreement(estimator, scenes, args.agreement_images),
+                 "network": network_agreement(estimator, scenes, args.agreement_images)}
     info = {"weights": weights, "images": f"{images}, {w}x{h}",
             "load_average": [round(x, 2) for x in os.getloadavg()]}
     ref_threads = 2 if 2 in threads else max(threads)

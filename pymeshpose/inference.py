@@ -60,9 +60,8 @@ import torch
 
 from pymeshpose.data.crops import crop_roi, roi_matrix
 from pymeshpose.data.objects import ObjectModel
-from pymeshpose.geometry import orthonormalize
 from pymeshpose.models.localizer import decode_centroid, gaussian_heatmap
-from pymeshpose.geometry.lifting import lift_from_mask_box, mask_box_diagonal
+from pymeshpose.geometry.lifting import lift_network_outputs
 
 __all__ = ["Pose", "PoseEstimator", "clean_masks", "parse_detections", "roi_from_box"]
 
@@ -459,7 +458,7 @@ class PoseEstimator:
 
     @classmethod
     def from_config(cls, config, objects: Mapping[int, ObjectModel], *, detector: bool = True, device: str = "cpu",
-                    fuse: bool = True, **options) -> "PoseEstimator":
+                    fuse: bool = True, **options) -> PoseEstimator:
         """An estimator of the architecture ``pymeshpose train`` builds, with freshly initialised weights.
 
         Each object's network is what training starts from: the mesh hierarchy and ROI size of
@@ -659,20 +658,12 @@ class PoseEstimator:
 
         f64 = torch.float64
         K_roi = torch.from_numpy(A @ K).to(device=device, dtype=f64)
-        box_mask = mask.to(f64)[:, 0]
+        box_mask = mask[:, 0]
         if gt_mask is None:
-            box_mask = torch.from_numpy(clean_masks(box_mask.cpu().numpy(), self.mask_threshold)).to(device, f64)
-        # the network's float32 rotation, made exactly orthonormal in float64 (|det - 1| ~ 1e-7 otherwise)
-        R_a = orthonormalize(out["R_a"].to(f64))
-        R, t = lift_from_mask_box(
-            R_a,
-            uv.to(f64),
-            mask_box_diagonal(box_mask, self.mask_threshold),
-            K_roi,
-            net.hull.to(device),
-            self.reference_distance,
-            self.lift_iterations,
-        )
+            box_mask = torch.from_numpy(clean_masks(box_mask.cpu().numpy(), self.mask_threshold)).to(device)
+        # the network's float32 rotation is made exactly orthonormal in float64 (|det - 1| ~ 1e-7 otherwise)
+        R_a, R, t = lift_network_outputs(out["R_a"], uv, box_mask, K_roi, net.hull.to(device), self.mask_threshold,
+                                         self.reference_distance, self.lift_iterations)
         t_lift = time.perf_counter()
 
         residual = out["residual"].to(f64).cpu().numpy()

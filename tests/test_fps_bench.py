@@ -15,8 +15,8 @@ PARTS = {"detect", "crop", "localizer", "centroid", "graphcnn", "procrustes", "l
 def _run(tmp_path, *args):
     out = tmp_path / "fps.json"
     proc = subprocess.run([sys.executable, str(BENCH), "--frames", "3", "--warmup", "1", "--leak-frames", "4",
-                           "--threads", "1", "--json", str(out), *args],
-                          capture_output=True, text=True, timeout=300)
+                           "--threads", "1", "--agreement-images", "2", "--json", str(out), *args],
+                          capture_output=True, text=True, timeout=300, check=False)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads(out.read_text()), proc.stdout
 
@@ -35,8 +35,14 @@ def _check_result(result, stdout):
     memory = result["memory"]
     assert memory["peak_rss_mb"] > 0 and memory["leak"]["frames"] == 4
     assert memory["leak"]["rss_after_mb"] > 0
-    lift = result["agreement"]["lifting"]
-    assert lift["poses"] > 0 and lift["max_abs_dt_mm"] < 1e-6 and lift["max_abs_dR"] < 1e-9
+    post = result["agreement"]["postprocess"]
+    # float rounding of the reference paths (float32 centroid fit), far below a pixel and a degree
+    assert post["poses"] > 0 and post["max_abs_duv_px"] < 0.1 and post["max_abs_dR"] < 1e-3
+    net = result["agreement"]["network"]
+    outputs = {"mask", "heatmap", "mesh_mm", "R_a", "residual_mm"}
+    assert net["poses"] > 0
+    assert set(net["channels_last_vs_nchw"]) == set(net["two_vs_one_thread"]) == outputs
+    assert net["channels_last_vs_nchw"]["mask"] < 1e-4
     for line in ("stages (median ms per frame) beside the paper", "targets", "peak RSS", "agreement"):
         assert line in stdout
 
@@ -56,5 +62,6 @@ def test_real_lmo_images(shared_data, tmp_path):
 
 
 def test_bad_arguments(tmp_path):
-    proc = subprocess.run([sys.executable, str(BENCH), "--frames", "0"], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2 and "--frames must be >= 1" in proc.stderr
+    proc = subprocess.run([sys.executable, str(BENCH), "--frames", "0"], capture_output=True, text=True, timeout=120,
+                          check=False)
+    assert proc.returncode == 2 and "--frames and --agreement-images must be >= 1" in proc.stderr
