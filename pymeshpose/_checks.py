@@ -68,6 +68,23 @@ def check_same(reference: torch.Tensor, ref_name: str, **others: torch.Tensor) -
             raise ValueError(f"{name}: expected device {reference.device} (that of {ref_name}), got {t.device}")
 
 
+def as_sparse_csr(a, name: str) -> torch.Tensor:
+    """``a`` as a 2-D ``torch.sparse_csr`` tensor (a sparse COO one is converted).
+
+    Raises TypeError naming ``name`` for anything but a sparse CSR/COO tensor, ValueError for one
+    that is not 2-D.
+    """
+    if not isinstance(a, torch.Tensor):
+        raise TypeError(f"{name}: expected a torch.sparse_csr_tensor, got {type(a).__name__}")
+    if a.layout == torch.sparse_coo:
+        a = a.coalesce().to_sparse_csr()
+    if a.layout != torch.sparse_csr:
+        raise TypeError(f"{name}: expected layout torch.sparse_csr (or sparse_coo), got {a.layout}")
+    if a.dim() != 2:
+        raise ValueError(f"{name}: expected a 2-D sparse matrix, got shape {tuple(a.shape)}")
+    return a
+
+
 def batched(x: torch.Tensor, ndim: int) -> tuple[torch.Tensor, bool]:
     """Adds a leading batch dimension when ``x`` has ``ndim - 1`` dimensions.
 

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from pymeshpose import _core
-from pymeshpose._checks import FLOAT_DTYPES, check_memory, check_tensor
+from pymeshpose._checks import FLOAT_DTYPES, as_sparse_csr, check_memory, check_tensor
 
 INDEX_DTYPES = (torch.int32, torch.int64)
 
@@ -209,14 +209,7 @@ def csr_arrays(a: torch.Tensor, name: str) -> tuple[torch.Tensor, torch.Tensor, 
     Raises TypeError naming ``name`` for a dense, non-2-D-sparse or non-float matrix, ValueError for
     crow_indices whose length is not rows + 1.
     """
-    if not isinstance(a, torch.Tensor):
-        raise TypeError(f"{name}: expected a torch.sparse_csr_tensor, got {type(a).__name__}")
-    if a.layout == torch.sparse_coo:
-        a = a.coalesce().to_sparse_csr()
-    if a.layout != torch.sparse_csr:
-        raise TypeError(f"{name}: expected layout torch.sparse_csr (or sparse_coo), got {a.layout}")
-    if a.dim() != 2:
-        raise ValueError(f"{name}: expected a 2-D matrix, got shape {tuple(a.shape)}")
+    a = as_sparse_csr(a, name)
     if a.dtype not in FLOAT_DTYPES:
         raise TypeError(f"{name}: expected dtype float32 or float64, got {str(a.dtype).replace('torch.', '')}")
     crow = a.crow_indices().to("cpu", torch.int64).contiguous()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from pymeshpose import _core
-from pymeshpose._checks import check_same, check_tensor
+from pymeshpose._checks import as_sparse_csr, check_same, check_tensor
 from pymeshpose.graph.laplacian import csr_arrays
 
 
@@ -19,14 +19,7 @@ def check_sparse_operand(a, name: str, x: torch.Tensor, x_name: str) -> tuple[to
     check_tensor(x, x_name, dtypes=(torch.float32, torch.float64))
     if x.dim() not in (2, 3):
         raise ValueError(f"{x_name}: expected shape (B, N, F) or (N, F), got {tuple(x.shape)}")
-    if not isinstance(a, torch.Tensor):
-        raise TypeError(f"{name}: expected a torch.sparse_csr_tensor, got {type(a).__name__}")
-    if a.layout == torch.sparse_coo:
-        a = a.coalesce().to_sparse_csr()
-    if a.layout != torch.sparse_csr:
-        raise TypeError(f"{name}: expected layout torch.sparse_csr (or sparse_coo), got {a.layout}")
-    if a.dim() != 2:
-        raise ValueError(f"{name}: expected a 2-D sparse matrix, got shape {tuple(a.shape)}")
+    a = as_sparse_csr(a, name)
     check_same(x, x_name, **{name: a})
     if a.shape[1] != x.shape[-2]:
         raise ValueError(
