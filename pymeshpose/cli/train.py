@@ -19,7 +19,8 @@ _FIELDS = {
     "val_fraction": "val_fraction", "epochs": "epochs", "batch_size": "batch_size", "lr": "lr",
     "seed": "seed", "device": "device", "workers": "workers", "roi_size": "roi_size",
     "checkpoint_every": "checkpoint_every", "val_every": "val_every", "mesh_vertices": "mesh_vertices",
-    "mesh_levels": "mesh_levels", "augment": "augment", "progress": "progress",
+    "mesh_levels": "mesh_levels", "augment": "augment", "progress": "progress", "lambda_m": "lambda_m",
+    "lambda_p": "lambda_p", "pose_warmup": "pose_warmup",
 }
 
 
@@ -50,6 +51,10 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--mesh-vertices", type=int, metavar="V",
                    help="vertices of the reconstructed (finest) mesh level (default 1000)")
     t.add_argument("--mesh-levels", type=int, metavar="L", help="mesh hierarchy levels (default 3)")
+    t.add_argument("--lambda-m", type=float, metavar="W", help="mask loss weight inside L_s (default 1)")
+    t.add_argument("--lambda-p", type=float, metavar="W", help="rotation loss L_a weight (default 5, the paper's)")
+    t.add_argument("--pose-warmup", type=float, metavar="E",
+                   help="epochs over which L_a's weight ramps up from 0 (default 2; 0: none)")
     t.add_argument("--checkpoint-every", type=int, metavar="N",
                    help="also write last.pt every N steps (default 0: once per epoch)")
     t.add_argument("--val-every", type=int, metavar="N", help="validate every N epochs and after the last (default 1)")

@@ -7,9 +7,15 @@ convolutions (:class:`pymeshpose.nn.ChebConv`, K = 3 by default) interleaved wit
 x_l = U_l x_{l+1} (:func:`pymeshpose.ops.sparse_mm`) carry it to the output mesh (level 0), where a
 last ChebConv gives the 3D position of every vertex:
 
-    f_{L-1} = relu(W z + b)                          (V_{L-1}, D_0)
-    h_l     = relu(ChebConv_l(f_l, L~_l)),   f_{l-1} = U_{l-1} h_l       for l = L-1 .. 0
+    f_{L-1} = elu(W z + b)                           (V_{L-1}, D_0)
+    h_l     = elu(ChebConv_l(f_l, L~_l)),    f_{l-1} = U_{l-1} h_l       for l = L-1 .. 0
     V^      = d * ChebConv_out(h_0, L~_0)            (V_0, 3), mm
+
+The decoder's activations are ELUs (as in COMA, the convolutional mesh autoencoder) and the latent
+vector z is linear: with ReLUs, training on LM-O's ape twice ended with every unit of a layer
+negative for every input (the latent vector once; the finest level's hidden layer once, within
+an epoch of the rotation loss's full weight), so that the network predicted one constant mesh, a
+single point in the second case, and no gradient could bring it back. An ELU's gradient is never 0.
 
 The network predicts vertices in units of the object's diameter d (V^ / d is what the layers see);
 :class:`GraphCNN` returns millimetres, in the allocentric frame of
@@ -78,8 +84,12 @@ class MeshEncoder(nn.Module):
         self.fc = nn.Linear(widths[-1] * side * side, latent)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, C, S, S) float -> (B, latent) float (after a ReLU)."""
-        return F.relu(self.fc(self.convs(x).flatten(1)))
+        """(B, C, S, S) float -> (B, latent) float.
+
+        The latent vector is linear (no ReLU; module docstring): as a ReLU it died in training on
+        LM-O's ape, 96% of its units negative for every input.
+        """
+        return self.fc(self.convs(x).flatten(1))
 
 
 class MeshDecoder(nn.Module):
@@ -131,10 +141,10 @@ class MeshDecoder(nn.Module):
         if not torch.is_grad_enabled() and z.device.type == "cpu" and z.dtype == self.fc.weight.dtype:
             return self._forward_inference(z)
         levels = len(self.num_vertices)
-        f = F.relu(self.fc(z)).reshape(z.shape[0], self.num_vertices[-1], self.hidden[0])
+        f = F.elu(self.fc(z)).reshape(z.shape[0], self.num_vertices[-1], self.hidden[0])
         for j, conv in enumerate(self.convs):
             l = levels - 1 - j
-            f = F.relu(conv(f, self.laplacians[l].matrix()))
+            f = F.elu(conv(f, self.laplacians[l].matrix()))
             if l > 0:
                 f = sparse_mm(self.upsample[l - 1].matrix(), f)
         return self.out(f, self.laplacians[0].matrix())
@@ -145,11 +155,11 @@ class MeshDecoder(nn.Module):
         # of every constant operand) and the sparse-tensor wrapping are skipped. That overhead was
         # half of the decoder's time at batch 1 (3.9 -> 1.9 ms, 1 thread, loaded machine).
         levels = len(self.num_vertices)
-        f = F.relu(self.fc(z)).reshape(z.shape[0], self.num_vertices[-1], self.hidden[0])
+        f = F.elu(self.fc(z)).reshape(z.shape[0], self.num_vertices[-1], self.hidden[0])
         for j, conv in enumerate(self.convs):
             l = levels - 1 - j
             lap = self.laplacians[l]
-            f = _cheb_conv_trusted(lap.indptr, lap.indices, lap.values, f, conv.weight, conv.bias).relu_()
+            f = F.elu(_cheb_conv_trusted(lap.indptr, lap.indices, lap.values, f, conv.weight, conv.bias), inplace=True)
             if l > 0:
                 up = self.upsample[l - 1]
                 f = _sparse_mm_trusted(up.indptr, up.indices, up.values, up.shape[0], f)

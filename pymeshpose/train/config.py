@@ -42,6 +42,11 @@ class TrainConfig:
         grad_clip: maximum global gradient norm; 0 disables clipping.
         lambda_s, lambda_g, lambda_p: weights of the localisation, mesh and rotation losses,
             L = lambda_s L_s + lambda_g L_g + lambda_p L_a.
+        pose_warmup: epochs over which the weight of L_a ramps linearly from 0 to lambda_p (per
+            step). From random weights the reconstructed mesh is far from rigid and L_a's gradient
+            through Procrustes swamps the mesh losses' (15x at step 0): with the full weight from
+            the first step the network on LM-O's ape stayed at ~95 degrees of rotation error for 12
+            epochs, while the mesh losses alone bring it down within a few. 0: no ramp (paper).
         lambda_m, lambda_c: mask and centroid weights inside L_s.
         lambda_v, lambda_e, lambda_l: vertex, edge and Laplacian weights inside L_g.
         roi_size: side of the square ROI crop fed to the network, pixels.
@@ -78,6 +83,7 @@ class TrainConfig:
     lambda_p: float = 5.0
     lambda_m: float = 1.0
     lambda_c: float = 1.0
+    pose_warmup: float = 2.0
     lambda_v: float = 1.0
     lambda_e: float = 1.0
     lambda_l: float = 1.0
@@ -114,7 +120,7 @@ class TrainConfig:
                 raise ValueError(f"{name}: expected a value > 0, got {getattr(self, name)!r}")
         non_negative = ("weight_decay", "lr_step", "lr_gamma", "grad_clip", "checkpoint_every", "workers", "obj_id",
                         "lambda_s", "lambda_g", "lambda_p", "lambda_m", "lambda_c", "lambda_v", "lambda_e",
-                        "lambda_l", "add_threshold", "proj_threshold", "seed")
+                        "lambda_l", "pose_warmup", "add_threshold", "proj_threshold", "seed")
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}: expected a value >= 0, got {getattr(self, name)!r}")

@@ -68,7 +68,10 @@ class TrainTask:
             and epoch; otherwise ``train_set[index]`` is used.
         losses: ``losses(model, batch) -> {name: scalar tensor}`` with a ``"total"`` entry to
             minimise; ``model`` may be a DDP wrapper, so call it (``model(...)``) for the forward pass.
-            Each entry is a mean over the batch. An ``nn.Module`` is moved to the device.
+            Each entry is a mean over the batch. An ``nn.Module`` is moved to the device. If it has
+            a method ``set_progress(epochs)``, it is told before every step how far training is, in
+            epochs (a float, e.g. 2.5 halfway through the third epoch), for loss schedules that
+            resume exactly.
         val_set: validation samples (``val_set[index]``), or None.
         evaluate: ``evaluate(model, batch) -> {name: (B,) tensor}`` per-sample values (e.g. 0/1
             correctness, errors) whose means over the validation set are logged as ``val_<name>``;
@@ -290,6 +293,8 @@ def fit(
             epoch_sums = {}
         for batch in loader:
             batch = _to_device(batch, ctx.device)
+            if hasattr(task.losses, "set_progress"):
+                task.losses.set_progress(epoch + epoch_step / steps_per_epoch)
             losses = task.losses(ddp_model, batch)
             if "total" not in losses:
                 raise KeyError(f"losses: expected a 'total' entry, got {sorted(losses)}")

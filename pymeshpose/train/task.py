@@ -103,16 +103,38 @@ class PoseLosses(nn.Module):
     Returns {"total": L, "L_s", "L_m", ...}: batch means (see
     :class:`pymeshpose.models.losses.MeshPoseLoss`). A module, so that its buffers (canonical mesh,
     edges, symmetries) follow ``.to(device)``.
+
+    Args:
+        criterion: the :class:`~pymeshpose.models.losses.MeshPoseLoss`.
+        pose_warmup: epochs over which L_a's weight ramps from 0 to the criterion's lambda_p
+            (:attr:`TrainConfig.pose_warmup`); the loop reports progress by :meth:`set_progress`.
     """
 
-    def __init__(self, criterion: nn.Module) -> None:
+    def __init__(self, criterion: nn.Module, pose_warmup: float = 0.0) -> None:
         super().__init__()
+        if not pose_warmup >= 0:
+            raise ValueError(f"pose_warmup: expected epochs >= 0, got {pose_warmup!r}")
         self.criterion = criterion
+        self.pose_warmup = float(pose_warmup)
+        self.progress = math.inf  # outside a training loop: the full weight
+
+    def set_progress(self, epochs: float) -> None:
+        """How far training is, in epochs (called by :func:`pymeshpose.train.loop.fit` before each step)."""
+        self.progress = float(epochs)
+
+    @property
+    def pose_scale(self) -> float:
+        """The fraction of lambda_p that L_a has now: min(1, progress / pose_warmup)."""
+        return 1.0 if self.pose_warmup == 0 else min(1.0, self.progress / self.pose_warmup)
 
     def forward(self, model: nn.Module, batch: dict) -> dict[str, torch.Tensor]:
         out = model(batch["image"])
         parts = self.criterion(out, {"masks": batch["masks"], "heatmaps": batch["heatmaps"], "R_a": batch["R_allo"]})
-        return {"total": parts["loss"], **{k: parts[k] for k in LOSS_NAMES}}
+        total = parts["loss"]
+        scale = self.pose_scale
+        if scale < 1.0:  # L is linear in L_a: remove the part of lambda_p L_a not yet ramped in
+            total = total - (1.0 - scale) * self.criterion.weights["lambda_p"] * parts["L_a"]
+        return {"total": total, **{k: parts[k] for k in LOSS_NAMES}}
 
 
 class PoseEvaluation:
@@ -217,6 +239,6 @@ def build_task(config: TrainConfig) -> TrainTask:
         lambda_e=config.lambda_e, lambda_l=config.lambda_l, lambda_m=config.lambda_m, lambda_c=config.lambda_c)
     evaluation = PoseEvaluation(torch.from_numpy(np.array(obj.vertices)), obj.is_symmetric,
                                 config.add_threshold, config.proj_threshold, obj.diameter)
-    return TrainTask(model=model, train_set=train_set, losses=PoseLosses(criterion), val_set=val_set,
+    return TrainTask(model=model, train_set=train_set, losses=PoseLosses(criterion, config.pose_warmup), val_set=val_set,
                      evaluate=evaluation, obj_id=config.obj_id, fingerprint=hierarchy.key,
                      best_metric="val_add_recall", best_higher=True)

@@ -105,3 +105,30 @@ def test_decoder_inference_path_equals_the_checked_one(hierarchy, dtype, batch):
         fast_no_grad = dec(z)
     assert torch.equal(fast, checked.detach()) and torch.equal(fast_no_grad, fast)
     assert fast.shape == (batch, h.num_vertices[0], 3) and fast.dtype == dtype
+
+
+def test_encoder_latent_is_linear():
+    # No ReLU on the latent vector: behind the decoder's ReLU'd first layer it died in training.
+    torch.manual_seed(0)
+    enc = MeshEncoder(5, 32, (8, 16), 64).eval()
+    x = torch.rand(6, 5, 32, 32)
+    z = enc(x)
+    assert (z < 0).any() and (z > 0).any()
+    torch.testing.assert_close(z, enc.fc(enc.convs(x).flatten(1)))
+
+
+def test_decoder_layer_pushed_negative_still_passes_a_gradient(hierarchy):
+    # The failure ELUs avoid: a hidden layer negative for every input (a ReLU's would pass nothing).
+    h = hierarchy
+    torch.manual_seed(0)
+    dec = MeshDecoder(h.laplacians, h.upsample, latent=12, hidden=(8, 8, 4), K=2)
+    with torch.no_grad():
+        dec.convs[-1].bias.fill_(-10.0)
+    z = torch.randn(3, 12, requires_grad=True)
+    out = dec(z)
+    assert out.std(0).max() > 0  # the output still depends on the input
+    (grad,) = torch.autograd.grad(out.square().sum(), z, retain_graph=True)
+    assert grad.abs().max() > 0
+    assert dec.fc.weight.grad is None
+    out.square().sum().backward()
+    assert dec.fc.weight.grad.abs().max() > 0

@@ -180,3 +180,25 @@ def test_non_finite_loss_stops_with_a_clear_error(tmp_path, tiny_task, tiny_cfg)
     with pytest.raises(FloatingPointError, match=r"step 5: the training loss is not finite \(on this process: total\)"):
         fit(task, tiny_cfg(epochs=2), tmp_path / "run")
     assert load_checkpoint(tmp_path / "run" / "last.pt")["step"] == 3  # the epoch-1 checkpoint, intact
+
+
+def test_losses_are_told_the_training_progress_in_epochs(tmp_path, tiny_task, tiny_cfg):
+    # 24 samples, batch 8: 3 steps per epoch; a resumed run goes on from where it stopped.
+    class Recording:
+        def __init__(self, losses):
+            self.losses, self.seen = losses, []
+
+        def set_progress(self, epochs):
+            self.seen.append(epochs)
+
+        def __call__(self, model, batch):
+            return self.losses(model, batch)
+
+    task = tiny_task()
+    task.losses = Recording(task.losses)
+    fit(task, tiny_cfg(epochs=1), tmp_path / "run")
+    assert task.losses.seen == pytest.approx([0.0, 1 / 3, 2 / 3])
+    again = tiny_task()
+    again.losses = Recording(again.losses)
+    fit(again, tiny_cfg(epochs=2), tmp_path / "run", resume=True)
+    assert again.losses.seen == pytest.approx([1.0, 4 / 3, 5 / 3])

@@ -87,20 +87,23 @@ def test_build_task_then_a_few_dozen_steps_lower_every_loss(synth_root, tmp_path
 
 @pytest.mark.slow
 def test_overfitting_four_samples_gets_the_rotation_within_5_degrees(synth_root, tmp_path, one_thread):
-    # Four fixed crops (no jitter, no augmentation), 60 steps of batch 4; validated in eval mode
+    # Four fixed crops (no jitter, no augmentation), 100 steps of batch 4, the learning rate cut by
+    # 0.3 every 10 epochs (at a constant 1e-3 the error oscillates between 3 and 10 degrees from
+    # step 60 on); validated in eval mode
     # (BatchNorm running statistics) on the same four, through the full pose lifting.
     from torch.utils.data import Subset
 
     from pymeshpose.train import TrainConfig, fit
     from pymeshpose.train.task import LOSS_NAMES, build_task
 
-    config = TrainConfig(bop_root=str(synth_root), **{**SMALL, "epochs": 15, "val_every": 15, "augment": False})
+    config = TrainConfig(bop_root=str(synth_root), **{**SMALL, "epochs": 25, "val_every": 25, "augment": False,
+                                                        "lr_step": 10, "lr_gamma": 0.3})
     task = build_task(config)
     task.train_set = Subset(task.val_set, [0, 1, 2, 3] * 4)
     task.val_set = Subset(task.val_set, [0, 1, 2, 3])
     result = fit(task, config, tmp_path / "run")
     first, last = result.history[0], result.history[-1]
-    assert last["step"] == 60
+    assert last["step"] == 100
     for name in ("total", *LOSS_NAMES):
         assert last[f"train_{name}"] < first[f"train_{name}"], name
     assert last["val_rot_err_deg"] < 5.0
@@ -118,3 +121,48 @@ def test_cuda_training_runs_the_pure_pytorch_paths(synth_root, tmp_path):
     last = result.history[-1]
     assert last["train_total"] < result.history[0]["train_total"] and 0 <= last["val_rot_err_deg"] <= 180
     assert load_checkpoint(tmp_path / "run" / "last.pt", obj_id=1)["epoch"] == 2
+
+
+class _FixedParts(torch.nn.Module):
+    """A stand-in criterion: L = L_s + L_g + lambda_p L_a with fixed parts."""
+
+    weights = {"lambda_p": 5.0}
+
+    def forward(self, outputs, targets):
+        from pymeshpose.train.task import LOSS_NAMES
+
+        parts = {name: torch.tensor(0.0) for name in LOSS_NAMES}
+        parts.update(L_s=torch.tensor(1.0), L_g=torch.tensor(2.0), L_a=torch.tensor(0.5))
+        return {"loss": parts["L_s"] + parts["L_g"] + 5.0 * parts["L_a"], **parts}
+
+
+def test_pose_warmup_ramps_the_rotation_loss_weight_linearly():
+    from pymeshpose.train.task import PoseLosses
+
+    batch = {"image": torch.zeros(1), "masks": None, "heatmaps": None, "R_allo": None}
+
+    def model(x):
+        return {}
+
+    losses = PoseLosses(_FixedParts(), pose_warmup=2.0)
+    expected = {0.0: 3.0, 0.5: 3.0 + 0.25 * 2.5, 1.0: 3.0 + 0.5 * 2.5, 2.0: 5.5, 7.0: 5.5}
+    for progress, total in expected.items():
+        losses.set_progress(progress)
+        out = losses(model, batch)
+        assert float(out["total"]) == pytest.approx(total), progress
+        assert float(out["L_a"]) == 0.5  # the logged part is the unweighted L_a
+    assert float(PoseLosses(_FixedParts(), pose_warmup=2.0)(model, batch)["total"]) == 5.5  # outside fit: full
+    assert float(PoseLosses(_FixedParts(), pose_warmup=0.0)(model, batch)["total"]) == 5.5
+    with pytest.raises(ValueError, match="pose_warmup"):
+        PoseLosses(_FixedParts(), pose_warmup=-1.0)
+
+
+def test_pose_warmup_is_a_config_field_and_a_train_flag():
+    from pymeshpose.cli.train import _parser
+    from pymeshpose.train import TrainConfig
+
+    assert TrainConfig().pose_warmup == 2.0
+    with pytest.raises(ValueError, match="pose_warmup"):
+        TrainConfig(pose_warmup=-0.5)
+    args = _parser().parse_args(["--out", "x", "--pose-warmup", "0", "--lambda-m", "1000", "--lambda-p", "2"])
+    assert (args.pose_warmup, args.lambda_m, args.lambda_p) == (0.0, 1000.0, 2.0)
