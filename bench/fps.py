@@ -248,6 +248,7 @@ def postprocess_agreement(estimator: PoseEstimator, scenes: list[dict], count: i
     returned.
     """
     from pymeshpose.data.crops import roi_matrix
+    from pymeshpose.inference import clean_masks
     from pymeshpose.models.localizer import _decode_centroid_torch
     from pymeshpose.geometry.lifting import _lift_from_mask_box_torch, _mask_box_diagonal_torch
 
@@ -261,7 +262,9 @@ def postprocess_agreement(estimator: PoseEstimator, scenes: list[dict], count: i
             uv_roi = (A @ np.append(pose.centroid, 1.0))[:2]
             uv = _decode_centroid_torch(torch.from_numpy(pose.heatmap)[None, None], 4)[0]
             duv = max(duv, float(np.abs(uv[0].double().numpy() - uv_roi).max()))
-            diag = _mask_box_diagonal_torch(torch.from_numpy(pose.mask).to(f64)[None], estimator.mask_threshold)
+            # predict measures the box without the mask's speckle (C++ labelling); the reference: OpenCV's
+            mask = clean_masks(pose.mask[None].astype(np.float64), estimator.mask_threshold)
+            diag = _mask_box_diagonal_torch(torch.from_numpy(mask), estimator.mask_threshold)
             R, t = _lift_from_mask_box_torch(torch.from_numpy(pose.R_allo)[None], uv.to(f64), diag,
                                              torch.from_numpy(A @ s["K"])[None], net.hull,
                                              estimator.reference_distance, estimator.lift_iterations)

@@ -56,8 +56,9 @@ PYBIND11_MODULE(_core, m) {
   m.def("special_polar_forward", &special_polar_forward<float>, "m"_a.noconvert(), "rot"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   m.def("special_polar_forward", &special_polar_forward<double>, "m"_a.noconvert(), "rot"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   // -- lifting --
-  m.def("mask_box_diagonal", &mask_box_diagonal<float>, "mask"_a.noconvert(), "threshold"_a, "out"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
-  m.def("mask_box_diagonal", &mask_box_diagonal<double>, "mask"_a.noconvert(), "threshold"_a, "out"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("mask_box_diagonal", &mask_box_diagonal<float, float>, "mask"_a.noconvert(), "threshold"_a, "out"_a.noconvert(), "min_fraction"_a = 0.0, py::call_guard<py::gil_scoped_release>());
+  m.def("mask_box_diagonal", &mask_box_diagonal<double, double>, "mask"_a.noconvert(), "threshold"_a, "out"_a.noconvert(), "min_fraction"_a = 0.0, py::call_guard<py::gil_scoped_release>());
+  m.def("mask_box_diagonal", &mask_box_diagonal<float, double>, "mask"_a.noconvert(), "threshold"_a, "out"_a.noconvert(), "min_fraction"_a = 0.0, py::call_guard<py::gil_scoped_release>());
   m.def("lift_mask_box", &lift_mask_box<float>, "R_allo"_a.noconvert(), "uv"_a.noconvert(), "box_diagonal"_a.noconvert(), "K"_a.noconvert(), "points"_a.noconvert(), "reference_distance"_a, "iterations"_a, "R"_a.noconvert(), "t"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   m.def("lift_mask_box", &lift_mask_box<double>, "R_allo"_a.noconvert(), "uv"_a.noconvert(), "box_diagonal"_a.noconvert(), "K"_a.noconvert(), "points"_a.noconvert(), "reference_distance"_a, "iterations"_a, "R"_a.noconvert(), "t"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   // -- models --

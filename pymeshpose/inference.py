@@ -61,7 +61,7 @@ import torch
 from pymeshpose.data.crops import crop_roi, roi_matrix
 from pymeshpose.data.objects import ObjectModel
 from pymeshpose.models.localizer import decode_centroid, gaussian_heatmap
-from pymeshpose.geometry.lifting import lift_network_outputs
+from pymeshpose.geometry.lifting import drop_speckle, lift_network_outputs
 
 __all__ = ["Pose", "PoseEstimator", "clean_masks", "parse_detections", "roi_from_box"]
 
@@ -150,11 +150,12 @@ class Pose:
 
 
 def clean_masks(masks: np.ndarray, threshold: float = 0.5, min_fraction: float = MASK_MIN_FRACTION) -> np.ndarray:
-    """Drops speckle from predicted masks before their box is measured.
+    """Drops speckle from predicted masks (:func:`pymeshpose.geometry.lifting.drop_speckle`).
 
     Of the 8-connected components of ``mask > threshold``, those smaller than ``min_fraction`` times
     the largest are removed (an object cut in two by an occluder keeps both parts); the other
-    pixels keep their values.
+    pixels keep their values. :meth:`PoseEstimator.predict` measures the mask box without them (in
+    the C++ lifting kernel, ``mask_box_diagonal(..., min_fraction)``).
 
     Args:
         masks: (B, S, S) float mask probabilities.
@@ -164,17 +165,7 @@ def clean_masks(masks: np.ndarray, threshold: float = 0.5, min_fraction: float =
     Returns:
         (B, S, S) array of the input's dtype, removed pixels set to 0.
     """
-    import cv2
-
-    out = np.array(masks, copy=True)
-    for k in range(out.shape[0]):
-        n, labels, stats, _ = cv2.connectedComponentsWithStats((out[k] > threshold).astype(np.uint8), connectivity=8)
-        if n <= 2:
-            continue
-        area = stats[1:, cv2.CC_STAT_AREA]
-        small = np.flatnonzero(area < min_fraction * area.max()) + 1
-        out[k][np.isin(labels, small)] = 0
-    return out
+    return drop_speckle(masks, threshold, min_fraction)
 
 
 def roi_from_box(box, pad: float = ROI_PAD) -> np.ndarray:
@@ -658,12 +649,11 @@ class PoseEstimator:
 
         f64 = torch.float64
         K_roi = torch.from_numpy(A @ K).to(device=device, dtype=f64)
-        box_mask = mask[:, 0]
-        if gt_mask is None:
-            box_mask = torch.from_numpy(clean_masks(box_mask.cpu().numpy(), self.mask_threshold)).to(device)
-        # the network's float32 rotation is made exactly orthonormal in float64 (|det - 1| ~ 1e-7 otherwise)
-        R_a, R, t = lift_network_outputs(out["R_a"], uv, box_mask, K_roi, net.hull.to(device), self.mask_threshold,
-                                         self.reference_distance, self.lift_iterations)
+        # the network's float32 rotation is made exactly orthonormal in float64 (|det - 1| ~ 1e-7 otherwise);
+        # the predicted mask's box leaves its speckle out (clean_masks), a ground-truth mask's does not
+        R_a, R, t = lift_network_outputs(out["R_a"], uv, mask[:, 0], K_roi, net.hull.to(device), self.mask_threshold,
+                                         self.reference_distance, self.lift_iterations,
+                                         MASK_MIN_FRACTION if gt_mask is None else 0.0)
         t_lift = time.perf_counter()
 
         residual = out["residual"].to(f64).cpu().numpy()

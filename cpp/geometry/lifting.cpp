@@ -5,6 +5,7 @@
 #include <cmath>
 #include <limits>
 #include <string>
+#include <vector>
 
 #include "geometry/camera.hpp"
 
@@ -36,29 +37,100 @@ double projected_diagonal(const T* points, py::ssize_t n, const Mat3& K, const M
   return std::hypot(u1 - u0, v1 - v0);
 }
 
-}  // namespace
+// Box of the pixels of mask m (H x W) above thr, scanning each row from both ends only.
+template <typename T>
+double plain_box_diagonal(const T* m, py::ssize_t H, py::ssize_t W, T thr) {
+  py::ssize_t i0 = H, i1 = -1, j0 = W, j1 = -1;
+  for (py::ssize_t i = 0; i < H; ++i) {
+    const T* row = m + i * W;
+    py::ssize_t first = 0;
+    while (first < W && !(row[first] > thr)) ++first;
+    if (first == W) continue;
+    py::ssize_t last = W - 1;
+    while (!(row[last] > thr)) --last;
+    i0 = std::min(i0, i), i1 = i;
+    j0 = std::min(j0, first), j1 = std::max(j1, last);
+  }
+  return i1 < 0 ? 0.0 : std::hypot(static_cast<double>(j1 - j0 + 1), static_cast<double>(i1 - i0 + 1));
+}
+
+// Box of the 8-connected components of (m > thr) whose area is >= min_fraction times the largest
+// one's. Run-length labelling: each row's runs of object pixels, a union-find over the runs (a run
+// touches those of the row above that overlap it or meet it at a corner); runs and parent are the
+// caller's scratch buffers.
+struct Run {
+  py::ssize_t row, begin, end;  // columns [begin, end)
+};
 
 template <typename T>
-void mask_box_diagonal(const Array<T>& mask, double threshold, const Array<T>& out) {
+double filtered_box_diagonal(const T* m, py::ssize_t H, py::ssize_t W, T thr, double min_fraction,
+                             std::vector<Run>& runs, std::vector<int64_t>& parent) {
+  runs.clear();
+  parent.clear();
+  auto find = [&parent](int64_t x) {
+    while (parent[x] != x) x = parent[x] = parent[parent[x]];
+    return x;
+  };
+  size_t above = 0, above_end = 0;  // the runs of the previous row: [above, above_end)
+  for (py::ssize_t i = 0; i < H; ++i) {
+    const T* row = m + i * W;
+    const size_t first = runs.size();
+    for (py::ssize_t j = 0; j < W;) {
+      if (!(row[j] > thr)) {
+        ++j;
+        continue;
+      }
+      const py::ssize_t b = j;
+      while (j < W && row[j] > thr) ++j;
+      const int64_t id = static_cast<int64_t>(runs.size());
+      runs.push_back({i, b, j});
+      parent.push_back(id);
+      // 8-connected: a run of the row above with begin <= j and end >= b (columns b - 1 .. j touch)
+      while (above < above_end && runs[above].end < b) ++above;
+      for (size_t k = above; k < above_end && runs[k].begin <= j; ++k) {
+        const int64_t ra = find(static_cast<int64_t>(k)), rb = find(id);
+        if (ra != rb) parent[std::max(ra, rb)] = std::min(ra, rb);
+      }
+    }
+    above = first;
+    above_end = runs.size();
+  }
+  const size_t n = runs.size();
+  if (n == 0) return 0.0;
+  std::vector<int64_t> area(n, 0);
+  std::vector<py::ssize_t> i0(n, H), i1(n, -1), j0(n, W), j1(n, -1);
+  for (size_t k = 0; k < n; ++k) {
+    const int64_t r = find(static_cast<int64_t>(k));
+    const Run& q = runs[k];
+    area[r] += q.end - q.begin;
+    i0[r] = std::min(i0[r], q.row), i1[r] = std::max(i1[r], q.row);
+    j0[r] = std::min(j0[r], q.begin), j1[r] = std::max(j1[r], q.end - 1);
+  }
+  const double keep = min_fraction * static_cast<double>(*std::max_element(area.begin(), area.end()));
+  py::ssize_t a0 = H, a1 = -1, b0 = W, b1 = -1;
+  for (size_t r = 0; r < n; ++r) {
+    if (area[r] == 0 || static_cast<double>(area[r]) < keep) continue;
+    a0 = std::min(a0, i0[r]), a1 = std::max(a1, i1[r]), b0 = std::min(b0, j0[r]), b1 = std::max(b1, j1[r]);
+  }
+  return std::hypot(static_cast<double>(b1 - b0 + 1), static_cast<double>(a1 - a0 + 1));
+}
+
+}  // namespace
+
+template <typename T, typename O>
+void mask_box_diagonal(const Array<T>& mask, double threshold, const Array<O>& out, double min_fraction) {
   check_shape(mask, "mask", {-1, -1, -1});
   const py::ssize_t B = mask.shape(0), H = mask.shape(1), W = mask.shape(2);
-  T* o = out_ptr(out, "out", {B});
+  O* o = out_ptr(out, "out", {B});
+  require(min_fraction >= 0 && min_fraction <= 1,
+          "min_fraction: expected a fraction in [0, 1], got " + std::to_string(min_fraction));
   const T thr = static_cast<T>(threshold);
+  std::vector<Run> runs;
+  std::vector<int64_t> parent;
   for (py::ssize_t b = 0; b < B; ++b) {
     const T* m = mask.data() + b * H * W;
-    py::ssize_t i0 = H, i1 = -1, j0 = W, j1 = -1;
-    // each row is scanned from both ends up to its outermost object pixels only
-    for (py::ssize_t i = 0; i < H; ++i) {
-      const T* row = m + i * W;
-      py::ssize_t first = 0;
-      while (first < W && !(row[first] > thr)) ++first;
-      if (first == W) continue;
-      py::ssize_t last = W - 1;
-      while (!(row[last] > thr)) --last;
-      i0 = std::min(i0, i), i1 = i;
-      j0 = std::min(j0, first), j1 = std::max(j1, last);
-    }
-    o[b] = i1 < 0 ? T(0) : static_cast<T>(std::hypot(static_cast<double>(j1 - j0 + 1), static_cast<double>(i1 - i0 + 1)));
+    o[b] = static_cast<O>(min_fraction > 0 ? filtered_box_diagonal(m, H, W, thr, min_fraction, runs, parent)
+                                           : plain_box_diagonal(m, H, W, thr));
   }
 }
 
@@ -113,11 +185,12 @@ void lift_mask_box(const Array<T>& R_allo, const Array<T>& uv, const Array<T>& b
 }
 
 #define PYMESHPOSE_LIFTING(T)                                                                              \
-  template void mask_box_diagonal<T>(const Array<T>&, double, const Array<T>&);                           \
+  template void mask_box_diagonal<T, T>(const Array<T>&, double, const Array<T>&, double);                \
   template void lift_mask_box<T>(const Array<T>&, const Array<T>&, const Array<T>&, const Array<T>&,      \
                                  const Array<T>&, double, int64_t, const Array<T>&, const Array<T>&);
 PYMESHPOSE_LIFTING(float)
 PYMESHPOSE_LIFTING(double)
 #undef PYMESHPOSE_LIFTING
+template void mask_box_diagonal<float, double>(const Array<float>&, double, const Array<double>&, double);
 
 }  // namespace pymeshpose

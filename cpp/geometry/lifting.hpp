@@ -1,7 +1,9 @@
-// The pose from the network's ROI outputs (pymeshpose/train/lifting.py, formulas there), forward only.
+// The pose from the network's ROI outputs (pymeshpose/geometry/lifting.py, formulas there), forward only.
 //
 // mask_box_diagonal: over the pixels (row i, column j) with mask > threshold,
-//   diag = sqrt((j1 - j0 + 1)^2 + (i1 - i0 + 1)^2)  (0 when there is none).
+//   diag = sqrt((j1 - j0 + 1)^2 + (i1 - i0 + 1)^2)  (0 when there is none);
+//   with min_fraction > 0, over the pixels of the 8-connected components of (mask > threshold)
+//   whose area is >= min_fraction times the largest component's (speckle dropped).
 // lift_mask_box: with the unit ray r through uv and R_c (cpp/geometry/camera.hpp),
 //   R = R_c R_a,  d_0 = reference distance,  d_{k+1} = d_k l(d_k) / max(l^, 1),  t = d_n r,
 //   l(d) = |box extent| of K (R x_i + d r) projected over the points x_i; a point at or behind the
@@ -15,9 +17,10 @@
 
 namespace pymeshpose {
 
-// mask: (B, H, W); writes out (B,).
-template <typename T>
-void mask_box_diagonal(const Array<T>& mask, double threshold, const Array<T>& out);
+// mask: (B, H, W); writes out (B,) (of the mask's dtype, or float64 for a float32 mask); min_fraction
+// in [0, 1].
+template <typename T, typename O>
+void mask_box_diagonal(const Array<T>& mask, double threshold, const Array<O>& out, double min_fraction);
 
 // R_allo (B, 3, 3), uv (B, 2), box_diagonal (B,), K (1 or B, 3, 3), points (N, 3); writes R (B, 3, 3)
 // and t (B, 3). Validates K (pinhole, invertible), R_allo, uv and points (finite), iterations >= 1,

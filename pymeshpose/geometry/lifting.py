@@ -34,31 +34,72 @@ from pymeshpose.geometry.camera import lift_pose, project
 from pymeshpose.geometry.rotations import orthonormalize
 
 
-def mask_box_diagonal(mask: torch.Tensor, threshold: float = 0.5) -> torch.Tensor:
+def mask_box_diagonal(mask: torch.Tensor, threshold: float = 0.5, min_fraction: float = 0.0) -> torch.Tensor:
     """Diagonal of the bounding box of each mask's pixels above ``threshold``, in pixels.
 
     A box spanning columns j0..j1 and rows i0..i1 (pixel centres) covers
     [j0 - 0.5, j1 + 0.5] x [i0 - 0.5, i1 + 0.5]: its diagonal is
     sqrt((j1 - j0 + 1)^2 + (i1 - i0 + 1)^2). An empty mask has diagonal 0.
 
+    With ``min_fraction > 0`` speckle is left out first: of the 8-connected components of
+    ``mask > threshold``, those smaller than ``min_fraction`` times the largest do not count (an
+    object cut in two by an occluder keeps both parts); :func:`drop_speckle` is the same on arrays.
+
     Args:
         mask: (B, H, W) or (B, 1, H, W) float, mask probabilities (or any score).
         threshold: pixels with ``mask > threshold`` belong to the object.
+        min_fraction: in [0, 1]; 0 keeps every pixel.
 
     Returns:
         (B,) float, same dtype and device as ``mask`` (not differentiable). CPU tensors run the C++
-        kernel (cpp/geometry/lifting.cpp), others the same computation in PyTorch.
+        kernel (cpp/geometry/lifting.cpp: a union-find labelling when min_fraction > 0), others the
+        same computation in PyTorch (the speckle removal, if asked for, on the host with OpenCV).
     """
     check_tensor(mask, "mask")
     if mask.dim() == 4 and mask.shape[1] == 1:
         mask = mask[:, 0]
     if mask.dim() != 3:
         raise ValueError(f"mask: expected shape (B, H, W) or (B, 1, H, W), got {tuple(mask.shape)}")
+    min_fraction = _check_fraction(min_fraction)
     if mask.device.type == "cpu":
         out = torch.empty(mask.shape[0], dtype=mask.dtype)
-        _core.mask_box_diagonal(mask.detach().contiguous().numpy(), float(threshold), out.numpy())
+        _core.mask_box_diagonal(mask.detach().contiguous().numpy(), float(threshold), out.numpy(), min_fraction)
         return out
+    if min_fraction > 0:
+        mask = torch.from_numpy(drop_speckle(mask.detach().cpu().numpy(), threshold, min_fraction)).to(mask.device)
     return _mask_box_diagonal_torch(mask, threshold)
+
+
+def _check_fraction(min_fraction) -> float:
+    if not (isinstance(min_fraction, (int, float)) and 0.0 <= min_fraction <= 1.0):
+        raise ValueError(f"min_fraction: expected a fraction in [0, 1], got {min_fraction!r}")
+    return float(min_fraction)
+
+
+def drop_speckle(masks: np.ndarray, threshold: float = 0.5, min_fraction: float = 0.2) -> np.ndarray:
+    """Masks without their speckle: of the 8-connected components of ``mask > threshold``, those
+    smaller than ``min_fraction`` times the largest are set to 0; the other pixels keep their values.
+
+    Args:
+        masks: (B, H, W) float mask probabilities.
+        threshold: the object's probability threshold.
+        min_fraction: in [0, 1].
+
+    Returns:
+        (B, H, W) array of the input's dtype (a copy).
+    """
+    import cv2
+
+    min_fraction = _check_fraction(min_fraction)
+    out = np.array(masks, copy=True)
+    for k in range(out.shape[0]):
+        n, labels, stats, _ = cv2.connectedComponentsWithStats((out[k] > threshold).astype(np.uint8), connectivity=8)
+        if n <= 2:
+            continue
+        area = stats[1:, cv2.CC_STAT_AREA]
+        small = np.flatnonzero(area < min_fraction * area.max()) + 1
+        out[k][np.isin(labels, small)] = 0
+    return out
 
 
 def _mask_box_diagonal_torch(mask: torch.Tensor, threshold: float) -> torch.Tensor:
@@ -174,10 +215,11 @@ def lift_network_outputs(
     threshold: float = 0.5,
     reference_distance: float = 1000.0,
     iterations: int = 3,
+    min_fraction: float = 0.0,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The pose from a pose network's raw outputs, in float64, in one call:
 
-    ``R_a = orthonormalize(R_allo)``, ``l^ = mask_box_diagonal(mask, threshold)``,
+    ``R_a = orthonormalize(R_allo)``, ``l^ = mask_box_diagonal(mask, threshold, min_fraction)``,
     ``R, t = lift_from_mask_box(R_a, uv, l^, K, points, reference_distance, iterations)``.
 
     Args:
@@ -187,7 +229,7 @@ def lift_network_outputs(
         mask: (B, H, W) or (B, 1, H, W) float, mask probabilities in that image.
         K: (3, 3) or (B, 3, 3) float64 intrinsics (e.g. the ROIs' K_roi).
         points: (N, 3) float64 model points, mm (e.g. the convex hull's vertices).
-        threshold, reference_distance, iterations: as for :func:`mask_box_diagonal` and
+        threshold, reference_distance, iterations, min_fraction: as for :func:`mask_box_diagonal` and
             :func:`lift_from_mask_box`.
 
     Returns:
@@ -204,24 +246,27 @@ def lift_network_outputs(
         for name, x in (("R_allo", R_allo), ("uv", uv), ("mask", mask), ("K", K), ("points", points)):
             check_tensor(x, name)
         R_a = orthonormalize(R_allo.to(f64))
-        R, t = lift_from_mask_box(R_a, uv.to(f64), mask_box_diagonal(mask.to(f64), threshold), K, points,
-                                  reference_distance, iterations)
+        diagonal = mask_box_diagonal(mask.to(f64), threshold, min_fraction)
+        R, t = lift_from_mask_box(R_a, uv.to(f64), diagonal, K, points, reference_distance, iterations)
         return R_a, R, t
     if not (isinstance(iterations, int) and iterations >= 1):
         raise ValueError(f"iterations: expected an integer >= 1, got {iterations!r}")
     if not reference_distance > 0:
         raise ValueError(f"reference_distance: expected a distance > 0 (mm), got {reference_distance!r}")
     b = R_allo.shape[0]
-    ra = R_allo.detach().to(f64).contiguous().numpy()
+    # numpy conversions: a few microseconds each fewer than torch's .to() on these tiny tensors
+    ra = np.ascontiguousarray(R_allo.detach().numpy(), dtype=np.float64)
     if not np.isfinite(ra).all():  # checked here, as the kernel would name it R
         raise ValueError("R_allo: expected finite values, got NaN or inf")
-    R_a, R, t, diagonal = np.empty((b, 3, 3)), np.empty((b, 3, 3)), np.empty((b, 3)), np.empty(b)
-    m = mask.detach().to(f64)
+    R_a, R, t = np.empty((b, 3, 3)), np.empty((b, 3, 3)), np.empty((b, 3))
+    m = mask.detach()
+    m = np.ascontiguousarray((m[:, 0] if m.dim() == 4 else m).numpy())  # the mask's own dtype: no copy
+    diagonal = np.empty(b)  # float64 also for a float32 mask
     _core.special_polar_forward(ra, R_a)
-    _core.mask_box_diagonal((m[:, 0] if m.dim() == 4 else m).contiguous().numpy(), float(threshold), diagonal)
-    _core.lift_mask_box(R_a, uv.detach().to(f64).contiguous().numpy(), diagonal,
-                        K.detach().reshape(-1, 3, 3).contiguous().numpy(), points.detach().contiguous().numpy(),
-                        float(reference_distance), iterations, R, t)
+    _core.mask_box_diagonal(m, float(threshold), diagonal, _check_fraction(min_fraction))
+    _core.lift_mask_box(R_a, np.ascontiguousarray(uv.detach().numpy(), dtype=np.float64),
+                        diagonal, np.ascontiguousarray(K.detach().numpy().reshape(-1, 3, 3)),
+                        np.ascontiguousarray(points.detach().numpy()), float(reference_distance), iterations, R, t)
     return torch.from_numpy(R_a), torch.from_numpy(R), torch.from_numpy(t)
 
 

@@ -169,8 +169,11 @@ class PoseEvaluation:
         out = model.predict(batch["image"])
         f64 = torch.float64
         points = self.points.to(device=batch["image"].device, dtype=f64)
-        R, t = lift_from_mask_box(out["R_a"].to(f64), out["centroid"].to(f64),
-                                  mask_box_diagonal(out["mask"].to(f64)), batch["K_roi"].to(f64), points)
+        from pymeshpose.inference import MASK_MIN_FRACTION
+
+        # the mask box without its speckle, as PoseEstimator.predict measures it
+        diagonal = mask_box_diagonal(out["mask"].to(f64), min_fraction=MASK_MIN_FRACTION)
+        R, t = lift_from_mask_box(out["R_a"].to(f64), out["centroid"].to(f64), diagonal, batch["K_roi"].to(f64), points)
         # the metrics run in the C++ core, on host float64 arrays
         R, t = R.cpu(), t.cpu()
         R_gt, t_gt, K = (batch[k].detach().cpu().to(f64) for k in ("R", "t", "K"))

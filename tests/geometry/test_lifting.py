@@ -34,6 +34,56 @@ def test_mask_box_diagonal_matches_numpy():
     assert torch.equal(mask_box_diagonal(torch.from_numpy(masks)[:, None]), got)
 
 
+
+def _speckled_masks(rng, b, h, w):
+    """An object blob (sometimes cut in two), plus a few small specks, as probabilities."""
+    masks = np.zeros((b, h, w))
+    for k in range(b):
+        i0, j0 = rng.integers(2, h // 3), rng.integers(2, w // 3)
+        masks[k, i0:i0 + rng.integers(6, h // 2), j0:j0 + rng.integers(6, w // 2)] = rng.uniform(0.6, 1.0)
+        if rng.random() < 0.4:  # an occluder's stripe through the object
+            c = j0 + 3
+            masks[k, :, c:c + 2] = 0.0
+        for _ in range(rng.integers(0, 5)):
+            i, j = rng.integers(0, h - 2), rng.integers(0, w - 2)
+            masks[k, i:i + rng.integers(1, 3), j:j + rng.integers(1, 3)] = 0.9
+    return masks
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("min_fraction", [0.05, 0.2, 0.5, 1.0])
+def test_mask_box_diagonal_without_speckle_matches_opencv_components(dtype, min_fraction):
+    # Reference: OpenCV's connected components (drop_speckle), then the plain box.
+    from pymeshpose.geometry.lifting import _mask_box_diagonal_torch, drop_speckle
+
+    rng = np.random.default_rng(3)
+    masks = _speckled_masks(rng, 40, 37, 45).astype(dtype)
+    masks[5] = 0.0
+    got = mask_box_diagonal(torch.from_numpy(masks), 0.5, min_fraction)
+    ref = _mask_box_diagonal_torch(torch.from_numpy(drop_speckle(masks, 0.5, min_fraction)), 0.5)
+    torch.testing.assert_close(got, ref, rtol=0, atol=0)
+    assert got[5] == 0
+    plain = mask_box_diagonal(torch.from_numpy(masks), 0.5)
+    assert (got <= plain).all() and (got < plain).any()  # speckle outside the object widened some boxes
+
+
+def test_mask_box_diagonal_components_are_8_connected_and_ties_kept():
+    m = np.zeros((1, 10, 10))
+    m[0, 1, 1] = m[0, 2, 2] = m[0, 3, 3] = 1.0  # one diagonal component of 3 pixels
+    m[0, 8, 6:9] = 1.0  # a second one of 3 pixels: a tie, both kept
+    got = mask_box_diagonal(torch.from_numpy(m), 0.5, 1.0)
+    assert float(got) == pytest.approx(np.hypot(8, 8))
+    m[0, 8, 5] = 1.0  # now the second is larger: the first is dropped at min_fraction 1
+    assert float(mask_box_diagonal(torch.from_numpy(m), 0.5, 1.0)) == pytest.approx(np.hypot(4, 1))
+    assert float(mask_box_diagonal(torch.from_numpy(m), 0.5, 0.75)) == pytest.approx(np.hypot(8, 8))
+
+
+@pytest.mark.parametrize("bad", [-0.1, 1.5, float("nan"), "0.2"])
+def test_mask_box_diagonal_min_fraction_must_be_a_fraction(bad):
+    with pytest.raises(ValueError, match="min_fraction: expected a fraction in \\[0, 1\\]"):
+        mask_box_diagonal(torch.zeros(1, 4, 4), 0.5, bad)
+
+
 def test_projected_box_diagonal_matches_numpy():
     points, R, t = _scene()
     got = projected_box_diagonal(points, R, t, K)
