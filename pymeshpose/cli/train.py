@@ -20,7 +20,8 @@ _FIELDS = {
     "seed": "seed", "device": "device", "workers": "workers", "roi_size": "roi_size",
     "checkpoint_every": "checkpoint_every", "val_every": "val_every", "mesh_vertices": "mesh_vertices",
     "mesh_levels": "mesh_levels", "augment": "augment", "progress": "progress", "lambda_m": "lambda_m",
-    "lambda_p": "lambda_p", "pose_warmup": "pose_warmup",
+    "lambda_p": "lambda_p", "pose_warmup": "pose_warmup", "lr_step": "lr_step", "lr_gamma": "lr_gamma",
+    "grad_clip": "grad_clip",
 }
 
 
@@ -51,6 +52,10 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--mesh-vertices", type=int, metavar="V",
                    help="vertices of the reconstructed (finest) mesh level (default 1000)")
     t.add_argument("--mesh-levels", type=int, metavar="L", help="mesh hierarchy levels (default 3)")
+    t.add_argument("--lr-step", type=int, metavar="E",
+                   help="multiply the learning rate by --lr-gamma every E epochs (default 0: constant)")
+    t.add_argument("--lr-gamma", type=float, metavar="G", help="learning-rate factor of --lr-step (default 0.1)")
+    t.add_argument("--grad-clip", type=float, metavar="N", help="clip the global gradient norm to N (default 0: off)")
     t.add_argument("--lambda-m", type=float, metavar="W", help="mask loss weight inside L_s (default 1)")
     t.add_argument("--lambda-p", type=float, metavar="W", help="rotation loss L_a weight (default 5, the paper's)")
     t.add_argument("--pose-warmup", type=float, metavar="E",

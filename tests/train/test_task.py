@@ -164,5 +164,7 @@ def test_pose_warmup_is_a_config_field_and_a_train_flag():
     assert TrainConfig().pose_warmup == 2.0
     with pytest.raises(ValueError, match="pose_warmup"):
         TrainConfig(pose_warmup=-0.5)
-    args = _parser().parse_args(["--out", "x", "--pose-warmup", "0", "--lambda-m", "1000", "--lambda-p", "2"])
+    args = _parser().parse_args(["--out", "x", "--pose-warmup", "0", "--lambda-m", "1000", "--lambda-p", "2",
+                                 "--lr-step", "15", "--lr-gamma", "0.3", "--grad-clip", "2000"])
     assert (args.pose_warmup, args.lambda_m, args.lambda_p) == (0.0, 1000.0, 2.0)
+    assert (args.lr_step, args.lr_gamma, args.grad_clip) == (15, 0.3, 2000.0)
