@@ -771,12 +771,17 @@ def fuzz_mask_box_diagonal(data, rec):
     m = rng.random(shape) * (rng.random(shape) < choose(data, "density", (0.3, 0.0, 1.0)))
     mask, huge = float_tensor(data, "mask", m)
     threshold = defect(data, "threshold", (0.5, 0.0, -1.0, float("nan"), float("inf")))
+    min_fraction = choose(data, "min_fraction", (0.0, 0.2, 1.0))
+    if flaw(data, "min_fraction out of range", 20):
+        min_fraction = choose(data, "min_fraction defect", (-0.5, float("nan"), 2.0))
     mask = not_a_tensor(data, "mask", mask)
-    note(rec, mask=mask, threshold=threshold)
-    out = call(rec, ("mask",), _lifting.mask_box_diagonal, mask, threshold, huge=huge)
+    note(rec, mask=mask, threshold=threshold, min_fraction=min_fraction)
+    out = call(rec, ("mask", "min_fraction"), _lifting.mask_box_diagonal, mask, threshold, min_fraction, huge=huge)
     if out is REJECTED:
         return
     flat = mask[:, 0] if mask.dim() == 4 else mask
+    if min_fraction > 0 and flat.numel():  # the reference of the speckle removal: OpenCV's components
+        flat = torch.from_numpy(_lifting.drop_speckle(flat.detach().cpu().numpy(), threshold, min_fraction))
     allclose(out, _lifting._mask_box_diagonal_torch(flat, threshold), 1e-6, "mask_box_diagonal C++ vs torch")
 
 
