@@ -61,7 +61,7 @@ import torch
 from pymeshpose.data.crops import crop_roi, roi_matrix
 from pymeshpose.data.objects import ObjectModel
 from pymeshpose.models.localizer import decode_centroid, gaussian_heatmap
-from pymeshpose.geometry.lifting import drop_speckle, lift_network_outputs
+from pymeshpose.geometry.lifting import MASK_MIN_FRACTION, drop_speckle, lift_network_outputs
 
 __all__ = ["Pose", "PoseEstimator", "clean_masks", "parse_detections", "roi_from_box"]
 
@@ -71,8 +71,6 @@ SCORE_ALPHA = 0.05
 ROI_PAD = 1.5
 #: The timed stages of :meth:`PoseEstimator.estimate` (``last_timings``), in order.
 _STAGES = ("crop", "network", "centroid", "lift", "output")
-#: Mask components smaller than this fraction of the largest are speckle (:func:`clean_masks`).
-MASK_MIN_FRACTION = 0.2
 
 
 @dataclass(frozen=True, eq=False)
@@ -149,23 +147,9 @@ class Pose:
         }
 
 
-def clean_masks(masks: np.ndarray, threshold: float = 0.5, min_fraction: float = MASK_MIN_FRACTION) -> np.ndarray:
-    """Drops speckle from predicted masks (:func:`pymeshpose.geometry.lifting.drop_speckle`).
-
-    Of the 8-connected components of ``mask > threshold``, those smaller than ``min_fraction`` times
-    the largest are removed (an object cut in two by an occluder keeps both parts); the other
-    pixels keep their values. :meth:`PoseEstimator.predict` measures the mask box without them (in
-    the C++ lifting kernel, ``mask_box_diagonal(..., min_fraction)``).
-
-    Args:
-        masks: (B, S, S) float mask probabilities.
-        threshold: the object's probability threshold.
-        min_fraction: in [0, 1].
-
-    Returns:
-        (B, S, S) array of the input's dtype, removed pixels set to 0.
-    """
-    return drop_speckle(masks, threshold, min_fraction)
+#: Drops speckle from predicted masks: :func:`pymeshpose.geometry.lifting.drop_speckle` (predict
+#: measures the mask box the same way inside the C++ lifting kernel, ``min_fraction=MASK_MIN_FRACTION``).
+clean_masks = drop_speckle
 
 
 def roi_from_box(box, pad: float = ROI_PAD) -> np.ndarray:

@@ -241,44 +241,10 @@ def test_roi_from_box():
         roi_from_box([0, 0, 1, 1], pad=0)
 
 
-def _fresh_checkpoint(path, bop_root, dataset, obj_id, roi_size=32, mesh_vertices=100):
-    """A checkpoint as ``pymeshpose train`` writes it, of a freshly initialised network."""
-    from pymeshpose.data.objects import ObjectModel
-    from pymeshpose.geometry.hierarchy import build_mesh_hierarchy
-    from pymeshpose.models.posenet import MeshPoseNet
-    from pymeshpose.train import TrainConfig, save_checkpoint
-
-    config = TrainConfig(
-        bop_root=str(bop_root), dataset=dataset, obj_id=obj_id, roi_size=roi_size, mesh_vertices=mesh_vertices
-    )
-    model = ObjectModel.from_bop(bop_root / dataset / "models", obj_id)
-    hierarchy = build_mesh_hierarchy(model.vertices, model.faces, mesh_vertices, config.mesh_levels, config.mesh_factor)
-    torch.manual_seed(0)
-    net = MeshPoseNet.from_hierarchy(hierarchy, model.diameter, roi_size=roi_size)
-    save_checkpoint(
-        path,
-        {
-            "obj_id": obj_id,
-            "fingerprint": hierarchy.key,
-            "config": config.to_dict(),
-            "epoch": 0,
-            "epoch_step": 0,
-            "step": 0,
-            "model": net.state_dict(),
-            "optimizer": {},
-            "rng": [],
-            "history": [],
-            "best": None,
-            "epoch_sums": {},
-        },
-    )
-    return path
-
-
-def test_real_lmo_images_end_to_end(shared_data, tmp_path):
+def test_real_lmo_images_end_to_end(shared_data, tmp_path, fresh_checkpoint):
     from pymeshpose.data.bop import BopDataset
 
-    ckpts = [_fresh_checkpoint(tmp_path / f"obj{o}.pt", shared_data, "lmo", o) for o in (1, 5)]
+    ckpts = [fresh_checkpoint(tmp_path / f"obj{o}.pt", shared_data, "lmo", o) for o in (1, 5)]
     est = PoseEstimator.load(ckpts)
     assert est.obj_ids == (1, 5) and est.detector is None
     ds = BopDataset(shared_data, "lmo", "test", obj_ids=[1, 5])
@@ -302,11 +268,11 @@ def test_real_lmo_images_end_to_end(shared_data, tmp_path):
             assert pose.mask.shape == pose.heatmap.shape == (32, 32)
 
 
-def test_load_refuses_another_mesh(shared_data, tmp_path):
+def test_load_refuses_another_mesh(shared_data, tmp_path, fresh_checkpoint):
     from pymeshpose.data.objects import ObjectModel
     from pymeshpose.train import CheckpointError
 
-    ckpt = _fresh_checkpoint(tmp_path / "ape.pt", shared_data, "lmo", 1)
+    ckpt = fresh_checkpoint(tmp_path / "ape.pt", shared_data, "lmo", 1)
     cat = ObjectModel.from_bop(shared_data / "lmo" / "models", 6)
     with pytest.raises(CheckpointError, match="mesh hierarchy"):
         PoseEstimator.load(ckpt, objects={1: cat})

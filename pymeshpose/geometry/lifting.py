@@ -33,6 +33,10 @@ from pymeshpose._checks import FLOAT_DTYPES, check_tensor
 from pymeshpose.geometry.camera import lift_pose, project
 from pymeshpose.geometry.rotations import orthonormalize
 
+#: Mask components smaller than this fraction of the largest are speckle: left out of a predicted
+#: mask's box by :meth:`pymeshpose.PoseEstimator.predict` and by training validation.
+MASK_MIN_FRACTION = 0.2
+
 
 def mask_box_diagonal(mask: torch.Tensor, threshold: float = 0.5, min_fraction: float = 0.0) -> torch.Tensor:
     """Diagonal of the bounding box of each mask's pixels above ``threshold``, in pixels.
@@ -76,7 +80,7 @@ def _check_fraction(min_fraction) -> float:
     return float(min_fraction)
 
 
-def drop_speckle(masks: np.ndarray, threshold: float = 0.5, min_fraction: float = 0.2) -> np.ndarray:
+def drop_speckle(masks: np.ndarray, threshold: float = 0.5, min_fraction: float = MASK_MIN_FRACTION) -> np.ndarray:
     """Masks without their speckle: of the 8-connected components of ``mask > threshold``, those
     smaller than ``min_fraction`` times the largest are set to 0; the other pixels keep their values.
 

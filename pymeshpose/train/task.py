@@ -25,7 +25,7 @@ from torch import nn
 
 from pymeshpose.train import distributed as D
 from pymeshpose.train.config import TrainConfig
-from pymeshpose.geometry.lifting import lift_from_mask_box, mask_box_diagonal
+from pymeshpose.geometry.lifting import MASK_MIN_FRACTION, lift_from_mask_box, mask_box_diagonal
 from pymeshpose.train.loop import FitResult, TrainTask, fit
 
 LOSS_NAMES = ("L_s", "L_m", "L_c", "L_g", "L_v", "L_e", "L_l", "L_a")
@@ -169,8 +169,6 @@ class PoseEvaluation:
         out = model.predict(batch["image"])
         f64 = torch.float64
         points = self.points.to(device=batch["image"].device, dtype=f64)
-        from pymeshpose.inference import MASK_MIN_FRACTION
-
         # the mask box without its speckle, as PoseEstimator.predict measures it
         diagonal = mask_box_diagonal(out["mask"].to(f64), min_fraction=MASK_MIN_FRACTION)
         R, t = lift_from_mask_box(out["R_a"].to(f64), out["centroid"].to(f64), diagonal, batch["K_roi"].to(f64), points)

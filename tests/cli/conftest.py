@@ -1,45 +1,6 @@
 from pathlib import Path
 
 import pytest
-import torch
-
-
-def fresh_checkpoint(
-    path: Path, bop_root: Path, dataset: str, obj_id: int, roi_size: int = 32, mesh_vertices: int = 100
-) -> Path:
-    """A checkpoint as ``pymeshpose train`` writes it, of a freshly initialised network (no training)."""
-    from pymeshpose.data.objects import ObjectModel
-    from pymeshpose.geometry.hierarchy import build_mesh_hierarchy
-    from pymeshpose.models.posenet import MeshPoseNet
-    from pymeshpose.train import TrainConfig, save_checkpoint
-
-    config = TrainConfig(
-        bop_root=str(bop_root), dataset=dataset, obj_id=obj_id, roi_size=roi_size, mesh_vertices=mesh_vertices
-    )
-    model = ObjectModel.from_bop(Path(bop_root) / dataset / "models", obj_id)
-    hierarchy = build_mesh_hierarchy(
-        model.vertices, model.faces, config.mesh_vertices, config.mesh_levels, config.mesh_factor
-    )
-    torch.manual_seed(0)
-    net = MeshPoseNet.from_hierarchy(hierarchy, model.diameter, roi_size=roi_size)
-    save_checkpoint(
-        path,
-        {
-            "obj_id": obj_id,
-            "fingerprint": hierarchy.key,
-            "config": config.to_dict(),
-            "epoch": 0,
-            "epoch_step": 0,
-            "step": 0,
-            "model": net.state_dict(),
-            "optimizer": {},
-            "rng": [],
-            "history": [],
-            "best": None,
-            "epoch_sums": {},
-        },
-    )
-    return path
 
 
 @pytest.fixture(scope="session")
@@ -65,5 +26,5 @@ def tiny_dataset(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
-def tiny_checkpoint(tiny_dataset, tmp_path_factory) -> Path:
+def tiny_checkpoint(tiny_dataset, tmp_path_factory, fresh_checkpoint) -> Path:
     return fresh_checkpoint(tmp_path_factory.mktemp("ckpt") / "fresh.pt", tiny_dataset, "demo", 1)
