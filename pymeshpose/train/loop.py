@@ -82,6 +82,10 @@ class TrainTask:
         best_metric: log column that selects best.pt among the validated epochs, e.g.
             ``"val_add_recall"``; without validation (no val_set), ``"train_total"``, lower being better.
         best_higher: whether a larger ``best_metric`` is better.
+        best_tiebreak: further ``(column, higher)`` pairs compared in order when two epochs tie on
+            ``best_metric`` (recalls over a few hundred samples tie often), e.g.
+            ``(("val_rot_err_deg", False),)``; an epoch that ties on every key does not replace
+            the earlier one.
     """
 
     model: nn.Module
@@ -94,6 +98,7 @@ class TrainTask:
     fingerprint: str = ""
     best_metric: str = "val_add_recall"
     best_higher: bool = True
+    best_tiebreak: tuple[tuple[str, bool], ...] = ()
 
 
 @dataclass
@@ -431,13 +436,23 @@ def _has_validation(task: TrainTask) -> bool:
 
 
 def _is_better(row: dict[str, Any], best: dict[str, Any] | None, task: TrainTask) -> bool:
-    # Validated epochs compete on the validation metric; a run without validation on its training loss.
-    key, higher = (task.best_metric, task.best_higher) if _has_validation(task) else ("train_total", False)
-    if key not in row or not math.isfinite(row[key]):
+    # Validated epochs compete on the validation metric, then its tie-breaks; a run without
+    # validation on its training loss.
+    if _has_validation(task):
+        keys = [(task.best_metric, task.best_higher), *task.best_tiebreak]
+    else:
+        keys = [("train_total", False)]
+    primary = keys[0][0]
+    if primary not in row or not math.isfinite(row[primary]):
         return False
-    if best is None or key not in best:
+    if best is None or primary not in best:
         return True
-    return row[key] > best[key] if higher else row[key] < best[key]
+    for key, higher in keys:
+        new, old = row.get(key, math.nan), best.get(key, math.nan)
+        if not (math.isfinite(new) and math.isfinite(old)) or new == old:
+            continue
+        return new > old if higher else new < old
+    return False
 
 
 def _summary(row: dict[str, Any]) -> str:

@@ -242,4 +242,5 @@ def build_task(config: TrainConfig) -> TrainTask:
                                 config.add_threshold, config.proj_threshold, obj.diameter)
     return TrainTask(model=model, train_set=train_set, losses=PoseLosses(criterion, config.pose_warmup), val_set=val_set,
                      evaluate=evaluation, obj_id=config.obj_id, fingerprint=hierarchy.key,
-                     best_metric="val_add_recall", best_higher=True)
+                     best_metric="val_add_recall", best_higher=True,
+                     best_tiebreak=(("val_proj_recall", True), ("val_rot_err_deg", False)))

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from pymeshpose.train import CheckpointError, fit, load_checkpoint
-from pymeshpose.train.loop import EpochSeeded, epoch_indices, epoch_lr
+from pymeshpose.train.loop import EpochSeeded, _is_better, epoch_indices, epoch_lr
 
 
 def _assert_same_weights(a: dict, b: dict):
@@ -145,6 +145,25 @@ def test_val_every_and_best_among_validated_epochs(tmp_path, tiny_task, tiny_cfg
     assert ["val_err" in r for r in result.history] == [False, True, True]
     validated = [r for r in result.history if "val_add_recall" in r]
     assert result.best == max(validated, key=lambda r: (r["val_add_recall"], -r["epoch"]))
+
+
+def test_best_tiebreak_decides_between_equal_recalls(tiny_task):
+    task = tiny_task()
+    task.best_tiebreak = (("val_proj_recall", True), ("val_rot_err_deg", False))
+    best = {"epoch": 24, "val_add_recall": 0.025, "val_proj_recall": 0.11, "val_rot_err_deg": 57.0}
+    later = {"epoch": 30, "val_add_recall": 0.025, "val_proj_recall": 0.22, "val_rot_err_deg": 48.0}
+    assert _is_better(later, best, task) and not _is_better(best, later, task)
+    # the first tie-break ties too: the second decides
+    same_proj = dict(later, val_proj_recall=0.11)
+    assert _is_better(same_proj, best, task)
+    assert not _is_better(dict(same_proj, val_rot_err_deg=60.0), best, task)
+    # the primary key still comes first; a tie on every key keeps the earlier epoch
+    assert not _is_better(dict(later, val_add_recall=0.02), best, task)
+    assert not _is_better(dict(best, epoch=26), best, task)
+    # a missing or non-finite tie-break column is skipped, not taken as better
+    assert not _is_better(dict(best, val_proj_recall=float("nan"), epoch=26), best, task)
+    task.best_tiebreak = ()
+    assert not _is_better(later, best, task)
 
 
 def test_without_validation_best_is_lowest_training_loss(tmp_path, tiny_task, tiny_cfg):
