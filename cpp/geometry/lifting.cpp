@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "geometry/camera.hpp"
+#include "geometry/rotations.hpp"
 
 namespace pymeshpose {
 
@@ -115,6 +116,33 @@ double filtered_box_diagonal(const T* m, py::ssize_t H, py::ssize_t W, T thr, do
   return std::hypot(static_cast<double>(b1 - b0 + 1), static_cast<double>(a1 - a0 + 1));
 }
 
+// One pose: R = R_c R_a and t = d r after `iterations` distance steps (formulas in lifting.hpp).
+template <typename P>
+void lift_one(const double* K9, const double* Ra9, double u, double v, double box, const P* pts, py::ssize_t n,
+              double reference_distance, int64_t iterations, double* R_out, double* t_out) {
+  Mat3 Kb, Ra;
+  for (int k = 0; k < 9; ++k) Kb.data()[k] = K9[k], Ra.data()[k] = Ra9[k];
+  double ray[3];
+  Mat3 Rc;
+  ray_frame(Kb.data(), u, v, ray, Rc.data());
+  const Mat3 Rb = Rc * Ra;
+  const Vec3 r(ray[0], ray[1], ray[2]);
+  const double target = std::max(box, 1.0);
+  double d = reference_distance;
+  for (int64_t k = 0; k < iterations; ++k) {
+    // as the PyTorch path, whose projection refuses a translation made non-finite by a step before
+    require(std::isfinite(d), "t: expected finite values, got NaN or inf");
+    d = d * projected_diagonal(pts, n, Kb, Rb, d * r) / target;
+  }
+  for (int k = 0; k < 9; ++k) R_out[k] = Rb.data()[k];
+  for (int k = 0; k < 3; ++k) t_out[k] = d * r[k];
+}
+
+template <typename T>
+void require_finite(const T* x, py::ssize_t count, const char* message) {
+  for (py::ssize_t i = 0; i < count; ++i) require(std::isfinite(static_cast<double>(x[i])), message);
+}
+
 }  // namespace
 
 template <typename T, typename O>
@@ -157,30 +185,65 @@ void lift_mask_box(const Array<T>& R_allo, const Array<T>& uv, const Array<T>& b
   const T* pts = points.data();
   const T* box = box_diagonal.data();
   const py::ssize_t n = points.shape(0);
-  for (py::ssize_t i = 0; i < 9 * B; ++i)
-    require(std::isfinite(static_cast<double>(ra[i])), "R_allo: expected finite values, got NaN or inf");
-  for (py::ssize_t i = 0; i < 2 * B; ++i)
-    require(std::isfinite(static_cast<double>(px[i])), "uv: expected finite values, got NaN or inf");
-  for (py::ssize_t i = 0; i < 3 * n; ++i)
-    require(std::isfinite(static_cast<double>(pts[i])), "points: expected finite values, got NaN or inf");
+  require_finite(ra, 9 * B, "R_allo: expected finite values, got NaN or inf");
+  require_finite(px, 2 * B, "uv: expected finite values, got NaN or inf");
+  require_finite(pts, 3 * n, "points: expected finite values, got NaN or inf");
   for (py::ssize_t b = 0; b < B; ++b) {
-    Mat3 Kb, Ra;
+    double K9[9], Ra9[9], Rb[9], tb[3];
     const T* kp = K.data() + 9 * (K.shape(0) == 1 ? 0 : b);
-    for (int k = 0; k < 9; ++k) Kb.data()[k] = kp[k], Ra.data()[k] = ra[9 * b + k];
-    double ray[3];
-    Mat3 Rc;
-    ray_frame(Kb.data(), px[2 * b], px[2 * b + 1], ray, Rc.data());
-    const Mat3 Rb = Rc * Ra;
-    const Vec3 r(ray[0], ray[1], ray[2]);
-    const double target = std::max(static_cast<double>(box[b]), 1.0);
-    double d = reference_distance;
-    for (int64_t k = 0; k < iterations; ++k) {
-      // as the PyTorch path, whose projection refuses a translation made non-finite by a step before
-      require(std::isfinite(d), "t: expected finite values, got NaN or inf");
-      d = d * projected_diagonal(pts, n, Kb, Rb, d * r) / target;
-    }
-    for (int k = 0; k < 9; ++k) R_out[9 * b + k] = static_cast<T>(Rb.data()[k]);
-    for (int k = 0; k < 3; ++k) t_out[3 * b + k] = static_cast<T>(d * r[k]);
+    for (int k = 0; k < 9; ++k) K9[k] = kp[k], Ra9[k] = ra[9 * b + k];
+    lift_one(K9, Ra9, px[2 * b], px[2 * b + 1], static_cast<double>(box[b]), pts, n, reference_distance, iterations,
+             Rb, tb);
+    for (int k = 0; k < 9; ++k) R_out[9 * b + k] = static_cast<T>(Rb[k]);
+    for (int k = 0; k < 3; ++k) t_out[3 * b + k] = static_cast<T>(tb[k]);
+  }
+}
+
+template <typename T, typename M>
+void lift_network_outputs(const Array<T>& R_allo, const Array<T>& uv, const Array<M>& mask, const Array<double>& K,
+                          const Array<double>& points, double threshold, double reference_distance,
+                          int64_t iterations, double min_fraction, const Array<double>& R_a, const Array<double>& R,
+                          const Array<double>& t) {
+  check_shape(R_allo, "R_allo", {-1, 3, 3});
+  const py::ssize_t B = R_allo.shape(0);
+  check_shape(uv, "uv", {B, 2});
+  if (mask.ndim() == 4) check_shape(mask, "mask", {B, 1, -1, -1});
+  else check_shape(mask, "mask", {B, -1, -1});
+  const py::ssize_t H = mask.shape(mask.ndim() - 2), W = mask.shape(mask.ndim() - 1);
+  check_shape(K, "K", {-1, 3, 3});
+  require(K.shape(0) == 1 || K.shape(0) == B,
+          "K: expected leading size 1 or " + std::to_string(B) + ", got " + std::to_string(K.shape(0)));
+  check_shape(points, "points", {-1, 3});
+  require(points.shape(0) >= 1, "points: expected at least one model point, got shape (0, 3)");
+  require(iterations >= 1, "iterations: expected an integer >= 1, got " + std::to_string(iterations));
+  require(reference_distance > 0 && std::isfinite(reference_distance),
+          "reference_distance: expected a distance > 0 (mm), got " + std::to_string(reference_distance));
+  require(min_fraction >= 0 && min_fraction <= 1,
+          "min_fraction: expected a fraction in [0, 1], got " + std::to_string(min_fraction));
+  double* ra_out = out_ptr(R_a, "R_a", {B, 3, 3});
+  double* R_out = out_ptr(R, "R", {B, 3, 3});
+  double* t_out = out_ptr(t, "t", {B, 3});
+  check_intrinsics(K.data(), K.shape(0));
+  const T* ra = R_allo.data();
+  const T* px = uv.data();
+  const double* pts = points.data();
+  const py::ssize_t n = points.shape(0);
+  require_finite(ra, 9 * B, "R_allo: expected finite values, got NaN or inf");
+  require_finite(px, 2 * B, "uv: expected finite values, got NaN or inf");
+  require_finite(pts, 3 * n, "points: expected finite values, got NaN or inf");
+  const M thr = static_cast<M>(threshold);
+  std::vector<Run> runs;
+  std::vector<int64_t> parent;
+  for (py::ssize_t b = 0; b < B; ++b) {
+    double m9[9];
+    for (int k = 0; k < 9; ++k) m9[k] = static_cast<double>(ra[9 * b + k]);
+    special_polar_3x3(m9, ra_out + 9 * b);
+    const M* m = mask.data() + b * H * W;
+    const double box = min_fraction > 0 ? filtered_box_diagonal(m, H, W, thr, min_fraction, runs, parent)
+                                        : plain_box_diagonal(m, H, W, thr);
+    lift_one(K.data() + 9 * (K.shape(0) == 1 ? 0 : b), ra_out + 9 * b, static_cast<double>(px[2 * b]),
+             static_cast<double>(px[2 * b + 1]), box, pts, n, reference_distance, iterations, R_out + 9 * b,
+             t_out + 3 * b);
   }
 }
 
@@ -192,5 +255,12 @@ PYMESHPOSE_LIFTING(float)
 PYMESHPOSE_LIFTING(double)
 #undef PYMESHPOSE_LIFTING
 template void mask_box_diagonal<float, double>(const Array<float>&, double, const Array<double>&, double);
+#define PYMESHPOSE_LIFT_OUTPUTS(T, M)                                                                            \
+  template void lift_network_outputs<T, M>(const Array<T>&, const Array<T>&, const Array<M>&, const Array<double>&, \
+                                           const Array<double>&, double, double, int64_t, double,                 \
+                                           const Array<double>&, const Array<double>&, const Array<double>&);
+PYMESHPOSE_LIFT_OUTPUTS(float, float)
+PYMESHPOSE_LIFT_OUTPUTS(double, double)
+#undef PYMESHPOSE_LIFT_OUTPUTS
 
 }  // namespace pymeshpose

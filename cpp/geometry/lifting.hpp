@@ -30,4 +30,14 @@ void lift_mask_box(const Array<T>& R_allo, const Array<T>& uv, const Array<T>& b
                    const Array<T>& points, double reference_distance, int64_t iterations, const Array<T>& R,
                    const Array<T>& t);
 
+// The three steps above in one call (pymeshpose.geometry.lifting.lift_network_outputs): R_a = the
+// special polar factor of R_allo (cpp/geometry/rotations.hpp), l^ = the mask's box diagonal,
+// (R, t) = lift_mask_box(R_a, uv, l^, ...), all in double. R_allo (B, 3, 3), uv (B, 2), mask
+// (B, H, W) or (B, 1, H, W), K (1 or B, 3, 3), points (N >= 1, 3); writes R_a, R (B, 3, 3), t (B, 3).
+template <typename T, typename M>
+void lift_network_outputs(const Array<T>& R_allo, const Array<T>& uv, const Array<M>& mask, const Array<double>& K,
+                          const Array<double>& points, double threshold, double reference_distance,
+                          int64_t iterations, double min_fraction, const Array<double>& R_a, const Array<double>& R,
+                          const Array<double>& t);
+
 }  // namespace pymeshpose

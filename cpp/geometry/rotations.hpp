@@ -7,6 +7,9 @@
 
 namespace pymeshpose {
 
+// One finite row-major 3x3 matrix m to its special polar factor rot (may not alias m).
+void special_polar_3x3(const double* m, double* rot);
+
 // m: (B, 3, 3) finite; writes rot (B, 3, 3). Throws std::invalid_argument (ValueError) on NaN/inf.
 template <typename T>
 void special_polar_forward(const Array<T>& m, const Array<T>& rot);

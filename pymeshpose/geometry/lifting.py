@@ -240,51 +240,48 @@ def lift_network_outputs(
         ``(R_a, R, t)``: (B, 3, 3), (B, 3, 3) and (B, 3) mm, float64, on the device of the inputs;
         x_cam = R @ x_model + t.
 
-    Without a gradient to compute, CPU tensors run the three C++ kernels back to back on float64
-    buffers (the kernels check the values); the three functions' per-call Python cost was most of
-    the lifting's time at batch 1. Otherwise the three public functions, which give the same values.
+    Without a gradient to compute, CPU tensors (R_allo, uv and mask of one dtype, float32 or
+    float64) run one C++ kernel (cpp/geometry/lifting.cpp, ``lift_network_outputs``), which checks
+    the values itself: the three functions' per-call Python cost was most of the lifting's time at
+    batch 1. Otherwise the three public functions, which give the same values.
     """
+    if _lift_kernels_apply(R_allo, uv, mask, K, points):
+        if not (isinstance(iterations, int) and iterations >= 1):
+            raise ValueError(f"iterations: expected an integer >= 1, got {iterations!r}")
+        b = R_allo.shape[0]
+        R_a, R, t = np.empty((b, 3, 3)), np.empty((b, 3, 3)), np.empty((b, 3))
+        # (this path's Python cost, ~25 us at batch 1, is most of the lifting's: numpy views, no copies)
+        _core.lift_network_outputs(_array(R_allo), _array(uv), _array(mask), _array(K if K.dim() == 3 else K[None]),
+                                   _array(points), float(threshold), float(reference_distance), iterations,
+                                   _check_fraction(min_fraction), R_a, R, t)
+        return torch.from_numpy(R_a), torch.from_numpy(R), torch.from_numpy(t)
     f64 = torch.float64
-    args = (R_allo, uv, mask, K, points)
-    if not _lift_kernels_apply(*args):
-        for name, x in (("R_allo", R_allo), ("uv", uv), ("mask", mask), ("K", K), ("points", points)):
-            check_tensor(x, name)
-        R_a = orthonormalize(R_allo.to(f64))
-        diagonal = mask_box_diagonal(mask.to(f64), threshold, min_fraction)
-        R, t = lift_from_mask_box(R_a, uv.to(f64), diagonal, K, points, reference_distance, iterations)
-        return R_a, R, t
-    if not (isinstance(iterations, int) and iterations >= 1):
-        raise ValueError(f"iterations: expected an integer >= 1, got {iterations!r}")
-    if not reference_distance > 0:
-        raise ValueError(f"reference_distance: expected a distance > 0 (mm), got {reference_distance!r}")
-    b = R_allo.shape[0]
-    # numpy conversions: a few microseconds each fewer than torch's .to() on these tiny tensors
-    ra = np.ascontiguousarray(R_allo.detach().numpy(), dtype=np.float64)
-    if not np.isfinite(ra).all():  # checked here, as the kernel would name it R
-        raise ValueError("R_allo: expected finite values, got NaN or inf")
-    R_a, R, t = np.empty((b, 3, 3)), np.empty((b, 3, 3)), np.empty((b, 3))
-    m = mask.detach()
-    m = np.ascontiguousarray((m[:, 0] if m.dim() == 4 else m).numpy())  # the mask's own dtype: no copy
-    diagonal = np.empty(b)  # float64 also for a float32 mask
-    _core.special_polar_forward(ra, R_a)
-    _core.mask_box_diagonal(m, float(threshold), diagonal, _check_fraction(min_fraction))
-    _core.lift_mask_box(R_a, np.ascontiguousarray(uv.detach().numpy(), dtype=np.float64),
-                        diagonal, np.ascontiguousarray(K.detach().numpy().reshape(-1, 3, 3)),
-                        np.ascontiguousarray(points.detach().numpy()), float(reference_distance), iterations, R, t)
-    return torch.from_numpy(R_a), torch.from_numpy(R), torch.from_numpy(t)
+    for name, x in (("R_allo", R_allo), ("uv", uv), ("mask", mask), ("K", K), ("points", points)):
+        check_tensor(x, name)
+    R_a = orthonormalize(R_allo.to(f64))
+    diagonal = mask_box_diagonal(mask.to(f64), threshold, min_fraction)
+    R, t = lift_from_mask_box(R_a, uv.to(f64), diagonal, K, points, reference_distance, iterations)
+    return R_a, R, t
+
+
+def _array(x: torch.Tensor) -> np.ndarray:
+    """A C-contiguous numpy view of a CPU tensor (a copy only when it is not contiguous)."""
+    a = (x.detach() if x.requires_grad else x).numpy()
+    return a if a.flags.c_contiguous else np.ascontiguousarray(a)
 
 
 def _lift_kernels_apply(R_allo, uv, mask, K, points) -> bool:
-    """Whether :func:`lift_network_outputs` can run the kernels: CPU float tensors of the batched
-    shapes, K and points float64, no gradient needed (anything else takes the public functions,
-    which raise the documented errors)."""
+    """Whether :func:`lift_network_outputs` can run the fused kernel: CPU tensors, R_allo, uv and
+    mask of one float dtype (float32 or float64), K and points float64, no gradient needed. The
+    kernel checks shapes and values (ValueErrors naming the argument); anything else takes the
+    public functions, which raise the documented errors."""
     args = (R_allo, uv, mask, K, points)
-    if not all(isinstance(x, torch.Tensor) and x.dtype in FLOAT_DTYPES and not x.is_cuda for x in args):
+    for x in args:
+        if type(x) is not torch.Tensor or not x.is_cpu:
+            return False
+    if not (R_allo.dtype == uv.dtype == mask.dtype and R_allo.dtype in (torch.float32, torch.float64)
+            and K.dtype == points.dtype == torch.float64):
         return False
-    if any(x.device.type != "cpu" for x in args) or (torch.is_grad_enabled() and any(x.requires_grad for x in args)):
-        return False
-    b = R_allo.shape[0] if R_allo.dim() == 3 else -1
-    m = mask.shape[:1] + mask.shape[2:] if mask.dim() == 4 and mask.shape[1] == 1 else mask.shape
-    return (R_allo.shape[1:] == (3, 3) and uv.shape == (b, 2) and len(m) == 3 and m[0] == b
-            and K.dtype == points.dtype == torch.float64 and K.shape in ((3, 3), (b, 3, 3))
-            and points.dim() == 2 and points.shape[0] >= 1 and points.shape[1] == 3)
+    if K.dim() == 3 and not (R_allo.dim() == 3 and K.shape[0] == R_allo.shape[0]):
+        return False  # the kernel would take a (1, 3, 3) K for any batch; the documented forms are (3, 3), (B, 3, 3)
+    return not (torch.is_grad_enabled() and any(x.requires_grad for x in args))

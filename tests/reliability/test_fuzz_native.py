@@ -785,6 +785,46 @@ def fuzz_mask_box_diagonal(data, rec):
     allclose(out, _lifting._mask_box_diagonal_torch(flat, threshold), 1e-6, "mask_box_diagonal C++ vs torch")
 
 
+@target("geometry", "geometry.lifting.lift_network_outputs")
+def fuzz_lift_network_outputs(data, rec):
+    rng = rng_of(data)
+    uv, K, huge = _pixels_and_K(data, rng)
+    b = uv.shape[0] if uv.dim() == 2 and uv.shape[0] <= 64 else 1
+    raw = rotations(rng, b) + rng.normal(size=(b, 3, 3)) * choose(data, "R_allo noise", (1e-4, 0.3))
+    R_allo, h1 = float_tensor(data, "R_allo", raw, dtype=like(data, "R_allo", uv.dtype))
+    shape = (b,) + choose(data, "channel", ((), (1,))) + (size(data, 0, 9, "H"), size(data, 0, 9, "W"))
+    m = rng.random(shape) * (rng.random(shape) < choose(data, "density", (0.3, 0.0, 1.0)))
+    mask, h2 = float_tensor(data, "mask", m, dtype=like(data, "mask", uv.dtype))
+    pts = rng.normal(size=(size(data, 0, 12, "N points"), 3)) * 20
+    points, h3 = float_tensor(data, "points", pts, dtype=like(data, "points", F64))
+    if isinstance(K, torch.Tensor) and not flaw(data, "K of uv's dtype", 10):
+        K = K.to(F64)  # the kernel's K is float64 whatever the network's dtype
+    threshold = defect(data, "threshold", (0.5, 0.0, -1.0, float("nan")))
+    min_fraction = choose(data, "min_fraction", (0.0, 0.2, 1.0))
+    if flaw(data, "min_fraction out of range", 20):
+        min_fraction = choose(data, "min_fraction defect", (-0.5, float("nan"), 2.0))
+    distance = defect(data, "reference_distance", (1000.0, 0.0, -5.0, float("nan"), float("inf")))
+    iterations = defect(data, "iterations", (3, 1, 0, -1, 1.5, True))
+    mask = not_a_tensor(data, "mask", mask)
+    huge = huge or h1 or h2 or h3
+    note(rec, R_allo=R_allo, uv=uv, mask=mask, K=K, points=points, threshold=threshold, min_fraction=min_fraction,
+         reference_distance=distance, iterations=iterations)
+    names = ("R_allo", "R", "uv", "mask", "K", "points", "threshold", "reference_distance", "iterations",
+             "min_fraction", "box_diagonal", "t")
+    with torch.no_grad():
+        out = call(rec, names, _lifting.lift_network_outputs, R_allo, uv, mask, K, points, threshold, distance,
+                   iterations, min_fraction, huge=huge)
+        if out is REJECTED:
+            return
+        # the reference: the three public functions on float64 copies
+        R_a = _rotations.orthonormalize(R_allo.to(F64))
+        box = _lifting.mask_box_diagonal(mask.to(F64), threshold, min_fraction)
+        ref = _lifting.lift_from_mask_box(R_a, uv.to(F64), box, K, points, distance, iterations)
+    allclose(out[0], R_a, 1e-12, "lift_network_outputs R_a vs orthonormalize")
+    allclose(out[1], ref[0], 1e-9, "lift_network_outputs R vs the three steps")
+    allclose(out[2], ref[1], 1e-9, "lift_network_outputs t vs the three steps")
+
+
 @target("geometry", "geometry.lifting.lift_from_mask_box")
 def fuzz_lift_from_mask_box(data, rec):
     rng = rng_of(data)
@@ -1138,6 +1178,10 @@ def _core_calls(rng, dt) -> dict[str, tuple]:
         "mask_box_diagonal": (_core.mask_box_diagonal, [rng.random((B, 6, 7)).astype(dt), 0.5, e(B)]),
         "lift_mask_box": (_core.lift_mask_box, [rotations(rng, B).astype(dt), f(B, 2) + 30, np.abs(f(B)) * 20,
                                                 Kb, pts, 1000.0, 3, e(B, 3, 3), e(B, 3)]),
+        "lift_network_outputs": (_core.lift_network_outputs, [
+            f(B, 3, 3), f(B, 2) + 30, rng.random((B, 1, 6, 7)).astype(dt), Kb.astype(np.float64),
+            pts.astype(np.float64), 0.5, 1000.0, 3, 0.2, e(B, 3, 3, dtype=np.float64), e(B, 3, 3, dtype=np.float64),
+            e(B, 3, dtype=np.float64)]),
     }
 
 
@@ -1145,9 +1189,9 @@ CORE_ENTRIES = ("mesh_edges", "laplacian_csr", "csr_largest_eigenvalue", "sparse
                 "cheb_conv_forward", "cheb_conv_backward", "procrustes_forward", "procrustes_backward",
                 "ray_rotation_forward", "ray_rotation_backward", "project_points", "KDTree", "kdtree_nearest",
                 "pose_error_add", "pose_error_adi", "pose_error_proj", "rasterize", "set_num_threads",
-                "special_polar_forward", "mask_box_diagonal", "lift_mask_box")
+                "special_polar_forward", "mask_box_diagonal", "lift_mask_box", "lift_network_outputs")
 # Loop counts, not sizes: a huge value would only make the call take that long.
-NO_HUGE = {("lift_mask_box", 6)}
+NO_HUGE = {("lift_mask_box", 6), ("lift_network_outputs", 7)}
 
 
 def _mutate_array(data, a: np.ndarray, label: str, others: list):
