@@ -19,7 +19,12 @@ Cases, each at every thread count of ``--threads`` (pymeshpose.set_num_threads):
 * all objects (up to 8 per image): the detector runs on the image (``estimator.detect``) and
   ``predict`` gets the ground-truth boxes of every object in the image as external detections
   (an untrained detector finds nothing meaningful; a trained one would give about these boxes).
-  Each object has its own network; the ROIs of one object run as one batch.
+  Each object has its own network; the ROIs of one object run as one batch. ``predict`` runs
+  several objects' networks at once (``PoseEstimator.object_workers``, default: one object per
+  thread, each on one thread);
+* all objects, sequentially: the same with ``object_workers=1`` (one object after another, each
+  on every thread), the reference of the parallel case: its speed, and the largest difference
+  of the poses between the two (float rounding of other thread counts), are printed.
 
 Per-stage times come from the predict call itself: ``PoseEstimator.last_timings`` (detect, crop,
 network, centroid, lift, total) and forward hooks on each network's localizer and GraphCNN, which
@@ -45,6 +50,7 @@ import os
 import resource
 import statistics
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -125,7 +131,8 @@ def synthetic_scenes(count: int = 16, seed: int = 0) -> tuple[list[dict], dict]:
 
 
 class StageHooks:
-    """Forward hooks on every network's localizer and GraphCNN, summing their wall time per frame."""
+    """Forward hooks on every network's localizer and GraphCNN, summing their wall time per frame
+    (over the objects: with objects run in parallel, ``predict``'s worker threads each time their own)."""
 
     def __init__(self, estimator: PoseEstimator):
         self.times = {"localizer": 0.0, "graphcnn": 0.0}
@@ -137,14 +144,17 @@ class StageHooks:
                 if module is not None:
                     self._handles.append(module.register_forward_pre_hook(self._start))
                     self._handles.append(module.register_forward_hook(self._stop(name)))
-        self._t0 = 0.0
+        self._local = threading.local()
+        self._lock = threading.Lock()
 
     def _start(self, module, args):
-        self._t0 = time.perf_counter()
+        self._local.t0 = time.perf_counter()
 
     def _stop(self, name):
         def hook(module, args, output):
-            self.times[name] += time.perf_counter() - self._t0
+            elapsed = time.perf_counter() - self._local.t0
+            with self._lock:
+                self.times[name] += elapsed
 
         return hook
 
@@ -191,6 +201,7 @@ def make_frame(estimator: PoseEstimator, case: str):
     """
 
     def frame(scene) -> tuple[int, float]:
+        estimator.object_workers = 1 if case == "all_sequential" else None
         if case == "one":
             dets = None if estimator.detector is not None else scene["boxes"][:1]
             return len(estimator.predict(scene["image"], scene["K"], dets)), 0.0
@@ -272,6 +283,29 @@ def postprocess_agreement(estimator: PoseEstimator, scenes: list[dict], count: i
             dt = max(dt, float(np.abs(t[0].numpy() - pose.t).max()))
             n += 1
     return {"poses": n, "max_abs_duv_px": duv, "max_abs_dR": dR, "max_abs_dt_mm": dt}
+
+
+def parallel_agreement(estimator: PoseEstimator, scenes: list[dict], count: int = 10) -> dict:
+    """The all-objects poses of predict with objects in parallel (the default) against one object
+    after another (``object_workers=1``), at 2 threads: max |difference| over ``count`` images."""
+    before = pymeshpose.get_num_threads()
+    pymeshpose.set_num_threads(2)
+    diffs = {"R": 0.0, "t_mm": 0.0, "mesh_mm": 0.0}
+    n = 0
+    try:
+        for s in scenes[:count]:
+            estimator.object_workers = None
+            parallel = estimator.predict(s["image"], s["K"], s["boxes"])
+            estimator.object_workers = 1
+            sequential = estimator.predict(s["image"], s["K"], s["boxes"])
+            for p, q in zip(parallel, sequential):
+                for key, a, b in (("R", p.R, q.R), ("t_mm", p.t, q.t), ("mesh_mm", p.mesh, q.mesh)):
+                    diffs[key] = max(diffs[key], float(np.abs(a - b).max()))
+                n += 1
+    finally:
+        estimator.object_workers = None
+        pymeshpose.set_num_threads(before)
+    return {"poses": n, **{f"max_abs_d{k}": v for k, v in diffs.items()}}
 
 
 def _network_outputs(net, x: torch.Tensor) -> dict:
@@ -391,6 +425,9 @@ def print_report(cases: list[dict], target_rows: list[dict], memory: dict, agree
     print(f"\nagreement: C++ centroid + lifting vs the PyTorch paths on the same network outputs ({post['poses']} "
           f"poses): max |d centroid| {post['max_abs_duv_px']:.1e} px, max |dR| {post['max_abs_dR']:.1e}, "
           f"max |dt| {post['max_abs_dt_mm']:.1e} mm")
+    par = agreement["objects_in_parallel"]
+    print(f"agreement: all objects in parallel vs one after another, 2 threads ({par['poses']} poses): max |dR| "
+          f"{par['max_abs_dR']:.1e}, max |dt| {par['max_abs_dt_mm']:.1e} mm, max |d mesh| {par['max_abs_dmesh_mm']:.1e} mm")
     net = agreement["network"]
     print(f"agreement: MeshPoseNet on predict's crops ({net['poses']} ROIs), max |difference| of each output")
     print_table([{"variant": name, **{k: f"{v:.1e}" for k, v in net[key].items()}}
@@ -450,7 +487,7 @@ def main(argv: list[str] | None = None) -> int:
     cases = []
     for n in threads:
         pymeshpose.set_num_threads(n)
-        for case in ("one", "all"):
+        for case in ("one", "all", "all_sequential"):
             cases.append(run_case(estimator, scenes, case, args.frames, args.warmup))
             print(f"{n} thread(s), {case}: median {cases[-1]['median_ms']:.1f} ms", file=sys.stderr)
     leak = None
@@ -458,7 +495,9 @@ def main(argv: list[str] | None = None) -> int:
         pymeshpose.set_num_threads(max(threads))
         leak = leak_check(estimator, scenes, args.leak_frames)
     memory = {"peak_rss_mb": peak_rss_mb(), "leak": leak}
+    estimator.object_workers = None
     agreement = {"postprocess": postprocess_agreement(estimator, scenes, args.agreement_images),
+                 "objects_in_parallel": parallel_agreement(estimator, scenes, args.agreement_images),
                  "network": network_agreement(estimator, scenes, args.agreement_images)}
     info = {"weights": weights, "images": f"{images}, {w}x{h}",
             "load_average": [round(x, 2) for x in os.getloadavg()]}

@@ -50,7 +50,9 @@ result. Everything runs under ``torch.inference_mode``.
 from __future__ import annotations
 
 import math
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -302,6 +304,13 @@ class PoseEstimator:
         detector_threshold, max_detections: the detector's score threshold and per-image cap.
         mesh_faces: optional {obj_id: (F, 3) int64} faces of each network's output mesh (level 0 of
             its mesh hierarchy), for pictures of the reconstruction.
+        object_workers: how many objects' networks :meth:`predict` runs at once when an image holds
+            several objects (each on ``torch.get_num_threads() // object_workers`` threads, at least
+            one, in a thread pool of the estimator); None: as many as there are threads (the
+            networks' small convolutions use two threads poorly, two objects at once use them
+            fully); 1: one object after another, each on all threads. The poses do not depend on
+            the number of workers beyond float rounding (a convolution's result can change in its
+            last bits with its thread count), and a given setting always gives the same poses.
     """
 
     def __init__(
@@ -318,6 +327,7 @@ class PoseEstimator:
         detector_threshold: float = 0.3,
         max_detections: int = 20,
         mesh_faces: Mapping[int, Any] | None = None,
+        object_workers: int | None = None,
     ):
         missing = sorted(set(networks) - set(objects))
         if missing:
@@ -326,6 +336,9 @@ class PoseEstimator:
             raise ValueError(f"score_alpha: expected a finite value > 0, got {score_alpha!r}")
         if not (pad > 0 and math.isfinite(pad)):
             raise ValueError(f"pad: expected a finite factor > 0, got {pad!r}")
+        if object_workers is not None and not (
+                isinstance(object_workers, int) and not isinstance(object_workers, bool) and object_workers >= 1):
+            raise ValueError(f"object_workers: expected None or an integer >= 1, got {object_workers!r}")
         faces = mesh_faces or {}
         self._nets = {int(k): _ObjectNet(net.eval(), objects[k], faces.get(k)) for k, net in networks.items()}
         self.detector = None if detector is None else detector.eval()
@@ -336,6 +349,9 @@ class PoseEstimator:
         self.mask_threshold = float(mask_threshold)
         self.detector_threshold = float(detector_threshold)
         self.max_detections = int(max_detections)
+        self.object_workers = object_workers
+        self._pools: dict[int, ThreadPoolExecutor] = {}
+        self._pool_lock = threading.Lock()
         #: seconds spent in each stage by the last call: detect (the detector), crop (ROIs to a
         #: tensor), network (localizer, GraphCNN, Procrustes), centroid (mask sigmoid, heatmap peak),
         #: lift (rotation and distance), output (Pose objects), total; summed over the objects
@@ -524,17 +540,56 @@ class PoseEstimator:
         parsed = [d for d in parse_detections(detections) if d[0] in self._nets]
         poses: list[Pose | None] = [None] * len(parsed)
         timings = {"detect": t_detect, **dict.fromkeys(_STAGES, 0.0)}
+        groups = []
         for obj_id in sorted({d[0] for d in parsed}):
             idx = [k for k, d in enumerate(parsed) if d[0] == obj_id]
-            boxes = np.stack([parsed[k][1] for k in idx])
-            scores = [parsed[k][2] for k in idx]
-            for k, pose in zip(idx, self.estimate(image, K, obj_id, boxes, detection_scores=scores)):
+            groups.append((obj_id, idx, np.stack([parsed[k][1] for k in idx]), [parsed[k][2] for k in idx]))
+        for (_, idx, _, _), (found, stage_times) in zip(groups, self._estimate_groups(image, K, groups)):
+            for k, pose in zip(idx, found):
                 poses[k] = pose
             for name in _STAGES:
-                timings[name] += self.last_timings[name]
+                timings[name] += stage_times[name]
         timings["total"] = time.perf_counter() - start
         self.last_timings = timings
         return [p for p in poses if p is not None]
+
+    def _estimate_groups(self, image, K, groups) -> list:
+        """``_estimate`` of each (obj_id, idx, boxes, scores) group: in the calling thread, or with
+        several objects, ``object_workers`` at a time in the estimator's thread pool."""
+        threads = torch.get_num_threads()
+        workers = min(len(groups), threads if self.object_workers is None else self.object_workers)
+        if workers <= 1:
+            return [self._estimate(image, K, obj_id, boxes, detection_scores=scores)
+                    for obj_id, _, boxes, scores in groups]
+        per_worker = max(1, threads // workers)
+        pool = self._thread_pool(workers)
+        futures = [pool.submit(self._estimate_on_threads, per_worker, image, K, obj_id, boxes, scores)
+                   for obj_id, _, boxes, scores in groups]
+        results = [f.result() for f in futures]
+        if any(changed for changed, _ in results):
+            # torch.set_num_threads in a worker also set the default that new threads start from
+            torch.set_num_threads(threads)
+        return [r for _, r in results]
+
+    def _thread_pool(self, workers: int) -> ThreadPoolExecutor:
+        # one pool per size, never shut down while the estimator lives: a concurrent predict may
+        # still be submitting to a pool of another size (after a thread-count change)
+        with self._pool_lock:
+            if workers not in self._pools:
+                self._pools[workers] = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="pymeshpose-objects")
+            return self._pools[workers]
+
+    def _estimate_on_threads(self, threads: int, image, K, obj_id, boxes, scores):
+        # intra-op thread counts are per thread (OpenMP's): set once per worker thread and setting
+        from pymeshpose import _core
+
+        changed = False
+        if torch.get_num_threads() != threads:
+            torch.set_num_threads(threads)
+            changed = True
+        if _core.get_num_threads() != threads:
+            _core.set_num_threads(threads)
+        return changed, self._estimate(image, K, obj_id, boxes, detection_scores=scores)
 
     @torch.inference_mode()
     def detect(self, image: np.ndarray):
@@ -580,6 +635,13 @@ class PoseEstimator:
         Returns:
             N :class:`Pose` objects, in box order.
         """
+        poses, self.last_timings = self._estimate(image, K, obj_id, boxes, rois=rois, detection_scores=detection_scores,
+                                                  gt_masks=gt_masks, gt_centroids=gt_centroids)
+        return poses
+
+    @torch.inference_mode()  # thread-local: the pool's threads enter it here
+    def _estimate(self, image, K, obj_id, boxes=None, *, rois=None, detection_scores=None, gt_masks=None,
+                  gt_centroids=None) -> tuple[list[Pose], dict[str, float]]:
         t_start = time.perf_counter()
         image = _check_image(image)
         K = _check_K(K)
@@ -594,8 +656,7 @@ class PoseEstimator:
             b = rois
         n = len(rois)
         if n == 0:
-            self.last_timings = dict.fromkeys(_STAGES + ("total",), 0.0)
-            return []
+            return [], dict.fromkeys(_STAGES + ("total",), 0.0)
         scores = [None] * n if detection_scores is None else list(detection_scores)
         if len(scores) != n:
             raise ValueError(f"detection_scores: expected {n} entries (one per box), got {len(scores)}")
@@ -658,10 +719,10 @@ class PoseEstimator:
                               roi=rois[k].copy(), centroid=uv_img[k], mask=masks[k], heatmap=heatmaps[k],
                               mesh=meshes[k], R_allo=R_a[k], residual=float(residual[k]),
                               reconstruction_score=float(rec[k]), detection_score=det, roi_image=crops[k]))
-        self.last_timings = {"crop": t_crop - t_start, "network": t_net - t_crop, "centroid": t_centroid - t_net,
-                             "lift": t_lift - t_centroid, "output": time.perf_counter() - t_lift,
-                             "total": time.perf_counter() - t_start}
-        return poses
+        timings = {"crop": t_crop - t_start, "network": t_net - t_crop, "centroid": t_centroid - t_net,
+                   "lift": t_lift - t_centroid, "output": time.perf_counter() - t_lift,
+                   "total": time.perf_counter() - t_start}
+        return poses, timings
 
 
 def load_checkpoint_any(path, device: str = "cpu") -> dict[str, Any]:

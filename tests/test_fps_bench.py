@@ -28,8 +28,9 @@ def _check_result(result, stdout):
     assert all(v >= 0 for v in result["stages_ms"].values())
     assert result["paper_ms"]["total"] == 59.0
     cases = {c["case"]: c for c in result["cases"]}
-    assert set(cases) == {"one", "all"}
+    assert set(cases) == {"one", "all", "all_sequential"}
     assert cases["one"]["objects_per_frame"] == 1.0 and cases["all"]["objects_per_frame"] > 1.0
+    assert cases["all_sequential"]["objects_per_frame"] == cases["all"]["objects_per_frame"]
     assert all(c["frames"] == 3 and c["cpu_ms"] > 0 for c in cases.values())
     assert len(result["targets"]) == 4 and all(isinstance(t["met"], bool) for t in result["targets"])
     memory = result["memory"]
@@ -38,6 +39,9 @@ def _check_result(result, stdout):
     post = result["agreement"]["postprocess"]
     # float rounding of the reference paths (float32 centroid fit), far below a pixel and a degree
     assert post["poses"] > 0 and post["max_abs_duv_px"] < 0.1 and post["max_abs_dR"] < 1e-3
+    par = result["agreement"]["objects_in_parallel"]
+    # objects in parallel run on other thread counts: float rounding only (fresh weights: meshes of ~0.1 m)
+    assert par["poses"] > 0 and par["max_abs_dR"] < 1e-2 and par["max_abs_dmesh_mm"] < 1e-1
     net = result["agreement"]["network"]
     outputs = {"mask", "heatmap", "mesh_mm", "R_a", "residual_mm"}
     assert net["poses"] > 0

@@ -309,6 +309,35 @@ def test_from_config_builds_the_training_architecture_with_fresh_weights(obj):
                                rtol=1e-4)
     with pytest.raises(ValueError, match="objects"):
         PoseEstimator.from_config(config, {})
+def test_objects_run_by_parallel_workers_give_the_sequential_poses(obj):
+    from pymeshpose.train import TrainConfig
+
+    config = TrainConfig(roi_size=32, mesh_vertices=100, seed=3)
+    objects = {1: obj, 2: obj, 3: obj}
+    image, _, boxes = _scene(obj, POSES)
+    dets = [{"obj_id": 3, "box": boxes[0]}, {"obj_id": 1, "box": boxes[1]}, {"obj_id": 2, "box": boxes[0]},
+            {"obj_id": 1, "box": boxes[0]}, {"obj_id": 9, "box": boxes[1]}]
+    threads = torch.get_num_threads()
+    seq = PoseEstimator.from_config(config, objects, detector=False, object_workers=1).predict(image, K, dets)
+    estimator = PoseEstimator.from_config(config, objects, detector=False, object_workers=3)
+    par = estimator.predict(image, K, dets)
+    assert torch.get_num_threads() == threads, "the caller's thread count is left as it was"
+    assert [p.obj_id for p in par] == [p.obj_id for p in seq] == [3, 1, 2, 1]
+    for p, q in zip(par, seq):
+        np.testing.assert_array_equal(p.box, q.box)
+        np.testing.assert_allclose(p.mesh, q.mesh, rtol=1e-4, atol=1e-3)  # float rounding of other thread counts
+        np.testing.assert_allclose(p.R, q.R, atol=1e-4)
+        np.testing.assert_allclose(p.t, q.t, rtol=1e-3)
+    assert estimator.last_timings["total"] > 0 and set(estimator.last_timings) >= {"detect", "network", "lift"}
+    again = estimator.predict(image, K, dets)  # a given setting always gives the same poses
+    for p, q in zip(again, par):
+        np.testing.assert_array_equal(p.R, q.R)
+        np.testing.assert_array_equal(p.mesh, q.mesh)
+    for bad in (0, -1, 1.5, True, "2"):
+        with pytest.raises(ValueError, match="object_workers: expected None or an integer >= 1"):
+            PoseEstimator.from_config(config, {1: obj}, detector=False, object_workers=bad)
+
+
 def test_clean_masks_drops_speckle_and_keeps_split_objects():
     from pymeshpose.inference import clean_masks
     m = np.zeros((2, 32, 32), np.float32)
