@@ -85,6 +85,9 @@ def procrustes(src: torch.Tensor, dst: torch.Tensor, weights: torch.Tensor | Non
         TypeError: a non-tensor or non-float argument, or mismatched dtypes.
         ValueError: wrong shapes, N < 3, NaN/inf, negative weights, mismatched devices.
     """
+    if weights is None and _plain_cpu_batch(src, dst):
+        # the common case (training, inference) without the Python checks: the kernel checks the values
+        return _ProcrustesCore.apply(src, dst, None)
     on_cpu = isinstance(src, torch.Tensor) and src.device.type == "cpu"
     # the C++ kernel validates the values (NaN/inf, negative weights) in its own pass
     src, dst, weights, squeeze = _prepare(src, dst, weights, check_values=not on_cpu)
@@ -93,6 +96,14 @@ def procrustes(src: torch.Tensor, dst: torch.Tensor, weights: torch.Tensor | Non
     else:
         rot = _ProcrustesTorch.apply(src, dst, weights)
     return rot.squeeze(0) if squeeze else rot
+
+
+def _plain_cpu_batch(src, dst) -> bool:
+    """Contiguous (B, N >= 3, 3) CPU tensors of one float dtype: nothing for :func:`_prepare` to do
+    or refuse but the values, which the C++ kernel checks (ValueError naming src or dst)."""
+    return (type(src) is torch.Tensor and type(dst) is torch.Tensor and src.is_cpu and dst.is_cpu
+            and src.dtype in FLOAT_DTYPES and dst.dtype == src.dtype and src.dim() == 3 and src.shape == dst.shape
+            and src.shape[1] >= 3 and src.shape[2] == 3 and src.is_contiguous() and dst.is_contiguous())
 
 
 def _procrustes_torch(src: torch.Tensor, dst: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
