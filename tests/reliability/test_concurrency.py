@@ -88,3 +88,35 @@ def test_four_threads_predicting_with_one_estimator_match_sequential_calls(tiny_
             for a, b in zip(got[i], expected[i]):
                 for x, y in zip(a, b):
                     np.testing.assert_array_equal(x, y)
+
+
+def test_four_threads_predicting_several_objects_each_match_sequential_calls():
+    # several objects per image: each predict hands its objects to the estimator's worker pool,
+    # which the four callers share
+    from pymeshpose import PoseEstimator
+    from pymeshpose.data.demo_object import DEMO_CAMERA, make_demo_object
+    from pymeshpose.train import TrainConfig
+
+    obj = make_demo_object(subdivisions=2)
+    estimator = PoseEstimator.from_config(TrainConfig(roi_size=32, mesh_vertices=100, seed=5),
+                                          {1: obj, 2: obj, 3: obj}, detector=False)
+    rng = np.random.default_rng(0)
+    inputs = []
+    for i in range(THREADS):
+        image = rng.integers(0, 255, (DEMO_CAMERA["height"], DEMO_CAMERA["width"], 3), dtype=np.uint8)
+        boxes = [{"obj_id": 1 + (i + k) % 3, "box": (40 + 30 * k, 50, 120 + 30 * k, 140)} for k in range(4)]
+        inputs.append((image, DEMO_CAMERA["K"], boxes))
+
+    def predict(i):
+        image, K, boxes = inputs[i]
+        return [(p.obj_id, p.R, p.t, p.mesh) for p in estimator.predict(image, K, boxes)]
+
+    expected = [predict(i) for i in range(THREADS)]
+    for _ in range(3):
+        got = _run_threads(predict)
+        for i in range(THREADS):
+            assert len(got[i]) == len(expected[i]) == 4
+            for a, b in zip(got[i], expected[i]):
+                assert a[0] == b[0]
+                for x, y in zip(a[1:], b[1:]):
+                    np.testing.assert_array_equal(x, y)
