@@ -440,6 +440,8 @@ def print_report(cases: list[dict], target_rows: list[dict], memory: dict, agree
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--detector", metavar="FILE",
+                        help="with --checkpoint: a trained detector (pymeshpose train --detector's detector.pt)")
     parser.add_argument("--checkpoint", action="append", default=[], metavar="CKPT",
                         help="a trained checkpoint (repeat for several objects); default: fresh weights")
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA,
@@ -470,7 +472,7 @@ def main(argv: list[str] | None = None) -> int:
     h, w = scenes[0]["image"].shape[:2]
     if args.checkpoint:
         models_dir = args.data / "models" if (args.data / "models").is_dir() else None
-        estimator = PoseEstimator.load(args.checkpoint, models_dir=models_dir)
+        estimator = PoseEstimator.load(args.checkpoint, models_dir=models_dir, detector=args.detector)
         weights = f"trained checkpoints {[str(c) for c in args.checkpoint]}"
         if estimator.detector is None:
             print("the checkpoints hold no detector: the detector stage is not timed", file=sys.stderr)

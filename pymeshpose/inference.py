@@ -593,13 +593,17 @@ class PoseEstimator:
 
     @torch.inference_mode()
     def detect(self, image: np.ndarray):
-        """Runs the detector on one image: a :class:`pymeshpose.models.detector.Detections` (image pixels)."""
+        """Runs the detector on one image: a :class:`pymeshpose.models.detector.Detections` (image pixels),
+        of the objects the estimator has a network for (all the detector's when it shares none)."""
         if self.detector is None:
             raise ValueError("detector: this estimator has none")
         image = _check_image(image)
         device = next(self.detector.parameters()).device
         x = torch.from_numpy(np.ascontiguousarray(image)).to(device).permute(2, 0, 1)[None].float() / 255.0
-        return self.detector.detect(x, k=self.max_detections, score_threshold=self.detector_threshold)[0]
+        # only the objects this estimator has a network for (a detector may know more)
+        wanted = [i for i in self.detector.object_ids.tolist() if i in self._nets] or None
+        return self.detector.detect(x, k=self.max_detections, score_threshold=self.detector_threshold,
+                                    obj_ids=wanted)[0]
 
     @torch.inference_mode()
     def estimate(

@@ -41,9 +41,11 @@ def _parser() -> argparse.ArgumentParser:
         "--boxes",
         default="gt",
         metavar="gt|detector|FILE",
-        help="ROIs from the ground-truth visible boxes (default), the checkpoint's detector, or a BOP "
-        "detections JSON file",
+        help="ROIs from the ground-truth visible boxes (default), the detector (--detector, or the "
+        "checkpoint's), or a BOP detections JSON file",
     )
+    p.add_argument("--detector", metavar="FILE",
+                   help="a trained detector (pymeshpose train --detector's RUN_DIR/detector.pt) for --boxes detector")
     p.add_argument(
         "--gt-mask",
         action="store_true",
@@ -164,9 +166,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.threads is not None:
             pymeshpose.set_num_threads(args.threads)
-        estimator = pymeshpose.PoseEstimator.load(args.checkpoint, models_dir=args.models_dir or root / "models")
+        estimator = pymeshpose.PoseEstimator.load(args.checkpoint, models_dir=args.models_dir or root / "models",
+                                                  detector=args.detector)
         if boxes == "detector" and estimator.detector is None:
-            return _fail("--boxes detector: the checkpoints hold no detector")
+            return _fail("--boxes detector: the checkpoints hold no detector; give --detector FILE")
         result = evaluate_checkpoints(
             estimator,
             args.bop_root,

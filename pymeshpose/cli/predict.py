@@ -54,6 +54,9 @@ def _parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="BOP models folder of the objects (default: the training dataset's, from the checkpoint)",
     )
+    p.add_argument("--detector", metavar="FILE",
+                   help="a trained detector (pymeshpose train --detector's RUN_DIR/detector.pt), used when no "
+                        "--box / --detections is given")
     p.add_argument("--out-image", metavar="PNG", help="also write the image with the estimated contours (blue)")
     p.add_argument("--threads", type=int, metavar="N", help="torch and native-core threads")
     return p
@@ -112,10 +115,11 @@ def main(argv: list[str] | None = None) -> int:
             if not isinstance(extra, list):
                 return _fail(f"--detections: {path}: expected a JSON list of detections")
             detections = (detections or []) + extra
-        estimator = pymeshpose.PoseEstimator.load(args.checkpoint, models_dir=args.models_dir)
+        estimator = pymeshpose.PoseEstimator.load(args.checkpoint, models_dir=args.models_dir, detector=args.detector)
         if detections is None and estimator.detector is None:
             return _fail(
-                "no detections: the checkpoint has no detector; give --box OBJ X0 Y0 X1 Y1 or --detections FILE"
+                "no detections: the checkpoint has no detector; give --box OBJ X0 Y0 X1 Y1, --detections FILE "
+                "or --detector FILE"
             )
         poses = estimator.predict(image, K, detections)
     except (CheckpointError, FileNotFoundError, ValueError, TypeError) as e:

@@ -1,7 +1,8 @@
-"""``pymeshpose train``: trains the pose network for one object of a BOP dataset.
+"""``pymeshpose train``: trains the pose network for one object of a BOP dataset, or the detector.
 
     pymeshpose train --bop-root ROOT --dataset lmo --obj 1 --out runs/lmo-1
     pymeshpose train --out runs/lmo-1 --resume              # continue an interrupted run
+    pymeshpose train --detector --bop-root ROOT --dataset lmo --out runs/det   # all objects of the split
     torchrun --nproc_per_node 4 -m pymeshpose.cli.main train ...   # data parallel, batch split over processes
 
 Checkpoints and logs go to the run folder (see :mod:`pymeshpose.train.loop`).
@@ -34,7 +35,8 @@ def _parser() -> argparse.ArgumentParser:
     d = p.add_argument_group("data")
     d.add_argument("--bop-root", metavar="ROOT", help="folder holding BOP datasets (ROOT/NAME/...)")
     d.add_argument("--dataset", metavar="NAME", help="BOP dataset name, e.g. lmo (default lmo)")
-    d.add_argument("--obj", type=int, metavar="ID", help="BOP object id (default 1)")
+    d.add_argument("--obj", type=int, nargs="+", metavar="ID",
+                   help="BOP object id (default 1); with --detector one or several (default: every object of the split)")
     d.add_argument("--split", help="training split folder (default train_synth)")
     d.add_argument("--val-split", metavar="SPLIT",
                    help="validation split folder (default: hold out --val-fraction of the training images)")
@@ -42,9 +44,13 @@ def _parser() -> argparse.ArgumentParser:
                    help="fraction of the training images held out when no --val-split (default 0.1)")
     t = p.add_argument_group("training")
     t.add_argument("--out", required=True, metavar="RUN_DIR", help="run folder for checkpoints and logs")
+    t.add_argument("--detector", action="store_true", default=False,
+                   help="train the 2D detector (full images, all --obj objects) instead of a pose network; "
+                        "RUN_DIR/detector.pt is then what PoseEstimator.load(detector=...) and --detector of "
+                        "eval / predict take")
     t.add_argument("--resume", action="store_true", default=False,
                    help="continue the run in RUN_DIR from last.pt (its saved config is used; --epochs may extend it)")
-    t.add_argument("--epochs", type=int, help="epochs (default 20)")
+    t.add_argument("--epochs", type=int, help="epochs (default 20; detector 30)")
     t.add_argument("--batch-size", type=int, metavar="B", help="batch size over all processes (default 8)")
     t.add_argument("--lr", type=float, help="Adam learning rate (default 1e-3)")
     t.add_argument("--seed", type=int, help="random seed (default 0)")
@@ -82,6 +88,13 @@ def main(argv: list[str] | None = None) -> int:
 
     run_dir = Path(args.out)
     given = {_FIELDS[k]: v for k, v in vars(args).items() if k in _FIELDS}
+    if args.detector:
+        return _train_detector(args, run_dir, given)
+    if "obj_id" in given:
+        if len(given["obj_id"]) != 1:
+            return _fail(f"--obj: a pose network is trained for one object, got {len(given['obj_id'])} "
+                         "(--detector trains one detector for several)")
+        given["obj_id"] = given["obj_id"][0]
     try:
         if args.resume:
             saved = run_dir / "config.json"
@@ -107,6 +120,52 @@ def main(argv: list[str] | None = None) -> int:
         print(f"pymeshpose train: interrupted; continue with: pymeshpose train --out {run_dir} --resume",
               file=sys.stderr)
         return 130
+    return 0
+
+
+# the pose-network flags that mean nothing for the detector
+_POSE_ONLY = {"roi_size", "mesh_vertices", "mesh_levels", "lambda_m", "lambda_p", "pose_warmup"}
+
+
+def _train_detector(args, run_dir: Path, given: dict) -> int:
+    import torch
+
+    import pymeshpose
+    from pymeshpose.train import CheckpointError, DatasetError
+    from pymeshpose.train.detector import DetectorConfig, load_detector_config, train_detector
+
+    pose_only = sorted(k for k in given if k in _POSE_ONLY)
+    if pose_only:
+        flags = ", ".join("--" + k.replace("_", "-") for k in pose_only)
+        return _fail(f"{flags}: pose-network options; the detector does not take them")
+    if "obj_id" in given:
+        given["obj_ids"] = tuple(given.pop("obj_id"))
+    try:
+        if args.resume:
+            saved = run_dir / "config.json"
+            if not saved.is_file():
+                return _fail(f"--resume: {saved} not found; nothing to resume in {run_dir}")
+            config = load_detector_config(saved).replace(**given)
+        else:
+            config = DetectorConfig(**given)
+        if config.device.startswith("cuda") and not torch.cuda.is_available():
+            return _fail("--device cuda: torch sees no CUDA device (a CPU-only torch build, or no GPU)")
+        if "threads" in args:
+            pymeshpose.set_num_threads(args.threads)
+    except (ValueError, TypeError) as e:
+        return _fail(str(e))
+    try:
+        train_detector(config, run_dir, resume=args.resume)
+    except (DatasetError, CheckpointError, FileExistsError) as e:
+        return _fail(str(e))
+    except FloatingPointError as e:
+        print(f"pymeshpose train: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"pymeshpose train: interrupted; continue with: pymeshpose train --detector --out {run_dir} --resume",
+              file=sys.stderr)
+        return 130
+    print(f"detector: {run_dir / 'detector.pt'}")
     return 0
 
 

@@ -145,13 +145,16 @@ class CenterNetDetector(nn.Module):
         return {"heatmap": self.heatmap(y), "size": self.size(y), "offset": self.offset(y)}
 
     @torch.no_grad()
-    def detect(self, images: torch.Tensor, k: int = 20, score_threshold: float = 0.3) -> list[Detections]:
+    def detect(self, images: torch.Tensor, k: int = 20, score_threshold: float = 0.3,
+               obj_ids: Sequence[int] | None = None) -> list[Detections]:
         """Detects objects in full images of any size.
 
         Args:
             images: (B, 3, H, W) float RGB in [0, 1] (or (3, H, W)).
             k: at most this many detections per image.
             score_threshold: keep peaks with a score (sigmoid of the heatmap) >= this.
+            obj_ids: detect only these objects (the others' heatmaps are left out before the top-k);
+                None: all of ``object_ids``.
 
         Returns:
             one :class:`Detections` per image, boxes in pixels of ``images``, clipped to the image.
@@ -164,11 +167,20 @@ class CenterNetDetector(nn.Module):
         if (width, height) != self.input_size:
             x = F.interpolate(images, size=self.input_size[::-1], mode="bilinear", align_corners=False)
         _, stride = self.feature_geometry((width, height))
+        channels = None
+        if obj_ids is not None:
+            known = self.object_ids.tolist()
+            wanted = [int(i) for i in obj_ids]
+            unknown = sorted(set(wanted) - set(known))
+            if unknown or not wanted:
+                raise ValueError(f"obj_ids: expected a non-empty subset of {known}, got {wanted}")
+            channels = [known.index(i) for i in sorted(set(wanted))]
         # oneDNN runs these small depthwise convolutions ~25% faster in NHWC
         out = self(x.contiguous(memory_format=torch.channels_last))
-        return decode_detections(
-            out["heatmap"], out["size"], out["offset"], self.object_ids, stride, k, score_threshold, (width, height)
-        )
+        heatmap, ids = out["heatmap"], self.object_ids
+        if channels is not None:
+            heatmap, ids = heatmap[:, channels], ids[channels]
+        return decode_detections(heatmap, out["size"], out["offset"], ids, stride, k, score_threshold, (width, height))
 
     def fuse_batchnorm(self) -> CenterNetDetector:
         """Folds BatchNorm into the convolutions for inference (in place; see :func:`fuse_batchnorm`)."""

@@ -86,6 +86,8 @@ class TrainTask:
             ``best_metric`` (recalls over a few hundred samples tie often), e.g.
             ``(("val_rot_err_deg", False),)``; an epoch that ties on every key does not replace
             the earlier one.
+        summarize: optional ``summarize(row) -> {name: value}``, columns derived from a validated
+            epoch's log row and added to it (e.g. recall and precision from mean counts).
     """
 
     model: nn.Module
@@ -99,6 +101,7 @@ class TrainTask:
     best_metric: str = "val_add_recall"
     best_higher: bool = True
     best_tiebreak: tuple[tuple[str, bool], ...] = ()
+    summarize: Callable[[dict[str, Any]], dict[str, Any]] | None = None
 
 
 @dataclass
@@ -331,6 +334,8 @@ def fit(
         row.update(_mean_losses(epoch_sums, ctx))
         if _has_validation(task) and ((epoch + 1) % config.val_every == 0 or epoch + 1 == config.epochs):
             row.update(validate(task, model, ctx, per_rank, config.workers))
+            if task.summarize is not None:
+                row.update(task.summarize(row))
         row["time_s"] = time.perf_counter() - t0
         history.append(row)
         is_best = _is_better(row, best, task)
@@ -404,7 +409,10 @@ def _load_for_resume(path: Path, task: TrainTask, config: TrainConfig, ctx: D.Di
         try:
             state = load_checkpoint(path, obj_id=task.obj_id, fingerprint=task.fingerprint,
                                     map_location="cpu")
-            saved = TrainConfig.from_dict(state["config"])
+            try:
+                saved = type(config).from_dict(state["config"])
+            except (TypeError, ValueError) as e:
+                raise CheckpointError(f"{path}: not a run of this kind ({e})") from None
             diffs = config.training_differences(saved)
             if diffs:
                 detail = ", ".join(f"{k}: saved {getattr(saved, k)!r}, now {getattr(config, k)!r}" for k in diffs)

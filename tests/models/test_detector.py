@@ -162,3 +162,20 @@ def test_training_lowers_loss_and_reaches_every_parameter():
     det.eval()
     dets = det.detect(images, score_threshold=0.05)
     assert len(dets) == 2 and all(d.boxes.dtype == torch.float32 for d in dets)
+
+
+def test_detect_restricted_to_some_objects():
+    torch.manual_seed(0)
+    det = CenterNetDetector(IDS, input_size=(64, 48)).eval()
+    with torch.no_grad():
+        det.heatmap.bias.copy_(torch.tensor([5.0, -20.0, 2.0]))  # object 1 everywhere, 8 weaker, 5 never
+    image = torch.rand(1, 3, 96, 128)
+    every = det.detect(image, k=100, score_threshold=0.5)[0]
+    only8 = det.detect(image, k=10, score_threshold=0.0, obj_ids=[8])[0]
+    assert set(every.obj_ids.tolist()) == {1, 8} and every.obj_ids[0] == 1
+    assert only8.obj_ids.tolist() == [8] * len(only8.obj_ids) and len(only8.boxes) > 0
+    same = det.detect(image, k=10, score_threshold=0.0, obj_ids=[8, 5, 8])[0]
+    assert set(same.obj_ids.tolist()) <= {5, 8}
+    for bad in ([], [2]):
+        with pytest.raises(ValueError, match="obj_ids: expected a non-empty subset of"):
+            det.detect(image, obj_ids=bad)
