@@ -384,7 +384,8 @@ def build_detector_task(config: DetectorConfig) -> TrainTask:
         val_set = DetectionImages(config.bop_root, config.dataset, val_split, images=val_keys, **common)
     torch.manual_seed(config.seed)
     model = CenterNetDetector(config.obj_ids, input_size=config.input_size)
-    fingerprint = f"detector:{','.join(map(str, config.obj_ids))}:{config.input_width}x{config.input_height}"
+    # the config check of a resume names any other difference (objects, input size)
+    fingerprint = "detector"
     return TrainTask(model=model, train_set=train_set, losses=DetectorLosses(), val_set=val_set,
                      evaluate=DetectorEvaluation(config.score_threshold, config.iou_threshold),
                      obj_id=config.obj_ids[0], fingerprint=fingerprint, best_metric="val_f1", best_higher=True,
