@@ -201,7 +201,6 @@ def make_frame(estimator: PoseEstimator, case: str):
     """
 
     def frame(scene) -> tuple[int, float]:
-        estimator.object_workers = 1 if case == "all_sequential" else None
         if case == "one":
             dets = None if estimator.detector is not None else scene["boxes"][:1]
             return len(estimator.predict(scene["image"], scene["K"], dets)), 0.0
@@ -219,6 +218,7 @@ def run_case(estimator: PoseEstimator, scenes: list[dict], case: str, frames: in
     """Times ``frames`` frames (after ``warmup``) of one case; returns latency statistics and stages."""
     hooks = StageHooks(estimator)
     frame = make_frame(estimator, case)
+    estimator.object_workers = 1 if case == "all_sequential" else None
     try:
         for i in range(warmup):
             frame(scenes[i % len(scenes)])
@@ -235,6 +235,7 @@ def run_case(estimator: PoseEstimator, scenes: list[dict], case: str, frames: in
             parts.append(frame_parts(estimator.last_timings, hooks, t_detect, wall))
     finally:
         hooks.remove()
+        estimator.object_workers = None
     median_parts = {k: statistics.median(p[k] for p in parts) for k in PARTS}
     median = statistics.median(walls)
     return {
@@ -497,7 +498,6 @@ def main(argv: list[str] | None = None) -> int:
         pymeshpose.set_num_threads(max(threads))
         leak = leak_check(estimator, scenes, args.leak_frames)
     memory = {"peak_rss_mb": peak_rss_mb(), "leak": leak}
-    estimator.object_workers = None
     agreement = {"postprocess": postprocess_agreement(estimator, scenes, args.agreement_images),
                  "objects_in_parallel": parallel_agreement(estimator, scenes, args.agreement_images),
                  "network": network_agreement(estimator, scenes, args.agreement_images)}

@@ -60,12 +60,13 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import torch
 
+from pymeshpose import _core
 from pymeshpose.data.crops import crop_roi, roi_matrix
 from pymeshpose.data.objects import ObjectModel
 from pymeshpose.models.localizer import decode_centroid, gaussian_heatmap
 from pymeshpose.geometry.lifting import MASK_MIN_FRACTION, drop_speckle, lift_network_outputs
 
-__all__ = ["Pose", "PoseEstimator", "clean_masks", "parse_detections", "roi_from_box"]
+__all__ = ["Pose", "PoseEstimator", "clean_masks", "coco_to_box", "parse_detections", "roi_from_box"]
 
 #: Residual scale of the score, as a fraction of the object's diameter (module docstring).
 SCORE_ALPHA = 0.05
@@ -218,8 +219,7 @@ def parse_detections(detections) -> list[tuple[int, np.ndarray, float | None]]:
         if "box" in d:
             box = _check_box(d["box"], k)
         elif "bbox" in d:
-            x, y, w, h = _check_box(d["bbox"], k, xywh=True)
-            box = np.array([x - 0.5, y - 0.5, x + w - 0.5, y + h - 0.5])
+            box = coco_to_box(_check_box(d["bbox"], k, xywh=True))
         else:
             raise ValueError(
                 f"detections[{k}]: expected a 'box' (x0, y0, x1, y1) or a 'bbox' [x, y, w, h], got keys {sorted(d)}"
@@ -227,6 +227,13 @@ def parse_detections(detections) -> list[tuple[int, np.ndarray, float | None]]:
         score = d.get("score")
         out.append((int(obj_id), box, None if score is None else float(score)))
     return out
+
+
+def coco_to_box(bbox: Sequence[float]) -> np.ndarray:
+    """A BOP/COCO box [x, y, w, h] (integer pixel edges) as (x0, y0, x1, y1) in the continuous pixel
+    coordinates of this module (pixel centres at integers): (x - 0.5, y - 0.5, x + w - 0.5, y + h - 0.5)."""
+    x, y, w, h = (float(v) for v in bbox)
+    return np.array([x - 0.5, y - 0.5, x + w - 0.5, y + h - 0.5])
 
 
 def _check_box(box, k: int, xywh: bool = False) -> np.ndarray:
@@ -581,8 +588,6 @@ class PoseEstimator:
 
     def _estimate_on_threads(self, threads: int, image, K, obj_id, boxes, scores):
         # intra-op thread counts are per thread (OpenMP's): set once per worker thread and setting
-        from pymeshpose import _core
-
         changed = False
         if torch.get_num_threads() != threads:
             torch.set_num_threads(threads)
@@ -601,9 +606,10 @@ class PoseEstimator:
         device = next(self.detector.parameters()).device
         x = torch.from_numpy(np.ascontiguousarray(image)).to(device).permute(2, 0, 1)[None].float() / 255.0
         # only the objects this estimator has a network for (a detector may know more)
-        wanted = [i for i in self.detector.object_ids.tolist() if i in self._nets] or None
+        known = self.detector.object_ids.tolist()
+        wanted = [i for i in known if i in self._nets]
         return self.detector.detect(x, k=self.max_detections, score_threshold=self.detector_threshold,
-                                    obj_ids=wanted)[0]
+                                    obj_ids=wanted if 0 < len(wanted) < len(known) else None)[0]
 
     @torch.inference_mode()
     def estimate(

@@ -143,6 +143,33 @@ void require_finite(const T* x, py::ssize_t count, const char* message) {
   for (py::ssize_t i = 0; i < count; ++i) require(std::isfinite(static_cast<double>(x[i])), message);
 }
 
+// The argument checks lift_mask_box and lift_network_outputs share: shapes of R_allo (B, 3, 3),
+// uv (B, 2), K (1 or B, 3, 3), points (N, 3), and the scalars; returns B.
+template <typename T, typename P>
+py::ssize_t check_lift_arguments(const Array<T>& R_allo, const Array<T>& uv, const Array<P>& K,
+                                 const Array<P>& points, double reference_distance, int64_t iterations) {
+  check_shape(R_allo, "R_allo", {-1, 3, 3});
+  const py::ssize_t B = R_allo.shape(0);
+  check_shape(uv, "uv", {B, 2});
+  check_shape(K, "K", {-1, 3, 3});
+  require(K.shape(0) == 1 || K.shape(0) == B,
+          "K: expected leading size 1 or " + std::to_string(B) + ", got " + std::to_string(K.shape(0)));
+  check_shape(points, "points", {-1, 3});
+  require(iterations >= 1, "iterations: expected an integer >= 1, got " + std::to_string(iterations));
+  require(reference_distance > 0 && std::isfinite(reference_distance),
+          "reference_distance: expected a distance > 0 (mm), got " + std::to_string(reference_distance));
+  return B;
+}
+
+// Their value checks: K a pinhole matrix, R_allo, uv and points finite.
+template <typename T, typename P>
+void check_lift_values(const Array<T>& R_allo, const Array<T>& uv, const Array<P>& K, const Array<P>& points) {
+  check_intrinsics(K.data(), K.shape(0));
+  require_finite(R_allo.data(), R_allo.size(), "R_allo: expected finite values, got NaN or inf");
+  require_finite(uv.data(), uv.size(), "uv: expected finite values, got NaN or inf");
+  require_finite(points.data(), points.size(), "points: expected finite values, got NaN or inf");
+}
+
 }  // namespace
 
 template <typename T, typename O>
@@ -166,28 +193,16 @@ template <typename T>
 void lift_mask_box(const Array<T>& R_allo, const Array<T>& uv, const Array<T>& box_diagonal, const Array<T>& K,
                    const Array<T>& points, double reference_distance, int64_t iterations, const Array<T>& R,
                    const Array<T>& t) {
-  check_shape(R_allo, "R_allo", {-1, 3, 3});
-  const py::ssize_t B = R_allo.shape(0);
-  check_shape(uv, "uv", {B, 2});
+  const py::ssize_t B = check_lift_arguments(R_allo, uv, K, points, reference_distance, iterations);
   check_shape(box_diagonal, "box_diagonal", {B});
-  check_shape(K, "K", {-1, 3, 3});
-  require(K.shape(0) == 1 || K.shape(0) == B,
-          "K: expected leading size 1 or " + std::to_string(B) + ", got " + std::to_string(K.shape(0)));
-  check_shape(points, "points", {-1, 3});
-  require(iterations >= 1, "iterations: expected an integer >= 1, got " + std::to_string(iterations));
-  require(reference_distance > 0 && std::isfinite(reference_distance),
-          "reference_distance: expected a distance > 0 (mm), got " + std::to_string(reference_distance));
   T* R_out = out_ptr(R, "R", {B, 3, 3});
   T* t_out = out_ptr(t, "t", {B, 3});
-  check_intrinsics(K.data(), K.shape(0));
+  check_lift_values(R_allo, uv, K, points);
   const T* ra = R_allo.data();
   const T* px = uv.data();
   const T* pts = points.data();
   const T* box = box_diagonal.data();
   const py::ssize_t n = points.shape(0);
-  require_finite(ra, 9 * B, "R_allo: expected finite values, got NaN or inf");
-  require_finite(px, 2 * B, "uv: expected finite values, got NaN or inf");
-  require_finite(pts, 3 * n, "points: expected finite values, got NaN or inf");
   for (py::ssize_t b = 0; b < B; ++b) {
     double K9[9], Ra9[9], Rb[9], tb[3];
     const T* kp = K.data() + 9 * (K.shape(0) == 1 ? 0 : b);
@@ -204,33 +219,21 @@ void lift_network_outputs(const Array<T>& R_allo, const Array<T>& uv, const Arra
                           const Array<double>& points, double threshold, double reference_distance,
                           int64_t iterations, double min_fraction, const Array<double>& R_a, const Array<double>& R,
                           const Array<double>& t) {
-  check_shape(R_allo, "R_allo", {-1, 3, 3});
-  const py::ssize_t B = R_allo.shape(0);
-  check_shape(uv, "uv", {B, 2});
+  const py::ssize_t B = check_lift_arguments(R_allo, uv, K, points, reference_distance, iterations);
   if (mask.ndim() == 4) check_shape(mask, "mask", {B, 1, -1, -1});
   else check_shape(mask, "mask", {B, -1, -1});
   const py::ssize_t H = mask.shape(mask.ndim() - 2), W = mask.shape(mask.ndim() - 1);
-  check_shape(K, "K", {-1, 3, 3});
-  require(K.shape(0) == 1 || K.shape(0) == B,
-          "K: expected leading size 1 or " + std::to_string(B) + ", got " + std::to_string(K.shape(0)));
-  check_shape(points, "points", {-1, 3});
   require(points.shape(0) >= 1, "points: expected at least one model point, got shape (0, 3)");
-  require(iterations >= 1, "iterations: expected an integer >= 1, got " + std::to_string(iterations));
-  require(reference_distance > 0 && std::isfinite(reference_distance),
-          "reference_distance: expected a distance > 0 (mm), got " + std::to_string(reference_distance));
   require(min_fraction >= 0 && min_fraction <= 1,
           "min_fraction: expected a fraction in [0, 1], got " + std::to_string(min_fraction));
   double* ra_out = out_ptr(R_a, "R_a", {B, 3, 3});
   double* R_out = out_ptr(R, "R", {B, 3, 3});
   double* t_out = out_ptr(t, "t", {B, 3});
-  check_intrinsics(K.data(), K.shape(0));
+  check_lift_values(R_allo, uv, K, points);
   const T* ra = R_allo.data();
   const T* px = uv.data();
   const double* pts = points.data();
   const py::ssize_t n = points.shape(0);
-  require_finite(ra, 9 * B, "R_allo: expected finite values, got NaN or inf");
-  require_finite(px, 2 * B, "uv: expected finite values, got NaN or inf");
-  require_finite(pts, 3 * n, "points: expected finite values, got NaN or inf");
   const M thr = static_cast<M>(threshold);
   std::vector<Run> runs;
   std::vector<int64_t> parent;

@@ -81,73 +81,51 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     # Imported here: --help and usage errors stay fast and need no torch.
-    import torch
-
-    import pymeshpose
-    from pymeshpose.train import CheckpointError, DatasetError, TrainConfig, load_config, train
+    from pymeshpose.train import TrainConfig, load_config, train
 
     run_dir = Path(args.out)
     given = {_FIELDS[k]: v for k, v in vars(args).items() if k in _FIELDS}
     if args.detector:
-        return _train_detector(args, run_dir, given)
+        from pymeshpose.train.detector import DetectorConfig, load_detector_config, train_detector
+
+        pose_only = sorted(k for k in given if k in _POSE_ONLY)
+        if pose_only:
+            flags = ", ".join("--" + k.replace("_", "-") for k in pose_only)
+            return _fail(f"{flags}: pose-network options; the detector does not take them")
+        if "obj_id" in given:
+            given["obj_ids"] = tuple(given.pop("obj_id"))
+        code = _run(args, run_dir, given, DetectorConfig, load_detector_config, train_detector, "--detector ")
+        if code == 0:
+            print(f"detector: {run_dir / 'detector.pt'}")
+        return code
     if "obj_id" in given:
         if len(given["obj_id"]) != 1:
             return _fail(f"--obj: a pose network is trained for one object, got {len(given['obj_id'])} "
                          "(--detector trains one detector for several)")
         given["obj_id"] = given["obj_id"][0]
-    try:
-        if args.resume:
-            saved = run_dir / "config.json"
-            if not saved.is_file():
-                return _fail(f"--resume: {saved} not found; nothing to resume in {run_dir}")
-            config = load_config(saved).replace(**given)
-        else:
-            config = TrainConfig(**given)
-        if config.device.startswith("cuda") and not torch.cuda.is_available():
-            return _fail("--device cuda: torch sees no CUDA device (a CPU-only torch build, or no GPU)")
-        if "threads" in args:
-            pymeshpose.set_num_threads(args.threads)
-    except (ValueError, TypeError) as e:
-        return _fail(str(e))
-    try:
-        train(config, run_dir, resume=args.resume)
-    except (DatasetError, CheckpointError, FileExistsError) as e:
-        return _fail(str(e))
-    except FloatingPointError as e:
-        print(f"pymeshpose train: error: {e}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print(f"pymeshpose train: interrupted; continue with: pymeshpose train --out {run_dir} --resume",
-              file=sys.stderr)
-        return 130
-    return 0
+    return _run(args, run_dir, given, TrainConfig, load_config, train, "")
 
 
 # the pose-network flags that mean nothing for the detector
 _POSE_ONLY = {"roi_size", "mesh_vertices", "mesh_levels", "lambda_m", "lambda_p", "pose_warmup"}
 
 
-def _train_detector(args, run_dir: Path, given: dict) -> int:
+def _run(args, run_dir: Path, given: dict, config_type, load_saved, run, flags: str) -> int:
+    """Builds the config (a new one from ``given``, or the saved one of ``--resume`` with ``given``
+    applied), then ``run(config, run_dir, resume=...)``; the exit code, errors on stderr."""
     import torch
 
     import pymeshpose
     from pymeshpose.train import CheckpointError, DatasetError
-    from pymeshpose.train.detector import DetectorConfig, load_detector_config, train_detector
 
-    pose_only = sorted(k for k in given if k in _POSE_ONLY)
-    if pose_only:
-        flags = ", ".join("--" + k.replace("_", "-") for k in pose_only)
-        return _fail(f"{flags}: pose-network options; the detector does not take them")
-    if "obj_id" in given:
-        given["obj_ids"] = tuple(given.pop("obj_id"))
     try:
         if args.resume:
             saved = run_dir / "config.json"
             if not saved.is_file():
                 return _fail(f"--resume: {saved} not found; nothing to resume in {run_dir}")
-            config = load_detector_config(saved).replace(**given)
+            config = load_saved(saved).replace(**given)
         else:
-            config = DetectorConfig(**given)
+            config = config_type(**given)
         if config.device.startswith("cuda") and not torch.cuda.is_available():
             return _fail("--device cuda: torch sees no CUDA device (a CPU-only torch build, or no GPU)")
         if "threads" in args:
@@ -155,17 +133,16 @@ def _train_detector(args, run_dir: Path, given: dict) -> int:
     except (ValueError, TypeError) as e:
         return _fail(str(e))
     try:
-        train_detector(config, run_dir, resume=args.resume)
+        run(config, run_dir, resume=args.resume)
     except (DatasetError, CheckpointError, FileExistsError) as e:
         return _fail(str(e))
     except FloatingPointError as e:
         print(f"pymeshpose train: error: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print(f"pymeshpose train: interrupted; continue with: pymeshpose train --detector --out {run_dir} --resume",
+        print(f"pymeshpose train: interrupted; continue with: pymeshpose train {flags}--out {run_dir} --resume",
               file=sys.stderr)
         return 130
-    print(f"detector: {run_dir / 'detector.pt'}")
     return 0
 
 

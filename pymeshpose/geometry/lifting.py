@@ -250,7 +250,7 @@ def lift_network_outputs(
             raise ValueError(f"iterations: expected an integer >= 1, got {iterations!r}")
         b = R_allo.shape[0]
         R_a, R, t = np.empty((b, 3, 3)), np.empty((b, 3, 3)), np.empty((b, 3))
-        # (this path's Python cost, ~25 us at batch 1, is most of the lifting's: numpy views, no copies)
+        # numpy views, no copies: this Python side (~45 us at batch 1) still costs more than the kernel (~26 us)
         _core.lift_network_outputs(_array(R_allo), _array(uv), _array(mask), _array(K if K.dim() == 3 else K[None]),
                                    _array(points), float(threshold), float(reference_distance), iterations,
                                    _check_fraction(min_fraction), R_a, R, t)

@@ -102,38 +102,18 @@ class TrainConfig:
     progress: bool = True
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            expected = _TYPES[f.name]
-            if expected is float and _is_int(value):
-                object.__setattr__(self, f.name, float(value))
-                value = float(value)
-            if value is None and f.name == "val_split":
-                continue
-            if not _has_type(value, expected):
-                raise TypeError(f"{f.name}: expected {expected.__name__}, got {type(value).__name__} {value!r}")
-            if expected is float and not math.isfinite(value):
-                raise ValueError(f"{f.name}: expected a finite number, got {value!r}")
-        positive = ("epochs", "batch_size", "roi_size", "lr", "mesh_levels", "val_every")
-        for name in positive:
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{name}: expected a value > 0, got {getattr(self, name)!r}")
-        non_negative = ("weight_decay", "lr_step", "lr_gamma", "grad_clip", "checkpoint_every", "workers", "obj_id",
-                        "lambda_s", "lambda_g", "lambda_p", "lambda_m", "lambda_c", "lambda_v", "lambda_e",
-                        "lambda_l", "pose_warmup", "add_threshold", "proj_threshold", "seed")
-        for name in non_negative:
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name}: expected a value >= 0, got {getattr(self, name)!r}")
+        check_field_types(self, _TYPES)
+        check_signs(self, positive=("epochs", "batch_size", "roi_size", "lr", "mesh_levels", "val_every"),
+                    non_negative=("weight_decay", "lr_step", "lr_gamma", "grad_clip", "checkpoint_every", "workers",
+                                  "obj_id", "lambda_s", "lambda_g", "lambda_p", "lambda_m", "lambda_c", "lambda_v",
+                                  "lambda_e", "lambda_l", "pose_warmup", "add_threshold", "proj_threshold", "seed"))
         if self.mesh_vertices < 4 or self.mesh_factor < 2:
             raise ValueError(f"mesh_vertices, mesh_factor: expected >= 4 and >= 2, got {self.mesh_vertices}, "
                              f"{self.mesh_factor}")
         if self.mesh_vertices / self.mesh_factor ** (self.mesh_levels - 1) < 4:
             raise ValueError(f"mesh_levels: the coarsest of {self.mesh_levels} levels would have "
                              f"{self.mesh_vertices} / {self.mesh_factor}^{self.mesh_levels - 1} < 4 vertices")
-        if not 0.0 <= self.val_fraction < 1.0:
-            raise ValueError(f"val_fraction: expected a value in [0, 1), got {self.val_fraction!r}")
-        if self.device.split(":")[0] not in ("cpu", "cuda"):
-            raise ValueError(f"device: expected 'cpu' or 'cuda', got {self.device!r}")
+        check_runtime(self)
 
     def to_dict(self) -> dict[str, Any]:
         """The config as a plain dict of str, int, float, bool and None (JSON and weights_only safe)."""
@@ -155,8 +135,7 @@ class TrainConfig:
 
     def training_differences(self, other: "TrainConfig") -> list[str]:
         """Names of the fields, other than the runtime ones, whose values differ from ``other``'s."""
-        return [f.name for f in fields(self)
-                if f.name not in RUNTIME_FIELDS and getattr(self, f.name) != getattr(other, f.name)]
+        return training_differences(self, other)
 
 
 def save_config(config: TrainConfig, path: str | Path) -> None:
@@ -168,6 +147,11 @@ def save_config(config: TrainConfig, path: str | Path) -> None:
 
 def load_config(path: str | Path) -> TrainConfig:
     """Reads a config written by :func:`save_config`."""
+    return TrainConfig.from_dict(read_config_json(path))
+
+
+def read_config_json(path: str | Path) -> dict[str, Any]:
+    """The JSON object of a config file (RUN_DIR/config.json); ValueError naming the file otherwise."""
     path = Path(path)
     try:
         d = json.loads(path.read_text())
@@ -175,7 +159,59 @@ def load_config(path: str | Path) -> TrainConfig:
         raise ValueError(f"{path}: not a readable config file ({e})") from None
     if not isinstance(d, dict):
         raise ValueError(f"{path}: expected a JSON object, got {type(d).__name__}")
-    return TrainConfig.from_dict(d)
+    return d
+
+
+# -- validation shared by the run configurations (TrainConfig, the detector's DetectorConfig) ----
+
+
+def field_types(cls) -> dict[str, type]:
+    """{field: the type its values must have} of a config dataclass (``str | None`` -> str; other
+    annotations, e.g. tuples, -> object: checked by the class itself)."""
+    names = {"str": str, "int": int, "float": float, "bool": bool, "str | None": str}
+    return {f.name: names.get(f.type, object) for f in fields(cls)}
+
+
+def check_field_types(config, types: Mapping[str, type]) -> None:
+    """Type-checks a frozen config's fields (ints given for floats become floats; floats must be
+    finite; ``val_split`` may be None); TypeError / ValueError naming the field."""
+    for f in fields(config):
+        value, expected = getattr(config, f.name), types[f.name]
+        if expected is object:
+            continue
+        if expected is float and _is_int(value):
+            value = float(value)
+            object.__setattr__(config, f.name, value)
+        if value is None and f.name == "val_split":
+            continue
+        if not _has_type(value, expected):
+            raise TypeError(f"{f.name}: expected {expected.__name__}, got {type(value).__name__} {value!r}")
+        if expected is float and not math.isfinite(value):
+            raise ValueError(f"{f.name}: expected a finite number, got {value!r}")
+
+
+def check_signs(config, positive=(), non_negative=()) -> None:
+    """ValueError naming the first field of ``positive`` that is <= 0 or of ``non_negative`` < 0."""
+    for name in positive:
+        if getattr(config, name) <= 0:
+            raise ValueError(f"{name}: expected a value > 0, got {getattr(config, name)!r}")
+    for name in non_negative:
+        if getattr(config, name) < 0:
+            raise ValueError(f"{name}: expected a value >= 0, got {getattr(config, name)!r}")
+
+
+def check_runtime(config) -> None:
+    """The fields every run configuration shares: ``val_fraction`` in [0, 1), ``device``."""
+    if not 0.0 <= config.val_fraction < 1.0:
+        raise ValueError(f"val_fraction: expected a value in [0, 1), got {config.val_fraction!r}")
+    if config.device.split(":")[0] not in ("cpu", "cuda"):
+        raise ValueError(f"device: expected 'cpu' or 'cuda', got {config.device!r}")
+
+
+def training_differences(config, other) -> list[str]:
+    """Names of the fields, other than :data:`RUNTIME_FIELDS`, whose values differ between two configs."""
+    return [f.name for f in fields(config)
+            if f.name not in RUNTIME_FIELDS and getattr(config, f.name) != getattr(other, f.name)]
 
 
 def _is_int(v: Any) -> bool:
@@ -188,7 +224,4 @@ def _has_type(v: Any, expected: type) -> bool:
     return isinstance(v, expected)
 
 
-_TYPES: dict[str, type] = {
-    f.name: {"str": str, "int": int, "float": float, "bool": bool, "str | None": str}[f.type]
-    for f in fields(TrainConfig)
-}
+_TYPES: dict[str, type] = field_types(TrainConfig)

@@ -24,9 +24,7 @@ IoU >= ``iou_threshold``:
 from __future__ import annotations
 
 import dataclasses
-import json
-import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -35,8 +33,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from pymeshpose.inference import coco_to_box
 from pymeshpose.train import distributed as D
-from pymeshpose.train.config import RUNTIME_FIELDS
+from pymeshpose.train.config import (check_field_types, check_runtime, check_signs, field_types, read_config_json,
+                                     training_differences)
 from pymeshpose.train.loop import FitResult, TrainTask, fit
 
 #: Ground-truth boxes per image kept for validation (padded to this many, so batches stack).
@@ -94,36 +94,17 @@ class DetectorConfig:
             raise TypeError(f"obj_ids: expected a sequence of integers, got {ids!r}")
         if len(set(self.obj_ids)) != len(self.obj_ids) or any(i < 0 for i in self.obj_ids):
             raise ValueError(f"obj_ids: expected distinct ids >= 0, got {list(self.obj_ids)}")
-        for f in fields(self):
-            if f.name == "obj_ids":
-                continue
-            value, expected = getattr(self, f.name), _TYPES[f.name]
-            if expected is float and isinstance(value, int) and not isinstance(value, bool):
-                value = float(value)
-                object.__setattr__(self, f.name, value)
-            if value is None and f.name == "val_split":
-                continue
-            ok = isinstance(value, expected) and not (expected is int and isinstance(value, bool))
-            if not ok:
-                raise TypeError(f"{f.name}: expected {expected.__name__}, got {type(value).__name__} {value!r}")
-            if expected is float and not math.isfinite(value):
-                raise ValueError(f"{f.name}: expected a finite number, got {value!r}")
-        for name in ("epochs", "batch_size", "lr", "val_every"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{name}: expected a value > 0, got {getattr(self, name)!r}")
-        for name in ("weight_decay", "lr_step", "lr_gamma", "grad_clip", "checkpoint_every", "workers", "seed"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name}: expected a value >= 0, got {getattr(self, name)!r}")
+        check_field_types(self, _TYPES)
+        check_signs(self, positive=("epochs", "batch_size", "lr", "val_every"),
+                    non_negative=("weight_decay", "lr_step", "lr_gamma", "grad_clip", "checkpoint_every", "workers",
+                                  "seed"))
         for name in ("input_width", "input_height"):
             if getattr(self, name) <= 0 or getattr(self, name) % 8:
                 raise ValueError(f"{name}: expected a positive multiple of 8, got {getattr(self, name)!r}")
         for name in ("min_visib_fract", "score_threshold", "iou_threshold"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name}: expected a value in [0, 1], got {getattr(self, name)!r}")
-        if not 0.0 <= self.val_fraction < 1.0:
-            raise ValueError(f"val_fraction: expected a value in [0, 1), got {self.val_fraction!r}")
-        if self.device.split(":")[0] not in ("cpu", "cuda"):
-            raise ValueError(f"device: expected 'cpu' or 'cuda', got {self.device!r}")
+        check_runtime(self)
 
     @property
     def input_size(self) -> tuple[int, int]:
@@ -157,33 +138,15 @@ class DetectorConfig:
 
     def training_differences(self, other: DetectorConfig) -> list[str]:
         """Names of the fields, other than the runtime ones, whose values differ from ``other``'s."""
-        return [f.name for f in fields(self)
-                if f.name not in RUNTIME_FIELDS and getattr(self, f.name) != getattr(other, f.name)]
+        return training_differences(self, other)
 
 
-_TYPES: dict[str, type] = {
-    f.name: {"str": str, "int": int, "float": float, "bool": bool, "str | None": str}.get(f.type, object)
-    for f in fields(DetectorConfig)
-}
+_TYPES: dict[str, type] = field_types(DetectorConfig)
 
 
 def load_detector_config(path: str | Path) -> DetectorConfig:
     """Reads RUN_DIR/config.json of a detector run."""
-    path = Path(path)
-    try:
-        d = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as e:
-        raise ValueError(f"{path}: not a readable config file ({e})") from None
-    if not isinstance(d, dict):
-        raise ValueError(f"{path}: expected a JSON object, got {type(d).__name__}")
-    return DetectorConfig.from_dict(d)
-
-
-def coco_to_box(bbox: Sequence[float]) -> np.ndarray:
-    """BOP/COCO [x, y, w, h] (integer pixel edges) -> (x0, y0, x1, y1) in continuous pixel coordinates
-    (pixel centres at integers), as :func:`pymeshpose.inference.parse_detections` reads it."""
-    x, y, w, h = (float(v) for v in bbox)
-    return np.array([x - 0.5, y - 0.5, x + w - 0.5, y + h - 0.5])
+    return DetectorConfig.from_dict(read_config_json(path))
 
 
 def resize_for_detector(image: np.ndarray, input_size: tuple[int, int]) -> torch.Tensor:
@@ -227,7 +190,9 @@ class DetectionImages(torch.utils.data.Dataset):
 
     def boxes(self, index: int) -> tuple[np.ndarray, np.ndarray]:
         """The target boxes (N, 4) (x0, y0, x1, y1) pixels and their object ids (N,) of image ``index``."""
-        img = self.bop.image(*self.keys[index])
+        return self._boxes_of(self.bop.image(*self.keys[index]))
+
+    def _boxes_of(self, img) -> tuple[np.ndarray, np.ndarray]:
         boxes, ids = [], []
         for inst in img.instances:
             if inst.obj_id not in self.obj_ids or inst.bbox_visib is None:
@@ -244,12 +209,13 @@ class DetectionImages(torch.utils.data.Dataset):
         """Item ``index``; augmented with ``rng`` when the dataset has an augmentation."""
         from pymeshpose.models.detector import detector_targets
 
-        image = self.bop.image(*self.keys[index]).image
+        img = self.bop.image(*self.keys[index])
+        image = img.image
         height, width = image.shape[:2]
         x = resize_for_detector(image, self.input_size)
         if self.augment is not None and rng is not None:
             x = torch.from_numpy(self.augment(x.permute(1, 2, 0).numpy(), rng)).permute(2, 0, 1).contiguous()
-        boxes, ids = self.boxes(index)
+        boxes, ids = self._boxes_of(img)
         feature = (self.input_size[1] // 8, self.input_size[0] // 8)
         stride = (width / feature[1], height / feature[0])
         targets = detector_targets(torch.from_numpy(boxes).float(), torch.from_numpy(ids), self.obj_ids, feature,
@@ -458,10 +424,10 @@ def evaluate_detector(detector, bop_root, dataset: str, split: str = "test", *, 
     n = len(ds) if max_images is None else min(len(ds), int(max_images))
     device = next(detector.parameters()).device
     for index in range(n):
-        image = ds.bop.image(*ds.keys[index]).image
-        x = torch.from_numpy(np.ascontiguousarray(image)).to(device).permute(2, 0, 1).float() / 255.0
+        img = ds.bop.image(*ds.keys[index])
+        x = torch.from_numpy(np.ascontiguousarray(img.image)).to(device).permute(2, 0, 1).float() / 255.0
         found = detector.detect(x, k=k, score_threshold=score_threshold)[0]
-        boxes, labels = ds.boxes(index)
+        boxes, labels = ds._boxes_of(img)
         hit = match_detections(found.boxes.cpu(), found.scores.cpu(), found.obj_ids.cpu(), torch.from_numpy(boxes),
                                torch.from_numpy(labels), iou_threshold)
         for o in labels.tolist():

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 import torch
 
+from pymeshpose.inference import coco_to_box
 from pymeshpose.train.detector import (
     MAX_BOXES,
     DetectionImages,
     DetectorConfig,
     box_iou,
-    coco_to_box,
     detection_summary,
     evaluate_detector,
     export_detector,
