@@ -1,5 +1,12 @@
 """Procrustes forward + backward against Kabsch through torch.linalg.svd autograd (the best plain
-torch a user would write: batched centring, one bmm, batched SVD, the determinant fix)."""
+torch a user would write: batched centring, one bmm, batched SVD, the determinant fix).
+
+The timed step is the op alone: ``R = fn(src, dst)`` then ``R.backward(G)`` for a fixed upstream
+gradient G, gradients for src and dst. A second row per batch size times it inside a loss,
+``(fn(src, dst) * G).sum().backward()``: the product, the sum and their backward are not Procrustes
+but cost the same for both (about 60 us at 1 thread on the 2-core test machine, where one autograd
+node costs about 10 us), so that row shows how much of the op's speedup a small loss keeps.
+"""
 
 from __future__ import annotations
 
@@ -24,6 +31,14 @@ def torch_kabsch(src: torch.Tensor, dst: torch.Tensor) -> torch.Tensor:
 def _step(fn, src, dst, grad):
     def run():
         src.grad = dst.grad = None
+        fn(src, dst).backward(grad)
+
+    return run
+
+
+def _step_in_loss(fn, src, dst, grad):
+    def run():
+        src.grad = dst.grad = None
         (fn(src, dst) * grad).sum().backward()
 
     return run
@@ -38,8 +53,11 @@ def cases(threads: int, quick: bool) -> list[dict]:
         dst = (src @ q.mT + torch.randn(b, N_POINTS, 3, generator=g)).requires_grad_()
         src.requires_grad_()
         grad = torch.randn(b, 3, 3, generator=g)
-        repeat = 5 if quick else (50 if b <= 64 else 20)
-        ours = median_ms(_step(procrustes, src, dst, grad), repeat=repeat, warmup=2)
-        ref = median_ms(_step(torch_kabsch, src, dst, grad), repeat=repeat, warmup=2)
-        rows.append(row("procrustes", f"fwd+bwd B={b} N={N_POINTS} f32", ours, "torch.linalg.svd Kabsch", ref, target))
+        # a step of ~0.3 ms: 500 of them make the median robust to this machine's bursts of noise
+        repeat = 5 if quick else (500 if b <= 64 else 20)
+        for label, step, goal in (("fwd+bwd", _step, target), ("fwd+bwd in a loss", _step_in_loss, None)):
+            ours = median_ms(step(procrustes, src, dst, grad), repeat=repeat, warmup=5)
+            ref = median_ms(step(torch_kabsch, src, dst, grad), repeat=repeat, warmup=5)
+            rows.append(row("procrustes", f"{label} B={b} N={N_POINTS} f32", ours, "torch.linalg.svd Kabsch", ref,
+                            goal))
     return rows

@@ -15,6 +15,19 @@ def shared_data() -> Path:
     return SHARED_DATA
 
 
+@pytest.fixture(params=[True, False], ids=["simd", "baseline"])
+def simd(request):
+    """Runs a test with the native core's AVX2/FMA float kernels allowed, and once more with them
+    forbidden (the baseline x86-64 code every CPU runs)."""
+    from pymeshpose import _core
+
+    active = _core._allow_simd(request.param)
+    if request.param and not active:
+        pytest.skip("this CPU has no AVX2 + FMA")
+    yield request.param
+    _core._allow_simd(True)
+
+
 def pytest_collection_modifyitems(config, items):
     if not torch.cuda.is_available():
         skip = pytest.mark.skip(reason="needs a CUDA device")

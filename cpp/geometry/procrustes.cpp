@@ -7,9 +7,8 @@
 #include <limits>
 #include <stdexcept>
 #include <type_traits>
-#if defined(__SSE2__)
-#include <emmintrin.h>
-#endif
+
+#include "common/simd.hpp"
 
 namespace pymeshpose {
 
@@ -88,77 +87,23 @@ void accumulate_range(const T* s, const T* d, const T* w, py::ssize_t begin, py:
   }
 }
 
-#if defined(__SSE2__)
-// Four points (12 floats, x0 y0 z0 x1 | y1 z1 x2 y2 | z2 x3 y3 z3) to lanes x = (x0..x3), y, z.
-inline void load_xyz4(const float* p, __m128& x, __m128& y, __m128& z) {
-  const __m128 a = _mm_loadu_ps(p), b = _mm_loadu_ps(p + 4), c = _mm_loadu_ps(p + 8);
-  x = _mm_shuffle_ps(_mm_shuffle_ps(a, a, _MM_SHUFFLE(3, 3, 0, 0)), _mm_shuffle_ps(b, c, _MM_SHUFFLE(1, 1, 2, 2)),
-                     _MM_SHUFFLE(2, 0, 2, 0));
-  y = _mm_shuffle_ps(_mm_shuffle_ps(a, b, _MM_SHUFFLE(0, 0, 1, 1)), _mm_shuffle_ps(b, c, _MM_SHUFFLE(2, 2, 3, 3)),
-                     _MM_SHUFFLE(2, 0, 2, 0));
-  z = _mm_shuffle_ps(_mm_shuffle_ps(a, b, _MM_SHUFFLE(1, 1, 2, 2)), _mm_shuffle_ps(c, c, _MM_SHUFFLE(3, 3, 0, 0)),
-                     _MM_SHUFFLE(2, 0, 2, 0));
-}
-
-inline double lane_sum(__m128 v) {
-  alignas(16) float t[4];
-  _mm_store_ps(t, v);
-  return (static_cast<double>(t[0]) + t[1]) + (static_cast<double>(t[2]) + t[3]);
-}
-
-// The float hot loop by hand: the compiler's strided-load code for the loop above is about twice
-// as slow. Same arithmetic (float lanes, blocks of kFloatBlock points flushed to double); returns
-// the number of points done (a multiple of 4), the caller adds the rest with accumulate_range.
-template <bool Weighted>
-py::ssize_t accumulate_sse(const float* s, const float* d, const float* w, py::ssize_t N, Moments& mo) {
-  const __m128 s0 = _mm_set1_ps(s[0]), s1 = _mm_set1_ps(s[1]), s2 = _mm_set1_ps(s[2]);
-  const __m128 d0 = _mm_set1_ps(d[0]), d1 = _mm_set1_ps(d[1]), d2 = _mm_set1_ps(d[2]);
-  const py::ssize_t n4 = N - N % 4;
-  py::ssize_t i = 0;
-  while (i < n4) {
-    const py::ssize_t stop = i + std::min(kFloatBlock, n4 - i);
-    __m128 acc[15], w_sum = _mm_setzero_ps(), w_min = _mm_setzero_ps();
-    for (auto& v : acc) v = _mm_setzero_ps();
-    for (; i < stop; i += 4) {
-      __m128 x0, x1, x2, y0, y1, y2;
-      load_xyz4(s + 3 * i, x0, x1, x2);
-      load_xyz4(d + 3 * i, y0, y1, y2);
-      x0 = _mm_sub_ps(x0, s0), x1 = _mm_sub_ps(x1, s1), x2 = _mm_sub_ps(x2, s2);
-      y0 = _mm_sub_ps(y0, d0), y1 = _mm_sub_ps(y1, d1), y2 = _mm_sub_ps(y2, d2);
-      if (Weighted) {
-        const __m128 wi = _mm_loadu_ps(w + i);
-        w_sum = _mm_add_ps(w_sum, wi);
-        w_min = _mm_min_ps(w_min, wi);
-        y0 = _mm_mul_ps(wi, y0), y1 = _mm_mul_ps(wi, y1), y2 = _mm_mul_ps(wi, y2);
-        acc[0] = _mm_add_ps(acc[0], _mm_mul_ps(wi, x0));
-        acc[1] = _mm_add_ps(acc[1], _mm_mul_ps(wi, x1));
-        acc[2] = _mm_add_ps(acc[2], _mm_mul_ps(wi, x2));
-      } else {
-        acc[0] = _mm_add_ps(acc[0], x0), acc[1] = _mm_add_ps(acc[1], x1), acc[2] = _mm_add_ps(acc[2], x2);
-      }
-      acc[3] = _mm_add_ps(acc[3], y0), acc[4] = _mm_add_ps(acc[4], y1), acc[5] = _mm_add_ps(acc[5], y2);
-      acc[6] = _mm_add_ps(acc[6], _mm_mul_ps(y0, x0));
-      acc[7] = _mm_add_ps(acc[7], _mm_mul_ps(y0, x1));
-      acc[8] = _mm_add_ps(acc[8], _mm_mul_ps(y0, x2));
-      acc[9] = _mm_add_ps(acc[9], _mm_mul_ps(y1, x0));
-      acc[10] = _mm_add_ps(acc[10], _mm_mul_ps(y1, x1));
-      acc[11] = _mm_add_ps(acc[11], _mm_mul_ps(y1, x2));
-      acc[12] = _mm_add_ps(acc[12], _mm_mul_ps(y2, x0));
-      acc[13] = _mm_add_ps(acc[13], _mm_mul_ps(y2, x1));
-      acc[14] = _mm_add_ps(acc[14], _mm_mul_ps(y2, x2));
-    }
-    for (int k = 0; k < 3; ++k) mo.cs[k] += lane_sum(acc[k]), mo.cd[k] += lane_sum(acc[3 + k]);
-    for (int k = 0; k < 9; ++k) mo.m[k] += lane_sum(acc[6 + k]);
-    if (Weighted) {
-      alignas(16) float t[4];
-      _mm_store_ps(t, w_min);
-      mo.W += lane_sum(w_sum);
-      mo.wmin = std::min({mo.wmin, static_cast<double>(t[0]), static_cast<double>(t[1]), static_cast<double>(t[2]),
-                          static_cast<double>(t[3])});
-    }
-  }
-  return n4;
-}
+#if PYMESHPOSE_X86_SIMD
+// The float point loops by hand (procrustes_loops.inc), twice: for baseline x86-64 and for AVX2 + FMA
+// (chosen at run time, common/simd.hpp); in the FMA copy each product-and-sum is one instruction.
+namespace baseline {
+#define PYMESHPOSE_TARGET
+#define PYMESHPOSE_MADD(a, b, c) _mm_add_ps(_mm_mul_ps(a, b), c)
+#include "geometry/procrustes_loops.inc"
+#undef PYMESHPOSE_MADD
+#undef PYMESHPOSE_TARGET
+}  // namespace baseline
+namespace avx2_fma {
+#define PYMESHPOSE_TARGET __attribute__((target("avx2,fma")))
+#define PYMESHPOSE_MADD(a, b, c) _mm_fmadd_ps(a, b, c)
+#include "geometry/procrustes_loops.inc"
+#undef PYMESHPOSE_MADD
+#undef PYMESHPOSE_TARGET
+}  // namespace avx2_fma
 #endif
 
 template <typename T, bool Weighted>
@@ -166,8 +111,10 @@ Moments accumulate(const T* s, const T* d, const T* w, py::ssize_t N) {
   Moments mo;
   if (N == 0) return mo;
   py::ssize_t done = 0;
-#if defined(__SSE2__)
-  if constexpr (std::is_same<T, float>::value) done = accumulate_sse<Weighted>(s, d, w, N, mo);
+#if PYMESHPOSE_X86_SIMD
+  if constexpr (std::is_same<T, float>::value)
+    done = simd_avx2_fma() ? avx2_fma::accumulate_xyz4<Weighted>(s, d, w, N, mo)
+                           : baseline::accumulate_xyz4<Weighted>(s, d, w, N, mo);
 #endif
   accumulate_range<T, Weighted>(s, d, w, done, N, mo);
   if (!Weighted) mo.W = static_cast<double>(N);
@@ -281,14 +228,14 @@ void procrustes_forward(const Array<T>& src, const Array<T>& dst, const Array<T>
 // first points, so x_i = (src_i - src_0) - c'_src as in the forward, likewise y_i. In T (float lanes
 // for float input: each output is a 3-term dot product, its error stays at the output's rounding).
 template <typename T, bool Weighted, bool GS, bool GD, bool GW>
-void backward_points(const T* s, const T* d, const T* w, py::ssize_t N, const Mat3& GM, const double* c,
-                     T* gs, T* gd, T* gw) {
+void backward_points(const T* s, const T* d, const T* w, py::ssize_t begin, py::ssize_t N, const Mat3& GM,
+                     const double* c, T* gs, T* gd, T* gw) {
   const T g0 = GM(0, 0), g1 = GM(0, 1), g2 = GM(0, 2), g3 = GM(1, 0), g4 = GM(1, 1), g5 = GM(1, 2), g6 = GM(2, 0),
           g7 = GM(2, 1), g8 = GM(2, 2);
   const T s0 = s[0], s1 = s[1], s2 = s[2], d0 = d[0], d1 = d[1], d2 = d[2];
   const T c0 = c[0], c1 = c[1], c2 = c[2], c3 = c[3], c4 = c[4], c5 = c[5];
 #pragma omp simd
-  for (py::ssize_t i = 0; i < N; ++i) {
+  for (py::ssize_t i = begin; i < N; ++i) {
     const T x0 = (s[3 * i] - s0) - c0, x1 = (s[3 * i + 1] - s1) - c1, x2 = (s[3 * i + 2] - s2) - c2;
     const T y0 = (d[3 * i] - d0) - c3, y1 = (d[3 * i + 1] - d1) - c4, y2 = (d[3 * i + 2] - d2) - c5;
     const T wi = Weighted ? w[i] : T(1);
@@ -306,18 +253,39 @@ void backward_points(const T* s, const T* d, const T* w, py::ssize_t N, const Ma
   }
 }
 
+// Points [0, N) of one item; float without the weights' gradient goes to backward_xyz for all but
+// the last point (the compiler's code for the strided loop is about twice as slow).
+template <typename T, bool Weighted, bool GS, bool GD, bool GW>
+void backward_item(const T* s, const T* d, const T* w, py::ssize_t N, const Mat3& GM, const double* c, T* gs,
+                   T* gd, T* gw) {
+  py::ssize_t done = 0;
+#if PYMESHPOSE_X86_SIMD
+  if constexpr (std::is_same<T, float>::value && !GW) {
+    float gm[9], cf[6];
+    for (int k = 0; k < 9; ++k) gm[k] = static_cast<float>(GM.data()[k]);
+    for (int k = 0; k < 6; ++k) cf[k] = static_cast<float>(c[k]);
+    if (simd_avx2_fma())
+      avx2_fma::backward_xyz<Weighted, GS, GD>(s, d, w, N, gm, cf, gs, gd);
+    else
+      baseline::backward_xyz<Weighted, GS, GD>(s, d, w, N, gm, cf, gs, gd);
+    done = N - 1;
+  }
+#endif
+  backward_points<T, Weighted, GS, GD, GW>(s, d, w, done, N, GM, c, gs, gd, gw);
+}
+
 template <typename T, bool Weighted>
 void backward_dispatch(const T* s, const T* d, const T* w, py::ssize_t N, const Mat3& GM, const double* o, T* gs,
                        T* gd, T* gw) {
   const int which = (gs ? 1 : 0) | (gd ? 2 : 0) | (Weighted && gw ? 4 : 0);
   switch (which) {
-    case 1: return backward_points<T, Weighted, true, false, false>(s, d, w, N, GM, o, gs, gd, gw);
-    case 2: return backward_points<T, Weighted, false, true, false>(s, d, w, N, GM, o, gs, gd, gw);
-    case 3: return backward_points<T, Weighted, true, true, false>(s, d, w, N, GM, o, gs, gd, gw);
-    case 4: return backward_points<T, Weighted, false, false, Weighted>(s, d, w, N, GM, o, gs, gd, gw);
-    case 5: return backward_points<T, Weighted, true, false, Weighted>(s, d, w, N, GM, o, gs, gd, gw);
-    case 6: return backward_points<T, Weighted, false, true, Weighted>(s, d, w, N, GM, o, gs, gd, gw);
-    case 7: return backward_points<T, Weighted, true, true, Weighted>(s, d, w, N, GM, o, gs, gd, gw);
+    case 1: return backward_item<T, Weighted, true, false, false>(s, d, w, N, GM, o, gs, gd, gw);
+    case 2: return backward_item<T, Weighted, false, true, false>(s, d, w, N, GM, o, gs, gd, gw);
+    case 3: return backward_item<T, Weighted, true, true, false>(s, d, w, N, GM, o, gs, gd, gw);
+    case 4: return backward_item<T, Weighted, false, false, Weighted>(s, d, w, N, GM, o, gs, gd, gw);
+    case 5: return backward_item<T, Weighted, true, false, Weighted>(s, d, w, N, GM, o, gs, gd, gw);
+    case 6: return backward_item<T, Weighted, false, true, Weighted>(s, d, w, N, GM, o, gs, gd, gw);
+    case 7: return backward_item<T, Weighted, true, true, Weighted>(s, d, w, N, GM, o, gs, gd, gw);
     default: return;
   }
 }

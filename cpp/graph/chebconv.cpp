@@ -1,19 +1,12 @@
 #include "graph/chebconv.hpp"
 
 #include <algorithm>
-#include <atomic>
 #include <memory>
 #include <type_traits>
 #include <vector>
 
-#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
-#define PYMESHPOSE_X86_SIMD 1
-#include <immintrin.h>
-#else
-#define PYMESHPOSE_X86_SIMD 0
-#endif
-
 #include "common/parallel.hpp"
+#include "common/simd.hpp"
 #include "graph/sparse_mm.hpp"
 
 namespace pymeshpose {
@@ -33,28 +26,14 @@ Rows thread_rows(int64_t n, int tid, int nt) {
 }
 
 // ---- SIMD dispatch ---------------------------------------------------------------------------------
-// The wheel is built for baseline x86-64, where Eigen's GEMM only has SSE2. On a CPU with AVX2 and
-// FMA, the float kernels (the recursion step and a 6x16 register-blocked product) instead run code
-// compiled for that target only, chosen at run time; no Eigen template is instantiated with those
-// flags, so nothing is shared between the two. double, and other CPUs, use plain loops and Eigen.
-
-std::atomic<bool> g_simd_allowed{true};
-
-bool cpu_has_avx2_fma() {
-#if PYMESHPOSE_X86_SIMD
-  static const bool has = [] {
-    __builtin_cpu_init();
-    return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
-  }();
-  return has;
-#else
-  return false;
-#endif
-}
+// Eigen's GEMM only has SSE2 in the portable build. On a CPU with AVX2 and FMA (common/simd.hpp), the
+// float kernels (the recursion step and a 6x16 register-blocked product) instead run code compiled
+// for that target only; no Eigen template is instantiated with those flags, so nothing is shared
+// between the two. double, and other CPUs, use plain loops and Eigen.
 
 template <typename T>
 bool use_simd() {
-  return std::is_same<T, float>::value && cpu_has_avx2_fma() && g_simd_allowed.load(std::memory_order_relaxed);
+  return std::is_same<T, float>::value && simd_avx2_fma();
 }
 
 // One step of a Chebyshev recursion for the rows r = b * V + i in [r0, r1), over f features:
@@ -489,10 +468,6 @@ void cheb_conv_backward(const Array<int64_t>& indptr, const Array<int64_t>& indi
   });
 }
 
-bool cheb_conv_allow_simd(bool allow) {
-  g_simd_allowed.store(allow);
-  return use_simd<float>();
-}
 
 #define PYMESHPOSE_INSTANTIATE(T)                                                                                  \
   template void cheb_conv_forward(const Array<int64_t>&, const Array<int64_t>&, const Array<T>&, const Array<T>&, \

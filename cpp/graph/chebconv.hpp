@@ -31,8 +31,5 @@ void cheb_conv_backward(const Array<int64_t>& indptr, const Array<int64_t>& indi
                         const Array<T>& z, const Array<T>& weight, const Array<T>& grad_y, const Array<T>& grad_x,
                         const Array<T>& grad_weight, const Array<T>& grad_bias);
 
-// Test hook: allows (true) or forbids (false) the AVX2/FMA float kernels; returns whether they are used
-// from now on (false on a CPU without them).
-bool cheb_conv_allow_simd(bool allow);
 
 }  // namespace pymeshpose

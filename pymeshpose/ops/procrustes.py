@@ -6,6 +6,7 @@ devices run an equivalent PyTorch path with the same analytic backward.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from pymeshpose import _core
@@ -145,6 +146,7 @@ def _prepare(src, dst, weights, check_values: bool = True):
 
 # shape (0,) tells the kernel "uniform weights" / "gradient not needed"
 _EMPTY = {dt: torch.empty(0, dtype=dt).numpy() for dt in FLOAT_DTYPES}
+_NUMPY_DTYPE = {dt: torch.empty(0, dtype=dt).numpy().dtype for dt in FLOAT_DTYPES}
 
 
 def _np(t: torch.Tensor | None, dtype: torch.dtype):
@@ -154,36 +156,46 @@ def _np(t: torch.Tensor | None, dtype: torch.dtype):
 
 
 class _ProcrustesCore(torch.autograd.Function):
-    """C++ forward and backward on CPU tensors (no copies: ``tensor.numpy()`` shares memory)."""
+    """C++ forward and backward on CPU tensors (no copies: ``tensor.numpy()`` shares memory).
+
+    The outputs and the kernel's per-item state (``aux``) are allocated as numpy arrays and wrapped
+    with ``torch.from_numpy``, which costs a third of ``torch.empty`` + ``.numpy()``: at batch 8 the
+    Python glue is a large part of the op's time. ``aux`` is ours alone, so it is kept on ``ctx``
+    as an array; src, dst and weights go through ``save_for_backward`` (in-place checks, hooks).
+    """
 
     @staticmethod
     def forward(ctx, src, dst, weights):
-        b, dt = src.shape[0], src.dtype
-        rot = torch.empty(b, 3, 3, dtype=dt)
-        aux = torch.empty(b, _AUX, dtype=torch.float64)
-        _core.procrustes_forward(_np(src, dt), _np(dst, dt), _np(weights, dt), rot.numpy(), aux.numpy())
-        ctx.save_for_backward(src, dst, weights, aux)
-        return rot
+        dt = src.dtype
+        b, np_dt = src.shape[0], _NUMPY_DTYPE[dt]
+        rot = np.empty((b, 3, 3), np_dt)
+        aux = np.empty((b, _AUX), np.float64)
+        _core.procrustes_forward(_np(src, dt), _np(dst, dt), _np(weights, dt), rot, aux)
+        ctx.save_for_backward(src, dst, weights)
+        ctx.aux = aux
+        return torch.from_numpy(rot)
 
     @staticmethod
     def backward(ctx, grad_rot):
-        src, dst, weights, aux = ctx.saved_tensors
+        src, dst, weights = ctx.saved_tensors
         dt = src.dtype
+        np_dt = _NUMPY_DTYPE[dt]
         need_src, need_dst, need_w = ctx.needs_input_grad
         grads = (
-            torch.empty_like(src) if need_src else None,
-            torch.empty_like(dst) if need_dst else None,
-            torch.empty_like(weights) if need_w and weights is not None else None,
+            np.empty(src.shape, np_dt) if need_src else None,
+            np.empty(dst.shape, np_dt) if need_dst else None,
+            np.empty(weights.shape, np_dt) if need_w and weights is not None else None,
         )
+        empty = _EMPTY[dt]
         _core.procrustes_backward(
             _np(src, dt),
             _np(dst, dt),
             _np(weights, dt),
-            aux.numpy(),
+            ctx.aux,
             _np(grad_rot.contiguous(), dt),
-            *(_np(g, dt) for g in grads),
+            *(empty if g is None else g for g in grads),
         )
-        return grads
+        return tuple(None if g is None else torch.from_numpy(g) for g in grads)
 
 
 class _ProcrustesTorch:

@@ -42,16 +42,6 @@ def nonsymmetric_csr(v, dtype=torch.float64, seed=1):
     return dense.to_sparse_csr()
 
 
-@pytest.fixture(params=[True, False], ids=["simd", "baseline"])
-def simd(request):
-    """Runs a test with the AVX2/FMA float kernels allowed, and once more with them forbidden."""
-    active = _core._cheb_conv_allow_simd(request.param)
-    if request.param and not active:
-        pytest.skip("this CPU has no AVX2 + FMA")
-    yield
-    _core._cheb_conv_allow_simd(True)
-
-
 TOL = {torch.float32: dict(rtol=2e-4, atol=2e-4), torch.float64: dict(rtol=1e-10, atol=1e-10)}
 
 
@@ -95,16 +85,16 @@ class TestChebConv:
         assert gradcheck(lambda x, w, b: _cheb_conv_torch(x, lap, w, b), (x, w, b), fast_mode=True)
 
     def test_float32_simd_equals_baseline(self):
-        if not _core._cheb_conv_allow_simd(True):
+        if not _core._allow_simd(True):
             pytest.skip("this CPU has no AVX2 + FMA")
         lap = sphere_lap(2, torch.float32)
         x, w, b = inputs(lap.shape[0], 40, 24, 5, dtype=torch.float32, grad=True)
         runs = []
         for allow in (True, False):
-            _core._cheb_conv_allow_simd(allow)
+            _core._allow_simd(allow)
             y = cheb_conv(x, lap, w, b)
             runs.append((y, *torch.autograd.grad(y, (x, w, b), torch.ones_like(y))))
-        _core._cheb_conv_allow_simd(True)
+        _core._allow_simd(True)
         for a, r in zip(*runs):
             torch.testing.assert_close(a, r, rtol=1e-5, atol=1e-5)
 

@@ -337,3 +337,50 @@ def test_kernel_detects_bad_values_at_any_position(dtype, index):
     bad[1, index] = -0.5
     with pytest.raises(ValueError, match="weights: expected values >= 0"):
         procrustes(src, dst, bad)
+
+
+@pytest.mark.parametrize("n", [3, 4, 5, 8, 67])
+def test_float32_kernels_match_float64_in_both_simd_paths(n, simd):
+    """The float32 forward (4-point vector steps) and backward (a vector step per point, the last
+    point scalar) against float64 on the same inputs, for each set of gradients the backward writes,
+    with the AVX2/FMA copies of the loops and with the baseline ones."""
+    src, dst = noisy_pair(3, n, 40 + n)
+    src, dst = src.float().double(), dst.float().double()
+    w = torch.rand(3, n, generator=gen(41), dtype=F64).float().double()
+    G = torch.randn(3, 3, 3, generator=gen(42), dtype=F64).float().double()
+    for weights, grads in ((None, "sd"), (None, "s"), (None, "d"), (w, "sd"), (w, "s"), (w, "sdw"), (w, "w")):
+        results = []
+        for dtype in (torch.float32, F64):
+            args = [src.to(dtype).clone(), dst.to(dtype).clone(), None if weights is None else weights.to(dtype).clone()]
+            for i, key in enumerate("sdw"):
+                if key in grads:
+                    args[i].requires_grad_()
+            R = procrustes(*args)
+            (R * G.to(dtype)).sum().backward()
+            results.append([R] + [args[i].grad for i, key in enumerate("sdw") if key in grads])
+        for a, b in zip(*results):
+            # float32 rounding, amplified by 1 / (s_i + s_j) for the few-point sets
+            assert_close(a.double(), b, atol=5e-5 * float(b.abs().max()), rtol=0)
+
+
+def test_float32_simd_equals_baseline():
+    if not _core._allow_simd(True):
+        pytest.skip("this CPU has no AVX2 + FMA")
+    src, dst = noisy_pair(4, 203, 43, dtype=torch.float32)
+    w = torch.rand(4, 203, generator=gen(44))
+    G = torch.randn(4, 3, 3, generator=gen(45))
+    runs = []
+    try:
+        for allow in (True, False):
+            _core._allow_simd(allow)
+            for weights in (None, w):
+                a, b = src.clone().requires_grad_(), dst.clone().requires_grad_()
+                R = procrustes(a, b, weights)
+                (R * G).sum().backward()
+                runs.append((R, a.grad, b.grad))
+    finally:
+        _core._allow_simd(True)
+    half = len(runs) // 2
+    for fused, plain in zip(runs[:half], runs[half:]):
+        for x, y in zip(fused, plain):
+            assert_close(x, y, rtol=1e-5, atol=1e-5 * float(y.abs().max()))
