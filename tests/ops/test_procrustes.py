@@ -360,7 +360,7 @@ def test_float32_kernels_match_float64_in_both_simd_paths(n, simd):
             results.append([R] + [args[i].grad for i, key in enumerate("sdw") if key in grads])
         for a, b in zip(*results):
             # float32 rounding, amplified by 1 / (s_i + s_j) for the few-point sets
-            assert_close(a.double(), b, atol=5e-5 * float(b.abs().max()), rtol=0)
+            assert_close(a.double(), b, atol=5e-5 * float(b.detach().abs().max()), rtol=0)
 
 
 def test_float32_simd_equals_baseline():
@@ -383,4 +383,4 @@ def test_float32_simd_equals_baseline():
     half = len(runs) // 2
     for fused, plain in zip(runs[:half], runs[half:]):
         for x, y in zip(fused, plain):
-            assert_close(x, y, rtol=1e-5, atol=1e-5 * float(y.abs().max()))
+            assert_close(x, y, rtol=1e-5, atol=1e-5 * float(y.detach().abs().max()))
