@@ -468,7 +468,6 @@ void cheb_conv_backward(const Array<int64_t>& indptr, const Array<int64_t>& indi
   });
 }
 
-
 #define PYMESHPOSE_INSTANTIATE(T)                                                                                  \
   template void cheb_conv_forward(const Array<int64_t>&, const Array<int64_t>&, const Array<T>&, const Array<T>&, \
                                   const Array<T>&, const Array<T>&, const Array<T>&, const Array<T>&);            \

@@ -31,5 +31,4 @@ void cheb_conv_backward(const Array<int64_t>& indptr, const Array<int64_t>& indi
                         const Array<T>& z, const Array<T>& weight, const Array<T>& grad_y, const Array<T>& grad_x,
                         const Array<T>& grad_weight, const Array<T>& grad_bias);
 
-
 }  // namespace pymeshpose

@@ -146,7 +146,6 @@ def _prepare(src, dst, weights, check_values: bool = True):
 
 # shape (0,) tells the kernel "uniform weights" / "gradient not needed"
 _EMPTY = {dt: torch.empty(0, dtype=dt).numpy() for dt in FLOAT_DTYPES}
-_NUMPY_DTYPE = {dt: torch.empty(0, dtype=dt).numpy().dtype for dt in FLOAT_DTYPES}
 
 
 def _np(t: torch.Tensor | None, dtype: torch.dtype):
@@ -167,7 +166,7 @@ class _ProcrustesCore(torch.autograd.Function):
     @staticmethod
     def forward(ctx, src, dst, weights):
         dt = src.dtype
-        b, np_dt = src.shape[0], _NUMPY_DTYPE[dt]
+        b, np_dt = src.shape[0], _EMPTY[dt].dtype
         rot = np.empty((b, 3, 3), np_dt)
         aux = np.empty((b, _AUX), np.float64)
         _core.procrustes_forward(_np(src, dt), _np(dst, dt), _np(weights, dt), rot, aux)
@@ -179,14 +178,14 @@ class _ProcrustesCore(torch.autograd.Function):
     def backward(ctx, grad_rot):
         src, dst, weights = ctx.saved_tensors
         dt = src.dtype
-        np_dt = _NUMPY_DTYPE[dt]
+        empty = _EMPTY[dt]
+        np_dt = empty.dtype
         need_src, need_dst, need_w = ctx.needs_input_grad
         grads = (
             np.empty(src.shape, np_dt) if need_src else None,
             np.empty(dst.shape, np_dt) if need_dst else None,
             np.empty(weights.shape, np_dt) if need_w and weights is not None else None,
         )
-        empty = _EMPTY[dt]
         _core.procrustes_backward(
             _np(src, dt),
             _np(dst, dt),
