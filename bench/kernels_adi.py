@@ -1,7 +1,8 @@
 """Benchmark section: pose errors over many poses of one object (``python bench/kernels.py --only adi``).
 
 adi over P = 1000 poses (100 with --quick) of points sampled on the LM-O ape's surface (5000 and
-20000 points), ours (a ModelIndex built in the timed call, then one batched call) against
+20000 points), ours (a ModelIndex built in the timed call, then one batched call: the call builds
+the grid cells' candidate lists it needs, cpp/metrics/cell_lists.hpp, and that is timed too) against
 
 * the BOP toolkit's way (bop_toolkit_lib/pose_error.py ``adi``): per pose, a scipy cKDTree over the
   transformed estimate, queried with the transformed ground truth. Single-threaded, as the toolkit
@@ -10,7 +11,9 @@ adi over P = 1000 poses (100 with --quick) of points sampled on the LM-O ape's s
   on fewer poses, scaled.
 
 The values must equal the toolkit's to 1e-9 relative (float64); the section prints the largest
-difference and a row fails when it is larger. add is reported against numpy vectorised over poses.
+difference and a row fails when it is larger. Reported as well: ours on an index whose lists a
+first evaluation of the same poses has built (a later evaluation, as in a loop over a dataset), and
+add against numpy vectorised over poses.
 
 Poses: ground truth random rotations 0.5 to 1.5 m in front of the camera; estimates a rotation of
 up to 15 degrees and ~10 mm off for 90% of them (a working estimator), arbitrary for the rest.
@@ -114,6 +117,16 @@ def _model_cases(n: int, poses, threads: int, quick: bool) -> list[dict]:
             TARGET_SPEEDUP)
     r["max_rel_diff"] = rel
     r["ok"] = bool(r["ok"] and rel <= MAX_REL_DIFF)
+    rows.append(r)
+
+    warm = ModelIndex(points)
+    adi(warm, *poses)
+    warm_ms = median_ms(lambda: adi(warm, *poses), repeat=3 if quick else 5, warmup=1)
+    r = row("adi", case + ", lists built", warm_ms, f"bop_toolkit cKDTree/pose ({subset} poses, scaled)",
+            bop_ms * count / subset, None)
+    r["max_rel_diff"] = float(np.max(np.abs(adi(warm, *poses)[:subset] - bop_value) / bop_value))
+    r["grid"] = {"cells": warm._cells.num_cells, "cell_mm": warm._cells.cell_size, "lists": warm._cells.built,
+                 "list_MiB": warm._cells.entries * 4 / 2**20}
     rows.append(r)
 
     brute_count = min(count, (4 if quick else 20) if n <= 5000 else (1 if quick else 3))

@@ -3,6 +3,8 @@
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
 
+#include <string>
+
 #include "common/parallel.hpp"
 #include "graph/chebconv.hpp"
 #include "graph/laplacian.hpp"
@@ -20,6 +22,27 @@
 namespace py = pybind11;
 using namespace pybind11::literals;
 using namespace pymeshpose;
+
+namespace {
+
+// KDTree<suffix> and CellLists<suffix> for one point dtype (suffix "64" or "32").
+template <typename T>
+void bind_metric_index(py::module_& m, const std::string& suffix) {
+  const std::string tree = "KDTree" + suffix, bits = "float" + suffix;
+  py::class_<KDTree<T>>(m, tree.c_str(), ("Exact nearest-neighbour index over (N, 3) " + bits + " points").c_str())
+      .def(py::init<const Array<T>&>(), "points"_a.noconvert(), py::call_guard<py::gil_scoped_release>())
+      .def_property_readonly("size", &KDTree<T>::size)
+      .def_property_readonly("_depth", &KDTree<T>::depth);
+  py::class_<CellLists<T>>(m, ("CellLists" + suffix).c_str(),
+                           ("Grid of exact nearest-point candidate lists over a " + tree).c_str())
+      .def(py::init<const KDTree<T>&>(), "tree"_a, py::keep_alive<1, 2>(), py::call_guard<py::gil_scoped_release>())
+      .def_property_readonly("num_cells", &CellLists<T>::num_cells)
+      .def_property_readonly("cell_size", &CellLists<T>::cell_size)
+      .def_property_readonly("built", &CellLists<T>::built)
+      .def_property_readonly("entries", &CellLists<T>::entries);
+}
+
+}  // namespace
 
 PYBIND11_MODULE(_core, m) {
   m.doc() = "pymeshpose native core (Eigen kernels on numpy buffers)";
@@ -68,14 +91,8 @@ PYBIND11_MODULE(_core, m) {
   m.def("decode_centroid_forward", &decode_centroid_forward<float>, "heatmap"_a.noconvert(), "radius"_a, "uv"_a.noconvert(), "peak"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   m.def("decode_centroid_forward", &decode_centroid_forward<double>, "heatmap"_a.noconvert(), "radius"_a, "uv"_a.noconvert(), "peak"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   // -- metrics --
-  py::class_<KDTree<double>>(m, "KDTree64", "Exact nearest-neighbour index over (N, 3) float64 points")
-      .def(py::init<const Array<double>&>(), "points"_a.noconvert(), py::call_guard<py::gil_scoped_release>())
-      .def_property_readonly("size", &KDTree<double>::size)
-      .def_property_readonly("_depth", &KDTree<double>::depth);
-  py::class_<KDTree<float>>(m, "KDTree32", "Exact nearest-neighbour index over (N, 3) float32 points")
-      .def(py::init<const Array<float>&>(), "points"_a.noconvert(), py::call_guard<py::gil_scoped_release>())
-      .def_property_readonly("size", &KDTree<float>::size)
-      .def_property_readonly("_depth", &KDTree<float>::depth);
+  bind_metric_index<double>(m, "64");
+  bind_metric_index<float>(m, "32");
   m.def("kdtree_nearest", &kdtree_nearest<double>, "tree"_a, "queries"_a.noconvert(), "out_dist"_a.noconvert(),
         "out_index"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   m.def("kdtree_nearest", &kdtree_nearest<float>, "tree"_a, "queries"_a.noconvert(), "out_dist"_a.noconvert(),
@@ -84,9 +101,9 @@ PYBIND11_MODULE(_core, m) {
         "R_est"_a.noconvert(), "t_est"_a.noconvert(), "out"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   m.def("pose_error_add", &pose_error_add<float>, "points"_a.noconvert(), "R_gt"_a.noconvert(), "t_gt"_a.noconvert(),
         "R_est"_a.noconvert(), "t_est"_a.noconvert(), "out"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
-  m.def("pose_error_adi", &pose_error_adi<double>, "tree"_a, "R_gt"_a.noconvert(), "t_gt"_a.noconvert(),
+  m.def("pose_error_adi", &pose_error_adi<double>, "cells"_a, "R_gt"_a.noconvert(), "t_gt"_a.noconvert(),
         "R_est"_a.noconvert(), "t_est"_a.noconvert(), "out"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
-  m.def("pose_error_adi", &pose_error_adi<float>, "tree"_a, "R_gt"_a.noconvert(), "t_gt"_a.noconvert(),
+  m.def("pose_error_adi", &pose_error_adi<float>, "cells"_a, "R_gt"_a.noconvert(), "t_gt"_a.noconvert(),
         "R_est"_a.noconvert(), "t_est"_a.noconvert(), "out"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   m.def("pose_error_proj", &pose_error_proj<double>, "points"_a.noconvert(), "K"_a.noconvert(), "R_gt"_a.noconvert(),
         "t_gt"_a.noconvert(), "R_est"_a.noconvert(), "t_est"_a.noconvert(), "out"_a.noconvert(),

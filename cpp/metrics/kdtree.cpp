@@ -146,6 +146,48 @@ void KDTree<T>::nearest(const T* q, T& best_d2, std::int64_t& best_pos) const {
 }
 
 template <typename T>
+void KDTree<T>::collect(std::int32_t id, const T* lo, const T* hi, T r2, std::vector<std::int32_t>& out) const {
+  const Node& node = nodes_[id];
+  // Squared distance between two boxes: the gap along an axis is max(lo_a - hi_b, lo_b - hi_a, 0).
+  T gap2 = 0;
+  for (int d = 0; d < 3; ++d) gap2 += sq(std::max(std::max(node.lo[d] - hi[d], lo[d] - node.hi[d]), T(0)));
+  if (gap2 > r2) return;
+  if (node.left >= 0) {
+    collect(node.left, lo, hi, r2, out);
+    collect(node.right, lo, hi, r2, out);
+    return;
+  }
+  for (std::int64_t k = node.begin; k < node.end; ++k)
+    if (box_dist2(&pts_[3 * k], lo, hi) <= r2) out.push_back(static_cast<std::int32_t>(k));
+}
+
+template <typename T>
+void KDTree<T>::within_box(const T* lo, const T* hi, T r2, std::vector<std::int32_t>& out) const {
+  collect(0, lo, hi, r2, out);
+}
+
+template <typename T>
+T KDTree<T>::spacing() const {
+  std::vector<T> nearest;
+  nearest.reserve(pts_.size() / 3);
+  for (const Node& leaf : nodes_) {
+    if (leaf.left >= 0) continue;
+    for (std::int64_t i = leaf.begin; i < leaf.end; ++i) {
+      T best = std::numeric_limits<T>::infinity();
+      for (std::int64_t j = leaf.begin; j < leaf.end; ++j) {
+        const T d2 = dist2(&pts_[3 * i], &pts_[3 * j]);
+        if (d2 > T(0)) best = std::min(best, d2);
+      }
+      if (std::isfinite(best)) nearest.push_back(best);
+    }
+  }
+  if (nearest.empty()) return T(0);
+  auto mid = nearest.begin() + static_cast<std::ptrdiff_t>(nearest.size() / 2);
+  std::nth_element(nearest.begin(), mid, nearest.end());
+  return std::sqrt(*mid);
+}
+
+template <typename T>
 void kdtree_nearest(const KDTree<T>& tree, const Array<T>& queries, const Array<T>& out_dist,
                     const Array<std::int64_t>& out_index) {
   const T* q = in_ptr(queries, "queries", {-1, 3});

@@ -32,6 +32,19 @@ class KDTree {
   // equidistant points it returns one of them.
   void nearest(const T* q, T& best_d2, std::int64_t& best_pos) const;
 
+  // Appends to out the tree position of every point p whose squared distance to the box [lo, hi]
+  // is at most r2.
+  void within_box(const T* lo, const T* hi, T r2, std::vector<std::int32_t>& out) const;
+
+  // Bounding box of all points.
+  const T* lo() const { return nodes_[0].lo; }
+  const T* hi() const { return nodes_[0].hi; }
+
+  // A typical distance between neighbouring points: the median, over points, of the distance to
+  // the nearest distinct point of the same leaf (a slight over-estimate of the true nearest
+  // neighbour distance, at the cost of one pass). 0 when no leaf holds two distinct points.
+  T spacing() const;
+
  private:
   struct Node {
     // Tight bounding box of the node's points; children (-1 for a leaf); for a leaf, the tree
@@ -45,6 +58,7 @@ class KDTree {
                      int level);
   void search(std::int32_t node, const T* q, T& best_d2, std::int64_t& best_pos) const;
   void scan(const Node& leaf, const T* q, T& best_d2, std::int64_t& best_pos) const;
+  void collect(std::int32_t node, const T* lo, const T* hi, T r2, std::vector<std::int32_t>& out) const;
 
   std::vector<T> pts_;  // (N, 3) in tree order
   std::vector<T> soa_;  // the same points as x[N], y[N], z[N]: leaf scans vectorise

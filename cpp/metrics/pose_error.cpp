@@ -1,6 +1,10 @@
 #include "metrics/pose_error.hpp"
 
 #include <Eigen/Core>
+#include <algorithm>
+#include <memory>
+#include <mutex>
+#include <shared_mutex>
 #include <cmath>
 #include <limits>
 #include <string>
@@ -101,37 +105,75 @@ void pose_error_add(const Array<T>& points, const Array<T>& R_gt, const Array<T>
 }
 
 template <typename T>
-void pose_error_adi(const KDTree<T>& tree, const Array<T>& R_gt, const Array<T>& t_gt, const Array<T>& R_est,
+void pose_error_adi(CellLists<T>& cells, const Array<T>& R_gt, const Array<T>& t_gt, const Array<T>& R_est,
                     const Array<T>& t_est, const Array<double>& out) {
+  const KDTree<T>& tree = cells.tree();
   const Poses<T> ps = check_poses(R_gt, t_gt, R_est, t_est);
   double* e = out_ptr(out, "out", {ps.count});
-  // The sum runs over the model points in tree order: consecutive queries are then close to each
-  // other, and so are their nearest points.
-  mean_over_points(ps.count, tree.size(), e, [&](std::int64_t p, std::int64_t begin, std::int64_t end) {
+  const std::int64_t n_points = tree.size();
+  const std::int64_t n_chunks = (n_points + kChunk - 1) / kChunk;
+  // Query of model point x: R_e^T (R_g x + t_g - t_e) = R_rel x + t_rel.
+  const auto relative = [&](std::int64_t p, Mat3<T>& R_rel, Vec3<T>& t_rel) {
+    const auto Re = mat3(ps.R_est + 9 * p);
+    R_rel = Re.transpose() * mat3(ps.R_gt + 9 * p);
+    t_rel = Re.transpose() * (vec3(ps.t_gt + 3 * p) - vec3(ps.t_est + 3 * p));
+  };
+
+  // Pass 1: how many queries reach each grid cell that has no list yet; cells.record() builds the
+  // lists of those reached often enough.
+  {
+    CellTally tally(cells.num_cells());
+    {
+      std::shared_lock<std::shared_mutex> lock(cells.mutex());
+#pragma omp parallel for schedule(static)
+      for (std::int64_t item = 0; item < ps.count * n_chunks; ++item) {
+        const std::int64_t p = item / n_chunks, c = item % n_chunks;
+        Mat3<T> R_rel;
+        Vec3<T> t_rel;
+        relative(p, R_rel, t_rel);
+        for (std::int64_t k = c * kChunk; k < std::min(n_points, (c + 1) * kChunk); ++k) {
+          const Vec3<T> q = R_rel * vec3(tree.point(k)) + t_rel;
+          const std::int64_t cell = cells.cell_of(q.data());
+          if (cell >= 0 && cells.pending(cell)) tally.add(cell);
+        }
+      }
+    }
+    cells.record(tally.merge());
+  }
+
+  // Pass 2: the sum runs over the model points in tree order: consecutive queries are close to
+  // each other, and so are their nearest points.
+  std::shared_lock<std::shared_mutex> lock(cells.mutex());
+  mean_over_points(ps.count, n_points, e, [&](std::int64_t p, std::int64_t begin, std::int64_t end) {
     const auto Rg = mat3(ps.R_gt + 9 * p);
     const auto tg = vec3(ps.t_gt + 3 * p);
     const auto Re = mat3(ps.R_est + 9 * p);
     const auto te = vec3(ps.t_est + 3 * p);
-    // Query of model point x: R_e^T (R_g x + t_g - t_e) = R_rel x + t_rel.
-    const Mat3<T> R_rel = Re.transpose() * Rg;
-    const Vec3<T> t_rel = Re.transpose() * (tg - te);
+    Mat3<T> R_rel;
+    Vec3<T> t_rel;
+    relative(p, R_rel, t_rel);
     double s = 0.0;
     std::int64_t previous = -1;
     for (std::int64_t k = begin; k < end; ++k) {
       const auto xk = vec3(tree.point(k));
       const Vec3<T> q = R_rel * xk + t_rel;
-      // Two candidates bound the search from the start: the query's own source point (nearest
-      // when the estimate is close to the truth) and the previous query's nearest point.
-      std::int64_t best = k;
-      T best_d2 = (q - xk).squaredNorm();
-      if (previous >= 0) {
-        const T d2 = (q - vec3(tree.point(previous))).squaredNorm();
-        if (d2 < best_d2) {
-          best_d2 = d2;
-          best = previous;
+      std::int64_t best = -1;
+      T best_d2;
+      const std::int64_t cell = cells.cell_of(q.data());
+      if (cell < 0 || !cells.nearest(cell, q.data(), best_d2, best)) {
+        // Two candidates bound the tree search from the start: the query's own source point
+        // (nearest when the estimate is close to the truth) and the previous query's nearest point.
+        best = k;
+        best_d2 = (q - xk).squaredNorm();
+        if (previous >= 0) {
+          const T d2 = (q - vec3(tree.point(previous))).squaredNorm();
+          if (d2 < best_d2) {
+            best_d2 = d2;
+            best = previous;
+          }
         }
+        tree.nearest(q.data(), best_d2, best);
       }
-      tree.nearest(q.data(), best_d2, best);
       previous = best;
       const Vec3<T> y = Rg * xk + tg;
       const Vec3<T> z = Re * vec3(tree.point(best)) + te;
@@ -177,7 +219,7 @@ void pose_error_proj(const Array<T>& points, const Array<T>& K, const Array<T>& 
 #define PYMESHPOSE_INSTANTIATE(T)                                                                              \
   template void pose_error_add<T>(const Array<T>&, const Array<T>&, const Array<T>&, const Array<T>&,          \
                                   const Array<T>&, const Array<double>&);                                      \
-  template void pose_error_adi<T>(const KDTree<T>&, const Array<T>&, const Array<T>&, const Array<T>&,         \
+  template void pose_error_adi<T>(CellLists<T>&, const Array<T>&, const Array<T>&, const Array<T>&,         \
                                   const Array<T>&, const Array<double>&);                                      \
   template void pose_error_proj<T>(const Array<T>&, const Array<T>&, const Array<T>&, const Array<T>&,         \
                                    const Array<T>&, const Array<T>&, const Array<double>&);

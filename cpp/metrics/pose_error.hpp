@@ -6,12 +6,15 @@
 //         pi(K, X) = (K X)_{0,1} / X_z, with K's last row (0, 0, 1): u = fx x/z + s y/z + cx,
 //         v = fy y/z + cy. A pose whose error involves a point with z <= 0 gets e = +inf.
 // Each pose's N terms are summed in double in fixed chunks, then the chunk sums in order, so a
-// result does not depend on the thread count nor on the other poses in the batch.
+// result does not depend on the thread count nor on the other poses in the batch. (adi's one
+// exception: where two model points are exactly equally near a query, the grid and the tree may
+// pick different ones, and the two camera-frame distances may differ in the last bit.)
 #pragma once
 
 #include <cstdint>
 
 #include "common/array.hpp"
+#include "metrics/cell_lists.hpp"
 #include "metrics/kdtree.hpp"
 
 namespace pymeshpose {
@@ -22,11 +25,13 @@ void pose_error_add(const Array<T>& points, const Array<T>& R_gt, const Array<T>
                     const Array<T>& t_est, const Array<double>& out);
 
 // The nearest estimated point to y_i = R_gt x_i + t_gt is R_est x_j + t_est with x_j the model
-// point nearest to R_est^T (y_i - t_est) (a rigid transform preserves distances), so one tree over
-// the model serves every pose. R_est must be a rotation (orthonormal); the distance is then
-// evaluated as written above, in the camera frame.
+// point nearest to R_est^T (y_i - t_est) (a rigid transform preserves distances), so one index over
+// the model serves every pose: the grid of candidate lists (cell_lists.hpp) where it has them,
+// the tree elsewhere. The call first counts the queries per grid cell still without a list and
+// builds the lists of those reached often enough. R_est must be a rotation (orthonormal); the
+// distance is then evaluated as written above, in the camera frame.
 template <typename T>
-void pose_error_adi(const KDTree<T>& tree, const Array<T>& R_gt, const Array<T>& t_gt, const Array<T>& R_est,
+void pose_error_adi(CellLists<T>& cells, const Array<T>& R_gt, const Array<T>& t_gt, const Array<T>& R_est,
                     const Array<T>& t_est, const Array<double>& out);
 
 // K: (P, 3, 3), one intrinsic matrix per pose, last row (0, 0, 1).

@@ -88,6 +88,14 @@ class ModelIndex:
     A KD-tree in the C++ core (median splits, so duplicate points and N = 1 are fine); queries are
     exact, threaded and run without the GIL. Picklable (rebuilt from the points).
 
+    For :func:`adi` it also keeps a grid over the model (cells of about three point spacings)
+    whose cells get, on demand, the list of the only points that can be nearest to a query in
+    them: a query is then one scan of about ten points instead of a tree search. A cell gets its
+    list once 8 queries have reached it, counted over all the evaluations with this index, so a
+    one-off pose costs what the tree costs, and a large or repeated evaluation builds what it
+    uses (about 1.3 MiB for the LM-O ape with 5000 points and 1000 poses; at most 8 MiB of cells
+    and 32 MiB of lists, beyond which queries use the tree). Safe to share between threads.
+
     Args:
         points: (N, 3) float32 or float64, mm, model frame; N >= 1, finite. Copied.
 
@@ -102,6 +110,8 @@ class ModelIndex:
         self.points = pts
         self.dtype = pts.dtype
         self._tree = (_core.KDTree64 if pts.dtype == np.float64 else _core.KDTree32)(pts)
+        # adi's candidate lists, filled by the evaluations that use them (see cell_lists.hpp).
+        self._cells = (_core.CellLists64 if pts.dtype == np.float64 else _core.CellLists32)(self._tree)
 
     def __len__(self) -> int:
         return self.points.shape[0]
@@ -245,11 +255,13 @@ def adi(points, R_gt: ArrayLike, t_gt: ArrayLike, R_est: ArrayLike, t_est: Array
     ground-truth pose is matched to the nearest point in the estimated pose.
 
     The nearest estimated point to y_i = R_gt x_i + t_gt is R_est x_j + t_est with x_j the model point
-    nearest to R_est^T (y_i - t_est), since a rigid transform preserves distances: one KD-tree over
-    the model (a :class:`ModelIndex`) serves every pose, where the BOP toolkit builds one over the
-    transformed model at every call. The matched distance is then evaluated as written, in the
-    camera frame. Equal to the BOP toolkit's value up to float round-off (about 1e-15 relative in
-    float64).
+    nearest to R_est^T (y_i - t_est), since a rigid transform preserves distances: one index over
+    the model (a :class:`ModelIndex`: its grid of candidate lists, else its KD-tree) serves every
+    pose, where the BOP toolkit builds a tree over the transformed model at every call. Pass the
+    same ``ModelIndex`` (or the same array: indexes are cached by content) to every call, so the
+    lists built by one evaluation serve the next. The matched distance is then evaluated as
+    written, in the camera frame. Equal to the BOP toolkit's value up to float round-off (about
+    1e-15 relative in float64).
 
     Args:
         points: a :class:`ModelIndex` (build it once per object), or (N, 3) float array, mm, model frame.
@@ -273,7 +285,7 @@ def adi(points, R_gt: ArrayLike, t_gt: ArrayLike, R_est: ArrayLike, t_est: Array
                 f"got {deviation[worst]:.3g} for pose {worst}"
             )
     out = np.empty(Rg.shape[0], dtype=np.float64)
-    _core.pose_error_adi(index._tree, Rg, tg, Re, te, out)
+    _core.pose_error_adi(index._cells, Rg, tg, Re, te, out)
     return _result(out, single)
 
 

@@ -321,7 +321,7 @@ def test_core_entry_points_validate_directly(rng, model):
     with pytest.raises(ValueError, match=r"t_est: expected shape \(2, 3\), got \(1, 3\)"):
         _core.pose_error_add(model, R_gt, t_gt, R_est, t_est[:1].copy(), out)
     with pytest.raises(ValueError, match=r"out: expected shape \(2,\), got \(3,\)"):
-        _core.pose_error_adi(_core.KDTree64(model), R_gt, t_gt, R_est, t_est, np.empty(3))
+        _core.pose_error_adi(_core.CellLists64(_core.KDTree64(model)), R_gt, t_gt, R_est, t_est, np.empty(3))
     with pytest.raises(ValueError, match="points: expected at least one point"):
         _core.pose_error_add(np.zeros((0, 3)), R_gt, t_gt, R_est, t_est, out)
     with pytest.raises(ValueError, match=r"K: expected last row \(0, 0, 1\) in pose 1"):

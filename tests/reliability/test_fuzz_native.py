@@ -1139,6 +1139,7 @@ def _core_calls(rng, dt) -> dict[str, tuple]:
     Kb = intrinsics(rng, 1).astype(dt)
     pts = f(N, 3)
     tree = (_core.KDTree64 if dt == np.float64 else _core.KDTree32)(pts)
+    cells = (_core.CellLists64 if dt == np.float64 else _core.CellLists32)(tree)
     Rs, ts = rotations(rng, P).astype(dt), (f(P, 3) + np.array([0, 0, 500])).astype(dt)
     nv_r, nf_r = 4, 2
     return {
@@ -1160,10 +1161,11 @@ def _core_calls(rng, dt) -> dict[str, tuple]:
                                                                 e(1, 3, 3)]),
         "project_points": (_core.project_points, [f(B, N, 3) + np.array([0, 0, 9], dt), Kb, Rs, ts, e(B, N, 2)]),
         "KDTree": (_core.KDTree64 if dt == np.float64 else _core.KDTree32, [pts]),
+        "CellLists": (_core.CellLists64 if dt == np.float64 else _core.CellLists32, [tree]),
         "kdtree_nearest": (_core.kdtree_nearest, [tree, f(6, 3), e(6), e(6, dtype=np.int64)]),
         "pose_error_add": (_core.pose_error_add, [pts, Rs, ts, Rs[::-1].copy(), ts[::-1].copy(),
                                                   e(P, dtype=np.float64)]),
-        "pose_error_adi": (_core.pose_error_adi, [tree, Rs, ts, Rs[::-1].copy(), ts[::-1].copy(),
+        "pose_error_adi": (_core.pose_error_adi, [cells, Rs, ts, Rs[::-1].copy(), ts[::-1].copy(),
                                                   e(P, dtype=np.float64)]),
         "pose_error_proj": (_core.pose_error_proj, [pts, np.repeat(Kb, P, 0), Rs, ts, Rs[::-1].copy(), ts[::-1].copy(),
                                                     e(P, dtype=np.float64)]),
@@ -1187,7 +1189,7 @@ def _core_calls(rng, dt) -> dict[str, tuple]:
 
 CORE_ENTRIES = ("mesh_edges", "laplacian_csr", "csr_largest_eigenvalue", "sparse_mm_forward", "sparse_mm_backward",
                 "cheb_conv_forward", "cheb_conv_backward", "procrustes_forward", "procrustes_backward",
-                "ray_rotation_forward", "ray_rotation_backward", "project_points", "KDTree", "kdtree_nearest",
+                "ray_rotation_forward", "ray_rotation_backward", "project_points", "KDTree", "CellLists", "kdtree_nearest",
                 "pose_error_add", "pose_error_adi", "pose_error_proj", "rasterize", "set_num_threads",
                 "special_polar_forward", "mask_box_diagonal", "lift_mask_box", "lift_network_outputs")
 # Loop counts, not sizes: a huge value would only make the call take that long.
