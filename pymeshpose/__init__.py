@@ -7,7 +7,19 @@ the pixel in row i, column j has its centre at (u, v) = (j, i); K is the 3x3 pin
 
 import torch  # noqa: F401  (loads torch's libgomp first, so the core shares its OpenMP runtime)
 
-from pymeshpose import _core
+try:
+    from pymeshpose import _core
+except ImportError as error:  # a source checkout without a built core shadows the installed package
+    from pathlib import Path as _Path
+
+    _here = _Path(__file__).resolve().parent
+    if not any(_here.glob("_core*")):
+        raise ImportError(
+            f"pymeshpose's native core is not built in {_here}: this is a source tree that shadows the "
+            "installed package. Run from another directory, or build the core in place "
+            "(cmake -S . -B build/dev -G Ninja && cmake --build build/dev)"
+        ) from error
+    raise
 
 __version__ = "0.1.0"
 
