@@ -7,7 +7,7 @@ import os
 import platform
 import statistics
 import time
-from typing import Callable, Iterable
+from typing import Callable, Iterable, Sequence
 
 
 def median_ms(fn: Callable[[], object], repeat: int = 20, warmup: int = 3, min_time_s: float = 0.0) -> float:
@@ -24,6 +24,25 @@ def median_ms(fn: Callable[[], object], repeat: int = 20, warmup: int = 3, min_t
         fn()
         times.append((time.perf_counter() - t0) * 1e3)
     return statistics.median(times)
+
+
+def medians_ms(fns: Sequence[Callable[[], object]], repeat: int = 20, warmup: int = 3) -> list[float]:
+    """Median wall time of each ``fns[i]()`` in milliseconds, the functions called in turn
+    (a, b, a, b, ...) ``repeat`` times each after ``warmup`` rounds.
+
+    For an A/B comparison: this machine's speed drifts by up to ~10% over minutes, and timing one
+    side's runs after the other's lets that drift into the ratio; in turn, it affects both alike.
+    """
+    for _ in range(warmup):
+        for fn in fns:
+            fn()
+    times: list[list[float]] = [[] for _ in fns]
+    for _ in range(repeat):
+        for fn, t in zip(fns, times):
+            t0 = time.perf_counter()
+            fn()
+            t.append((time.perf_counter() - t0) * 1e3)
+    return [statistics.median(t) for t in times]
 
 
 def machine() -> dict:

@@ -10,7 +10,8 @@ References, in the same run:
   (b) the best pure-PyTorch formulation, pymeshpose.ops.chebconv._cheb_conv_torch: one CSR
       torch.sparse.mm per T_k on the shared graph with features folded to (V, B*F), the T_k stacked,
       one fused matmul (the path pymeshpose runs on a GPU).
-Targets on forward + backward: >= 5x faster than (a), >= 1.5x faster than (b).
+Targets on forward + backward: >= 5x faster than (a), >= 1.5x faster than (b). The sides run in
+turn (ours, (b), (a), ours, ...), so that the machine's drift over the run affects all alike.
 
 All three do the same dense products, 3 x 2*B*V*K*F_in*F_out flops for forward + backward (forward,
 grad_W, grad_x), and at F = 64 they dominate: the speedup over (a) is bounded by PyG's total time over
@@ -23,7 +24,7 @@ from __future__ import annotations
 import torch
 import trimesh
 
-from _timing import median_ms, row
+from _timing import median_ms, medians_ms, row
 from pymeshpose.graph import laplacian, largest_eigenvalue, scaled_laplacian
 from pymeshpose.ops import cheb_conv
 from pymeshpose.ops.chebconv import _cheb_conv_torch
@@ -112,10 +113,10 @@ def cases(threads: int, quick: bool) -> list[dict]:
                 ("fwd", lambda fn: _fwd(fn, x), None, None),
                 ("fwd+bwd", lambda fn: _fwd_bwd(fn, x, params, grad), TARGET_VS_PYG, TARGET_VS_TORCH),
             ):
-                ours_ms = median_ms(make(ours), repeat, warmup)
-                torch_ms = median_ms(make(torch_path), repeat, warmup)
+                # In turn (ours, torch, PyG, ours, ...): the machine's drift affects all sides alike.
+                ours_ms, torch_ms, *pyg_ms = medians_ms([make(ours), make(torch_path), *map(make, pyg.values())],
+                                                        repeat, warmup)
                 rows.append(row(f"cheb_conv {mode}", case, ours_ms, "torch sparse.mm+matmul", torch_ms, target_torch))
-                for name, fn in pyg.items():
-                    rows.append(row(f"cheb_conv {mode}", case, ours_ms, name, median_ms(make(fn), repeat, warmup),
-                                    target_pyg))
+                for name, ms in zip(pyg, pyg_ms):
+                    rows.append(row(f"cheb_conv {mode}", case, ours_ms, name, ms, target_pyg))
     return rows

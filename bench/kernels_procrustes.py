@@ -5,13 +5,15 @@ The timed step is the op alone: ``R = fn(src, dst)`` then ``R.backward(G)`` for 
 gradient G, gradients for src and dst. A second row per batch size times it inside a loss,
 ``(fn(src, dst) * G).sum().backward()``: the product, the sum and their backward are not Procrustes
 but cost the same for both (about 60 us at 1 thread on the 2-core test machine, where one autograd
-node costs about 10 us), so that row shows how much of the op's speedup a small loss keeps.
+node costs about 10 us), so that row shows how much of the op's speedup a small loss keeps. The two sides run in turn
+(ours, reference, ours, ...), so that the machine's drift over the run affects both alike; timing
+one side's 500 runs after the other's gave 5.0-6.3x at batch 8 where in turn gives 4.6-5.0x.
 """
 
 from __future__ import annotations
 
 import torch
-from _timing import median_ms, row
+from _timing import medians_ms, row
 
 from pymeshpose.ops import procrustes
 
@@ -56,8 +58,9 @@ def cases(threads: int, quick: bool) -> list[dict]:
         # a step of ~0.3 ms: 500 of them make the median robust to this machine's bursts of noise
         repeat = 5 if quick else (500 if b <= 64 else 20)
         for label, step, goal in (("fwd+bwd", _step, target), ("fwd+bwd in a loss", _step_in_loss, None)):
-            ours = median_ms(step(procrustes, src, dst, grad), repeat=repeat, warmup=5)
-            ref = median_ms(step(torch_kabsch, src, dst, grad), repeat=repeat, warmup=5)
+            # In turn (ours, reference, ours, ...): the machine's drift affects both sides alike.
+            ours, ref = medians_ms([step(procrustes, src, dst, grad), step(torch_kabsch, src, dst, grad)],
+                                   repeat=repeat, warmup=5)
             rows.append(row("procrustes", f"{label} B={b} N={N_POINTS} f32", ours, "torch.linalg.svd Kabsch", ref,
                             goal))
     return rows
