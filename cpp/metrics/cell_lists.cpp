@@ -93,6 +93,8 @@ CellLists<T>::CellLists(const KDTree<T>& tree) : tree_(&tree) {
   const double margin = kMargin * diagonal;
   for (int d = 0; d < 3; ++d) extent[d] += 2.0 * margin;
   h = std::max(h, std::cbrt(extent[0] * extent[1] * extent[2] / static_cast<double>(kMaxCells)));
+  // Coordinates so large that the grid's volume overflows (|x| ~ 1e100 mm and beyond): no grid.
+  if (!std::isfinite(h) || !std::isfinite(extent[0] + extent[1] + extent[2])) return;
   for (;;) {
     num_cells_ = 1;
     for (int d = 0; d < 3; ++d) {
@@ -231,7 +233,8 @@ void CellLists<T>::record(const std::vector<std::pair<std::int64_t, std::uint32_
     Scratch scratch;
     for (std::int64_t i = n * t / parts; i < n * (t + 1) / parts; ++i) {
       make_list(todo[i], scratch);
-      if (scratch.list.size() > kMaxList) {
+      // (Never empty for finite points: p* passes both tests. An empty list would read as pending.)
+      if (scratch.list.empty() || scratch.list.size() > kMaxList) {
         length[i] = kTree;
         continue;
       }

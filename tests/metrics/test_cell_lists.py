@@ -168,3 +168,19 @@ def test_lists_keep_their_tree_alive(rng):
     np.testing.assert_allclose(out, reference_adi(points, *ps), rtol=1e-12)
     with pytest.raises(TypeError):
         _core.CellLists64(_core.KDTree32(points.astype(np.float32)))
+
+
+@pytest.mark.parametrize("scale", [1e100, 1e150])
+def test_huge_coordinates_stay_exact(rng, scale):
+    # 1e100: a grid whose cells are 1e99 wide; 1e150: its volume would overflow, so no grid and the
+    # tree answers every query.
+    points = rng.normal(size=(300, 3)) * scale
+    index = ModelIndex(points)
+    assert (index._cells.num_cells == 0) == (scale > 1e120)
+    R_gt, t_gt, R_est, _ = poses(rng, 40, angle_deg=5.0)
+    t_est = t_gt + rng.normal(size=(40, 3)) * scale * 0.01
+    reference = reference_adi(points, R_gt, t_gt, R_est, t_est)
+    for _ in range(2):
+        np.testing.assert_allclose(adi(index, R_gt, t_gt, R_est, t_est), reference, rtol=1e-12)
+    if scale < 1e120:
+        assert index._cells.built > 0
