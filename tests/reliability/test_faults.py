@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import shutil
 import signal
 import subprocess
 import time
@@ -107,9 +108,18 @@ def test_synthesis_killed_and_restarted_equals_an_uninterrupted_run(tiny_run, tm
     shards = out / "lmo" / "train_synth" / "000000" / "shards"
     args = tiny_run.synth_args(out)
     delay = rng.uniform(0.0, 1.0)
-    proc = tiny_run.start(*args)
-    killed = _kill_when(proc, lambda: shards.is_dir() and any(shards.iterdir()), delay)
-    assert killed, f"synthesis finished before the kill (seed {SEED + 1}, delay {delay:.3f})"
+    delays = []
+    for _ in range(4):
+        delays.append(round(delay, 3))
+        proc = tiny_run.start(*args)
+        killed = _kill_when(proc, lambda: shards.is_dir() and any(shards.iterdir()), delay)
+        if killed:
+            break
+        # It finished within the delay (the 7 images after the first shard take about a second, less
+        # on a fast moment of the machine): start over from nothing, and kill sooner.
+        shutil.rmtree(out)
+        delay /= 4
+    assert killed, f"synthesis finished before every kill (seed {SEED + 1}, delays {delays})"
     tiny_run.check_run(*args)
 
     got, want = _split_files(out), _split_files(tiny_run.bop_root)
