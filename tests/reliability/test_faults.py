@@ -63,13 +63,13 @@ def test_training_killed_at_random_moments_resumes_to_the_uninterrupted_weights(
     rng = random.Random(SEED)
     run = tmp_path / "run"
     last = run / "last.pt"
-    kills, delays = 0, []
-    for attempt in range(3):
+    kills, delays, scale, attempt = 0, [], 1.0, 0
+    while attempt < 3:
         args = tiny_run.train_args(run) if attempt == 0 else ["train", "--out", str(run), "--resume", "--threads",
                                                                  "1", "--no-progress"]
         before = last.stat().st_mtime_ns if last.exists() else None
         proc = tiny_run.start(*args)
-        delay = rng.uniform(0.0, 1.5)
+        delay = rng.uniform(0.0, 1.5) * scale
         delays.append(round(delay, 3))
         # at work: a checkpoint newer than the one this attempt resumed from
         killed = _kill_when(proc, lambda before=before: last.exists() and last.stat().st_mtime_ns != before, delay)
@@ -82,7 +82,15 @@ def test_training_killed_at_random_moments_resumes_to_the_uninterrupted_weights(
             if (run / name).exists():
                 json.loads((run / name).read_text())
         if not killed:
+            if kills == 0 and scale > 1 / 64:
+                # The first run finished within its delay (a fast moment of the machine): start over
+                # from nothing, and kill sooner.
+                shutil.rmtree(run)
+                scale /= 4
+                attempt = 0
+                continue
             break
+        attempt += 1
     assert kills >= 1, f"no attempt was still running when killed (seed {SEED}, delays {delays})"
     tiny_run.check_run("train", "--out", str(run), "--resume", "--threads", "1", "--no-progress")
     resumed = load_checkpoint(last, obj_id=tiny_run.obj_id)
