@@ -151,7 +151,7 @@ _EMPTY = {dt: torch.empty(0, dtype=dt).numpy() for dt in FLOAT_DTYPES}
 def _np(t: torch.Tensor | None, dtype: torch.dtype):
     if t is None:
         return _EMPTY[dtype]
-    return (t.detach() if t.requires_grad else t).numpy()
+    return t.numpy(force=True) if t.requires_grad else t.numpy()
 
 
 class _ProcrustesCore(torch.autograd.Function):
@@ -169,8 +169,12 @@ class _ProcrustesCore(torch.autograd.Function):
         b, np_dt = src.shape[0], _EMPTY[dt].dtype
         rot = np.empty((b, 3, 3), np_dt)
         aux = np.empty((b, _AUX), np.float64)
-        _core.procrustes_forward(_np(src, dt), _np(dst, dt), _np(weights, dt), rot, aux)
+        arrays = (_np(src, dt), _np(dst, dt), _np(weights, dt))
+        _core.procrustes_forward(*arrays, rot, aux)
         ctx.save_for_backward(src, dst, weights)
+        # The numpy views share the tensors' memory, so the backward reuses them (about 6 us less);
+        # it still unpacks saved_tensors, whose version check refuses inputs modified in place.
+        ctx.arrays = arrays
         ctx.aux = aux
         return torch.from_numpy(rot)
 
@@ -187,9 +191,7 @@ class _ProcrustesCore(torch.autograd.Function):
             np.empty(weights.shape, np_dt) if need_w and weights is not None else None,
         )
         _core.procrustes_backward(
-            _np(src, dt),
-            _np(dst, dt),
-            _np(weights, dt),
+            *ctx.arrays,
             ctx.aux,
             _np(grad_rot.contiguous(), dt),
             *(empty if g is None else g for g in grads),

@@ -384,3 +384,18 @@ def test_float32_simd_equals_baseline():
     for fused, plain in zip(runs[:half], runs[half:]):
         for x, y in zip(fused, plain):
             assert_close(x, y, rtol=1e-5, atol=1e-5 * float(y.detach().abs().max()))
+
+
+@pytest.mark.parametrize("modified", ["src", "dst"])
+def test_an_input_modified_in_place_before_backward_is_refused(modified):
+    # The backward reads the inputs through numpy views kept from the forward; autograd's version
+    # check (saved_tensors) still refuses a backward through inputs changed since.
+    g = torch.Generator().manual_seed(3)
+    src = torch.randn(2, 20, 3, generator=g, dtype=torch.float64).requires_grad_()
+    dst = torch.randn(2, 20, 3, generator=g, dtype=torch.float64).requires_grad_()
+    a, b = src * 1.0, dst * 1.0  # non-leaf inputs, which may be modified in place
+    rot = procrustes(a, b)
+    with torch.no_grad():
+        {"src": a, "dst": b}[modified].add_(1.0)
+    with pytest.raises(RuntimeError, match="modified by an inplace operation"):
+        rot.sum().backward()
