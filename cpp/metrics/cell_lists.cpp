@@ -10,11 +10,6 @@ namespace pymeshpose {
 
 namespace {
 
-template <typename T>
-T dist2(const T* a, const T* b) {
-  return (a[0] - b[0]) * (a[0] - b[0]) + (a[1] - b[1]) * (a[1] - b[1]) + (a[2] - b[2]) * (a[2] - b[2]);
-}
-
 // Cell edge in point spacings (KDTree::spacing). On the LM-O ape with 5000 points and 1000 poses
 // (bench/kernels_adi.py), 2 spacings took 1.10 s for the first evaluation and 0.54 s for the next,
 // 3 took 0.90 / 0.60, 4 took 0.92 / 0.75 and 6 took 1.35 / 1.26: larger cells are fewer to build
@@ -74,7 +69,6 @@ struct CellLists<T>::Scratch {
   std::vector<std::int32_t> list;
   std::vector<double> rel, norm2;
   std::vector<std::uint32_t> order;
-  std::int64_t previous = -1;
 };
 
 template <typename T>
@@ -153,10 +147,9 @@ void CellLists<T>::make_list(std::int64_t c, Scratch& s) const {
   // Ball test. U is from p* to the box's farthest corner; the tree's search runs in T, so its
   // radius gets pad_ more.
   const T centre_t[3] = {static_cast<T>(centre[0]), static_cast<T>(centre[1]), static_cast<T>(centre[2])};
-  std::int64_t nearest_pos = s.previous;  // the previous cell's p*, usually a neighbour's: a bound
-  T d2 = nearest_pos < 0 ? T(0) : dist2(centre_t, tree_->point(nearest_pos));
+  T d2;
+  std::int64_t nearest_pos = -1;
   tree_->nearest(centre_t, d2, nearest_pos);
-  s.previous = nearest_pos;
   const T* p = tree_->point(nearest_pos);
   double u2 = 0;
   for (int d = 0; d < 3; ++d) {

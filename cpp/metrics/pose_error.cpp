@@ -2,11 +2,9 @@
 
 #include <Eigen/Core>
 #include <algorithm>
-#include <memory>
-#include <mutex>
-#include <shared_mutex>
 #include <cmath>
 #include <limits>
+#include <shared_mutex>
 #include <string>
 #include <vector>
 
