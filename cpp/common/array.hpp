@@ -29,6 +29,16 @@ using MapMatrix = Eigen::Map<RowMatrix<T>>;
 template <typename T>
 using ConstMapMatrix = Eigen::Map<const RowMatrix<T>>;
 
+// True when no element of data[0, n) is NaN or inf: x * 0 is 0 for finite x and NaN otherwise, so the
+// sum is 0 exactly when all are finite. One vectorised pass (a branch per element costs ~4x more).
+template <typename T>
+bool all_finite(const T* data, int64_t n) {
+  T acc = 0;
+#pragma omp simd reduction(+ : acc)
+  for (int64_t i = 0; i < n; ++i) acc += data[i] * T(0);
+  return acc == T(0);
+}
+
 inline void require(bool condition, const std::string& message) {
   if (!condition) throw std::invalid_argument(message);
 }

@@ -44,8 +44,8 @@ template <typename T>
 void recurrence_rows_baseline(const CsrView<T>& a, int64_t vertices, int64_t f, T alpha, const T* src,
                               int64_t src_stride, T* dst, int64_t dst_stride, const T* init, int64_t init_stride,
                               const T* prev, int64_t prev_stride, int64_t r0, int64_t r1) {
-  for (int64_t r = r0; r < r1; ++r) {
-    const int64_t item = r / vertices, i = r % vertices;
+  int64_t item = r0 / vertices, i = r0 % vertices;  // r = item * vertices + i, advanced without divisions
+  for (int64_t r = r0; r < r1; ++r, i = i + 1 == vertices ? (++item, 0) : i + 1) {
     T* d = dst + r * dst_stride;
     const T* in = init ? init + (r - r0) * init_stride : nullptr;
     const T* q = prev ? prev + r * prev_stride : nullptr;
@@ -85,10 +85,13 @@ __attribute__((target("avx2,fma"))) void recurrence_rows_avx2(const CsrView<floa
                                                               float* dst, int64_t dst_stride, const float* init,
                                                               int64_t init_stride, const float* prev,
                                                               int64_t prev_stride, int64_t r0, int64_t r1) {
-  for (int64_t r = r0; r < r1; ++r) {
-    const int64_t item = r / vertices, i = r % vertices;
+  // r = item * vertices + i, advanced without divisions (two 64-bit divisions per row cost more than
+  // the row's arithmetic at V = 642)
+  int64_t item = r0 / vertices, i = r0 % vertices;
+  for (int64_t r = r0; r < r1; ++r, i = i + 1 == vertices ? (++item, 0) : i + 1) {
     if (r + 1 < r1) {
-      const int64_t item_n = (r + 1) / vertices, i_n = (r + 1) % vertices;
+      const bool wrap = i + 1 == vertices;
+      const int64_t item_n = wrap ? item + 1 : item, i_n = wrap ? 0 : i + 1;
       const float* base_n = src + item_n * vertices * src_stride;
       for (int64_t p = a.indptr[i_n]; p < a.indptr[i_n + 1]; ++p) {
         const char* row = reinterpret_cast<const char*>(base_n + a.indices[p] * src_stride);
@@ -222,6 +225,21 @@ void pack_panels(int64_t kk, int64_t n, Get get, T* out) {
       }
 }
 
+// pack_panels for a row-major B (row p at src + p * ld): whole rows of a panel are block copies (the
+// element-wise loop cost ~2% of a forward + backward at V = 642).
+template <typename T>
+void pack_panels_rows(int64_t kk, int64_t n, const T* src, int64_t ld, T* out) {
+  const int64_t panels = (n + kNR - 1) / kNR;
+  for (int64_t q = 0; q < panels; ++q) {
+    const int64_t c0 = q * kNR, width = std::min<int64_t>(kNR, n - c0);
+    for (int64_t p = 0; p < kk; ++p) {
+      T* o = out + (q * kk + p) * kNR;
+      std::copy_n(src + p * ld + c0, width, o);
+      std::fill(o + width, o + kNR, T(0));
+    }
+  }
+}
+
 // The right-hand side B (kk x n) of C = A B: row-major for Eigen, and packed for the SIMD kernel.
 template <typename T>
 struct Rhs {
@@ -289,7 +307,7 @@ void add_transposed_product(const T* a, const T* b, int64_t m, int64_t kd, int64
       pack.resize(static_cast<size_t>(panels * kChunk * kNR));
       for (int64_t m0 = 0; m0 < m; m0 += kChunk) {
         const int64_t mc = std::min(kChunk, m - m0);
-        pack_panels<T>(mc, n, [&](int64_t p, int64_t j) { return b[(m0 + p) * n + j]; }, pack.data());
+        pack_panels_rows<T>(mc, n, b + m0 * n, n, pack.data());
         for (int64_t i = 0; i < kd; i += kMR) {
           const int mr = static_cast<int>(std::min<int64_t>(kMR, kd - i));
           for (int64_t q = 0; q < panels; ++q) {
@@ -344,6 +362,10 @@ void cheb_conv_forward(const Array<int64_t>& indptr, const Array<int64_t>& indic
   require(bias.shape(0) == 0 || bias.shape(0) == fout, "bias: expected shape (" + std::to_string(fout) +
                                                            ",) or (0,), got " + shape_string(bias));
   const bool has_bias = bias.shape(0) == fout && fout > 0;
+  // the values of the constant operands (O(K F_in F_out), negligible next to the product; in Python,
+  // torch.isfinite(...).all() cost ~50 us per operand)
+  require(all_finite(weight.data(), weight.size()), "weight: expected finite values, got NaN or inf");
+  require(all_finite(bias.data(), bias.size()), "bias: expected finite values, got NaN or inf");
   T* zp = out_ptr(z, "z", {nb, nv, nk, fin});
   T* yp = out_ptr(y, "y", {nb, nv, fout});
   advise_huge_pages(zp, sizeof(T) * z.size());

@@ -167,8 +167,6 @@ double csr_largest_eigenvalue(const Array<int64_t>& indptr, const Array<int64_t>
   const CsrView<T> a = check_csr(indptr, indices, values, n, "lap");
   require(tol > 0 && std::isfinite(tol), "tol: expected a finite number > 0, got " + std::to_string(tol));
   require(max_iter >= 1, "max_iter: expected an integer >= 1, got " + std::to_string(max_iter));
-  for (int64_t p = 0; p < a.nnz(); ++p)
-    require(std::isfinite(static_cast<double>(a.values[p])), "lap: expected finite values, got NaN or inf");
   const int64_t m = std::min(n, max_iter);
   std::vector<double> q_prev(n, 0.0), q(n), w(n), alpha, beta;
   alpha.reserve(m);

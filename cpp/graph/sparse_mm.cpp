@@ -53,6 +53,7 @@ CsrView<T> check_csr(const Array<int64_t>& indptr, const Array<int64_t>& indices
     if (a.indices[p] < 0 || a.indices[p] >= cols)
       throw std::invalid_argument(n + ": expected column indices in [0, " + std::to_string(cols) + "), got " +
                                   std::to_string(a.indices[p]));
+  require(all_finite(a.values, nnz), n + ": expected finite values, got NaN or inf");
   return a;
 }
 

@@ -293,8 +293,10 @@ class Shader {
  private:
   ShadeParams<T> p_;
   int64_t face_ = -1;
-  double bc_[3], ca_[3], ab_[3], color_[3][3], flat_shade_;
-  const double* normals_[3];
+  // set by load() before the first use (face_ = -1 matches no face); initialised only to keep GCC's
+  // -Wmaybe-uninitialized quiet at -O3 -g, which cannot see that
+  double bc_[3]{}, ca_[3]{}, ab_[3]{}, color_[3][3]{}, flat_shade_ = 0.0;
+  const double* normals_[3]{};
 
   void load(int64_t o, int64_t f) {
     face_ = f;

@@ -64,8 +64,8 @@ def _cheb_conv_trusted(indptr, indices, values, x: torch.Tensor, weight: torch.T
     """Forward-only :func:`cheb_conv` on CPU for callers whose operands are valid by construction.
 
     For a model's own inference (no autograd): x (B, V, F_in) contiguous, the CSR arrays of L~, weight
-    and bias of x's dtype. It skips the Python checks (a NaN test of the constant operands on every
-    call) and the sparse-tensor wrapping; the C++ kernel still validates sizes and indices.
+    and bias of x's dtype. It skips the Python checks of shapes and dtypes and the sparse-tensor
+    wrapping; the C++ kernel still validates sizes, indices and finite values.
     """
     return _forward_cpu(indptr, indices, values, x, weight, bias)[1]
 
@@ -134,13 +134,9 @@ def cheb_conv(
     if bias is not None:
         check_tensor(bias, "bias", shape=(weight.shape[2],))
     check_same(x, "x", weight=weight, bias=bias)
-    on_cpu = x.device.type == "cpu"
-    if on_cpu:
-        check_tensor(weight, "weight", finite=True)
-        if bias is not None:
-            check_tensor(bias, "bias", finite=True)
     xb = x.unsqueeze(0) if squeeze else x
-    if on_cpu:
+    if x.device.type == "cpu":
+        # the C++ forward checks that lap, weight and bias are finite (ValueError naming them)
         indptr, indices, values = csr_arrays(lap, "lap")
         y = _ChebConv.apply(
             indptr, indices, values, xb.contiguous(), weight.contiguous(), None if bias is None else bias.contiguous()

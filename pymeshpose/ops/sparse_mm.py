@@ -13,8 +13,10 @@ def check_sparse_operand(a, name: str, x: torch.Tensor, x_name: str) -> tuple[to
     """Validates a 2-D sparse float matrix ``a`` whose columns multiply the vertex axis -2 of ``x``.
 
     Returns ``a`` as CSR and whether ``x`` was unbatched (2-D). Raises TypeError/ValueError naming the
-    argument, the expected and the actual value. On the CPU it also requires finite values of ``a``
-    (O(nnz)); on other devices that check is skipped, as it would synchronise with the device.
+    argument, the expected and the actual value. The values of ``a`` are not looked at here: on the
+    CPU the C++ kernels check that they are finite (``check_csr``, one vectorised pass, where
+    ``torch.isfinite(...).all()`` cost ~40 us a call); on other devices the check is skipped, as it
+    would synchronise with the device.
     """
     check_tensor(x, x_name, dtypes=(torch.float32, torch.float64))
     if x.dim() not in (2, 3):
@@ -26,8 +28,6 @@ def check_sparse_operand(a, name: str, x: torch.Tensor, x_name: str) -> tuple[to
             f"{x_name}: expected {a.shape[1]} rows on axis -2 (the columns of {name}, shape {tuple(a.shape)}), "
             f"got shape {tuple(x.shape)}"
         )
-    if a.device.type == "cpu" and a.values().numel() and not bool(torch.isfinite(a.values()).all()):
-        raise ValueError(f"{name}: expected finite values, got NaN or inf")
     return a, x.dim() == 2
 
 

@@ -6,7 +6,7 @@ from torch.autograd import gradcheck
 
 from pymeshpose import _core
 from pymeshpose.graph import scaled_laplacian
-from pymeshpose.ops import cheb_conv
+from pymeshpose.ops import cheb_conv, sparse_mm
 from pymeshpose.ops.chebconv import _cheb_conv_torch
 
 
@@ -195,6 +195,35 @@ class TestChebConv:
         args.update(change)
         with pytest.raises(error, match=match):
             cheb_conv(**args)
+
+    @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+    @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
+    def test_native_finiteness_check_finds_every_position(self, dtype, bad):
+        # The C++ kernels check lap, weight and bias in one vectorised pass (common/array.hpp
+        # all_finite): a bad value anywhere, vector tails included, is found; large finite values,
+        # subnormals and -0.0 pass.
+        from pymeshpose.graph.laplacian import csr_arrays
+        from pymeshpose.ops.chebconv import _cheb_conv_trusted
+
+        lap = sphere_lap(1, dtype)
+        x, w, b = (t.to(dtype) for t in inputs(42, 3, 5, 3))
+        indptr, indices, values = csr_arrays(lap, "lap")
+        big = torch.finfo(dtype).max
+        odd = torch.tensor([big, -big, -0.0, torch.finfo(dtype).tiny / 4], dtype=dtype)
+        fine_w = w.clone().view(-1)
+        fine_w[: odd.numel()] = odd
+        _cheb_conv_trusted(indptr, indices, values, x, fine_w.view_as(w), b)
+        for name, array in (("lap", values), ("weight", w), ("bias", b)):
+            for pos in {0, 1, array.numel() // 2, array.numel() - 2, array.numel() - 1}:
+                operands = dict(lap=values, weight=w, bias=b)
+                broken = array.clone()
+                broken.view(-1)[pos] = bad
+                operands[name] = broken
+                with pytest.raises(ValueError, match=f"{name}: expected finite values, got NaN or inf"):
+                    _cheb_conv_trusted(indptr, indices, operands["lap"], x, operands["weight"], operands["bias"])
+                if name == "lap":  # the same check guards sparse_mm
+                    with pytest.raises(ValueError, match="a: expected finite values, got NaN or inf"):
+                        sparse_mm(torch.sparse_csr_tensor(indptr, indices, broken, size=lap.shape, check_invariants=False), x)
 
     def test_core_validates_directly(self):
         x = np.zeros((1, 3, 2))
