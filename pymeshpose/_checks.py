@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 from typing import Sequence
 
+import numpy as np
 import torch
 
 FLOAT_DTYPES = (torch.float32, torch.float64)
@@ -49,9 +50,17 @@ def check_tensor(
         if not ok:
             expected = _fmt_shape(["*" if s is None else s for s in shape])
             raise ValueError(f"{name}: expected shape {expected}, got {_fmt_shape(tuple(x.shape))}")
-    if finite and x.is_floating_point() and x.numel() and not bool(torch.isfinite(x).all()):
+    if finite and x.is_floating_point() and x.numel() and not _all_finite(x):
         raise ValueError(f"{name}: expected finite values, got NaN or inf")
     return x
+
+
+def _all_finite(x: torch.Tensor) -> bool:
+    # numpy on CPU float32/64 tensors (a shared view, no copy): ~9 us against ~40 us for
+    # torch.isfinite(x).all(), whose per-op cost dominates for the small tensors checked here
+    if x.device.type == "cpu" and x.dtype in FLOAT_DTYPES:
+        return bool(np.isfinite(x.numpy(force=True)).all())
+    return bool(torch.isfinite(x).all())
 
 
 def check_same(reference: torch.Tensor, ref_name: str, **others: torch.Tensor) -> None:
