@@ -88,7 +88,7 @@ def procrustes(src: torch.Tensor, dst: torch.Tensor, weights: torch.Tensor | Non
     """
     if weights is None and _plain_cpu_batch(src, dst):
         # the common case (training, inference) without the Python checks: the kernel checks the values
-        return _ProcrustesCore.apply(src, dst, None)
+        return _apply_core(src, dst)
     on_cpu = isinstance(src, torch.Tensor) and src.device.type == "cpu"
     # the C++ kernel validates the values (NaN/inf, negative weights) in its own pass
     src, dst, weights, squeeze = _prepare(src, dst, weights, check_values=not on_cpu)
@@ -144,6 +144,28 @@ def _prepare(src, dst, weights, check_values: bool = True):
     return src.contiguous(), dst.contiguous(), weights, squeeze
 
 
+def _make_apply_core():
+    """``_ProcrustesCore.apply(src, dst, None)`` without the Python layer of
+    ``torch.autograd.Function.apply``: the same C entry point (``torch._C._FunctionBase.apply``) and
+    the same unwrapping of dead functorch wrappers, about 8 us less a call (~3% of a batch-8 forward
+    + backward). Under functorch transforms (vmap, grad, ...) it defers to the public ``apply``, and
+    so it does where this torch lacks any of those entry points."""
+    try:
+        from torch._C._functorch import unwrap_if_dead
+
+        transforms_active = torch._C._are_functorch_transforms_active
+        c_apply = torch._C._FunctionBase.__dict__["apply"].__get__(None, _ProcrustesCore)
+    except (ImportError, AttributeError, KeyError, TypeError):
+        return lambda src, dst: _ProcrustesCore.apply(src, dst, None)
+
+    def apply_core(src, dst):
+        if transforms_active():
+            return _ProcrustesCore.apply(src, dst, None)
+        return c_apply(unwrap_if_dead(src), unwrap_if_dead(dst), None)
+
+    return apply_core
+
+
 # shape (0,) tells the kernel "uniform weights" / "gradient not needed"
 _EMPTY = {dt: torch.empty(0, dtype=dt).numpy() for dt in FLOAT_DTYPES}
 
@@ -197,6 +219,9 @@ class _ProcrustesCore(torch.autograd.Function):
             *(empty if g is None else g for g in grads),
         )
         return tuple(None if g is None else torch.from_numpy(g) for g in grads)
+
+
+_apply_core = _make_apply_core()
 
 
 class _ProcrustesTorch:

@@ -399,3 +399,24 @@ def test_an_input_modified_in_place_before_backward_is_refused(modified):
         {"src": a, "dst": b}[modified].add_(1.0)
     with pytest.raises(RuntimeError, match="modified by an inplace operation"):
         rot.sum().backward()
+
+
+def test_the_fast_entry_equals_the_public_apply_and_defers_under_functorch():
+    # procrustes() enters _ProcrustesCore through torch's C apply (ops/procrustes._make_apply_core);
+    # the node, the values and the gradients are those of the public Function.apply
+    from pymeshpose.ops.procrustes import _ProcrustesCore
+
+    g = torch.Generator().manual_seed(3)
+    src = torch.randn(4, 50, 3, dtype=torch.float64, generator=g, requires_grad=True)
+    dst = torch.randn(4, 50, 3, dtype=torch.float64, generator=g, requires_grad=True)
+    upstream = torch.randn(4, 3, 3, dtype=torch.float64, generator=g)
+    fast, public = procrustes(src, dst), _ProcrustesCore.apply(src, dst, None)
+    assert type(fast.grad_fn) is type(public.grad_fn)
+    assert_close(fast, public, rtol=0, atol=0)
+    grads = [torch.autograd.grad(r, (src, dst), upstream) for r in (fast, public)]
+    for a, b in zip(*grads):
+        assert_close(a, b, rtol=0, atol=0)
+    assert gradcheck(procrustes, (src, dst))
+    # under a functorch transform it takes the public apply, which explains what is missing
+    with pytest.raises(RuntimeError, match="setup_context"):
+        torch.func.vmap(procrustes)(src.detach()[None], dst.detach()[None])
