@@ -1,6 +1,7 @@
 #include "graph/chebconv.hpp"
 
 #include <algorithm>
+#include <cstring>
 #include <memory>
 #include <type_traits>
 #include <vector>
@@ -44,6 +45,7 @@ template <typename T>
 void recurrence_rows_baseline(const CsrView<T>& a, int64_t vertices, int64_t f, T alpha, const T* src,
                               int64_t src_stride, T* dst, int64_t dst_stride, const T* init, int64_t init_stride,
                               const T* prev, int64_t prev_stride, int64_t r0, int64_t r1) {
+  if (r0 >= r1) return;                             // also V = 0: no division by zero below
   int64_t item = r0 / vertices, i = r0 % vertices;  // r = item * vertices + i, advanced without divisions
   for (int64_t r = r0; r < r1; ++r, i = i + 1 == vertices ? (++item, 0) : i + 1) {
     T* d = dst + r * dst_stride;
@@ -86,7 +88,8 @@ __attribute__((target("avx2,fma"))) void recurrence_rows_avx2(const CsrView<floa
                                                               int64_t init_stride, const float* prev,
                                                               int64_t prev_stride, int64_t r0, int64_t r1) {
   // r = item * vertices + i, advanced without divisions (two 64-bit divisions per row cost more than
-  // the row's arithmetic at V = 642)
+  // the row's arithmetic at V = 642); no rows (V = 0 among them) must not reach the division
+  if (r0 >= r1) return;
   int64_t item = r0 / vertices, i = r0 % vertices;
   for (int64_t r = r0; r < r1; ++r, i = i + 1 == vertices ? (++item, 0) : i + 1) {
     if (r + 1 < r1) {
@@ -234,8 +237,12 @@ void pack_panels_rows(int64_t kk, int64_t n, const T* src, int64_t ld, T* out) {
     const int64_t c0 = q * kNR, width = std::min<int64_t>(kNR, n - c0);
     for (int64_t p = 0; p < kk; ++p) {
       T* o = out + (q * kk + p) * kNR;
-      std::copy_n(src + p * ld + c0, width, o);
-      std::fill(o + width, o + kNR, T(0));
+      if (width == kNR) {
+        std::memcpy(o, src + p * ld + c0, sizeof(T) * kNR);  // a constant size: inlined, no libc call
+      } else {
+        std::copy_n(src + p * ld + c0, width, o);
+        std::fill(o + width, o + kNR, T(0));
+      }
     }
   }
 }

@@ -146,10 +146,17 @@ class TestChebConv:
         torch.testing.assert_close(cheb_conv(x, lap, w, b), reference(x, lap, w, b))
         assert gradcheck(lambda x, w, b: cheb_conv(x, lap, w, b), (x, w, b))
 
-    def test_empty_graph(self):
-        lap = torch.zeros(0, 0, dtype=torch.float64).to_sparse_csr()
-        x, w, b = inputs(0, 3, 2, 3)
-        assert cheb_conv(x, lap, w, b).shape == (2, 0, 2)
+    @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+    def test_empty_graph_and_empty_batch(self, dtype):
+        # no rows at all (V = 0, or B = 0): forward and backward run, in both SIMD and plain kernels
+        for lap, (v, batch) in ((torch.zeros(0, 0, dtype=dtype).to_sparse_csr(), (0, 2)),
+                                (sphere_lap(1, dtype), (42, 0))):
+            x, w, b = (t.to(dtype).requires_grad_() for t in inputs(v, 3, 2, 3, batch=batch))
+            y = cheb_conv(x, lap, w, b)
+            assert y.shape == (batch, v, 2)
+            y.sum().backward()
+            assert x.grad.shape == x.shape
+            assert torch.equal(w.grad, torch.zeros_like(w)) and torch.equal(b.grad, torch.zeros_like(b))
 
     @pytest.mark.parametrize(
         "change, error, match",
