@@ -8,7 +8,7 @@ but cost the same for both (about 60 us at 1 thread on the 2-core test machine, 
 node costs about 10 us), so that row shows how much of the op's speedup a small loss keeps. The two sides run in turn
 (ours, reference, ours, ...), so that the machine's drift over the run affects both alike; timing
 one side's 500 runs after the other's gave 5.0-6.3x at batch 8 where in turn gave 4.6-5.0x (before
-the glue cut of commit 431dd73; 4.7-5.3x after it).
+the glue cut of commit 431dd73; 4.7-5.3x after it, 5.1-5.4x after the C-apply entry of ff3bf3f).
 """
 
 from __future__ import annotations
