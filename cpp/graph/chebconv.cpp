@@ -140,42 +140,53 @@ constexpr int kMR = 6;   // rows of a register tile
 constexpr int kNR = 16;  // columns of a register tile (two 8-float AVX registers)
 
 #if PYMESHPOSE_X86_SIMD
-// C[0..mr, 0..nr) = (accumulate ? C : 0) + sum_{p<kk} A(i, p) Bp[p][0..16) + bias[0..16), where
-// A(i, p) = a[i * ais + p * aps] and Bp is a packed panel (kk rows of 16 floats, zero-padded). Rows of
-// A past mr read row mr - 1 again (always valid memory); their results are dropped.
-__attribute__((target("avx2,fma"))) void tile_6x16(int64_t kk, const float* a, int64_t ais, int64_t aps,
-                                                    const float* bp, float* c, int64_t ldc, int mr, int nr,
-                                                    bool accumulate, const float* bias) {
-  const float* r0 = a;
-  const float* r1 = a + std::min(1, mr - 1) * ais;
-  const float* r2 = a + std::min(2, mr - 1) * ais;
-  const float* r3 = a + std::min(3, mr - 1) * ais;
-  const float* r4 = a + std::min(4, mr - 1) * ais;
-  const float* r5 = a + std::min(5, mr - 1) * ais;
+// An operand A of a product, A(i, p) = a[i * is + p * ps] for p < k: the left factor (rows i, inner
+// index p) of a register tile, or one block of inner indices of it (Seg{} is the empty block).
+struct Seg {
+  const float* a = nullptr;
+  int64_t k = 0, is = 0, ps = 0;
+};
+
+// C[0..mr, 0..nr) = (accumulate ? C : 0) + sum_p [A | A2](i, p) Bp[p][0..16) + bias[0..16), where the
+// inner index p runs over the s.k columns of A = s, then the s2.k columns of A2 = s2 (e.g. T_0 from x,
+// then T_1 .. T_{K-1} from Z), and Bp is a packed panel (s.k + s2.k rows of 16 floats, zero-padded).
+// Rows past mr read row mr - 1 again (always valid memory); their results are dropped.
+__attribute__((target("avx2,fma"))) void tile_6x16(Seg s, Seg s2, const float* bp, float* c, int64_t ldc, int mr,
+                                                    int nr, bool accumulate, const float* bias) {
   __m256 c00 = _mm256_setzero_ps(), c01 = _mm256_setzero_ps(), c10 = _mm256_setzero_ps(),
          c11 = _mm256_setzero_ps(), c20 = _mm256_setzero_ps(), c21 = _mm256_setzero_ps(),
          c30 = _mm256_setzero_ps(), c31 = _mm256_setzero_ps(), c40 = _mm256_setzero_ps(),
          c41 = _mm256_setzero_ps(), c50 = _mm256_setzero_ps(), c51 = _mm256_setzero_ps();
-  for (int64_t p = 0, o = 0; p < kk; ++p, o += aps, bp += kNR) {
-    const __m256 b0 = _mm256_loadu_ps(bp), b1 = _mm256_loadu_ps(bp + 8);
-    __m256 v = _mm256_broadcast_ss(r0 + o);
-    c00 = _mm256_fmadd_ps(v, b0, c00);
-    c01 = _mm256_fmadd_ps(v, b1, c01);
-    v = _mm256_broadcast_ss(r1 + o);
-    c10 = _mm256_fmadd_ps(v, b0, c10);
-    c11 = _mm256_fmadd_ps(v, b1, c11);
-    v = _mm256_broadcast_ss(r2 + o);
-    c20 = _mm256_fmadd_ps(v, b0, c20);
-    c21 = _mm256_fmadd_ps(v, b1, c21);
-    v = _mm256_broadcast_ss(r3 + o);
-    c30 = _mm256_fmadd_ps(v, b0, c30);
-    c31 = _mm256_fmadd_ps(v, b1, c31);
-    v = _mm256_broadcast_ss(r4 + o);
-    c40 = _mm256_fmadd_ps(v, b0, c40);
-    c41 = _mm256_fmadd_ps(v, b1, c41);
-    v = _mm256_broadcast_ss(r5 + o);
-    c50 = _mm256_fmadd_ps(v, b0, c50);
-    c51 = _mm256_fmadd_ps(v, b1, c51);
+  for (const Seg& g : {s, s2}) {
+    if (g.k == 0) continue;
+    const float* r0 = g.a;
+    const float* r1 = g.a + std::min(1, mr - 1) * g.is;
+    const float* r2 = g.a + std::min(2, mr - 1) * g.is;
+    const float* r3 = g.a + std::min(3, mr - 1) * g.is;
+    const float* r4 = g.a + std::min(4, mr - 1) * g.is;
+    const float* r5 = g.a + std::min(5, mr - 1) * g.is;
+    const int64_t kk = g.k, aps = g.ps;
+    for (int64_t p = 0, o = 0; p < kk; ++p, o += aps, bp += kNR) {
+      const __m256 b0 = _mm256_loadu_ps(bp), b1 = _mm256_loadu_ps(bp + 8);
+      __m256 v = _mm256_broadcast_ss(r0 + o);
+      c00 = _mm256_fmadd_ps(v, b0, c00);
+      c01 = _mm256_fmadd_ps(v, b1, c01);
+      v = _mm256_broadcast_ss(r1 + o);
+      c10 = _mm256_fmadd_ps(v, b0, c10);
+      c11 = _mm256_fmadd_ps(v, b1, c11);
+      v = _mm256_broadcast_ss(r2 + o);
+      c20 = _mm256_fmadd_ps(v, b0, c20);
+      c21 = _mm256_fmadd_ps(v, b1, c21);
+      v = _mm256_broadcast_ss(r3 + o);
+      c30 = _mm256_fmadd_ps(v, b0, c30);
+      c31 = _mm256_fmadd_ps(v, b1, c31);
+      v = _mm256_broadcast_ss(r4 + o);
+      c40 = _mm256_fmadd_ps(v, b0, c40);
+      c41 = _mm256_fmadd_ps(v, b1, c41);
+      v = _mm256_broadcast_ss(r5 + o);
+      c50 = _mm256_fmadd_ps(v, b0, c50);
+      c51 = _mm256_fmadd_ps(v, b1, c51);
+    }
   }
   if (bias) {
     const __m256 b0 = _mm256_loadu_ps(bias), b1 = _mm256_loadu_ps(bias + 8);
@@ -272,10 +283,16 @@ struct Rhs {
   }
 };
 
-// C (m x n) = A (m x kk) B (+ bias), A and C row-major and contiguous.
 template <typename T>
-void product_rows(const T* a, int64_t m, const Rhs<T>& b, const T* bias, T* c) {
-  const int64_t kk = b.kk, n = b.n;
+using StridedMap = Eigen::Map<const RowMatrix<T>, 0, Eigen::OuterStride<>>;
+
+// C (m x n) = [A | A2] B (+ bias), C row-major and contiguous: A (m x k) and A2 (m x (B.kk - k)) are
+// row-major with row strides lda and lda2 (A2 is unused when k == B.kk). Two operands let the forward
+// pass take T_0 from x itself rather than from a copy of it in Z.
+template <typename T>
+void product_rows(int64_t m, const T* a, int64_t k, int64_t lda, const T* a2, int64_t lda2, const Rhs<T>& b,
+                  const T* bias, T* c) {
+  const int64_t kk = b.kk, n = b.n, k2 = kk - k;
 #if PYMESHPOSE_X86_SIMD
   if constexpr (std::is_same<T, float>::value) {
     if (b.simd) {
@@ -287,7 +304,8 @@ void product_rows(const T* a, int64_t m, const Rhs<T>& b, const T* bias, T* c) {
         for (int64_t q = 0; q < panels; ++q) {
           const int nr = static_cast<int>(std::min<int64_t>(kNR, n - q * kNR));
           for (int64_t i = i0; i < i1; i += kMR)
-            tile_6x16(kk, a + i * kk, kk, 1, b.packed.data() + q * kk * kNR, c + i * n + q * kNR, n,
+            tile_6x16(Seg{a + i * lda, k, lda, 1}, k2 ? Seg{a2 + i * lda2, k2, lda2, 1} : Seg{},
+                      b.packed.data() + q * kk * kNR, c + i * n + q * kNR, n,
                       static_cast<int>(std::min<int64_t>(kMR, i1 - i)), nr, false,
                       bias ? b.bias_packed.data() + q * kNR : nullptr);
         }
@@ -297,30 +315,43 @@ void product_rows(const T* a, int64_t m, const Rhs<T>& b, const T* bias, T* c) {
   }
 #endif
   MapMatrix<T> cm(c, m, n);
-  cm.noalias() = ConstMapMatrix<T>(a, m, kk) * b.dense;
+  cm.noalias() = StridedMap<T>(a, m, k, Eigen::OuterStride<>(lda)) * b.dense.topRows(k);
+  if (k2) cm.noalias() += StridedMap<T>(a2, m, k2, Eigen::OuterStride<>(lda2)) * b.dense.bottomRows(k2);
   if (bias) cm.rowwise() += Eigen::Map<const Eigen::Matrix<T, 1, Eigen::Dynamic>>(bias, n);
 }
 
-// C (kd x n) += A^T B for A (m x kd) and B (m x n), row-major and contiguous; `pack` is scratch the
-// SIMD path reuses across calls.
+// C ((k + k2) x n) += [A | A2]^T B for A (m x k) and A2 (m x k2), row-major with row strides lda and
+// lda2, and B (m x n) row-major and contiguous; `pack` is scratch the SIMD path reuses across calls.
 template <typename T>
-void add_transposed_product(const T* a, const T* b, int64_t m, int64_t kd, int64_t n, T* c, std::vector<T>& pack) {
+void add_transposed_product(const T* a, int64_t k, int64_t lda, const T* a2, int64_t k2, int64_t lda2, const T* b,
+                            int64_t m, int64_t n, T* c, std::vector<T>& pack) {
 #if PYMESHPOSE_X86_SIMD
   if constexpr (std::is_same<T, float>::value) {
     if (use_simd<T>()) {
       // Blocks of kChunk rows: a strip of A (kChunk x 6) and a panel of B (kChunk x 16) stay in L1.
       constexpr int64_t kChunk = 128;
-      const int64_t panels = (n + kNR - 1) / kNR;
-      pack.resize(static_cast<size_t>(panels * kChunk * kNR));
+      const int64_t panels = (n + kNR - 1) / kNR, kd = k + k2;
+      pack.resize(static_cast<size_t>(panels * kChunk * kNR + kChunk * kMR));
+      float* gather = pack.data() + panels * kChunk * kNR;  // a strip that straddles A and A2
       for (int64_t m0 = 0; m0 < m; m0 += kChunk) {
         const int64_t mc = std::min(kChunk, m - m0);
         pack_panels_rows<T>(mc, n, b + m0 * n, n, pack.data());
         for (int64_t i = 0; i < kd; i += kMR) {
           const int mr = static_cast<int>(std::min<int64_t>(kMR, kd - i));
+          Seg s;
+          if (i + mr <= k) {
+            s = {a + m0 * lda + i, mc, 1, lda};
+          } else if (i >= k) {
+            s = {a2 + m0 * lda2 + (i - k), mc, 1, lda2};
+          } else {
+            for (int64_t p = 0; p < mc; ++p)
+              for (int j = 0; j < mr; ++j)
+                gather[p * kMR + j] = i + j < k ? a[(m0 + p) * lda + i + j] : a2[(m0 + p) * lda2 + (i + j - k)];
+            s = {gather, mc, 1, kMR};
+          }
           for (int64_t q = 0; q < panels; ++q) {
             const int nr = static_cast<int>(std::min<int64_t>(kNR, n - q * kNR));
-            tile_6x16(mc, a + m0 * kd + i, 1, kd, pack.data() + q * mc * kNR, c + i * n + q * kNR, n, mr, nr, true,
-                      nullptr);
+            tile_6x16(s, Seg{}, pack.data() + q * mc * kNR, c + i * n + q * kNR, n, mr, nr, true, nullptr);
           }
         }
       }
@@ -328,7 +359,11 @@ void add_transposed_product(const T* a, const T* b, int64_t m, int64_t kd, int64
     }
   }
 #endif
-  MapMatrix<T>(c, kd, n).noalias() += ConstMapMatrix<T>(a, m, kd).transpose() * ConstMapMatrix<T>(b, m, n);
+  ConstMapMatrix<T> bm(b, m, n);
+  MapMatrix<T>(c, k, n).noalias() += StridedMap<T>(a, m, k, Eigen::OuterStride<>(lda)).transpose() * bm;
+  if (k2)
+    MapMatrix<T>(c + k * n, k2, n).noalias() +=
+        StridedMap<T>(a2, m, k2, Eigen::OuterStride<>(lda2)).transpose() * bm;
 }
 
 // Runs body(tid, nt) on every thread of a parallel region, or on one thread when the work is too
@@ -373,34 +408,39 @@ void cheb_conv_forward(const Array<int64_t>& indptr, const Array<int64_t>& indic
   // torch.isfinite(...).all() cost ~50 us per operand)
   require(all_finite(weight.data(), weight.size()), "weight: expected finite values, got NaN or inf");
   require(all_finite(bias.data(), bias.size()), "bias: expected finite values, got NaN or inf");
-  T* zp = out_ptr(z, "z", {nb, nv, nk, fin});
+  T* zp = out_ptr(z, "z", {nb, nv, nk - 1, fin});
   T* yp = out_ptr(y, "y", {nb, nv, fout});
   advise_huge_pages(zp, sizeof(T) * z.size());
   advise_huge_pages(yp, sizeof(T) * y.size());
   const T* xp = x.data();
-  const int64_t rows = nb * nv, kf = nk * fin;
-  const double flops = 2.0 * nb * (nk - 1) * lap.nnz() * fin + 2.0 * rows * kf * fout;
+  const int64_t rows = nb * nv, kz = (nk - 1) * fin;  // Z's row: T_1 .. T_{K-1} of one vertex
+  const double flops = 2.0 * nb * (nk - 1) * lap.nnz() * fin + 2.0 * rows * nk * fin * fout;
   const T* wp = weight.data();
   const T* bp = has_bias ? bias.data() : nullptr;
-  const Rhs<T> wf(kf, fout, [&](int64_t p, int64_t j) { return wp[p * fout + j]; }, bp);
+  const Rhs<T> wf(nk * fin, fout, [&](int64_t p, int64_t j) { return wp[p * fout + j]; }, bp);
+  // T_k (k >= 1) is block k - 1 of Z's rows; T_0 is x itself.
+  const auto term = [&](int64_t k) -> const T* { return k == 0 ? xp : zp + (k - 1) * fin; };
+  const auto stride = [&](int64_t k) { return k == 0 ? fin : kz; };
   run_threads(flops, [&](int tid, int nt) {
     const Rows own = thread_rows(rows, tid, nt);
-    for (int64_t r = own.begin; r < own.end; ++r) std::copy(xp + r * fin, xp + (r + 1) * fin, zp + r * kf);
     for (int64_t k = 1; k < nk; ++k) {
+      if (k >= 2) {  // a row's T_k needs the T_{k-1} of neighbours another thread may compute
 #pragma omp barrier
-      recurrence_rows(lap, nv, fin, T(k == 1 ? 1 : 2), zp + (k - 1) * fin, kf, zp + k * fin, kf,
-                      static_cast<const T*>(nullptr), 0, k >= 2 ? zp + (k - 2) * fin : nullptr, kf, own.begin,
-                      own.end);
+      }
+      recurrence_rows(lap, nv, fin, T(k == 1 ? 1 : 2), term(k - 1), stride(k - 1), zp + (k - 1) * fin, kz,
+                      static_cast<const T*>(nullptr), 0, k >= 2 ? term(k - 2) : nullptr, k >= 2 ? stride(k - 2) : 0,
+                      own.begin, own.end);
     }
     // Only this thread's rows of Z enter its block of the product: no barrier needed.
-    product_rows(zp + own.begin * kf, own.end - own.begin, wf, bp, yp + own.begin * fout);
+    product_rows(own.end - own.begin, xp + own.begin * fin, fin, fin, zp + own.begin * kz, kz, wf, bp,
+                 yp + own.begin * fout);
   });
 }
 
 template <typename T>
 void cheb_conv_backward(const Array<int64_t>& indptr, const Array<int64_t>& indices, const Array<T>& values,
-                        const Array<T>& z, const Array<T>& weight, const Array<T>& grad_y, const Array<T>& grad_x,
-                        const Array<T>& grad_weight, const Array<T>& grad_bias) {
+                        const Array<T>& x, const Array<T>& z, const Array<T>& weight, const Array<T>& grad_y,
+                        const Array<T>& grad_x, const Array<T>& grad_weight, const Array<T>& grad_bias) {
   check_shape(grad_y, "grad_y", {-1, -1, -1});
   check_shape(weight, "weight", {-1, -1, grad_y.shape(2)});
   const int64_t nb = grad_y.shape(0), nv = grad_y.shape(1), fout = grad_y.shape(2);
@@ -415,9 +455,10 @@ void cheb_conv_backward(const Array<int64_t>& indptr, const Array<int64_t>& indi
   T* gw = optional_out(grad_weight, "grad_weight", {nk, fin, fout});
   T* gb = grad_bias.ndim() == 1 && grad_bias.shape(0) == 0 && fout > 0 ? nullptr
                                                                      : out_ptr(grad_bias, "grad_bias", {fout});
-  // Z is read only for grad_weight; otherwise the caller need not have kept it.
-  const T* zp = gw ? in_ptr(z, "z", {nb, nv, nk, fin}) : nullptr;
-  const int64_t rows = nb * nv, kf = nk * fin;
+  // x and Z are read only for grad_weight; otherwise the caller need not have kept them.
+  const T* xp = gw ? in_ptr(x, "x", {nb, nv, fin}) : nullptr;
+  const T* zp = gw ? in_ptr(z, "z", {nb, nv, nk - 1, fin}) : nullptr;
+  const int64_t rows = nb * nv, kf = nk * fin, kz = (nk - 1) * fin;
 
   // A_k overwrites A_{k+2} in place (row by row), so two buffers suffice: A_k for even k in grad_x
   // (where A_0 must end), for odd k in one scratch buffer.
@@ -447,9 +488,11 @@ void cheb_conv_backward(const Array<int64_t>& indptr, const Array<int64_t>& indi
     const int64_t n = own.end - own.begin;
     ConstMapMatrix<T> gyb(gy + own.begin * fout, n, fout);
     if (gw) {
+      // grad_W = [x | Z]^T grad_y: the T_0 block from x, the others from Z
       std::vector<T> scratch;
       partial_w[tid].setZero(kf, fout);
-      add_transposed_product(zp + own.begin * kf, gy + own.begin * fout, n, kf, fout, partial_w[tid].data(), scratch);
+      add_transposed_product(xp + own.begin * fin, fin, fin, zp + own.begin * kz, kz, kz, gy + own.begin * fout, n,
+                             fout, partial_w[tid].data(), scratch);
     }
     if (gb) partial_b[tid] = gyb.colwise().sum();
     if (gx) {
@@ -464,11 +507,10 @@ void cheb_conv_backward(const Array<int64_t>& indptr, const Array<int64_t>& indi
         T* ak = buf[k % 2];
         for (int64_t r0 = own.begin; r0 < own.end; r0 += kBlock) {
           const int64_t r1 = std::min(own.end, r0 + kBlock);
-          if (k + 1 == nk) {
-            product_rows(gy + r0 * fout, r1 - r0, wt[k], static_cast<const T*>(nullptr), ak + r0 * fin);
-            continue;
-          }
-          product_rows(gy + r0 * fout, r1 - r0, wt[k], static_cast<const T*>(nullptr), direct.data());
+          T* out = k + 1 == nk ? ak + r0 * fin : direct.data();
+          product_rows(r1 - r0, gy + r0 * fout, fout, fout, static_cast<const T*>(nullptr), 0, wt[k],
+                       static_cast<const T*>(nullptr), out);
+          if (k + 1 == nk) continue;
           recurrence_rows(lt, nv, fin, T(k >= 1 ? 2 : 1), buf[(k + 1) % 2], fin, ak, fin,
                           static_cast<const T*>(direct.data()), fin, k + 2 < nk ? ak : nullptr, fin, r0, r1);
         }
@@ -502,7 +544,7 @@ void cheb_conv_backward(const Array<int64_t>& indptr, const Array<int64_t>& indi
                                   const Array<T>&, const Array<T>&, const Array<T>&, const Array<T>&);            \
   template void cheb_conv_backward(const Array<int64_t>&, const Array<int64_t>&, const Array<T>&,                 \
                                    const Array<T>&, const Array<T>&, const Array<T>&, const Array<T>&,            \
-                                   const Array<T>&, const Array<T>&);
+                                   const Array<T>&, const Array<T>&, const Array<T>&);
 PYMESHPOSE_INSTANTIATE(float)
 PYMESHPOSE_INSTANTIATE(double)
 #undef PYMESHPOSE_INSTANTIATE

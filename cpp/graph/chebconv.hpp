@@ -2,9 +2,10 @@
 //
 //   y = sum_{k<K} T_k W_k + b,   T_0 = x,  T_1 = L~ x,  T_k = 2 L~ T_{k-1} - T_{k-2}
 //
-// x (B, V, F_in), L~ (V, V) CSR, W (K, F_in, F_out), b (F_out,). The T_k are stacked per vertex into
-// Z (B, V, K, F_in), i.e. the (B*V, K*F_in) matrix [T_0 | ... | T_{K-1}], and y = Z W.reshape(K*F_in,
-// F_out) + b is ONE dense product. Z is kept for the backward pass (dW = Z^T dy).
+// x (B, V, F_in), L~ (V, V) CSR, W (K, F_in, F_out), b (F_out,). T_1 .. T_{K-1} are stacked per vertex
+// into Z (B, V, K-1, F_in), and y = [x | Z] W.reshape(K*F_in, F_out) + b is ONE dense product over the
+// (B*V, K*F_in) matrix [T_0 | ... | T_{K-1}], its T_0 block read from x itself (no copy of x). x and Z
+// are kept for the backward pass (dW = [x | Z]^T dy).
 #pragma once
 
 #include <cstdint>
@@ -13,22 +14,23 @@
 
 namespace pymeshpose {
 
-// Writes z (B, V, K, F_in) and y (B, V, F_out). bias is (F_out,) or (0,) for none. Threads over rows
+// Writes z (B, V, K-1, F_in) and y (B, V, F_out). bias is (F_out,) or (0,) for none. Threads over rows
 // of the batch (B*V rows) for the recursion and over row blocks for the product.
 template <typename T>
 void cheb_conv_forward(const Array<int64_t>& indptr, const Array<int64_t>& indices, const Array<T>& values,
                        const Array<T>& x, const Array<T>& weight, const Array<T>& bias, const Array<T>& z,
                        const Array<T>& y);
 
-// Gradients from z (B, V, K, F_in) (as cheb_conv_forward wrote it) and grad_y (B, V, F_out):
-//   grad_b = sum_rows grad_y;   grad_W = Z^T grad_y;
+// Gradients from x (B, V, F_in), z (B, V, K-1, F_in) (as cheb_conv_forward wrote it) and grad_y
+// (B, V, F_out):
+//   grad_b = sum_rows grad_y;   grad_W = [x | Z]^T grad_y;
 //   grad_x = A_0 with A_k = grad_y W_k^T + c_k L~^T A_{k+1} - A_{k+2} (c_0 = 1, c_k = 2 for k >= 1,
 //   A_K = A_{K+1} = 0), the transposed recursion; L~^T is built per call, L~ need not be symmetric.
 // Each output of shape (0,) is skipped: grad_x (B, V, F_in), grad_weight (K, F_in, F_out), grad_bias
-// (F_out,); z is read only for grad_weight (pass a (0,) array otherwise).
+// (F_out,); x and z are read only for grad_weight (pass (0,) arrays otherwise).
 template <typename T>
 void cheb_conv_backward(const Array<int64_t>& indptr, const Array<int64_t>& indices, const Array<T>& values,
-                        const Array<T>& z, const Array<T>& weight, const Array<T>& grad_y, const Array<T>& grad_x,
-                        const Array<T>& grad_weight, const Array<T>& grad_bias);
+                        const Array<T>& x, const Array<T>& z, const Array<T>& weight, const Array<T>& grad_y,
+                        const Array<T>& grad_x, const Array<T>& grad_weight, const Array<T>& grad_bias);
 
 }  // namespace pymeshpose

@@ -22,10 +22,10 @@ def _np(t: torch.Tensor):
 
 
 def _forward_cpu(indptr, indices, values, x, weight, bias):
-    """The C++ forward: returns Z = [T_0 x | ... | T_{K-1} x] (B, V, K, F_in) and y (B, V, F_out)."""
+    """The C++ forward: returns Z = [T_1 x | ... | T_{K-1} x] (B, V, K-1, F_in) and y (B, V, F_out)."""
     b, v, fin = x.shape
     k, _, fout = weight.shape
-    z = torch.empty((b, v, k, fin), dtype=x.dtype)
+    z = torch.empty((b, v, k - 1, fin), dtype=x.dtype)
     y = torch.empty((b, v, fout), dtype=x.dtype)
     bias_arr = bias if bias is not None else x.new_empty(0)
     _core.cheb_conv_forward(
@@ -38,23 +38,25 @@ class _ChebConv(torch.autograd.Function):
     @staticmethod
     def forward(ctx, indptr, indices, values, x, weight, bias):
         z, y = _forward_cpu(indptr, indices, values, x, weight, bias)
-        # Z = [T_0 | ... | T_{K-1}] (K times the size of x) is what grad_W = Z^T grad_y needs; keeping it
-        # saves redoing the recursion in the backward pass. It is kept only when W needs a gradient.
-        ctx.save_for_backward(indptr, indices, values, weight, z if ctx.needs_input_grad[4] else None)
+        # grad_W = [x | Z]^T grad_y needs x and Z = [T_1 | ... | T_{K-1}] (K-1 times the size of x); keeping
+        # Z saves redoing the recursion in the backward pass. Both are kept only when W needs a gradient.
+        need_w = ctx.needs_input_grad[4]
+        ctx.save_for_backward(indptr, indices, values, weight, x if need_w else None, z if need_w else None)
         ctx.x_shape = x.shape
         return y
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad_y):
-        indptr, indices, values, weight, z = ctx.saved_tensors
+        indptr, indices, values, weight, x, z = ctx.saved_tensors
         need_x, need_w, need_b = ctx.needs_input_grad[3:6]
         empty = grad_y.new_empty(0)
         grad_x = torch.empty(ctx.x_shape, dtype=grad_y.dtype) if need_x else empty
         grad_w = torch.empty_like(weight) if need_w else empty
         grad_b = grad_y.new_empty(weight.shape[2]) if need_b else empty
         _core.cheb_conv_backward(
-            _np(indptr), _np(indices), _np(values), _np(z if z is not None else empty), _np(weight),
+            _np(indptr), _np(indices), _np(values), _np(x if x is not None else empty),
+            _np(z if z is not None else empty), _np(weight),
             _np(grad_y.contiguous()), _np(grad_x), _np(grad_w), _np(grad_b),
         )
         return None, None, None, grad_x if need_x else None, grad_w if need_w else None, grad_b if need_b else None
@@ -95,12 +97,13 @@ def cheb_conv(
 ) -> torch.Tensor:
     r"""Chebyshev graph convolution y = sum_{k<K} T_k(L~) x W_k + b (module docstring).
 
-    CPU tensors run the C++ kernel: the recursion threads over the B*V rows, the T_k are stacked into
-    Z (B*V, K*F_in) and y = Z W.reshape(K*F_in, F_out) is one dense product (row blocks per thread).
+    CPU tensors run the C++ kernel: the recursion threads over the B*V rows, T_1 .. T_{K-1} are stacked
+    into Z (B*V, (K-1)*F_in) and y = [x | Z] W.reshape(K*F_in, F_out) is one dense product (row blocks
+    per thread; its T_0 block is read from x, not copied).
     float32 uses AVX2/FMA kernels where the CPU has them (chosen at run time), Eigen otherwise.
-    The backward pass is C++ too: grad_W = Z^T grad_y from the Z kept by the forward pass (memory:
-    K times that of x, e.g. 126 MB for B=8, V=10242, K=6, F_in=64 in float32, instead of redoing the
-    recursion; kept only when ``weight`` needs a gradient), grad_b = sum grad_y, and grad_x by the
+    The backward pass is C++ too: grad_W = [x | Z]^T grad_y from x and the Z = [T_1 | ... | T_{K-1}]
+    kept by the forward pass (memory: K-1 times that of x, e.g. 105 MB for B=8, V=10242, K=6, F_in=64
+    in float32, instead of redoing the recursion; kept only when ``weight`` needs a gradient), grad_b = sum grad_y, and grad_x by the
     transposed recursion with L~^T (L~ need not be symmetric). Other devices run the equivalent
     pure-PyTorch ops (``torch.sparse.mm`` on features folded to (V, B*F_in), one matmul). Double
     backward is not supported on the CPU path.

@@ -50,10 +50,16 @@ class TestChebConv:
     @pytest.mark.parametrize("k", [1, 2, 3, 6])
     def test_matches_dense_reference(self, dtype, k, simd):
         lap = sphere_lap(3, dtype)
-        x, w, b = inputs(lap.shape[0], 19, 37, k, dtype=dtype)  # odd sizes cover the kernels' tails
+        # odd sizes cover the kernels' tails, and grad_W's register strips that straddle the T_0 block
+        # (read from x) and the T_1.. blocks (read from Z)
+        x, w, b = inputs(lap.shape[0], 19, 37, k, dtype=dtype, grad=True)
         ref = reference(x, lap, w, b)
-        torch.testing.assert_close(cheb_conv(x, lap, w, b), ref, **TOL[dtype])
+        y = cheb_conv(x, lap, w, b)
+        torch.testing.assert_close(y, ref, **TOL[dtype])
         torch.testing.assert_close(_cheb_conv_torch(x, lap, w, b), ref, **TOL[dtype])
+        g = torch.randn_like(y)
+        for a, r in zip(torch.autograd.grad(y, (x, w, b), g), torch.autograd.grad(ref, (x, w, b), g)):
+            torch.testing.assert_close(a, r, **TOL[dtype])
 
     @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
     def test_gradients_match_torch_path(self, dtype, simd):
@@ -235,7 +241,7 @@ class TestChebConv:
     def test_core_validates_directly(self):
         x = np.zeros((1, 3, 2))
         w = np.zeros((2, 2, 4))
-        z, y = np.empty((1, 3, 2, 2)), np.empty((1, 3, 4))
+        z, y = np.empty((1, 3, 1, 2)), np.empty((1, 3, 4))  # Z: T_1 .. T_{K-1}
         good = (np.array([0, 1, 2, 3]), np.array([0, 1, 2]), np.ones(3))
         with pytest.raises(ValueError, match=r"lap: expected column indices in \[0, 3\), got 7"):
             _core.cheb_conv_forward(good[0], np.array([0, 7, 2]), good[2], x, w, np.empty(0), z, y)
@@ -243,14 +249,18 @@ class TestChebConv:
             _core.cheb_conv_forward(np.array([0, 1, 3]), good[1], good[2], x, w, np.empty(0), z, y)
         with pytest.raises(ValueError, match=r"weight: expected shape \(\*, 2, \*\), got \(2, 3, 4\)"):
             _core.cheb_conv_forward(*good, x, np.zeros((2, 3, 4)), np.empty(0), z, y)
-        with pytest.raises(ValueError, match=r"z: expected shape \(1, 3, 2, 2\), got \(1, 3, 1, 2\)"):
-            _core.cheb_conv_forward(*good, x, w, np.empty(0), np.empty((1, 3, 1, 2)), y)
+        with pytest.raises(ValueError, match=r"z: expected shape \(1, 3, 1, 2\), got \(1, 3, 2, 2\)"):
+            _core.cheb_conv_forward(*good, x, w, np.empty(0), np.empty((1, 3, 2, 2)), y)
         with pytest.raises(ValueError, match=r"bias: expected shape \(4,\) or \(0,\), got \(3,\)"):
             _core.cheb_conv_forward(*good, x, w, np.empty(3), z, y)
         with pytest.raises(ValueError, match=r"weight: expected K >= 1 Chebyshev terms, got 0"):
             _core.cheb_conv_forward(*good, x, np.zeros((0, 2, 4)), np.empty(0), np.empty((1, 3, 0, 2)), y)
         with pytest.raises(ValueError, match=r"grad_x: expected shape \(1, 3, 2\), got \(1, 3, 3\)"):
-            _core.cheb_conv_backward(*good, z, w, y, np.empty((1, 3, 3)), np.empty(0), np.empty(0))
+            _core.cheb_conv_backward(*good, x, z, w, y, np.empty((1, 3, 3)), np.empty(0), np.empty(0))
+        with pytest.raises(ValueError, match=r"x: expected shape \(1, 3, 2\), got \(1, 2, 2\)"):
+            _core.cheb_conv_backward(*good, np.zeros((1, 2, 2)), z, w, y, np.empty(0), np.empty((2, 2, 4)), np.empty(0))
+        with pytest.raises(ValueError, match=r"z: expected shape \(1, 3, 1, 2\), got \(1, 3, 2, 2\)"):
+            _core.cheb_conv_backward(*good, x, np.empty((1, 3, 2, 2)), w, y, np.empty(0), np.empty((2, 2, 4)), np.empty(0))
         with pytest.raises(TypeError):
             _core.cheb_conv_forward(*good, x.astype(np.float32), w, np.empty(0), z, y)
 
