@@ -124,6 +124,19 @@ class TestChebConv:
                 if a.grad is not None:
                     torch.testing.assert_close(a.grad, r.grad)
 
+    def test_backward_keeps_x_itself_and_the_higher_terms_only(self):
+        # memory kept for training: x (no copy) and Z = [T_1 | ... | T_{K-1}], K-1 times x, and
+        # neither when W needs no gradient (grad_x needs neither)
+        lap = sphere_lap(2, torch.float32)
+        v, k = lap.shape[0], 4
+        x, w, b = inputs(v, 8, 5, k, dtype=torch.float32, grad=True)
+        saved = cheb_conv(x, lap, w, b).grad_fn.saved_tensors
+        big = [t for t in saved if t is not None and t.numel() >= x.numel()]
+        assert sorted(t.shape for t in big) == sorted([x.shape, (2, v, k - 1, 8)])
+        assert any(t.data_ptr() == x.data_ptr() for t in big)
+        saved = cheb_conv(x, lap, w.detach(), b).grad_fn.saved_tensors
+        assert not [t for t in saved if t is not None and t.numel() >= x.numel()]
+
     def test_coo_laplacian_and_noncontiguous_x(self):
         lap = sphere_lap(2, torch.float64)
         x, w, b = inputs(lap.shape[0], 6, 4, 3)
