@@ -103,10 +103,10 @@ def cheb_conv(
     float32 uses AVX2/FMA kernels where the CPU has them (chosen at run time), Eigen otherwise.
     The backward pass is C++ too: grad_W = [x | Z]^T grad_y from x and the Z = [T_1 | ... | T_{K-1}]
     kept by the forward pass (memory: K-1 times that of x, e.g. 105 MB for B=8, V=10242, K=6, F_in=64
-    in float32, instead of redoing the recursion; kept only when ``weight`` needs a gradient), grad_b = sum grad_y, and grad_x by the
-    transposed recursion with L~^T (L~ need not be symmetric). Other devices run the equivalent
-    pure-PyTorch ops (``torch.sparse.mm`` on features folded to (V, B*F_in), one matmul). Double
-    backward is not supported on the CPU path.
+    in float32, instead of redoing the recursion; kept only when ``weight`` needs a gradient),
+    grad_b = sum grad_y, and grad_x by the transposed recursion with L~^T (L~ need not be symmetric).
+    Other devices run the equivalent pure-PyTorch ops (``torch.sparse.mm`` on features folded to
+    (V, B*F_in), one matmul). Double backward is not supported on the CPU path.
 
     Args:
         x: (B, V, F_in) or (V, F_in) float32 or float64 vertex features (not checked for NaN: that would

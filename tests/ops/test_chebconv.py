@@ -271,9 +271,11 @@ class TestChebConv:
         with pytest.raises(ValueError, match=r"grad_x: expected shape \(1, 3, 2\), got \(1, 3, 3\)"):
             _core.cheb_conv_backward(*good, x, z, w, y, np.empty((1, 3, 3)), np.empty(0), np.empty(0))
         with pytest.raises(ValueError, match=r"x: expected shape \(1, 3, 2\), got \(1, 2, 2\)"):
-            _core.cheb_conv_backward(*good, np.zeros((1, 2, 2)), z, w, y, np.empty(0), np.empty((2, 2, 4)), np.empty(0))
+            _core.cheb_conv_backward(*good, np.zeros((1, 2, 2)), z, w, y, np.empty(0), np.empty((2, 2, 4)),
+                                     np.empty(0))
         with pytest.raises(ValueError, match=r"z: expected shape \(1, 3, 1, 2\), got \(1, 3, 2, 2\)"):
-            _core.cheb_conv_backward(*good, x, np.empty((1, 3, 2, 2)), w, y, np.empty(0), np.empty((2, 2, 4)), np.empty(0))
+            _core.cheb_conv_backward(*good, x, np.empty((1, 3, 2, 2)), w, y, np.empty(0), np.empty((2, 2, 4)),
+                                     np.empty(0))
         with pytest.raises(TypeError):
             _core.cheb_conv_forward(*good, x.astype(np.float32), w, np.empty(0), z, y)
 
