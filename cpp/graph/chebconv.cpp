@@ -386,6 +386,81 @@ T* optional_out(const Array<T>& a, const char* name, std::initializer_list<py::s
   return out_ptr(a, name, shape);
 }
 
+// The output-space backward pass (chebconv.hpp): S_1 .. S_{K-1} by the recursion on grad_y with L~^T
+// (F_out wide), then grad_x = [grad_y | S] [W^T] and grad_W from [grad_y | S]^T x, both with the same
+// two-block left operands as the input-space forward pass. xp is read only for gw.
+template <typename T>
+void cheb_conv_backward_output_space(const CsrView<T>& lap, int64_t nb, int64_t nv, int64_t fin, int64_t fout,
+                                     int64_t nk, const T* w, const T* gy, const T* xp, T* gx, T* gw, T* gb) {
+  const int64_t rows = nb * nv, kq = nk * fout, ks = (nk - 1) * fout;
+  const CsrMatrix<T> lap_t = gx || gw ? transpose(lap) : CsrMatrix<T>{};
+  const CsrView<T> lt = lap_t.view();
+  std::unique_ptr<T[]> sbuf;
+  if (gx || gw) {
+    sbuf.reset(new T[static_cast<size_t>(rows * ks)]);
+    advise_huge_pages(sbuf.get(), sizeof(T) * rows * ks);
+  }
+  T* sp = sbuf.get();
+  if (gx) advise_huge_pages(gx, sizeof(T) * rows * fin);
+  // [W_0^T; ...; W_{K-1}^T] (K*F_out x F_in): row k*F_out + j, column p is W[k, p, j]
+  std::vector<Rhs<T>> wt;
+  if (gx)
+    wt.emplace_back(kq, fin, [&](int64_t p, int64_t j) { return w[((p / fout) * fin + j) * fout + p % fout]; },
+                    nullptr);
+  const int nthreads_max = get_num_threads();
+  std::vector<RowMatrix<T>> partial_w(gw ? nthreads_max : 0);  // (K*F_out x F_in): [grad_y | S]^T x
+  std::vector<Eigen::Matrix<T, 1, Eigen::Dynamic>> partial_b(gb ? nthreads_max : 0);
+  const auto term = [&](int64_t k) -> const T* { return k == 0 ? gy : sp + (k - 1) * fout; };
+  const auto stride = [&](int64_t k) { return k == 0 ? fout : ks; };
+  const double flops = 4.0 * rows * kq * fin + 2.0 * nb * (nk - 1) * lap.nnz() * fout;
+  run_threads(flops, [&](int tid, int nt) {
+    const Rows own = thread_rows(rows, tid, nt);
+    const int64_t n = own.end - own.begin;
+    if (gb) partial_b[tid] = ConstMapMatrix<T>(gy + own.begin * fout, n, fout).colwise().sum();
+    if (gx || gw) {
+      for (int64_t k = 1; k < nk; ++k) {
+        if (k >= 2) {  // a row's S_k needs the S_{k-1} of neighbours another thread may compute
+#pragma omp barrier
+        }
+        recurrence_rows(lt, nv, fout, T(k == 1 ? 1 : 2), term(k - 1), stride(k - 1), sp + (k - 1) * fout, ks,
+                        static_cast<const T*>(nullptr), 0, k >= 2 ? term(k - 2) : nullptr, k >= 2 ? stride(k - 2) : 0,
+                        own.begin, own.end);
+      }
+    }
+    // Only this thread's rows of S enter its products: no barrier needed.
+    if (gx)
+      product_rows(n, gy + own.begin * fout, fout, fout, sp + own.begin * ks, ks, wt[0],
+                   static_cast<const T*>(nullptr), gx + own.begin * fin);
+    if (gw) {
+      std::vector<T> scratch;
+      partial_w[tid].setZero(kq, fin);
+      add_transposed_product(gy + own.begin * fout, fout, fout, sp + own.begin * ks, ks, ks, xp + own.begin * fin, n,
+                             fin, partial_w[tid].data(), scratch);
+    }
+    if (gw || gb) {
+#pragma omp barrier
+      if (gw) {  // grad_W[k, p, j] = sum over threads of partial (k*F_out + j, p)
+        const Rows e = thread_rows(nk * fin * fout, tid, nt);
+        for (int64_t q = e.begin; q < e.end; ++q) {
+          const int64_t k = q / (fin * fout), p = (q / fout) % fin, j = q % fout;
+          const int64_t src = (k * fout + j) * fin + p;
+          T s = 0;
+          for (int t = 0; t < nt; ++t) s += partial_w[t].data()[src];
+          gw[q] = s;
+        }
+      }
+      if (gb) {
+        const Rows e = thread_rows(fout, tid, nt);
+        for (int64_t q = e.begin; q < e.end; ++q) {
+          T s = 0;
+          for (int t = 0; t < nt; ++t) s += partial_b[t][q];
+          gb[q] = s;
+        }
+      }
+    }
+  });
+}
+
 }  // namespace
 
 template <typename T>
@@ -408,15 +483,47 @@ void cheb_conv_forward(const Array<int64_t>& indptr, const Array<int64_t>& indic
   // torch.isfinite(...).all() cost ~50 us per operand)
   require(all_finite(weight.data(), weight.size()), "weight: expected finite values, got NaN or inf");
   require(all_finite(bias.data(), bias.size()), "bias: expected finite values, got NaN or inf");
+  const int64_t rows = nb * nv;
+  const T* xp = x.data();
+  const T* wp = weight.data();
+  const T* bp = has_bias ? bias.data() : nullptr;
+  if (cheb_conv_output_space(nk, fin, fout)) {
+    require(z.ndim() == 1 && z.shape(0) == 0,
+            "z: expected shape (0,) (F_out < F_in: the output-space form keeps no Z), got " + shape_string(z));
+    T* yp = out_ptr(y, "y", {nb, nv, fout});
+    advise_huge_pages(yp, sizeof(T) * y.size());
+    // Q = x [W_0 | ... | W_{K-1}] (rows x K*F_out), the bias added to its Q_0 block; then Clenshaw's
+    // recurrence b_k = Q_k + 2 L~ b_{k+1} - b_{k+2} (b_K = b_{K+1} = 0) overwrites block k of Q with b_k
+    // for k = K-1 .. 1, and y = Q_0 + L~ b_1 - b_2.
+    const int64_t kq = nk * fout;
+    std::vector<T> bias_q(has_bias ? static_cast<size_t>(kq) : 0, T(0));
+    if (has_bias) std::copy(bp, bp + fout, bias_q.begin());
+    const Rhs<T> wq(fin, kq, [&](int64_t p, int64_t j) { return wp[((j / fout) * fin + p) * fout + j % fout]; },
+                    has_bias ? bias_q.data() : nullptr);
+    std::unique_ptr<T[]> qbuf(new T[static_cast<size_t>(rows * kq)]);
+    T* q = qbuf.get();
+    advise_huge_pages(q, sizeof(T) * rows * kq);
+    const double flops = 2.0 * nb * (nk - 1) * lap.nnz() * fout + 2.0 * rows * nk * fin * fout;
+    run_threads(flops, [&](int tid, int nt) {
+      const Rows own = thread_rows(rows, tid, nt);
+      product_rows(own.end - own.begin, xp + own.begin * fin, fin, fin, static_cast<const T*>(nullptr), 0, wq,
+                   has_bias ? bias_q.data() : nullptr, q + own.begin * kq);
+      for (int64_t k = nk - 2; k >= 0; --k) {
+        // a row's b_k needs the b_{k+1} (or Q_{K-1}) of neighbours another thread may have written
+#pragma omp barrier
+        recurrence_rows(lap, nv, fout, T(k == 0 ? 1 : 2), q + (k + 1) * fout, kq, k == 0 ? yp : q + k * fout,
+                        k == 0 ? fout : kq, static_cast<const T*>(q + own.begin * kq + k * fout), kq,
+                        k + 2 < nk ? q + (k + 2) * fout : nullptr, kq, own.begin, own.end);
+      }
+    });
+    return;
+  }
   T* zp = out_ptr(z, "z", {nb, nv, nk - 1, fin});
   T* yp = out_ptr(y, "y", {nb, nv, fout});
   advise_huge_pages(zp, sizeof(T) * z.size());
   advise_huge_pages(yp, sizeof(T) * y.size());
-  const T* xp = x.data();
-  const int64_t rows = nb * nv, kz = (nk - 1) * fin;  // Z's row: T_1 .. T_{K-1} of one vertex
+  const int64_t kz = (nk - 1) * fin;  // Z's row: T_1 .. T_{K-1} of one vertex
   const double flops = 2.0 * nb * (nk - 1) * lap.nnz() * fin + 2.0 * rows * nk * fin * fout;
-  const T* wp = weight.data();
-  const T* bp = has_bias ? bias.data() : nullptr;
   const Rhs<T> wf(nk * fin, fout, [&](int64_t p, int64_t j) { return wp[p * fout + j]; }, bp);
   // T_k (k >= 1) is block k - 1 of Z's rows; T_0 is x itself.
   const auto term = [&](int64_t k) -> const T* { return k == 0 ? xp : zp + (k - 1) * fin; };
@@ -455,6 +562,13 @@ void cheb_conv_backward(const Array<int64_t>& indptr, const Array<int64_t>& indi
   T* gw = optional_out(grad_weight, "grad_weight", {nk, fin, fout});
   T* gb = grad_bias.ndim() == 1 && grad_bias.shape(0) == 0 && fout > 0 ? nullptr
                                                                      : out_ptr(grad_bias, "grad_bias", {fout});
+  if (cheb_conv_output_space(nk, fin, fout)) {
+    require(z.ndim() == 1 && z.shape(0) == 0,
+            "z: expected shape (0,) (F_out < F_in: the output-space form keeps no Z), got " + shape_string(z));
+    cheb_conv_backward_output_space(lap, nb, nv, fin, fout, nk, w, gy, gw ? in_ptr(x, "x", {nb, nv, fin}) : nullptr,
+                                    gx, gw, gb);
+    return;
+  }
   // x and Z are read only for grad_weight; otherwise the caller need not have kept them.
   const T* xp = gw ? in_ptr(x, "x", {nb, nv, fin}) : nullptr;
   const T* zp = gw ? in_ptr(z, "z", {nb, nv, nk - 1, fin}) : nullptr;

@@ -21,17 +21,24 @@ def _np(t: torch.Tensor):
     return t.detach().numpy()
 
 
+def _output_space(k: int, fin: int, fout: int) -> bool:
+    """Whether the C++ kernels sum in output space (cheb_conv_output_space in cpp/graph/chebconv.hpp)."""
+    return k > 1 and fout < fin
+
+
 def _forward_cpu(indptr, indices, values, x, weight, bias):
-    """The C++ forward: returns Z = [T_1 x | ... | T_{K-1} x] (B, V, K-1, F_in) and y (B, V, F_out)."""
+    """The C++ forward: returns Z = [T_1 x | ... | T_{K-1} x] (B, V, K-1, F_in), or None in the
+    output-space form (F_out < F_in), and y (B, V, F_out)."""
     b, v, fin = x.shape
     k, _, fout = weight.shape
-    z = torch.empty((b, v, k - 1, fin), dtype=x.dtype)
+    output_space = _output_space(k, fin, fout)
+    z = x.new_empty(0) if output_space else torch.empty((b, v, k - 1, fin), dtype=x.dtype)
     y = torch.empty((b, v, fout), dtype=x.dtype)
     bias_arr = bias if bias is not None else x.new_empty(0)
     _core.cheb_conv_forward(
         _np(indptr), _np(indices), _np(values), _np(x), _np(weight), _np(bias_arr), _np(z), _np(y)
     )
-    return z, y
+    return None if output_space else z, y
 
 
 class _ChebConv(torch.autograd.Function):
@@ -40,6 +47,7 @@ class _ChebConv(torch.autograd.Function):
         z, y = _forward_cpu(indptr, indices, values, x, weight, bias)
         # grad_W = [x | Z]^T grad_y needs x and Z = [T_1 | ... | T_{K-1}] (K-1 times the size of x); keeping
         # Z saves redoing the recursion in the backward pass. Both are kept only when W needs a gradient.
+        # In the output-space form (F_out < F_in) z is None: grad_W = x^T [S] needs x only.
         need_w = ctx.needs_input_grad[4]
         ctx.save_for_backward(indptr, indices, values, weight, x if need_w else None, z if need_w else None)
         ctx.x_shape = x.shape
@@ -105,6 +113,11 @@ def cheb_conv(
     kept by the forward pass (memory: K-1 times that of x, e.g. 105 MB for B=8, V=10242, K=6, F_in=64
     in float32, instead of redoing the recursion; kept only when ``weight`` needs a gradient),
     grad_b = sum grad_y, and grad_x by the transposed recursion with L~^T (L~ need not be symmetric).
+    When F_out < F_in (e.g. a last layer to 3D coordinates) the kernel works in output space, so
+    that its sparse products are F_out wide instead of F_in: Q = x [W_0 | ... | W_{K-1}] is one dense
+    product and y = sum_k T_k(L~) Q_k is summed by Clenshaw's recurrence; the backward pass recurses
+    on grad_y (S_k = T_k(L~^T) grad_y), grad_x = [S] W^T, grad_W_k = x^T S_k, and only x is kept for it.
+    The dense flops are the same either way.
     Other devices run the equivalent pure-PyTorch ops (``torch.sparse.mm`` on features folded to
     (V, B*F_in), one matmul). Double backward is not supported on the CPU path.
 

@@ -44,15 +44,21 @@ def nonsymmetric_csr(v, dtype=torch.float64, seed=1):
 
 TOL = {torch.float32: dict(rtol=2e-4, atol=2e-4), torch.float64: dict(rtol=1e-10, atol=1e-10)}
 
+# (F_in, F_out): F_out >= F_in runs the input-space form (Z = [T_1 | ... | T_{K-1}] of x), F_out < F_in the
+# output-space one (Q = x [W_0 | ... | W_{K-1}], Clenshaw's recurrence; cpp/graph/chebconv.hpp)
+INPUT_SPACE, OUTPUT_SPACE = (3, 4), (4, 3)
+FORMS = pytest.mark.parametrize("fin, fout", [INPUT_SPACE, OUTPUT_SPACE], ids=["input_space", "output_space"])
+
 
 class TestChebConv:
     @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
     @pytest.mark.parametrize("k", [1, 2, 3, 6])
-    def test_matches_dense_reference(self, dtype, k, simd):
+    @pytest.mark.parametrize("fin, fout", [(19, 37), (37, 19), (19, 3)], ids=["input_space", "output_space", "3_out"])
+    def test_matches_dense_reference(self, dtype, k, fin, fout, simd):
         lap = sphere_lap(3, dtype)
         # odd sizes cover the kernels' tails, and grad_W's register strips that straddle the T_0 block
-        # (read from x) and the T_1.. blocks (read from Z)
-        x, w, b = inputs(lap.shape[0], 19, 37, k, dtype=dtype, grad=True)
+        # (read from x, or grad_y in output space) and the T_1.. blocks (read from Z, or S)
+        x, w, b = inputs(lap.shape[0], fin, fout, k, dtype=dtype, grad=True)
         ref = reference(x, lap, w, b)
         y = cheb_conv(x, lap, w, b)
         torch.testing.assert_close(y, ref, **TOL[dtype])
@@ -73,14 +79,17 @@ class TestChebConv:
             torch.testing.assert_close(a, r, **TOL[dtype])
 
     @pytest.mark.parametrize("k", [1, 2, 3, 5])
-    def test_gradcheck_cpp(self, k):
+    @FORMS
+    def test_gradcheck_cpp(self, k, fin, fout):
         lap = sphere_lap(1, torch.float64)
-        x, w, b = inputs(lap.shape[0], 3, 2, k, grad=True)
+        x, w, b = inputs(lap.shape[0], fin, fout, k, grad=True)
         assert gradcheck(lambda x, w, b: cheb_conv(x, lap, w, b), (x, w, b))
 
-    def test_gradcheck_nonsymmetric_laplacian(self):
+    @FORMS
+    def test_gradcheck_nonsymmetric_laplacian(self, fin, fout):
+        # L~^T enters the backward pass of both forms (and the output-space forward uses L~ itself)
         lap = nonsymmetric_csr(15)
-        x, w, b = inputs(15, 3, 2, 4, grad=True)
+        x, w, b = inputs(15, fin, fout, 4, grad=True)
         assert gradcheck(lambda x, w, b: cheb_conv(x, lap, w, b), (x, w, b))
         torch.testing.assert_close(cheb_conv(x, lap, w, b), reference(x, lap, w, b))
 
@@ -90,11 +99,12 @@ class TestChebConv:
         # fast_mode: torch's CSR product can cost milliseconds a call on a busy CPU.
         assert gradcheck(lambda x, w, b: _cheb_conv_torch(x, lap, w, b), (x, w, b), fast_mode=True)
 
-    def test_float32_simd_equals_baseline(self):
+    @pytest.mark.parametrize("fin, fout", [(24, 40), (40, 24)], ids=["input_space", "output_space"])
+    def test_float32_simd_equals_baseline(self, fin, fout):
         if not _core._allow_simd(True):
             pytest.skip("this CPU has no AVX2 + FMA")
         lap = sphere_lap(2, torch.float32)
-        x, w, b = inputs(lap.shape[0], 40, 24, 5, dtype=torch.float32, grad=True)
+        x, w, b = inputs(lap.shape[0], fin, fout, 5, dtype=torch.float32, grad=True)
         runs = []
         for allow in (True, False):
             _core._allow_simd(allow)
@@ -111,9 +121,10 @@ class TestChebConv:
         for i in range(3):
             torch.testing.assert_close(cheb_conv(x[i], lap, w, b), y[i], rtol=1e-13, atol=1e-13)
 
-    def test_partial_gradients_and_no_bias(self):
+    @FORMS
+    def test_partial_gradients_and_no_bias(self, fin, fout):
         lap = sphere_lap(2, torch.float64)
-        x, w, _ = inputs(lap.shape[0], 5, 4, 3)
+        x, w, _ = inputs(lap.shape[0], fin, fout, 3)
         for need_x, need_w in ((True, False), (False, True)):
             xx, ww = x.clone().requires_grad_(need_x), w.clone().requires_grad_(need_w)
             cheb_conv(xx, lap, ww).square().sum().backward()
@@ -124,15 +135,17 @@ class TestChebConv:
                 if a.grad is not None:
                     torch.testing.assert_close(a.grad, r.grad)
 
-    def test_backward_keeps_x_itself_and_the_higher_terms_only(self):
-        # memory kept for training: x (no copy) and Z = [T_1 | ... | T_{K-1}], K-1 times x, and
-        # neither when W needs no gradient (grad_x needs neither)
+    @pytest.mark.parametrize("fin, fout", [(5, 8), (8, 5)], ids=["input_space", "output_space"])
+    def test_backward_keeps_x_itself_and_the_higher_terms_only(self, fin, fout):
+        # memory kept for training: x (no copy) and, in input space, Z = [T_1 | ... | T_{K-1}], K-1 times
+        # x; neither when W needs no gradient (grad_x needs neither)
         lap = sphere_lap(2, torch.float32)
         v, k = lap.shape[0], 4
-        x, w, b = inputs(v, 8, 5, k, dtype=torch.float32, grad=True)
+        x, w, b = inputs(v, fin, fout, k, dtype=torch.float32, grad=True)
         saved = cheb_conv(x, lap, w, b).grad_fn.saved_tensors
         big = [t for t in saved if t is not None and t.numel() >= x.numel()]
-        assert sorted(t.shape for t in big) == sorted([x.shape, (2, v, k - 1, 8)])
+        expected = [x.shape] if fout < fin else [x.shape, (2, v, k - 1, fin)]
+        assert sorted(t.shape for t in big) == sorted(expected)
         assert any(t.data_ptr() == x.data_ptr() for t in big)
         saved = cheb_conv(x, lap, w.detach(), b).grad_fn.saved_tensors
         assert not [t for t in saved if t is not None and t.numel() >= x.numel()]
@@ -278,6 +291,15 @@ class TestChebConv:
                                      np.empty(0))
         with pytest.raises(TypeError):
             _core.cheb_conv_forward(*good, x.astype(np.float32), w, np.empty(0), z, y)
+        # F_out < F_in: the output-space form keeps no Z, so z must be (0,)
+        w_out, y_out = np.zeros((2, 2, 1)), np.empty((1, 3, 1))
+        with pytest.raises(ValueError, match=r"z: expected shape \(0,\) \(F_out < F_in: .*\), got \(1, 3, 1, 2\)"):
+            _core.cheb_conv_forward(*good, x, w_out, np.empty(0), z, y_out)
+        with pytest.raises(ValueError, match=r"z: expected shape \(0,\) \(F_out < F_in: .*\), got \(1, 3, 1, 2\)"):
+            _core.cheb_conv_backward(*good, x, z, w_out, y_out, np.empty(0), np.empty((2, 2, 1)), np.empty(0))
+        with pytest.raises(ValueError, match=r"x: expected shape \(1, 3, 2\), got \(0,\)"):
+            _core.cheb_conv_backward(*good, np.empty(0), np.empty(0), w_out, y_out, np.empty(0), np.empty((2, 2, 1)),
+                                     np.empty(0))
 
     @pytest.mark.gpu
     def test_cuda_matches_cpu(self):

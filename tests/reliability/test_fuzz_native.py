@@ -1153,6 +1153,12 @@ def _core_calls(rng, dt) -> dict[str, tuple]:
                                                               e(B, V, K - 1, FIN), e(B, V, FOUT)]),
         "cheb_conv_backward": (_core.cheb_conv_backward, lap + [f(B, V, FIN), f(B, V, K - 1, FIN), f(K, FIN, FOUT),
                                                                 f(B, V, FOUT), e(B, V, FIN), e(K, FIN, FOUT), e(FOUT)]),
+        # F_out < F_in: the output-space form, which takes a (0,) z
+        "cheb_conv_forward_output_space": (_core.cheb_conv_forward, lap + [f(B, V, FOUT), f(K, FOUT, FIN), f(FIN),
+                                                                           e(0), e(B, V, FIN)]),
+        "cheb_conv_backward_output_space": (_core.cheb_conv_backward, lap + [f(B, V, FOUT), e(0), f(K, FOUT, FIN),
+                                                                             f(B, V, FIN), e(B, V, FOUT),
+                                                                             e(K, FOUT, FIN), e(FIN)]),
         "procrustes_forward": (_core.procrustes_forward, [src, dst, w, e(B, 3, 3), e(B, 28, dtype=np.float64)]),
         "procrustes_backward": (_core.procrustes_backward, [src, dst, w, aux, f(B, 3, 3), e(B, N, 3), e(B, N, 3),
                                                             e(B, N)]),
@@ -1188,7 +1194,8 @@ def _core_calls(rng, dt) -> dict[str, tuple]:
 
 
 CORE_ENTRIES = ("mesh_edges", "laplacian_csr", "csr_largest_eigenvalue", "sparse_mm_forward", "sparse_mm_backward",
-                "cheb_conv_forward", "cheb_conv_backward", "procrustes_forward", "procrustes_backward",
+                "cheb_conv_forward", "cheb_conv_backward", "cheb_conv_forward_output_space",
+                "cheb_conv_backward_output_space", "procrustes_forward", "procrustes_backward",
                 "ray_rotation_forward", "ray_rotation_backward", "project_points", "KDTree", "CellLists", "kdtree_nearest",
                 "pose_error_add", "pose_error_adi", "pose_error_proj", "rasterize", "set_num_threads",
                 "special_polar_forward", "mask_box_diagonal", "lift_mask_box", "lift_network_outputs")
