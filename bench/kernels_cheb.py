@@ -1,7 +1,9 @@
 """Benchmark section "cheb": Chebyshev graph convolution, the GraphCNN's hot path.
 
 Cases: B=8 feature maps of 64 -> 64 channels on icospheres with V = 642, 2562, 10242 vertices
-(subdivisions 3, 4, 5), K = 3 and 6, forward (no grad) and forward + backward (grads for x, W, b).
+(subdivisions 3, 4, 5), K = 3 and 6, forward (no grad) and forward + backward (grads for x, W, b); and,
+without a target, 64 -> 3 channels at K = 6 (a last layer to 3D coordinates, where our kernel sums in
+output space: its sparse products are 3 wide instead of 64).
 References, in the same run:
   (a) torch_geometric's ChebConv, when installed (``pip install torch_geometric``; not a dependency of
       pymeshpose), with the same weights and lambda_max. It takes (N, F) features with an edge_index,
@@ -34,26 +36,28 @@ TARGET_VS_PYG, TARGET_VS_TORCH = 5.0, 1.5
 
 
 def _pyg_runners(faces, num_vertices: int, lam: float, weight: torch.Tensor):
-    """PyG ChebConv closures (name -> fn(x (B, V, F)) -> (B, V, F)) with our weights, or {} without PyG."""
+    """PyG ChebConv closures (name -> fn(x (B, V, F_in)) -> (B, V, F_out)) with our weights (K, F_in,
+    F_out), or {} without PyG."""
     try:
         from torch_geometric.nn import ChebConv as PygChebConv
     except ImportError:
         return {}
-    k = weight.shape[0]
-    conv = PygChebConv(CHANNELS, CHANNELS, K=k, normalization="sym", bias=True)
+    k, fin, fout = weight.shape
+    conv = PygChebConv(fin, fout, K=k, normalization="sym", bias=True)
     with torch.no_grad():
         for lin, w in zip(conv.lins, weight):
             lin.weight.copy_(w.T)
         conv.bias.zero_()
-    e = torch.as_tensor(trimesh.Trimesh(vertices=torch.zeros(num_vertices, 3).numpy(), faces=faces,
-                                        process=False).edges_unique.T, dtype=torch.int64)
+    # torch.tensor copies: trimesh's cached edge array is read-only, which torch.as_tensor warns about
+    e = torch.tensor(trimesh.Trimesh(vertices=torch.zeros(num_vertices, 3).numpy(), faces=faces,
+                                     process=False).edges_unique.T, dtype=torch.int64)
     edge_index = torch.cat([e, e.flip(0)], dim=1)
     offsets = torch.arange(BATCH).repeat_interleave(edge_index.shape[1]) * num_vertices
     union = edge_index.repeat(1, BATCH) + offsets
     lam_t = torch.tensor(lam)
 
     def disjoint_union(x):
-        return conv(x.reshape(-1, CHANNELS), union, lambda_max=lam_t).reshape(x.shape)
+        return conv(x.reshape(-1, fin), union, lambda_max=lam_t).reshape(*x.shape[:2], fout)
 
     def loop(x):
         return torch.stack([conv(xb, edge_index, lambda_max=lam_t) for xb in x])
@@ -85,12 +89,13 @@ def cases(threads: int, quick: bool) -> list[dict]:
         lap = scaled_laplacian(faces, nv, lambda_max=lam)
         repeat = 3 if quick else {642: 20, 2562: 10}.get(nv, 5)
         warmup = 1 if quick or nv > 5000 else 3
-        for k in (3, 6):
+        for k, fin, fout in ((3, CHANNELS, CHANNELS), (6, CHANNELS, CHANNELS), (6, CHANNELS, 3)):
+            targeted = fout == CHANNELS  # the targets are the issue's, for 64 -> 64
             g = torch.Generator().manual_seed(0)
-            x = torch.randn(BATCH, nv, CHANNELS, generator=g).requires_grad_()
-            weight = (torch.randn(k, CHANNELS, CHANNELS, generator=g) / CHANNELS**0.5).requires_grad_()
-            bias = torch.zeros(CHANNELS, requires_grad=True)
-            grad = torch.randn(BATCH, nv, CHANNELS, generator=g)
+            x = torch.randn(BATCH, nv, fin, generator=g).requires_grad_()
+            weight = (torch.randn(k, fin, fout, generator=g) / fin**0.5).requires_grad_()
+            bias = torch.zeros(fout, requires_grad=True)
+            grad = torch.randn(BATCH, nv, fout, generator=g)
 
             def ours(x):
                 return cheb_conv(x, lap, weight, bias)
@@ -107,11 +112,12 @@ def cases(threads: int, quick: bool) -> list[dict]:
             if pyg:  # one untimed-in-the-table run each, to pick the faster batching for PyG
                 choice = min(pyg, key=lambda name: median_ms(_fwd_bwd(pyg[name], x, (x, weight), grad), 1, 0))
                 pyg = {choice: pyg[choice]}
-            case = f"B={BATCH} V={nv} {CHANNELS}->{CHANNELS} K={k}"
+            case = f"B={BATCH} V={nv} {fin}->{fout} K={k}"
             params = (x, weight, bias)
             for mode, make, target_pyg, target_torch in (
                 ("fwd", lambda fn: _fwd(fn, x), None, None),
-                ("fwd+bwd", lambda fn: _fwd_bwd(fn, x, params, grad), TARGET_VS_PYG, TARGET_VS_TORCH),
+                ("fwd+bwd", lambda fn: _fwd_bwd(fn, x, params, grad), TARGET_VS_PYG if targeted else None,
+                 TARGET_VS_TORCH if targeted else None),
             ):
                 # In turn (ours, torch, PyG, ours, ...): the machine's drift affects all sides alike.
                 ours_ms, torch_ms, *pyg_ms = medians_ms([make(ours), make(torch_path), *map(make, pyg.values())],

@@ -84,11 +84,23 @@ def _cheb_conv_torch(x: torch.Tensor, lap: torch.Tensor, weight: torch.Tensor, b
     """The pure-PyTorch path (any device, autograd through torch ops), x (B, V, F_in) -> (B, V, F_out).
 
     Features are folded to (V, B*F_in) so that each T_k is one ``torch.sparse`` product on the shared
-    graph; the T_k are stacked to (B*V, K*F_in) for one dense product with W.
+    graph; the T_k are stacked to (B*V, K*F_in) for one dense product with W. When F_out < F_in it
+    works in output space as the C++ kernel does: Q = x [W_0 | ... | W_{K-1}] in one product, folded
+    to (V, B*F_out) per k, and Clenshaw's recurrence b_k = Q_k + 2 L~ b_{k+1} - b_{k+2},
+    y = Q_0 + L~ b_1 - b_2, so that the sparse products are F_out wide.
     """
     b, v, fin = x.shape
     k, _, fout = weight.shape
     lap = lap.detach()
+    if _output_space(k, fin, fout):
+        q = x.reshape(b * v, fin) @ weight.permute(1, 0, 2).reshape(fin, k * fout)
+        q = q.reshape(b, v, k, fout).permute(2, 1, 0, 3).reshape(k, v, b * fout)  # q[j] = Q_j, (V, B*F_out)
+        b1, b2 = q[k - 1], None  # b_{j+1}, b_{j+2}
+        for j in range(k - 2, 0, -1):
+            b1, b2 = torch.sparse.addmm(q[j] if b2 is None else q[j] - b2, lap, b1, alpha=2.0), b1
+        y = torch.sparse.addmm(q[0] if b2 is None else q[0] - b2, lap, b1)
+        y = y.reshape(v, b, fout).transpose(0, 1)
+        return (y if bias is None else y + bias).contiguous()
     t = [x.permute(1, 0, 2).reshape(v, b * fin)]
     if k > 1:
         t.append(torch.sparse.mm(lap, t[0]))

@@ -93,9 +93,10 @@ class TestChebConv:
         assert gradcheck(lambda x, w, b: cheb_conv(x, lap, w, b), (x, w, b))
         torch.testing.assert_close(cheb_conv(x, lap, w, b), reference(x, lap, w, b))
 
-    def test_gradcheck_torch_path(self):
+    @FORMS
+    def test_gradcheck_torch_path(self, fin, fout):
         lap = sphere_lap(1, torch.float64)
-        x, w, b = inputs(lap.shape[0], 3, 2, 3, grad=True)
+        x, w, b = inputs(lap.shape[0], fin, fout, 3, grad=True)
         # fast_mode: torch's CSR product can cost milliseconds a call on a busy CPU.
         assert gradcheck(lambda x, w, b: _cheb_conv_torch(x, lap, w, b), (x, w, b), fast_mode=True)
 
