@@ -80,6 +80,25 @@ __attribute__((target("avx2,fma"), always_inline)) inline void recurrence_block_
   for (int w = 0; w < W; ++w) _mm256_storeu_ps(d + c0 + 8 * w, s[w]);
 }
 
+// The last N (1 to 7) features of a row: N scalar sums over one pass of the neighbours (a narrow row,
+// e.g. F = 3 in the output-space form of a layer to 3D coordinates, would otherwise take N passes).
+// Not masked AVX loads: on AMD Zen they made the F = 3 recurrence slower than these scalar sums.
+template <int N>
+__attribute__((target("avx2,fma"), always_inline)) inline void recurrence_tail(const CsrView<float>& a, int64_t p0,
+                                                                               int64_t p1, float alpha,
+                                                                               const float* base, int64_t src_stride,
+                                                                               int64_t c0, float* d, const float* in,
+                                                                               const float* q) {
+  float s[N];
+  for (int c = 0; c < N; ++c) s[c] = (in ? in[c0 + c] : 0.0f) - (q ? q[c0 + c] : 0.0f);
+  for (int64_t p = p0; p < p1; ++p) {
+    const float v = alpha * a.values[p];
+    const float* x = base + a.indices[p] * src_stride + c0;
+    for (int c = 0; c < N; ++c) s[c] += v * x[c];
+  }
+  for (int c = 0; c < N; ++c) d[c0 + c] = s[c];
+}
+
 // The float recurrence step with AVX2 + FMA; the next row's neighbour rows are prefetched (their
 // addresses are data-dependent, which hardware prefetchers cannot follow).
 __attribute__((target("avx2,fma"))) void recurrence_rows_avx2(const CsrView<float>& a, int64_t vertices, int64_t f,
@@ -109,10 +128,15 @@ __attribute__((target("avx2,fma"))) void recurrence_rows_avx2(const CsrView<floa
     int64_t c0 = 0;
     for (; c0 + 64 <= f; c0 += 64) recurrence_block_avx2<8>(a, p0, p1, alpha, base, src_stride, c0, d, in, q);
     for (; c0 + 8 <= f; c0 += 8) recurrence_block_avx2<1>(a, p0, p1, alpha, base, src_stride, c0, d, in, q);
-    for (int64_t c = c0; c < f; ++c) {
-      float s = (in ? in[c] : 0.0f) - (q ? q[c] : 0.0f);
-      for (int64_t p = p0; p < p1; ++p) s += alpha * a.values[p] * base[a.indices[p] * src_stride + c];
-      d[c] = s;
+    switch (f - c0) {  // the last f % 8 features: one pass over the neighbours, in registers
+      case 1: recurrence_tail<1>(a, p0, p1, alpha, base, src_stride, c0, d, in, q); break;
+      case 2: recurrence_tail<2>(a, p0, p1, alpha, base, src_stride, c0, d, in, q); break;
+      case 3: recurrence_tail<3>(a, p0, p1, alpha, base, src_stride, c0, d, in, q); break;
+      case 4: recurrence_tail<4>(a, p0, p1, alpha, base, src_stride, c0, d, in, q); break;
+      case 5: recurrence_tail<5>(a, p0, p1, alpha, base, src_stride, c0, d, in, q); break;
+      case 6: recurrence_tail<6>(a, p0, p1, alpha, base, src_stride, c0, d, in, q); break;
+      case 7: recurrence_tail<7>(a, p0, p1, alpha, base, src_stride, c0, d, in, q); break;
+      default: break;
     }
   }
 }
