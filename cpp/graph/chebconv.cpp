@@ -126,8 +126,11 @@ __attribute__((target("avx2,fma"))) void recurrence_rows_avx2(const CsrView<floa
     const float* base = src + item * vertices * src_stride;
     const int64_t p0 = a.indptr[i], p1 = a.indptr[i + 1];
     int64_t c0 = 0;
+    // one pass over the neighbours per 64, 32, 16 and 8 features (f = 32 in one pass, not four)
     for (; c0 + 64 <= f; c0 += 64) recurrence_block_avx2<8>(a, p0, p1, alpha, base, src_stride, c0, d, in, q);
-    for (; c0 + 8 <= f; c0 += 8) recurrence_block_avx2<1>(a, p0, p1, alpha, base, src_stride, c0, d, in, q);
+    if (c0 + 32 <= f) recurrence_block_avx2<4>(a, p0, p1, alpha, base, src_stride, c0, d, in, q), c0 += 32;
+    if (c0 + 16 <= f) recurrence_block_avx2<2>(a, p0, p1, alpha, base, src_stride, c0, d, in, q), c0 += 16;
+    if (c0 + 8 <= f) recurrence_block_avx2<1>(a, p0, p1, alpha, base, src_stride, c0, d, in, q), c0 += 8;
     switch (f - c0) {  // the last f % 8 features: one pass over the neighbours, in registers
       case 1: recurrence_tail<1>(a, p0, p1, alpha, base, src_stride, c0, d, in, q); break;
       case 2: recurrence_tail<2>(a, p0, p1, alpha, base, src_stride, c0, d, in, q); break;
@@ -428,9 +431,13 @@ void cheb_conv_backward_output_space(const CsrView<T>& lap, int64_t nb, int64_t 
   if (gx) advise_huge_pages(gx, sizeof(T) * rows * fin);
   // [W_0^T; ...; W_{K-1}^T] (K*F_out x F_in): row k*F_out + j, column p is W[k, p, j]
   std::vector<Rhs<T>> wt;
-  if (gx)
-    wt.emplace_back(kq, fin, [&](int64_t p, int64_t j) { return w[((p / fout) * fin + j) * fout + p % fout]; },
-                    nullptr);
+  if (gx) {
+    std::vector<T> wts(static_cast<size_t>(kq * fin));  // built first, without divisions per element
+    for (int64_t k = 0; k < nk; ++k)
+      for (int64_t p = 0; p < fin; ++p)
+        for (int64_t j = 0; j < fout; ++j) wts[(k * fout + j) * fin + p] = w[(k * fin + p) * fout + j];
+    wt.emplace_back(kq, fin, [&](int64_t p, int64_t j) { return wts[p * fin + j]; }, nullptr);
+  }
   const int nthreads_max = get_num_threads();
   std::vector<RowMatrix<T>> partial_w(gw ? nthreads_max : 0);  // (K*F_out x F_in): [grad_y | S]^T x
   std::vector<Eigen::Matrix<T, 1, Eigen::Dynamic>> partial_b(gb ? nthreads_max : 0);
@@ -463,14 +470,16 @@ void cheb_conv_backward_output_space(const CsrView<T>& lap, int64_t nb, int64_t 
     }
     if (gw || gb) {
 #pragma omp barrier
-      if (gw) {  // grad_W[k, p, j] = sum over threads of partial (k*F_out + j, p)
-        const Rows e = thread_rows(nk * fin * fout, tid, nt);
-        for (int64_t q = e.begin; q < e.end; ++q) {
-          const int64_t k = q / (fin * fout), p = (q / fout) % fin, j = q % fout;
-          const int64_t src = (k * fout + j) * fin + p;
-          T s = 0;
-          for (int t = 0; t < nt; ++t) s += partial_w[t].data()[src];
-          gw[q] = s;
+      if (gw) {  // grad_W[k, p, j] = sum over threads of partial (k*F_out + j, p), a thread per (k, p) rows
+        const Rows e = thread_rows(nk * fin, tid, nt);
+        for (int64_t kp = e.begin; kp < e.end; ++kp) {
+          const int64_t k = kp / fin, p = kp % fin;
+          for (int64_t j = 0; j < fout; ++j) {
+            const int64_t src = (k * fout + j) * fin + p;
+            T s = 0;
+            for (int t = 0; t < nt; ++t) s += partial_w[t].data()[src];
+            gw[kp * fout + j] = s;
+          }
         }
       }
       if (gb) {
@@ -522,8 +531,13 @@ void cheb_conv_forward(const Array<int64_t>& indptr, const Array<int64_t>& indic
     const int64_t kq = nk * fout;
     std::vector<T> bias_q(has_bias ? static_cast<size_t>(kq) : 0, T(0));
     if (has_bias) std::copy(bp, bp + fout, bias_q.begin());
-    const Rhs<T> wq(fin, kq, [&](int64_t p, int64_t j) { return wp[((j / fout) * fin + p) * fout + j % fout]; },
-                    has_bias ? bias_q.data() : nullptr);
+    // [W_0 | ... | W_{K-1}] (F_in x K*F_out) built first: a getter with j / F_out, j % F_out per element
+    // cost ~0.1 ms in integer divisions, a third of a forward at B = 1, V = 642, 64 -> 32
+    std::vector<T> wcat(static_cast<size_t>(fin * kq));
+    for (int64_t k = 0; k < nk; ++k)
+      for (int64_t p = 0; p < fin; ++p)
+        std::copy_n(wp + (k * fin + p) * fout, fout, wcat.begin() + p * kq + k * fout);
+    const Rhs<T> wq(fin, kq, [&](int64_t p, int64_t j) { return wcat[p * kq + j]; }, has_bias ? bias_q.data() : nullptr);
     std::unique_ptr<T[]> qbuf(new T[static_cast<size_t>(rows * kq)]);
     T* q = qbuf.get();
     advise_huge_pages(q, sizeof(T) * rows * kq);
