@@ -406,6 +406,37 @@ void run_threads(double flops, Body&& body) {
   body(omp_get_thread_num(), omp_get_num_threads());
 }
 
+// T_1 .. T_{K-1} of `src` (rows of f features, row stride src_stride) stacked per row into `out` (row
+// stride (K-1) f, T_k in block k - 1), for the rows [begin, end) of this thread: T_1 = A src,
+// T_k = 2 A T_{k-1} - T_{k-2}. Called by every thread of a parallel region (or outside one): a row's
+// T_k needs the T_{k-1} of neighbours another thread may compute, hence a barrier between steps.
+template <typename T>
+void chebyshev_terms(const CsrView<T>& a, int64_t vertices, int64_t f, int64_t nk, const T* src, int64_t src_stride,
+                     T* out, int64_t begin, int64_t end) {
+  const int64_t ks = (nk - 1) * f;
+  const auto term = [&](int64_t k) -> const T* { return k == 0 ? src : out + (k - 1) * f; };
+  const auto stride = [&](int64_t k) { return k == 0 ? src_stride : ks; };
+  for (int64_t k = 1; k < nk; ++k) {
+    if (k >= 2) {
+#pragma omp barrier
+    }
+    recurrence_rows(a, vertices, f, T(k == 1 ? 1 : 2), term(k - 1), stride(k - 1), out + (k - 1) * f, ks,
+                    static_cast<const T*>(nullptr), 0, k >= 2 ? term(k - 2) : nullptr, k >= 2 ? stride(k - 2) : 0,
+                    begin, end);
+  }
+}
+
+// out[q] = sum over threads t < nt of part(t, q), for this thread's share of the n entries.
+template <typename T, typename Part>
+void sum_partials(int64_t n, int tid, int nt, Part part, T* out) {
+  const Rows e = thread_rows(n, tid, nt);
+  for (int64_t q = e.begin; q < e.end; ++q) {
+    T s = 0;
+    for (int t = 0; t < nt; ++t) s += part(t, q);
+    out[q] = s;
+  }
+}
+
 // An output array, or nullptr when the caller passed a (0,) array for "not needed".
 template <typename T>
 T* optional_out(const Array<T>& a, const char* name, std::initializer_list<py::ssize_t> shape) {
@@ -441,23 +472,12 @@ void cheb_conv_backward_output_space(const CsrView<T>& lap, int64_t nb, int64_t 
   const int nthreads_max = get_num_threads();
   std::vector<RowMatrix<T>> partial_w(gw ? nthreads_max : 0);  // (K*F_out x F_in): [grad_y | S]^T x
   std::vector<Eigen::Matrix<T, 1, Eigen::Dynamic>> partial_b(gb ? nthreads_max : 0);
-  const auto term = [&](int64_t k) -> const T* { return k == 0 ? gy : sp + (k - 1) * fout; };
-  const auto stride = [&](int64_t k) { return k == 0 ? fout : ks; };
   const double flops = 4.0 * rows * kq * fin + 2.0 * nb * (nk - 1) * lap.nnz() * fout;
   run_threads(flops, [&](int tid, int nt) {
     const Rows own = thread_rows(rows, tid, nt);
     const int64_t n = own.end - own.begin;
     if (gb) partial_b[tid] = ConstMapMatrix<T>(gy + own.begin * fout, n, fout).colwise().sum();
-    if (gx || gw) {
-      for (int64_t k = 1; k < nk; ++k) {
-        if (k >= 2) {  // a row's S_k needs the S_{k-1} of neighbours another thread may compute
-#pragma omp barrier
-        }
-        recurrence_rows(lt, nv, fout, T(k == 1 ? 1 : 2), term(k - 1), stride(k - 1), sp + (k - 1) * fout, ks,
-                        static_cast<const T*>(nullptr), 0, k >= 2 ? term(k - 2) : nullptr, k >= 2 ? stride(k - 2) : 0,
-                        own.begin, own.end);
-      }
-    }
+    if (gx || gw) chebyshev_terms(lt, nv, fout, nk, gy, fout, sp, own.begin, own.end);  // S_1 .. S_{K-1}
     // Only this thread's rows of S enter its products: no barrier needed.
     if (gx)
       product_rows(n, gy + own.begin * fout, fout, fout, sp + own.begin * ks, ks, wt[0],
@@ -482,14 +502,7 @@ void cheb_conv_backward_output_space(const CsrView<T>& lap, int64_t nb, int64_t 
           }
         }
       }
-      if (gb) {
-        const Rows e = thread_rows(fout, tid, nt);
-        for (int64_t q = e.begin; q < e.end; ++q) {
-          T s = 0;
-          for (int t = 0; t < nt; ++t) s += partial_b[t][q];
-          gb[q] = s;
-        }
-      }
+      if (gb) sum_partials(fout, tid, nt, [&](int t, int64_t q) { return partial_b[t][q]; }, gb);
     }
   });
 }
@@ -563,19 +576,9 @@ void cheb_conv_forward(const Array<int64_t>& indptr, const Array<int64_t>& indic
   const int64_t kz = (nk - 1) * fin;  // Z's row: T_1 .. T_{K-1} of one vertex
   const double flops = 2.0 * nb * (nk - 1) * lap.nnz() * fin + 2.0 * rows * nk * fin * fout;
   const Rhs<T> wf(nk * fin, fout, [&](int64_t p, int64_t j) { return wp[p * fout + j]; }, bp);
-  // T_k (k >= 1) is block k - 1 of Z's rows; T_0 is x itself.
-  const auto term = [&](int64_t k) -> const T* { return k == 0 ? xp : zp + (k - 1) * fin; };
-  const auto stride = [&](int64_t k) { return k == 0 ? fin : kz; };
   run_threads(flops, [&](int tid, int nt) {
     const Rows own = thread_rows(rows, tid, nt);
-    for (int64_t k = 1; k < nk; ++k) {
-      if (k >= 2) {  // a row's T_k needs the T_{k-1} of neighbours another thread may compute
-#pragma omp barrier
-      }
-      recurrence_rows(lap, nv, fin, T(k == 1 ? 1 : 2), term(k - 1), stride(k - 1), zp + (k - 1) * fin, kz,
-                      static_cast<const T*>(nullptr), 0, k >= 2 ? term(k - 2) : nullptr, k >= 2 ? stride(k - 2) : 0,
-                      own.begin, own.end);
-    }
+    chebyshev_terms(lap, nv, fin, nk, xp, fin, zp, own.begin, own.end);  // T_k in block k - 1 of Z; T_0 is x
     // Only this thread's rows of Z enter its block of the product: no barrier needed.
     product_rows(own.end - own.begin, xp + own.begin * fin, fin, fin, zp + own.begin * kz, kz, wf, bp,
                  yp + own.begin * fout);
@@ -671,22 +674,8 @@ void cheb_conv_backward(const Array<int64_t>& indptr, const Array<int64_t>& indi
     if (gw || gb) {
 #pragma omp barrier
       // Sum the per-thread partials, each thread over its own slice of the entries.
-      if (gw) {
-        const Rows e = thread_rows(kf * fout, tid, nt);
-        for (int64_t q = e.begin; q < e.end; ++q) {
-          T s = 0;
-          for (int t = 0; t < nt; ++t) s += partial_w[t].data()[q];
-          gw[q] = s;
-        }
-      }
-      if (gb) {
-        const Rows e = thread_rows(fout, tid, nt);
-        for (int64_t q = e.begin; q < e.end; ++q) {
-          T s = 0;
-          for (int t = 0; t < nt; ++t) s += partial_b[t][q];
-          gb[q] = s;
-        }
-      }
+      if (gw) sum_partials(kf * fout, tid, nt, [&](int t, int64_t q) { return partial_w[t].data()[q]; }, gw);
+      if (gb) sum_partials(fout, tid, nt, [&](int t, int64_t q) { return partial_b[t][q]; }, gb);
     }
   });
 }
