@@ -100,11 +100,12 @@ class TestChebConv:
         # fast_mode: torch's CSR product can cost milliseconds a call on a busy CPU.
         assert gradcheck(lambda x, w, b: _cheb_conv_torch(x, lap, w, b), (x, w, b), fast_mode=True)
 
-    @pytest.mark.parametrize("fin, fout", [(24, 40), (40, 24)], ids=["input_space", "output_space"])
+    @pytest.mark.parametrize("fin, fout", [(21, 38), (38, 21)], ids=["input_space", "output_space"])
     def test_float32_simd_equals_baseline(self, fin, fout):
         if not _core._allow_simd(True):
             pytest.skip("this CPU has no AVX2 + FMA")
         lap = sphere_lap(2, torch.float32)
+        # widths that are not multiples of 8: the recurrence's 16-wide block and its 5-feature tail
         x, w, b = inputs(lap.shape[0], fin, fout, 5, dtype=torch.float32, grad=True)
         runs = []
         for allow in (True, False):
@@ -113,7 +114,9 @@ class TestChebConv:
             runs.append((y, *torch.autograd.grad(y, (x, w, b), torch.ones_like(y))))
         _core._allow_simd(True)
         for a, r in zip(*runs):
-            torch.testing.assert_close(a, r, rtol=1e-5, atol=1e-5)
+            # float32 sums in another order: their rounding scales with the result's magnitude (grad_W
+            # reaches ~50 here), not with each element, so the absolute tolerance does too
+            torch.testing.assert_close(a, r, rtol=1e-5, atol=1e-5 * max(1.0, float(r.abs().max())))
 
     def test_batched_equals_per_item_and_unbatched(self):
         lap = sphere_lap(2, torch.float64)
