@@ -116,7 +116,7 @@ class TestChebConv:
         for a, r in zip(*runs):
             # float32 sums in another order: their rounding scales with the result's magnitude (grad_W
             # reaches ~50 here), not with each element, so the absolute tolerance does too
-            torch.testing.assert_close(a, r, rtol=1e-5, atol=1e-5 * max(1.0, float(r.abs().max())))
+            torch.testing.assert_close(a, r, rtol=1e-5, atol=1e-5 * max(1.0, float(r.detach().abs().max())))
 
     def test_batched_equals_per_item_and_unbatched(self):
         lap = sphere_lap(2, torch.float64)
