@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cstring>
 #include <memory>
+#include <optional>
 #include <type_traits>
 #include <vector>
 
@@ -461,13 +462,13 @@ void cheb_conv_backward_output_space(const CsrView<T>& lap, int64_t nb, int64_t 
   T* sp = sbuf.get();
   if (gx) advise_huge_pages(gx, sizeof(T) * rows * fin);
   // [W_0^T; ...; W_{K-1}^T] (K*F_out x F_in): row k*F_out + j, column p is W[k, p, j]
-  std::vector<Rhs<T>> wt;
+  std::optional<Rhs<T>> wt;
   if (gx) {
     std::vector<T> wts(static_cast<size_t>(kq * fin));  // built first, without divisions per element
     for (int64_t k = 0; k < nk; ++k)
       for (int64_t p = 0; p < fin; ++p)
         for (int64_t j = 0; j < fout; ++j) wts[(k * fout + j) * fin + p] = w[(k * fin + p) * fout + j];
-    wt.emplace_back(kq, fin, [&](int64_t p, int64_t j) { return wts[p * fin + j]; }, nullptr);
+    wt.emplace(kq, fin, [&](int64_t p, int64_t j) { return wts[p * fin + j]; }, nullptr);
   }
   const int nthreads_max = get_num_threads();
   std::vector<RowMatrix<T>> partial_w(gw ? nthreads_max : 0);  // (K*F_out x F_in): [grad_y | S]^T x
@@ -480,7 +481,7 @@ void cheb_conv_backward_output_space(const CsrView<T>& lap, int64_t nb, int64_t 
     if (gx || gw) chebyshev_terms(lt, nv, fout, nk, gy, fout, sp, own.begin, own.end);  // S_1 .. S_{K-1}
     // Only this thread's rows of S enter its products: no barrier needed.
     if (gx)
-      product_rows(n, gy + own.begin * fout, fout, fout, sp + own.begin * ks, ks, wt[0],
+      product_rows(n, gy + own.begin * fout, fout, fout, sp + own.begin * ks, ks, *wt,
                    static_cast<const T*>(nullptr), gx + own.begin * fin);
     if (gw) {
       std::vector<T> scratch;

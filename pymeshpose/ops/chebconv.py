@@ -131,7 +131,8 @@ def cheb_conv(
     on grad_y (S_k = T_k(L~^T) grad_y), grad_x = [S] W^T, grad_W_k = x^T S_k, and only x is kept for it.
     The dense flops are the same either way.
     Other devices run the equivalent pure-PyTorch ops (``torch.sparse.mm`` on features folded to
-    (V, B*F_in), one matmul). Double backward is not supported on the CPU path.
+    (V, B*F_in), or to (V, B*F_out) in the output-space form, and one matmul). Double backward is not
+    supported on the CPU path.
 
     Args:
         x: (B, V, F_in) or (V, F_in) float32 or float64 vertex features (not checked for NaN: that would
