@@ -653,8 +653,9 @@ void cheb_conv_backward(const Array<int64_t>& indptr, const Array<int64_t>& indi
     if (gb) partial_b[tid] = gyb.colwise().sum();
     if (gx) {
       // Row blocks small enough that the block of grad_y W_k^T is still in cache when the sparse
-      // part is added to it.
-      constexpr int64_t kBlock = 128;
+      // part is added to it, and a whole number of register tiles (128 rows left a 2-row tile that
+      // cost a 6-row one in every block: 126 made the backward pass 1-2.5% faster, V = 642 and 2562)
+      constexpr int64_t kBlock = 21 * kMR;
       std::vector<T> direct(static_cast<size_t>(kBlock * fin));
       for (int64_t k = nk - 1; k >= 0; --k) {
         if (k + 1 < nk) {
