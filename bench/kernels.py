@@ -3,7 +3,8 @@
 Usage: python bench/kernels.py [--only cheb,procrustes,adi] [--threads 1,2] [--json bench/results/kernels.json]
 
 Each section lives in bench/kernels_<name>.py and exposes ``cases(threads: int, quick: bool) -> list[dict]``;
-a row has kernel, case, ours_ms, ref, ref_ms, speedup (ref_ms / ours_ms), target, ok.
+a row has kernel, case, ours_ms, ref, ref_ms, speedup (ref_ms / ours_ms), target, ok, and optionally
+bound: the highest speedup over ref that this CPU's float32 multiply-add peak allows (cheb).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import pymeshpose
 from _timing import machine, print_table, write_json
 
 SECTIONS = ("cheb", "procrustes", "adi")
-COLUMNS = ["threads", "kernel", "case", "ours_ms", "ref", "ref_ms", "speedup", "target", "ok"]
+COLUMNS = ["threads", "kernel", "case", "ours_ms", "ref", "ref_ms", "speedup", "target", "ok", "bound"]
 
 
 def main(argv: list[str] | None = None) -> int:

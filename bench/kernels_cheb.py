@@ -15,10 +15,13 @@ References, in the same run:
 Targets on forward + backward: >= 5x faster than (a), >= 1.5x faster than (b). The sides run in
 turn (ours, (b), (a), ours, ...), so that the machine's drift over the run affects all alike.
 
-All three do the same dense products, 3 x 2*B*V*K*F_in*F_out flops for forward + backward (forward,
-grad_W, grad_x), and at F = 64 they dominate: the speedup over (a) is bounded by PyG's total time over
-the time of those products at BLAS speed (about 3 to 3.5x on a 2-core AMD EPYC (Zen 1), in CPU
-time), so the 5x target is out of reach there unless PyG's own BLAS is slow.
+All three do the same dense products, 2*B*V*K*F_in*F_out flops forward and 3 times that for forward +
+backward (forward, grad_W, grad_x), and at F = 64 they dominate. So no implementation can beat a
+reference by more than the reference's time over the time of those products at this CPU's float32
+multiply-add peak, measured in the same run at the same thread count (pymeshpose._core._fma_peak_gflops:
+independent FMA chains, nothing but the FMA units bounding them). Each row prints that ceiling as
+``bound``, and the JSON also holds the peak (``fma_peak_gflops``) and the dense work (``dense_gflop``).
+Where ``bound`` is below the target, the target is out of reach on this CPU for any implementation.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import torch
 import trimesh
 
 from _timing import median_ms, medians_ms, row
+from pymeshpose import _core
 from pymeshpose.graph import laplacian, largest_eigenvalue, scaled_laplacian
 from pymeshpose.ops import cheb_conv
 from pymeshpose.ops.chebconv import _cheb_conv_torch
@@ -80,8 +84,16 @@ def _fwd_bwd(fn, x, params, grad):
     return run
 
 
+def _with_bound(r: dict, dense_gflop: float, peak_gflops: float) -> dict:
+    """Row r with the dense work, the peak and ``bound`` = ref_ms over the dense products' time at the peak."""
+    dense_ms = dense_gflop / peak_gflops * 1e3
+    return {**r, "dense_gflop": dense_gflop, "fma_peak_gflops": peak_gflops,
+            "bound": None if r["ref_ms"] is None else r["ref_ms"] / dense_ms}
+
+
 def cases(threads: int, quick: bool) -> list[dict]:
     rows = []
+    peak = _core._fma_peak_gflops(0.05 if quick else 0.3)  # at the thread count kernels.py has set
     for subdivisions in (3,) if quick else (3, 4, 5):
         mesh = trimesh.creation.icosphere(subdivisions=subdivisions)
         faces, nv = mesh.faces, len(mesh.vertices)
@@ -122,7 +134,9 @@ def cases(threads: int, quick: bool) -> list[dict]:
                 # In turn (ours, torch, PyG, ours, ...): the machine's drift affects all sides alike.
                 ours_ms, torch_ms, *pyg_ms = medians_ms([make(ours), make(torch_path), *map(make, pyg.values())],
                                                         repeat, warmup)
-                rows.append(row(f"cheb_conv {mode}", case, ours_ms, "torch sparse.mm+matmul", torch_ms, target_torch))
+                dense = (1 if mode == "fwd" else 3) * 2 * BATCH * nv * k * fin * fout / 1e9
+                rows.append(_with_bound(row(f"cheb_conv {mode}", case, ours_ms, "torch sparse.mm+matmul", torch_ms,
+                                            target_torch), dense, peak))
                 for name, ms in zip(pyg, pyg_ms):
-                    rows.append(row(f"cheb_conv {mode}", case, ours_ms, name, ms, target_pyg))
+                    rows.append(_with_bound(row(f"cheb_conv {mode}", case, ours_ms, name, ms, target_pyg), dense, peak))
     return rows

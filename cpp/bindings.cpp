@@ -11,6 +11,7 @@
 #include "graph/sparse_mm.hpp"
 #include "geometry/camera.hpp"
 #include "common/simd.hpp"
+#include "common/peak.hpp"
 #include "geometry/procrustes.hpp"
 #include "metrics/kdtree.hpp"
 #include "models/centroid.hpp"
@@ -64,6 +65,7 @@ PYBIND11_MODULE(_core, m) {
   m.def("cheb_conv_backward", &cheb_conv_backward<float>, "indptr"_a.noconvert(), "indices"_a.noconvert(), "values"_a.noconvert(), "x"_a.noconvert(), "z"_a.noconvert(), "weight"_a.noconvert(), "grad_y"_a.noconvert(), "grad_x"_a.noconvert(), "grad_weight"_a.noconvert(), "grad_bias"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   m.def("cheb_conv_backward", &cheb_conv_backward<double>, "indptr"_a.noconvert(), "indices"_a.noconvert(), "values"_a.noconvert(), "x"_a.noconvert(), "z"_a.noconvert(), "weight"_a.noconvert(), "grad_y"_a.noconvert(), "grad_x"_a.noconvert(), "grad_weight"_a.noconvert(), "grad_bias"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   m.def("_allow_simd", &allow_simd, "allow"_a, py::call_guard<py::gil_scoped_release>());
+  m.def("_fma_peak_gflops", &fma_peak_gflops, "seconds"_a, py::call_guard<py::gil_scoped_release>());
   // -- procrustes --
   m.def("procrustes_forward", &procrustes_forward<float>, "src"_a.noconvert(), "dst"_a.noconvert(), "weights"_a.noconvert(), "rot"_a.noconvert(), "aux"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   m.def("procrustes_forward", &procrustes_forward<double>, "src"_a.noconvert(), "dst"_a.noconvert(), "weights"_a.noconvert(), "rot"_a.noconvert(), "aux"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
