@@ -427,6 +427,26 @@ void chebyshev_terms(const CsrView<T>& a, int64_t vertices, int64_t f, int64_t n
   }
 }
 
+// The output-space recursions run on F_out-wide rows, 3 for a layer to 3D coordinates: one row per
+// (item, vertex) would visit each neighbour for 3 numbers. With the batch folded into the row, a
+// vertex's row holds the F_out features of all B items (B*F_out numbers, vectorised) and each neighbour
+// is visited once for all of them. fold_batch writes that layout for the vertices [v0, v1):
+// dst[v * dst_stride + b * w + c] = src[(b * V + v) * src_stride + c] for c < w; unfold_batch is the
+// inverse. B = 1 needs neither: its rows are already per vertex.
+template <typename T>
+void fold_batch(const T* src, int64_t src_stride, int64_t nb, int64_t nv, int64_t w, T* dst, int64_t dst_stride,
+                int64_t v0, int64_t v1) {
+  for (int64_t v = v0; v < v1; ++v)
+    for (int64_t b = 0; b < nb; ++b) std::copy_n(src + (b * nv + v) * src_stride, w, dst + v * dst_stride + b * w);
+}
+
+template <typename T>
+void unfold_batch(const T* src, int64_t src_stride, int64_t nb, int64_t nv, int64_t w, T* dst, int64_t dst_stride,
+                  int64_t v0, int64_t v1) {
+  for (int64_t v = v0; v < v1; ++v)
+    for (int64_t b = 0; b < nb; ++b) std::copy_n(src + v * src_stride + b * w, w, dst + (b * nv + v) * dst_stride);
+}
+
 // out[q] = sum over threads t < nt of part(t, q), for this thread's share of the n entries.
 template <typename T, typename Part>
 void sum_partials(int64_t n, int tid, int nt, Part part, T* out) {
@@ -460,6 +480,14 @@ void cheb_conv_backward_output_space(const CsrView<T>& lap, int64_t nb, int64_t 
     advise_huge_pages(sbuf.get(), sizeof(T) * rows * ks);
   }
   T* sp = sbuf.get();
+  // For B > 1 the recursion runs with the batch folded into each vertex's row (fold_batch): on
+  // G[v, b * F_out + c] = grad_y[b * V + v, c] into SF[v, k - 1, b * F_out + c] = S_k[b * V + v, c],
+  // which is then unfolded into S (rows x (K-1)*F_out) for the products.
+  const bool fold = nb > 1 && (gx || gw);
+  const int64_t fb = nb * fout;
+  std::unique_ptr<T[]> fbuf(fold ? new T[static_cast<size_t>(rows * (fout + ks))] : nullptr);
+  T* gf = fbuf.get();
+  T* sf = fold ? gf + rows * fout : nullptr;
   if (gx) advise_huge_pages(gx, sizeof(T) * rows * fin);
   // [W_0^T; ...; W_{K-1}^T] (K*F_out x F_in): row k*F_out + j, column p is W[k, p, j]
   std::optional<Rhs<T>> wt;
@@ -478,8 +506,20 @@ void cheb_conv_backward_output_space(const CsrView<T>& lap, int64_t nb, int64_t 
     const Rows own = thread_rows(rows, tid, nt);
     const int64_t n = own.end - own.begin;
     if (gb) partial_b[tid] = ConstMapMatrix<T>(gy + own.begin * fout, n, fout).colwise().sum();
-    if (gx || gw) chebyshev_terms(lt, nv, fout, nk, gy, fout, sp, own.begin, own.end);  // S_1 .. S_{K-1}
-    // Only this thread's rows of S enter its products: no barrier needed.
+    if (fold) {
+      const Rows vs = thread_rows(nv, tid, nt);
+      fold_batch(gy, fout, nb, nv, fout, gf, fb, vs.begin, vs.end);
+#pragma omp barrier
+      chebyshev_terms(lt, nv, fb, nk, static_cast<const T*>(gf), fb, sf, vs.begin, vs.end);  // S_1 .. S_{K-1}
+      for (int64_t k = 1; k < nk; ++k)
+        unfold_batch(static_cast<const T*>(sf + (k - 1) * fb), (nk - 1) * fb, nb, nv, fout, sp + (k - 1) * fout, ks,
+                     vs.begin, vs.end);
+      // the products read rows of S that other threads unfolded
+#pragma omp barrier
+    } else if (gx || gw) {
+      chebyshev_terms(lt, nv, fout, nk, gy, fout, sp, own.begin, own.end);  // S_1 .. S_{K-1}
+      // Only this thread's rows of S enter its products: no barrier needed.
+    }
     if (gx)
       product_rows(n, gy + own.begin * fout, fout, fout, sp + own.begin * ks, ks, *wt,
                    static_cast<const T*>(nullptr), gx + own.begin * fin);
@@ -555,18 +595,33 @@ void cheb_conv_forward(const Array<int64_t>& indptr, const Array<int64_t>& indic
     std::unique_ptr<T[]> qbuf(new T[static_cast<size_t>(rows * kq)]);
     T* q = qbuf.get();
     advise_huge_pages(q, sizeof(T) * rows * kq);
+    // The recurrence runs on P: Q itself for B = 1, else Q with the batch folded into each vertex's row
+    // (fold_batch): P[v, k, b * F_out + c] = Q[b * V + v, k * F_out + c], rows of K*B*F_out numbers.
+    const bool fold = nb > 1;
+    const int64_t fb = nb * fout, kp = nk * fb;  // = F_out and K*F_out when not folded
+    std::unique_ptr<T[]> pbuf(fold ? new T[static_cast<size_t>(rows * kq)] : nullptr);
+    T* pq = fold ? pbuf.get() : q;
     const double flops = 2.0 * nb * (nk - 1) * lap.nnz() * fout + 2.0 * rows * nk * fin * fout;
     run_threads(flops, [&](int tid, int nt) {
       const Rows own = thread_rows(rows, tid, nt);
       product_rows(own.end - own.begin, xp + own.begin * fin, fin, fin, static_cast<const T*>(nullptr), 0, wq,
                    has_bias ? bias_q.data() : nullptr, q + own.begin * kq);
+      // the recurrence's rows: this thread's vertices (folded) or its (item, vertex) rows
+      const Rows rec = fold ? thread_rows(nv, tid, nt) : own;
+      if (fold) {
+#pragma omp barrier
+        for (int64_t k = 0; k < nk; ++k) fold_batch(q + k * fout, kq, nb, nv, fout, pq + k * fb, kp, rec.begin, rec.end);
+      }
       for (int64_t k = nk - 2; k >= 0; --k) {
         // a row's b_k needs the b_{k+1} (or Q_{K-1}) of neighbours another thread may have written
 #pragma omp barrier
-        recurrence_rows(lap, nv, fout, T(k == 0 ? 1 : 2), q + (k + 1) * fout, kq, k == 0 ? yp : q + k * fout,
-                        k == 0 ? fout : kq, static_cast<const T*>(q + own.begin * kq + k * fout), kq,
-                        k + 2 < nk ? q + (k + 2) * fout : nullptr, kq, own.begin, own.end);
+        const bool to_y = k == 0 && !fold;  // folded, y = b_0 lands in block 0 of P first
+        recurrence_rows(lap, nv, fb, T(k == 0 ? 1 : 2), pq + (k + 1) * fb, kp, to_y ? yp : pq + k * fb,
+                        to_y ? fout : kp, static_cast<const T*>(pq + rec.begin * kp + k * fb), kp,
+                        k + 2 < nk ? pq + (k + 2) * fb : nullptr, kp, rec.begin, rec.end);
       }
+      // this thread's vertices of block 0 are its own: no barrier before unfolding them into y
+      if (fold) unfold_batch(static_cast<const T*>(pq), kp, nb, nv, fout, yp, fout, rec.begin, rec.end);
     });
     return;
   }

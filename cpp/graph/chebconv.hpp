@@ -11,7 +11,8 @@
 // sparse product is F_out wide rather than F_in: y = sum_k T_k(L~) Q_k with Q = x [W_0 | ... | W_{K-1}]
 // (one dense product), summed by Clenshaw's recurrence; nothing but x is kept for the backward pass,
 // which recurses on grad_y (S_k = T_k(L~^T) grad_y) and takes grad_x = [S] W^T, grad_W_k = x^T S_k.
-// The flops of the dense products are the same either way.
+// The flops of the dense products are the same either way. For B > 1 those recursions run with the
+// batch folded into each vertex's row (B*F_out numbers a row, one visit of a neighbour for all items).
 #pragma once
 
 #include <cstdint>

@@ -129,6 +129,7 @@ def cheb_conv(
     that its sparse products are F_out wide instead of F_in: Q = x [W_0 | ... | W_{K-1}] is one dense
     product and y = sum_k T_k(L~) Q_k is summed by Clenshaw's recurrence; the backward pass recurses
     on grad_y (S_k = T_k(L~^T) grad_y), grad_x = [S] W^T, grad_W_k = x^T S_k, and only x is kept for it.
+    For B > 1 these recursions fold the batch into each vertex's row (B*F_out numbers, vectorised).
     The dense flops are the same either way.
     Other devices run the equivalent pure-PyTorch ops (``torch.sparse.mm`` on features folded to
     (V, B*F_in), or to (V, B*F_out) in the output-space form, and one matmul). Double backward is not

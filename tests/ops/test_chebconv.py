@@ -54,11 +54,13 @@ class TestChebConv:
     @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
     @pytest.mark.parametrize("k", [1, 2, 3, 6])
     @pytest.mark.parametrize("fin, fout", [(19, 37), (37, 19), (19, 3)], ids=["input_space", "output_space", "3_out"])
-    def test_matches_dense_reference(self, dtype, k, fin, fout, simd):
+    @pytest.mark.parametrize("batch", [1, 3])
+    def test_matches_dense_reference(self, dtype, k, fin, fout, batch, simd):
         lap = sphere_lap(3, dtype)
         # odd sizes cover the kernels' tails, and grad_W's register strips that straddle the T_0 block
-        # (read from x, or grad_y in output space) and the T_1.. blocks (read from Z, or S)
-        x, w, b = inputs(lap.shape[0], fin, fout, k, dtype=dtype, grad=True)
+        # (read from x, or grad_y in output space) and the T_1.. blocks (read from Z, or S); batch 3
+        # folds the batch into the output-space recursions' rows (3 * 3 = 9 and 3 * 19 = 57 wide)
+        x, w, b = inputs(lap.shape[0], fin, fout, k, batch=batch, dtype=dtype, grad=True)
         ref = reference(x, lap, w, b)
         y = cheb_conv(x, lap, w, b)
         torch.testing.assert_close(y, ref, **TOL[dtype])
@@ -118,12 +120,24 @@ class TestChebConv:
             # reaches ~50 here), not with each element, so the absolute tolerance does too
             torch.testing.assert_close(a, r, rtol=1e-5, atol=1e-5 * max(1.0, float(r.detach().abs().max())))
 
-    def test_batched_equals_per_item_and_unbatched(self):
+    @FORMS
+    def test_batched_equals_per_item_and_unbatched(self, fin, fout, simd):
+        # B > 1 folds the batch into each vertex's row for the output-space recursions; B = 1 does not
         lap = sphere_lap(2, torch.float64)
-        x, w, b = inputs(lap.shape[0], 5, 4, 3, batch=3)
+        x, w, b = inputs(lap.shape[0], fin, fout, 4, batch=3, grad=True)
         y = cheb_conv(x, lap, w, b)
+        g = torch.randn_like(y)
+        gx, gw, gb = torch.autograd.grad(y, (x, w, b), g)
+        sum_w, sum_b = torch.zeros_like(w), torch.zeros_like(b)
         for i in range(3):
-            torch.testing.assert_close(cheb_conv(x[i], lap, w, b), y[i], rtol=1e-13, atol=1e-13)
+            xi = x[i].detach().requires_grad_()
+            yi = cheb_conv(xi, lap, w, b)
+            torch.testing.assert_close(yi, y[i], rtol=1e-13, atol=1e-13)
+            gxi, gwi, gbi = torch.autograd.grad(yi, (xi, w, b), g[i])
+            torch.testing.assert_close(gxi, gx[i], rtol=1e-13, atol=1e-13)
+            sum_w, sum_b = sum_w + gwi, sum_b + gbi
+        torch.testing.assert_close(sum_w, gw, rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(sum_b, gb, rtol=1e-12, atol=1e-12)
 
     @FORMS
     def test_partial_gradients_and_no_bias(self, fin, fout):
