@@ -42,6 +42,13 @@ target_link_libraries(_core PRIVATE Eigen3::Eigen OpenMP::OpenMP_CXX)
 # Eigen's own GEMM threading would nest inside our OpenMP loops; we parallelise explicitly.
 target_compile_definitions(_core PRIVATE EIGEN_DONT_PARALLELIZE)
 target_compile_options(_core PRIVATE $<$<CONFIG:Release>:-O3> -Wall -Wextra)
+# Hot loops start on a 32-byte boundary: with the default (16) an unchanged loop's speed moved with the
+# code around it (the 64-wide recursion step: 17% slower after an edit elsewhere in the file).
+include(CheckCXXCompilerFlag)
+check_cxx_compiler_flag(-falign-loops=32 PYMESHPOSE_HAS_ALIGN_LOOPS)
+if(PYMESHPOSE_HAS_ALIGN_LOOPS)
+  target_compile_options(_core PRIVATE -falign-loops=32)
+endif()
 
 if(PYMESHPOSE_NATIVE_ARCH)
   target_compile_options(_core PRIVATE -march=native)
