@@ -179,6 +179,9 @@ struct Seg {
 // inner index p runs over the s.k columns of A = s, then the s2.k columns of A2 = s2 (e.g. T_0 from x,
 // then T_1 .. T_{K-1} from Z), and Bp is a packed panel (s.k + s2.k rows of 16 floats, zero-padded).
 // Rows past mr read row mr - 1 again (always valid memory); their results are dropped.
+// Wide = false computes the first 8 columns only (nr <= 8: the last panel of a product whose width is
+// not a multiple of 16, e.g. 18 = 16 + 2, would otherwise cost a whole 16-wide panel).
+template <bool Wide>
 __attribute__((target("avx2,fma"))) void tile_6x16(Seg s, Seg s2, const float* bp, float* c, int64_t ldc, int mr,
                                                     int nr, bool accumulate, const float* bias) {
   __m256 c00 = _mm256_setzero_ps(), c01 = _mm256_setzero_ps(), c10 = _mm256_setzero_ps(),
@@ -195,35 +198,26 @@ __attribute__((target("avx2,fma"))) void tile_6x16(Seg s, Seg s2, const float* b
     const float* r5 = g.a + std::min(5, mr - 1) * g.is;
     const int64_t kk = g.k, aps = g.ps;
     for (int64_t p = 0, o = 0; p < kk; ++p, o += aps, bp += kNR) {
-      const __m256 b0 = _mm256_loadu_ps(bp), b1 = _mm256_loadu_ps(bp + 8);
-      __m256 v = _mm256_broadcast_ss(r0 + o);
-      c00 = _mm256_fmadd_ps(v, b0, c00);
-      c01 = _mm256_fmadd_ps(v, b1, c01);
-      v = _mm256_broadcast_ss(r1 + o);
-      c10 = _mm256_fmadd_ps(v, b0, c10);
-      c11 = _mm256_fmadd_ps(v, b1, c11);
-      v = _mm256_broadcast_ss(r2 + o);
-      c20 = _mm256_fmadd_ps(v, b0, c20);
-      c21 = _mm256_fmadd_ps(v, b1, c21);
-      v = _mm256_broadcast_ss(r3 + o);
-      c30 = _mm256_fmadd_ps(v, b0, c30);
-      c31 = _mm256_fmadd_ps(v, b1, c31);
-      v = _mm256_broadcast_ss(r4 + o);
-      c40 = _mm256_fmadd_ps(v, b0, c40);
-      c41 = _mm256_fmadd_ps(v, b1, c41);
-      v = _mm256_broadcast_ss(r5 + o);
-      c50 = _mm256_fmadd_ps(v, b0, c50);
-      c51 = _mm256_fmadd_ps(v, b1, c51);
+      const __m256 b0 = _mm256_loadu_ps(bp), b1 = Wide ? _mm256_loadu_ps(bp + 8) : b0;
+#define PYMESHPOSE_TILE_ROW(r, lo, hi)     \
+  {                                        \
+    const __m256 v = _mm256_broadcast_ss(r + o); \
+    lo = _mm256_fmadd_ps(v, b0, lo);       \
+    if constexpr (Wide) hi = _mm256_fmadd_ps(v, b1, hi); \
+  }
+      PYMESHPOSE_TILE_ROW(r0, c00, c01) PYMESHPOSE_TILE_ROW(r1, c10, c11) PYMESHPOSE_TILE_ROW(r2, c20, c21)
+      PYMESHPOSE_TILE_ROW(r3, c30, c31) PYMESHPOSE_TILE_ROW(r4, c40, c41) PYMESHPOSE_TILE_ROW(r5, c50, c51)
+#undef PYMESHPOSE_TILE_ROW
     }
   }
   if (bias) {
-    const __m256 b0 = _mm256_loadu_ps(bias), b1 = _mm256_loadu_ps(bias + 8);
+    const __m256 b0 = _mm256_loadu_ps(bias), b1 = _mm256_loadu_ps(bias + 8);  // bias_packed: whole panels
     c00 = _mm256_add_ps(c00, b0), c01 = _mm256_add_ps(c01, b1), c10 = _mm256_add_ps(c10, b0);
     c11 = _mm256_add_ps(c11, b1), c20 = _mm256_add_ps(c20, b0), c21 = _mm256_add_ps(c21, b1);
     c30 = _mm256_add_ps(c30, b0), c31 = _mm256_add_ps(c31, b1), c40 = _mm256_add_ps(c40, b0);
     c41 = _mm256_add_ps(c41, b1), c50 = _mm256_add_ps(c50, b0), c51 = _mm256_add_ps(c51, b1);
   }
-  if (mr == kMR && nr == kNR) {
+  if (Wide && mr == kMR && nr == kNR) {
     float* d = c;
     if (accumulate) {
 #define PYMESHPOSE_STORE_ROW(lo, hi)                                          \
@@ -251,6 +245,16 @@ __attribute__((target("avx2,fma"))) void tile_6x16(Seg s, Seg s2, const float* b
   _mm256_store_ps(tile[4] + 8, c41), _mm256_store_ps(tile[5], c50), _mm256_store_ps(tile[5] + 8, c51);
   for (int i = 0; i < mr; ++i)
     for (int j = 0; j < nr; ++j) c[i * ldc + j] = (accumulate ? c[i * ldc + j] : 0.0f) + tile[i][j];
+}
+
+// tile_6x16, its narrow form for the columns a product's last panel has when they are at most 8 (no
+// target attribute: inlined into its callers, which are compiled for the baseline).
+inline void tile(Seg s, Seg s2, const float* bp, float* c, int64_t ldc, int mr, int nr, bool accumulate,
+                 const float* bias) {
+  if (nr > 8)
+    tile_6x16<true>(s, s2, bp, c, ldc, mr, nr, accumulate, bias);
+  else
+    tile_6x16<false>(s, s2, bp, c, ldc, mr, nr, accumulate, bias);
 }
 #endif
 
@@ -332,7 +336,7 @@ void product_rows(int64_t m, const T* a, int64_t k, int64_t lda, const T* a2, in
         for (int64_t q = 0; q < panels; ++q) {
           const int nr = static_cast<int>(std::min<int64_t>(kNR, n - q * kNR));
           for (int64_t i = i0; i < i1; i += kMR)
-            tile_6x16(Seg{a + i * lda, k, lda, 1}, k2 ? Seg{a2 + i * lda2, k2, lda2, 1} : Seg{},
+            tile(Seg{a + i * lda, k, lda, 1}, k2 ? Seg{a2 + i * lda2, k2, lda2, 1} : Seg{},
                       b.packed.data() + q * kk * kNR, c + i * n + q * kNR, n,
                       static_cast<int>(std::min<int64_t>(kMR, i1 - i)), nr, false,
                       bias ? b.bias_packed.data() + q * kNR : nullptr);
@@ -379,7 +383,7 @@ void add_transposed_product(const T* a, int64_t k, int64_t lda, const T* a2, int
           }
           for (int64_t q = 0; q < panels; ++q) {
             const int nr = static_cast<int>(std::min<int64_t>(kNR, n - q * kNR));
-            tile_6x16(s, Seg{}, pack.data() + q * mc * kNR, c + i * n + q * kNR, n, mr, nr, true, nullptr);
+            tile(s, Seg{}, pack.data() + q * mc * kNR, c + i * n + q * kNR, n, mr, nr, true, nullptr);
           }
         }
       }
