@@ -100,8 +100,9 @@ __attribute__((target("avx2,fma"), always_inline)) inline void recurrence_tail(c
   for (int c = 0; c < N; ++c) d[c0 + c] = s[c];
 }
 
-// The float recurrence step with AVX2 + FMA; the next row's neighbour rows are prefetched (their
-// addresses are data-dependent, which hardware prefetchers cannot follow).
+// The float recurrence step with AVX2 + FMA. No software prefetch of the next row's neighbour rows:
+// it cost more load slots than it saved (one step at B=8, 64 wide: 0.30 -> 0.23 ms without it at V=642,
+// 1.46 -> 1.32 at V=2562, 6.75 -> 6.34 at V=10242).
 __attribute__((target("avx2,fma"))) void recurrence_rows_avx2(const CsrView<float>& a, int64_t vertices, int64_t f,
                                                               float alpha, const float* src, int64_t src_stride,
                                                               float* dst, int64_t dst_stride, const float* init,
@@ -112,15 +113,6 @@ __attribute__((target("avx2,fma"))) void recurrence_rows_avx2(const CsrView<floa
   if (r0 >= r1) return;
   int64_t item = r0 / vertices, i = r0 % vertices;
   for (int64_t r = r0; r < r1; ++r, i = i + 1 == vertices ? (++item, 0) : i + 1) {
-    if (r + 1 < r1) {
-      const bool wrap = i + 1 == vertices;
-      const int64_t item_n = wrap ? item + 1 : item, i_n = wrap ? 0 : i + 1;
-      const float* base_n = src + item_n * vertices * src_stride;
-      for (int64_t p = a.indptr[i_n]; p < a.indptr[i_n + 1]; ++p) {
-        const char* row = reinterpret_cast<const char*>(base_n + a.indices[p] * src_stride);
-        for (int64_t byte = 0; byte < f * 4; byte += 64) _mm_prefetch(row + byte, _MM_HINT_T0);
-      }
-    }
     float* d = dst + r * dst_stride;
     const float* in = init ? init + (r - r0) * init_stride : nullptr;
     const float* q = prev ? prev + r * prev_stride : nullptr;
