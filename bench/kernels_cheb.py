@@ -3,7 +3,7 @@
 Cases: B=8 feature maps of 64 -> 64 channels on icospheres with V = 642, 2562, 10242 vertices
 (subdivisions 3, 4, 5), K = 3 and 6, forward (no grad) and forward + backward (grads for x, W, b); and,
 without a target, 64 -> 3 channels at K = 6 (a last layer to 3D coordinates, where our kernel sums in
-output space: its sparse products are 3 wide instead of 64).
+output space: its sparse products are B*3 numbers a vertex row instead of 64 a row per item).
 References, in the same run:
   (a) torch_geometric's ChebConv, when installed (``pip install torch_geometric``; not a dependency of
       pymeshpose), with the same weights and lambda_max. It takes (N, F) features with an edge_index,

@@ -191,11 +191,11 @@ __attribute__((target("avx2,fma"))) void tile_6x16(Seg s, Seg s2, const float* b
     const int64_t kk = g.k, aps = g.ps;
     for (int64_t p = 0, o = 0; p < kk; ++p, o += aps, bp += kNR) {
       const __m256 b0 = _mm256_loadu_ps(bp), b1 = Wide ? _mm256_loadu_ps(bp + 8) : b0;
-#define PYMESHPOSE_TILE_ROW(r, lo, hi)     \
-  {                                        \
-    const __m256 v = _mm256_broadcast_ss(r + o); \
-    lo = _mm256_fmadd_ps(v, b0, lo);       \
-    if constexpr (Wide) hi = _mm256_fmadd_ps(v, b1, hi); \
+#define PYMESHPOSE_TILE_ROW(r, lo, hi)                     \
+  {                                                        \
+    const __m256 v = _mm256_broadcast_ss(r + o);           \
+    lo = _mm256_fmadd_ps(v, b0, lo);                       \
+    if constexpr (Wide) hi = _mm256_fmadd_ps(v, b1, hi);   \
   }
       PYMESHPOSE_TILE_ROW(r0, c00, c01) PYMESHPOSE_TILE_ROW(r1, c10, c11) PYMESHPOSE_TILE_ROW(r2, c20, c21)
       PYMESHPOSE_TILE_ROW(r3, c30, c31) PYMESHPOSE_TILE_ROW(r4, c40, c41) PYMESHPOSE_TILE_ROW(r5, c50, c51)
