@@ -174,7 +174,7 @@ struct Seg {
 // Wide = false computes the first 8 columns only (nr <= 8: the last panel of a product whose width is
 // not a multiple of 16, e.g. 18 = 16 + 2, would otherwise cost a whole 16-wide panel).
 template <bool Wide>
-__attribute__((target("avx2,fma"))) void tile_6x16(Seg s, Seg s2, const float* bp, float* c, int64_t ldc, int mr,
+__attribute__((target("avx2,fma"), always_inline)) inline void tile_6x16(Seg s, Seg s2, const float* bp, float* c, int64_t ldc, int mr,
                                                     int nr, bool accumulate, const float* bias) {
   __m256 c00 = _mm256_setzero_ps(), c01 = _mm256_setzero_ps(), c10 = _mm256_setzero_ps(),
          c11 = _mm256_setzero_ps(), c20 = _mm256_setzero_ps(), c21 = _mm256_setzero_ps(),
@@ -239,14 +239,31 @@ __attribute__((target("avx2,fma"))) void tile_6x16(Seg s, Seg s2, const float* b
     for (int j = 0; j < nr; ++j) c[i * ldc + j] = (accumulate ? c[i * ldc + j] : 0.0f) + tile[i][j];
 }
 
-// tile_6x16, its narrow form for the columns a product's last panel has when they are at most 8 (no
-// target attribute: inlined into its callers, which are compiled for the baseline).
-inline void tile(Seg s, Seg s2, const float* bp, float* c, int64_t ldc, int mr, int nr, bool accumulate,
-                 const float* bias) {
-  if (nr > 8)
-    tile_6x16<true>(s, s2, bp, c, ldc, mr, nr, accumulate, bias);
-  else
-    tile_6x16<false>(s, s2, bp, c, ldc, mr, nr, accumulate, bias);
+// Tiles down the m rows of one panel of C: rows [i, i + kMR) read A from s.a + i * s.is (and s2), the
+// last tile fewer rows. One call a panel and row block, with tile_6x16 inlined: its operands stay in
+// registers (a call a tile passed two Segs through the stack, ~3% of a forward + backward at V = 642).
+template <bool Wide>
+__attribute__((target("avx2,fma"))) void tile_rows(Seg s, Seg s2, int64_t m, const float* bp, float* c,
+                                                    int64_t ldc, int nr, bool accumulate, const float* bias) {
+  for (int64_t i = 0; i < m; i += kMR) {
+    const Seg t{s.a + i * s.is, s.k, s.is, s.ps};
+    const Seg t2 = s2.k ? Seg{s2.a + i * s2.is, s2.k, s2.is, s2.ps} : Seg{};
+    tile_6x16<Wide>(t, t2, bp, c + i * ldc, ldc, static_cast<int>(std::min<int64_t>(kMR, m - i)), nr, accumulate,
+                    bias);
+  }
+}
+
+// Tiles along the n columns of C for one strip of mr rows (s): panel q is packed at bp + q * panel_size
+// and written to c + q * kNR; the last panel, of at most 8 columns, in tile_6x16's narrow form.
+__attribute__((target("avx2,fma"))) void tile_panels(Seg s, int64_t n, const float* bp, int64_t panel_size,
+                                                      float* c, int64_t ldc, int mr, bool accumulate) {
+  for (int64_t q = 0, j = 0; j < n; ++q, j += kNR) {
+    const int nr = static_cast<int>(std::min<int64_t>(kNR, n - j));
+    if (nr > 8)
+      tile_6x16<true>(s, Seg{}, bp + q * panel_size, c + j, ldc, mr, nr, accumulate, nullptr);
+    else
+      tile_6x16<false>(s, Seg{}, bp + q * panel_size, c + j, ldc, mr, nr, accumulate, nullptr);
+  }
 }
 #endif
 
@@ -327,11 +344,14 @@ void product_rows(int64_t m, const T* a, int64_t k, int64_t lda, const T* a2, in
         const int64_t i1 = std::min(m, i0 + kMC);
         for (int64_t q = 0; q < panels; ++q) {
           const int nr = static_cast<int>(std::min<int64_t>(kNR, n - q * kNR));
-          for (int64_t i = i0; i < i1; i += kMR)
-            tile(Seg{a + i * lda, k, lda, 1}, k2 ? Seg{a2 + i * lda2, k2, lda2, 1} : Seg{},
-                      b.packed.data() + q * kk * kNR, c + i * n + q * kNR, n,
-                      static_cast<int>(std::min<int64_t>(kMR, i1 - i)), nr, false,
-                      bias ? b.bias_packed.data() + q * kNR : nullptr);
+          const Seg s{a + i0 * lda, k, lda, 1}, s2 = k2 ? Seg{a2 + i0 * lda2, k2, lda2, 1} : Seg{};
+          const float* bq = b.packed.data() + q * kk * kNR;
+          const float* biasq = bias ? b.bias_packed.data() + q * kNR : nullptr;
+          float* cq = c + i0 * n + q * kNR;
+          if (nr > 8)
+            tile_rows<true>(s, s2, i1 - i0, bq, cq, n, nr, false, biasq);
+          else
+            tile_rows<false>(s, s2, i1 - i0, bq, cq, n, nr, false, biasq);
         }
       }
       return;
@@ -373,10 +393,7 @@ void add_transposed_product(const T* a, int64_t k, int64_t lda, const T* a2, int
                 gather[p * kMR + j] = i + j < k ? a[(m0 + p) * lda + i + j] : a2[(m0 + p) * lda2 + (i + j - k)];
             s = {gather, mc, 1, kMR};
           }
-          for (int64_t q = 0; q < panels; ++q) {
-            const int nr = static_cast<int>(std::min<int64_t>(kNR, n - q * kNR));
-            tile(s, Seg{}, pack.data() + q * mc * kNR, c + i * n + q * kNR, n, mr, nr, true, nullptr);
-          }
+          tile_panels(s, n, pack.data(), mc * kNR, c + i * n, n, mr, true);
         }
       }
       return;
