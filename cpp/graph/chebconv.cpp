@@ -446,18 +446,46 @@ void chebyshev_terms(const CsrView<T>& a, int64_t vertices, int64_t f, int64_t n
 // is visited once for all of them. fold_batch writes that layout for the vertices [v0, v1):
 // dst[v * dst_stride + b * w + c] = src[(b * V + v) * src_stride + c] for c < w; unfold_batch is the
 // inverse. B = 1 needs neither: its rows are already per vertex.
+// One (item, vertex) row's w numbers to or from its place in a folded vertex row; W > 0 is w known at
+// compile time (a memcpy of constant size is inlined: the library call that a 3-number copy made cost
+// ~8% of a 64 -> 3 forward at V = 2562).
+template <int W, bool Unfold, typename T>
+void fold_copy(const T* src, int64_t src_stride, int64_t nb, int64_t nv, int64_t w, T* dst, int64_t dst_stride,
+               int64_t v0, int64_t v1) {
+  const int64_t n = W > 0 ? W : w;
+  for (int64_t v = v0; v < v1; ++v)
+    for (int64_t b = 0; b < nb; ++b) {
+      const T* from = Unfold ? src + v * src_stride + b * n : src + (b * nv + v) * src_stride;
+      T* to = Unfold ? dst + (b * nv + v) * dst_stride : dst + v * dst_stride + b * n;
+      if constexpr (W > 0)
+        std::memcpy(to, from, sizeof(T) * W);
+      else
+        std::copy_n(from, n, to);
+    }
+}
+
+template <bool Unfold, typename T>
+void fold_dispatch(const T* src, int64_t src_stride, int64_t nb, int64_t nv, int64_t w, T* dst, int64_t dst_stride,
+                   int64_t v0, int64_t v1) {
+  switch (w) {
+    case 1: return fold_copy<1, Unfold>(src, src_stride, nb, nv, w, dst, dst_stride, v0, v1);
+    case 2: return fold_copy<2, Unfold>(src, src_stride, nb, nv, w, dst, dst_stride, v0, v1);
+    case 3: return fold_copy<3, Unfold>(src, src_stride, nb, nv, w, dst, dst_stride, v0, v1);
+    case 4: return fold_copy<4, Unfold>(src, src_stride, nb, nv, w, dst, dst_stride, v0, v1);
+    default: return fold_copy<0, Unfold>(src, src_stride, nb, nv, w, dst, dst_stride, v0, v1);
+  }
+}
+
 template <typename T>
 void fold_batch(const T* src, int64_t src_stride, int64_t nb, int64_t nv, int64_t w, T* dst, int64_t dst_stride,
                 int64_t v0, int64_t v1) {
-  for (int64_t v = v0; v < v1; ++v)
-    for (int64_t b = 0; b < nb; ++b) std::copy_n(src + (b * nv + v) * src_stride, w, dst + v * dst_stride + b * w);
+  fold_dispatch<false>(src, src_stride, nb, nv, w, dst, dst_stride, v0, v1);
 }
 
 template <typename T>
 void unfold_batch(const T* src, int64_t src_stride, int64_t nb, int64_t nv, int64_t w, T* dst, int64_t dst_stride,
                   int64_t v0, int64_t v1) {
-  for (int64_t v = v0; v < v1; ++v)
-    for (int64_t b = 0; b < nb; ++b) std::copy_n(src + v * src_stride + b * w, w, dst + (b * nv + v) * dst_stride);
+  fold_dispatch<true>(src, src_stride, nb, nv, w, dst, dst_stride, v0, v1);
 }
 
 // out[q] = sum over threads t < nt of part(t, q), for this thread's share of the n entries.

@@ -69,6 +69,21 @@ class TestChebConv:
         for a, r in zip(torch.autograd.grad(y, (x, w, b), g), torch.autograd.grad(ref, (x, w, b), g)):
             torch.testing.assert_close(a, r, **TOL[dtype])
 
+    @pytest.mark.parametrize("fout", [1, 2, 4, 5, 7, 8, 9, 11])
+    @pytest.mark.parametrize("k", [2, 3])
+    def test_output_space_widths(self, fout, k, simd):
+        # F_out = 1 .. 4 fold with a copy of constant width, other widths with a general one; K * F_out
+        # (the width of Q = x [W_0 | ... | W_{K-1}]) from 2 to 33 covers every tail of the product's
+        # last panel: 1 to 7 columns past a multiple of 8, and a whole 8 or 16
+        lap = sphere_lap(2, torch.float32)
+        x, w, b = inputs(lap.shape[0], 13, fout, k, batch=3, dtype=torch.float32, grad=True)
+        ref = reference(x, lap, w, b)
+        y = cheb_conv(x, lap, w, b)
+        torch.testing.assert_close(y, ref, **TOL[torch.float32])
+        g = torch.randn_like(y)
+        for a, r in zip(torch.autograd.grad(y, (x, w, b), g), torch.autograd.grad(ref, (x, w, b), g)):
+            torch.testing.assert_close(a, r, **TOL[torch.float32])
+
     @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
     def test_gradients_match_torch_path(self, dtype, simd):
         lap = sphere_lap(3, dtype)
