@@ -6,6 +6,7 @@
 #include <string>
 
 #include "common/parallel.hpp"
+#include "common/scratch.hpp"
 #include "graph/chebconv.hpp"
 #include "graph/laplacian.hpp"
 #include "graph/sparse_mm.hpp"
@@ -49,6 +50,8 @@ PYBIND11_MODULE(_core, m) {
   m.doc() = "pymeshpose native core (Eigen kernels on numpy buffers)";
   m.def("set_num_threads", &set_num_threads, "n"_a);
   m.def("get_num_threads", &get_num_threads);
+  m.def("empty_scratch_cache", &empty_scratch_cache, py::call_guard<py::gil_scoped_release>());
+  m.def("_scratch_cached_bytes", &scratch_cached_bytes);
   // -- graph --
   m.def("mesh_edges", &mesh_edges, "faces"_a.noconvert(), "num_vertices"_a, "out"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   m.def("laplacian_csr", &laplacian_csr<float>, "edges"_a.noconvert(), "num_vertices"_a, "scale"_a, "shift"_a, "indptr"_a.noconvert(), "indices"_a.noconvert(), "values"_a.noconvert(), py::call_guard<py::gil_scoped_release>());

@@ -2,12 +2,12 @@
 
 #include <algorithm>
 #include <cstring>
-#include <memory>
 #include <optional>
 #include <type_traits>
 #include <vector>
 
 #include "common/parallel.hpp"
+#include "common/scratch.hpp"
 #include "common/simd.hpp"
 #include "graph/sparse_mm.hpp"
 
@@ -515,19 +515,16 @@ void cheb_conv_backward_output_space(const CsrView<T>& lap, int64_t nb, int64_t 
   const int64_t rows = nb * nv, kq = nk * fout, ks = (nk - 1) * fout;
   const CsrMatrix<T> lap_t = gx || gw ? transpose(lap) : CsrMatrix<T>{};
   const CsrView<T> lt = lap_t.view();
-  std::unique_ptr<T[]> sbuf;
-  if (gx || gw) {
-    sbuf.reset(new T[static_cast<size_t>(rows * ks)]);
-    advise_huge_pages(sbuf.get(), sizeof(T) * rows * ks);
-  }
-  T* sp = sbuf.get();
+  const ScratchBuffer sbuf = gx || gw ? scratch<T>(static_cast<size_t>(rows * ks)) : ScratchBuffer();
+  T* sp = sbuf.as<T>();
+  if (sp) advise_huge_pages(sp, sizeof(T) * rows * ks);
   // For B > 1 the recursion runs with the batch folded into each vertex's row (fold_batch): on
   // G[v, b * F_out + c] = grad_y[b * V + v, c] into SF[v, k - 1, b * F_out + c] = S_k[b * V + v, c],
   // which is then unfolded into S (rows x (K-1)*F_out) for the products.
   const bool fold = nb > 1 && (gx || gw);
   const int64_t fb = nb * fout;
-  std::unique_ptr<T[]> fbuf(fold ? new T[static_cast<size_t>(rows * (fout + ks))] : nullptr);
-  T* gf = fbuf.get();
+  const ScratchBuffer fbuf = fold ? scratch<T>(static_cast<size_t>(rows * (fout + ks))) : ScratchBuffer();
+  T* gf = fbuf.as<T>();
   T* sf = fold ? gf + rows * fout : nullptr;
   if (gx) advise_huge_pages(gx, sizeof(T) * rows * fin);
   // [W_0^T; ...; W_{K-1}^T] (K*F_out x F_in): row k*F_out + j, column p is W[k, p, j]
@@ -633,15 +630,15 @@ void cheb_conv_forward(const Array<int64_t>& indptr, const Array<int64_t>& indic
       for (int64_t p = 0; p < fin; ++p)
         std::copy_n(wp + (k * fin + p) * fout, fout, wcat.begin() + p * kq + k * fout);
     const Rhs<T> wq(fin, kq, [&](int64_t p, int64_t j) { return wcat[p * kq + j]; }, has_bias ? bias_q.data() : nullptr);
-    std::unique_ptr<T[]> qbuf(new T[static_cast<size_t>(rows * kq)]);
-    T* q = qbuf.get();
+    const ScratchBuffer qbuf = scratch<T>(static_cast<size_t>(rows * kq));
+    T* q = qbuf.as<T>();
     advise_huge_pages(q, sizeof(T) * rows * kq);
     // The recurrence runs on P: Q itself for B = 1, else Q with the batch folded into each vertex's row
     // (fold_batch): P[v, k, b * F_out + c] = Q[b * V + v, k * F_out + c], rows of K*B*F_out numbers.
     const bool fold = nb > 1;
     const int64_t fb = nb * fout, kp = nk * fb;  // = F_out and K*F_out when not folded
-    std::unique_ptr<T[]> pbuf(fold ? new T[static_cast<size_t>(rows * kq)] : nullptr);
-    T* pq = fold ? pbuf.get() : q;
+    const ScratchBuffer pbuf = fold ? scratch<T>(static_cast<size_t>(rows * kq)) : ScratchBuffer();
+    T* pq = fold ? pbuf.as<T>() : q;
     const double flops = 2.0 * nb * (nk - 1) * lap.nnz() * fout + 2.0 * rows * nk * fin * fout;
     run_threads(flops, [&](int tid, int nt) {
       const Rows own = thread_rows(rows, tid, nt);
@@ -715,12 +712,12 @@ void cheb_conv_backward(const Array<int64_t>& indptr, const Array<int64_t>& indi
   // A_k overwrites A_{k+2} in place (row by row), so two buffers suffice: A_k for even k in grad_x
   // (where A_0 must end), for odd k in one scratch buffer.
   CsrMatrix<T> lap_t;
-  std::unique_ptr<T[]> work;
+  ScratchBuffer work;
   T* buf[2] = {gx, nullptr};
   if (gx && nk > 1) {
     lap_t = transpose(lap);
-    work.reset(new T[static_cast<size_t>(rows * fin)]);
-    buf[1] = work.get();
+    work = scratch<T>(static_cast<size_t>(rows * fin));
+    buf[1] = work.as<T>();
     advise_huge_pages(buf[1], sizeof(T) * rows * fin);
   }
   if (gx) advise_huge_pages(gx, sizeof(T) * rows * fin);

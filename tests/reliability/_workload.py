@@ -34,6 +34,7 @@ def kernel_workload(seed: int) -> dict[str, Callable[[], object]]:
     nv = len(sphere.vertices)
     lap = graph.scaled_laplacian(faces, nv, dtype=f64)
     x, weight, bias, grad_y = randn(2, nv, 8), randn(3, 8, 4), randn(4), randn(2, nv, 4)
+    weight_wide, bias_wide, grad_wide = randn(3, 8, 16), randn(16), randn(2, nv, 16)  # F_out >= F_in
     dense = torch.from_numpy(rng.normal(size=(40, nv)) * (rng.random((40, nv)) < 0.05))
     a = dense.to_sparse_csr()
     src = randn(4, 50, 3) * 30
@@ -60,10 +61,10 @@ def kernel_workload(seed: int) -> dict[str, Callable[[], object]]:
         out.backward(torch.ones_like(out))
         return out.detach(), xx.grad
 
-    def cheb_conv():
-        xx, ww, bb = (t.clone().requires_grad_() for t in (x, weight, bias))
+    def cheb_conv(w=weight, b=bias, gy=grad_y):
+        xx, ww, bb = (t.clone().requires_grad_() for t in (x, w, b))
         y = ops.cheb_conv(xx, lap, ww, bb)
-        y.backward(grad_y)
+        y.backward(gy)
         return y.detach(), xx.grad, ww.grad, bb.grad
 
     def procrustes():
@@ -90,7 +91,8 @@ def kernel_workload(seed: int) -> dict[str, Callable[[], object]]:
         "graph.mesh_edges": lambda: graph.mesh_edges(faces, nv),
         "graph.scaled_laplacian (Lanczos)": lambda: graph.scaled_laplacian(faces, nv, dtype=f64).values(),
         "ops.sparse_mm": sparse_mm,
-        "ops.cheb_conv": cheb_conv,
+        "ops.cheb_conv (output space)": cheb_conv,
+        "ops.cheb_conv (input space)": lambda: cheb_conv(weight_wide, bias_wide, grad_wide),
         "ops.procrustes": procrustes,
         "geometry.ray_rotation": ray_rotation,
         "geometry.project": lambda: geometry.project(pts_cam, K),
