@@ -19,6 +19,7 @@ builds works there too.
 from __future__ import annotations
 
 import math
+import numbers
 import warnings
 
 import numpy as np
@@ -149,7 +150,7 @@ def scaled_laplacian(
     Raises:
         TypeError: ``faces`` is not integer, ``dtype`` is not a float dtype.
         ValueError: ``faces`` is not (F, 3) or holds an index outside [0, ``num_vertices``);
-            ``lambda_max`` is not a finite number > 0; the matrix would need more than the machine's memory.
+            ``lambda_max`` is not a finite number > 0 (or so small that 2 / lambda_max overflows ``dtype``); the matrix would need more than the machine's memory.
     """
     num_vertices = _check_num_vertices(num_vertices)
     dtype = _check_dtype(dtype)
@@ -158,6 +159,13 @@ def scaled_laplacian(
             raise TypeError(f"lambda_max: expected a float or None, got {type(lambda_max).__name__}")
         if not (math.isfinite(lambda_max) and lambda_max > 0):
             raise ValueError(f"lambda_max: expected a finite number > 0, got {lambda_max!r}")
+        # 2 / lambda_max must be a finite number of the matrix's dtype (1e-39 passes the test above and
+        # would fill a float32 matrix with inf)
+        if 2.0 / float(lambda_max) > torch.finfo(dtype).max:
+            raise ValueError(
+                f"lambda_max: expected a number for which 2 / lambda_max is finite in {str(dtype).replace('torch.', '')} "
+                f"(>= {2.0 / torch.finfo(dtype).max:.3g}), got {lambda_max!r}"
+            )
     faces = _faces_tensor(faces)
     edges = mesh_edges(faces.cpu(), num_vertices)
     if lambda_max is None:
@@ -196,10 +204,12 @@ def largest_eigenvalue(lap: torch.Tensor, tol: float = 1e-8, max_iter: int = 100
     indptr, indices, values = csr_arrays(lap, "lap")
     if lap.shape[0] != lap.shape[1] or lap.shape[0] == 0:
         raise ValueError(f"lap: expected a square matrix of shape (V, V) with V >= 1, got {tuple(lap.shape)}")
-    if not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol > 0):
+    # numpy scalars too (np.float32, np.int64): numbers.Real / numbers.Integral
+    if isinstance(tol, bool) or not (isinstance(tol, numbers.Real) and math.isfinite(tol) and tol > 0):
         raise ValueError(f"tol: expected a finite number > 0, got {tol!r}")
-    if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1:
+    if isinstance(max_iter, (bool, np.bool_)) or not isinstance(max_iter, numbers.Integral) or max_iter < 1:
         raise ValueError(f"max_iter: expected an integer >= 1, got {max_iter!r}")
+    tol, max_iter = float(tol), int(max_iter)
     return _core.csr_largest_eigenvalue(indptr.numpy(), indices.numpy(), values.numpy(), float(tol), max_iter)
 
 

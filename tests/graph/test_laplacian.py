@@ -141,6 +141,19 @@ class TestLargestEigenvalue:
             largest_eigenvalue(torch.eye(3).to_sparse_csr(), tol=0)
         with pytest.raises(ValueError, match=r"lap: expected finite values, got NaN or inf"):
             largest_eigenvalue(torch.tensor([[1.0, float("nan")], [0.0, 1.0]]).to_sparse_csr())
+        for bad in (True, float("nan"), -1e-3):
+            with pytest.raises(ValueError, match=r"tol: expected a finite number > 0"):
+                largest_eigenvalue(torch.eye(3).to_sparse_csr(), tol=bad)
+        for bad in (0, 2.0, True, np.bool_(True)):
+            with pytest.raises(ValueError, match=r"max_iter: expected an integer >= 1"):
+                largest_eigenvalue(torch.eye(3).to_sparse_csr(), max_iter=bad)
+
+    def test_numpy_scalar_arguments(self, sphere):
+        faces, nv = sphere
+        lap = laplacian(faces, nv, dtype=torch.float64)
+        assert largest_eigenvalue(lap, tol=np.float32(1e-6), max_iter=np.int64(500)) == pytest.approx(
+            largest_eigenvalue(lap, tol=1e-6, max_iter=500), abs=0
+        )
 
 
 class TestScaledLaplacian:
@@ -181,6 +194,15 @@ class TestScaledLaplacian:
         faces, nv = sphere
         with pytest.raises(error, match=match):
             scaled_laplacian(faces, nv, lambda_max=lambda_max)
+
+    @pytest.mark.parametrize("dtype, tiny, smallest_ok", [(torch.float32, 1e-39, 1e-38), (torch.float64, 1e-308, 1e-307)])
+    def test_lambda_max_whose_scale_overflows_the_dtype(self, sphere, dtype, tiny, smallest_ok):
+        # 2 / lambda_max beyond the dtype's range would fill L~ with inf
+        faces, nv = sphere
+        with pytest.raises(ValueError, match=r"lambda_max: expected a number for which 2 / lambda_max is finite in "
+                                             + str(dtype).replace("torch.", "")):
+            scaled_laplacian(faces, nv, lambda_max=tiny, dtype=dtype)
+        assert torch.isfinite(scaled_laplacian(faces, nv, lambda_max=smallest_ok, dtype=dtype).values()).all()
 
 
 class TestCoreEntryPoints:
