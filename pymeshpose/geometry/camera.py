@@ -103,7 +103,7 @@ def _ray_frame(uv: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, torch.T
         return _ray_frame_torch(uv, K)
     batched = uv.dim() == 2 or K.dim() == 3
     u, k = (uv if uv.dim() == 2 else uv[None]), (K if K.dim() == 3 else K[None])
-    if u.shape[0] == 1 and k.shape[0] > 1:
+    if u.shape[0] == 1 and k.shape[0] != 1:  # also a batch of 0 cameras
         u = u.expand(k.shape[0], 2)
     rays, rot = _RayRotationCore.apply(u.contiguous(), k.contiguous())
     return (rays, rot) if batched else (rays[0], rot[0])

@@ -10,6 +10,7 @@ from torch.testing import assert_close
 
 from pymeshpose import _core
 from pymeshpose.geometry import allo_to_ego, ego_to_allo, lift_pose, pixel_rays, project, ray_rotation
+from pymeshpose.geometry.camera import _ray_rotation_torch
 from pymeshpose.geometry.camera import _project_torch, _ray_rotation_torch
 
 RAY_PATHS = {"core": ray_rotation, "torch": _ray_rotation_torch}
@@ -140,6 +141,10 @@ class TestRayRotation:
 
     def test_empty_batch(self):
         assert ray_rotation(torch.zeros(0, 2, dtype=F64), K).shape == (0, 3, 3)
+        # one pixel seen by a batch of 0 cameras: the C++ and the torch path agree on an empty batch
+        uv, k = torch.tensor([1.0, 2.0], dtype=F64), K.expand(0, 3, 3)
+        assert ray_rotation(uv, k).shape == (0, 3, 3)
+        assert _ray_rotation_torch(uv, k).shape == (0, 3, 3)
 
 
 class TestPoses:
