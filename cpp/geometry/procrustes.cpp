@@ -6,6 +6,7 @@
 #include <cmath>
 #include <limits>
 #include <stdexcept>
+#include <string>
 #include <type_traits>
 
 #include "common/simd.hpp"
@@ -39,7 +40,7 @@ T* optional_out(const Array<T>& a, const char* name, std::initializer_list<py::s
   return out_ptr(a, name, shape);
 }
 
-enum Status : int { kOk = 0, kBadWeights, kNegativeWeights, kBadSrc, kBadDst };
+enum Status : int { kOk = 0, kBadWeights, kNegativeWeights, kBadSrc, kBadDst, kOverflow32, kOverflow64 };
 
 // Weighted sums over one item's points, relative to its first point (x'_i = src_i - src_0,
 // y'_i = dst_i - dst_0): W, sum w x', sum w y', sum w y' x'^T (row-major), and min w.
@@ -131,14 +132,17 @@ template <typename T>
 int forward_item(const T* s, const T* d, const T* w, py::ssize_t N, T* rot, double* aux) {
   const Moments mo = w ? accumulate<T, true>(s, d, w, N) : accumulate<T, false>(s, d, w, N);
   const double W = mo.W;
-  if (!std::isfinite(W)) return kBadWeights;
+  const bool ref_ok = N == 0 || std::isfinite(static_cast<double>(s[0]) + s[1] + s[2] + d[0] + d[1] + d[2]);
+  if (!ref_ok || !std::isfinite(W + mo.cs[0] + mo.cs[1] + mo.cs[2] + mo.cd[0] + mo.cd[1] + mo.cd[2] + mo.m[0] +
+                                mo.m[1] + mo.m[2] + mo.m[3] + mo.m[4] + mo.m[5] + mo.m[6] + mo.m[7] + mo.m[8])) {
+    // Which input holds the NaN or inf, found only now (one more pass, on this failure path); with
+    // all of them finite, the sums of products overflowed T (float32 from |x| ~ 1e19 on).
+    if (w && !all_finite(w, N)) return kBadWeights;
+    if (!all_finite(s, 3 * N)) return kBadSrc;
+    if (!all_finite(d, 3 * N)) return kBadDst;
+    return std::is_same<T, float>::value ? kOverflow32 : kOverflow64;
+  }
   if (mo.wmin < 0) return kNegativeWeights;
-  const bool ref_ok = N == 0 || (std::isfinite(static_cast<double>(s[0]) + s[1] + s[2]));
-  if (!ref_ok || !std::isfinite(mo.cs[0] + mo.cs[1] + mo.cs[2])) return kBadSrc;
-  if (N && !std::isfinite(static_cast<double>(d[0]) + d[1] + d[2])) return kBadDst;
-  if (!std::isfinite(mo.cd[0] + mo.cd[1] + mo.cd[2] + mo.m[0] + mo.m[1] + mo.m[2] + mo.m[3] + mo.m[4] +
-                     mo.m[5] + mo.m[6] + mo.m[7] + mo.m[8]))
-    return kBadDst;
   Vec3 cs(mo.cs[0], mo.cs[1], mo.cs[2]), cd(mo.cd[0], mo.cd[1], mo.cd[2]);
   Mat3 R = Mat3::Identity(), V = Mat3::Identity();
   Vec3 sv = Vec3::Zero();
@@ -175,6 +179,13 @@ void throw_status(int status) {
     case kNegativeWeights: throw std::invalid_argument("weights: expected values >= 0, got a negative value");
     case kBadSrc: throw std::invalid_argument("src: expected finite values, got NaN or inf");
     case kBadDst: throw std::invalid_argument("dst: expected finite values, got NaN or inf");
+    case kOverflow32:
+    case kOverflow64:
+      throw std::invalid_argument(std::string("src, dst: expected values whose products fit in ") +
+                                  (status == kOverflow32 ? "float32" : "float64") +
+                                  ", got finite values so large that the sums of (weighted) coordinate products "
+                                  "overflow; rescale the points" +
+                                  (status == kOverflow32 ? " or use float64" : ""));
     default: return;
   }
 }

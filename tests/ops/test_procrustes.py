@@ -339,6 +339,17 @@ def test_kernel_detects_bad_values_at_any_position(dtype, index):
         procrustes(src, dst, bad)
 
 
+@pytest.mark.parametrize("dtype, scale, fits", [(torch.float32, 3e19, 3e16), (torch.float64, 1e160, 1e150)])
+def test_finite_points_whose_products_overflow_get_their_own_error(dtype, scale, fits):
+    # every value finite: not "expected finite values", which would send the user looking for a NaN
+    src, dst = noisy_pair(2, 50, 33, dtype=dtype)
+    name = str(dtype).replace("torch.", "")
+    with pytest.raises(ValueError, match=f"src, dst: expected values whose products fit in {name}, got finite values"):
+        procrustes(src * scale, dst * scale)
+    R = procrustes(src * fits, dst * fits)
+    assert_close(R, procrustes(src, dst), atol=1e-4 if dtype == torch.float32 else 1e-10, rtol=0)
+
+
 @pytest.mark.parametrize("n", [3, 4, 5, 8, 67])
 def test_float32_kernels_match_float64_in_both_simd_paths(n, simd):
     """The float32 forward (4-point vector steps) and backward (a vector step per point, the last
