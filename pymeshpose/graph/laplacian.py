@@ -102,6 +102,45 @@ def _laplacian_csr(edges: torch.Tensor, num_vertices: int, scale: float, shift: 
     return indptr, indices, values
 
 
+def adjacency(faces, num_vertices: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """The adjacency matrix W of a triangle mesh's graph: W_ij = 1 for each edge of a face, else 0.
+
+    The W of :func:`laplacian`'s L = I - D^{-1/2} W D^{-1/2}, for users who build their own graph
+    operators (e.g. the unnormalised L = D - W, or a random-walk Laplacian) to pass to
+    :func:`pymeshpose.ops.cheb_conv` or :func:`pymeshpose.ops.sparse_mm`.
+
+    Args:
+        faces: (F, 3) int64 or int32 vertex indices in [0, V) (torch tensor or numpy array).
+        num_vertices: V, the number of vertices (vertices in no face have empty rows).
+        dtype: torch.float32 or torch.float64, the dtype of the values.
+
+    Returns:
+        (V, V) ``torch.sparse_csr_tensor`` of ``dtype`` on the device of ``faces``: symmetric, sorted
+        columns, no diagonal (a degenerate face adds no self-loop), 2 E stored ones for the E unique
+        undirected edges of :func:`mesh_edges`.
+
+    Raises:
+        TypeError: ``faces`` is not integer, ``dtype`` is not a float dtype.
+        ValueError: ``faces`` is not (F, 3) or holds an index outside [0, ``num_vertices``); the
+            matrix would need more than the machine's memory.
+    """
+    num_vertices = _check_num_vertices(num_vertices)
+    dtype = _check_dtype(dtype)
+    faces = _faces_tensor(faces)
+    edges = mesh_edges(faces.cpu(), num_vertices).numpy()
+    nnz = 2 * edges.shape[0]
+    itemsize = torch.empty(0, dtype=dtype).element_size()
+    check_memory((num_vertices + 1) * 8 + nnz * (8 + 8 + itemsize), "num_vertices",
+                 f"an adjacency matrix of {num_vertices} vertices")
+    rows = np.concatenate([edges[:, 0], edges[:, 1]])
+    cols = np.concatenate([edges[:, 1], edges[:, 0]])
+    order = np.lexsort((cols, rows))
+    indptr = np.zeros(num_vertices + 1, dtype=np.int64)
+    np.cumsum(np.bincount(rows, minlength=num_vertices), out=indptr[1:])
+    return _csr(torch.from_numpy(indptr), torch.from_numpy(np.ascontiguousarray(cols[order])),
+                torch.ones(nnz, dtype=dtype), (num_vertices, num_vertices), faces.device)
+
+
 def laplacian(faces, num_vertices: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """The normalised graph Laplacian L = I - D^{-1/2} W D^{-1/2} of a triangle mesh (module docstring).
 

@@ -6,7 +6,7 @@ import torch
 import trimesh
 
 from pymeshpose import _core
-from pymeshpose.graph import largest_eigenvalue, laplacian, mesh_edges, scaled_laplacian
+from pymeshpose.graph import adjacency, largest_eigenvalue, laplacian, mesh_edges, scaled_laplacian
 
 
 @pytest.fixture(scope="module")
@@ -69,6 +69,43 @@ class TestMeshEdges:
     def test_bad_input(self, faces, nv, error, match):
         with pytest.raises(error, match=match):
             mesh_edges(faces, nv)
+
+
+class TestAdjacency:
+    @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+    def test_equals_dense_reference_and_builds_the_laplacian(self, sphere, dtype):
+        faces, nv = sphere
+        w = adjacency(torch.from_numpy(faces), nv, dtype=dtype)
+        assert w.layout == torch.sparse_csr and w.dtype == dtype and w.shape == (nv, nv)
+        ref = np.zeros((nv, nv))
+        for a, b, c in faces:  # every side of every face, both directions
+            for i, j in ((a, b), (b, c), (c, a)):
+                ref[i, j] = ref[j, i] = 1.0
+        np.testing.assert_array_equal(w.to_dense().double().numpy(), ref)
+        cols = w.col_indices().numpy()
+        for i in range(nv):  # sorted columns in every row
+            row = cols[w.crow_indices()[i]:w.crow_indices()[i + 1]]
+            assert (np.diff(row) > 0).all()
+        # L = I - D^-1/2 W D^-1/2
+        d = ref.sum(1)
+        lap = np.eye(nv) - ref / np.sqrt(np.outer(d, d))
+        np.testing.assert_allclose(laplacian(faces, nv, dtype=torch.float64).to_dense().numpy(), lap, atol=1e-12)
+
+    def test_degenerate_faces_isolated_vertices_and_no_faces(self):
+        w = adjacency(np.array([[0, 1, 1], [1, 2, 0]]), 5, dtype=torch.float64).to_dense().numpy()
+        ref = np.zeros((5, 5))
+        ref[0, 1] = ref[1, 0] = ref[1, 2] = ref[2, 1] = ref[0, 2] = ref[2, 0] = 1
+        np.testing.assert_array_equal(w, ref)  # no self-loop from the degenerate face; 3, 4 isolated
+        assert adjacency(np.zeros((0, 3), np.int64), 3).to_dense().abs().sum() == 0
+        assert adjacency(np.zeros((0, 3), np.int64), 0).shape == (0, 0)
+
+    def test_bad_input(self):
+        with pytest.raises(ValueError, match=r"faces: expected vertex indices in \[0, 3\)"):
+            adjacency(np.array([[0, 1, 3]]), 3)
+        with pytest.raises(TypeError, match="faces"):
+            adjacency(np.array([[0.0, 1, 2]]), 3)
+        with pytest.raises(TypeError, match="dtype"):
+            adjacency(np.array([[0, 1, 2]]), 3, dtype=torch.int64)
 
 
 class TestLaplacian:

@@ -435,6 +435,21 @@ def fuzz_mesh_edges(data, rec):
         np.testing.assert_array_equal(out.numpy(), _reference_edges(faces))
 
 
+@target("graph", "graph.adjacency")
+def fuzz_adjacency(data, rec):
+    faces, nv, _, huge = _faces(data, rng_of(data))
+    dtype = defect(data, "dtype", (F32, F64, F64, torch.float16, torch.int64, np.float32, "float32"))
+    note(rec, faces=faces, num_vertices=nv, dtype=dtype)
+    w = call(rec, ("faces", "num_vertices", "dtype"), graph.adjacency, faces, nv, dtype, huge=huge)
+    if w is not REJECTED:
+        dense = _check_csr_result(w, nv, dtype)
+        ref = np.zeros((nv, nv))
+        edges = _reference_edges(faces)
+        if len(edges):
+            ref[edges[:, 0], edges[:, 1]] = ref[edges[:, 1], edges[:, 0]] = 1.0
+        np.testing.assert_array_equal(dense, ref)
+
+
 @target("graph", "graph.laplacian")
 def fuzz_laplacian(data, rec):
     faces, nv, _, huge = _faces(data, rng_of(data))
