@@ -102,6 +102,14 @@ def _laplacian_csr(edges: torch.Tensor, num_vertices: int, scale: float, shift: 
     return indptr, indices, values
 
 
+def _checked_graph(faces, num_vertices, dtype):
+    """(V, dtype, faces tensor, (E, 2) CPU edges) from checked arguments of a mesh-graph matrix."""
+    num_vertices = _check_num_vertices(num_vertices)
+    dtype = _check_dtype(dtype)
+    faces = _faces_tensor(faces)
+    return num_vertices, dtype, faces, mesh_edges(faces.cpu(), num_vertices)
+
+
 def adjacency(faces, num_vertices: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """The adjacency matrix W of a triangle mesh's graph: W_ij = 1 for each edge of a face, else 0.
 
@@ -124,10 +132,8 @@ def adjacency(faces, num_vertices: int, dtype: torch.dtype = torch.float32) -> t
         ValueError: ``faces`` is not (F, 3) or holds an index outside [0, ``num_vertices``); the
             matrix would need more than the machine's memory.
     """
-    num_vertices = _check_num_vertices(num_vertices)
-    dtype = _check_dtype(dtype)
-    faces = _faces_tensor(faces)
-    edges = mesh_edges(faces.cpu(), num_vertices).numpy()
+    num_vertices, dtype, faces, edges = _checked_graph(faces, num_vertices, dtype)
+    edges = edges.numpy()
     nnz = 2 * edges.shape[0]
     itemsize = torch.empty(0, dtype=dtype).element_size()
     check_memory((num_vertices + 1) * 8 + nnz * (8 + 8 + itemsize), "num_vertices",
@@ -158,10 +164,7 @@ def laplacian(faces, num_vertices: int, dtype: torch.dtype = torch.float32) -> t
         ValueError: ``faces`` is not (F, 3) or holds an index outside [0, ``num_vertices``); the
             matrix would need more than the machine's memory.
     """
-    num_vertices = _check_num_vertices(num_vertices)
-    dtype = _check_dtype(dtype)
-    faces = _faces_tensor(faces)
-    edges = mesh_edges(faces.cpu(), num_vertices)
+    num_vertices, dtype, faces, edges = _checked_graph(faces, num_vertices, dtype)
     indptr, indices, values = _laplacian_csr(edges, num_vertices, 1.0, 0.0, dtype)
     return _csr(indptr, indices, values, (num_vertices, num_vertices), faces.device)
 
