@@ -488,16 +488,30 @@ void unfold_batch(const T* src, int64_t src_stride, int64_t nb, int64_t nv, int6
   fold_dispatch<true>(src, src_stride, nb, nv, w, dst, dst_stride, v0, v1);
 }
 
-// out[q] = sum over threads t < nt of part(t, q), for this thread's share of the n entries.
+// out[q] = sum over blocks t < parts of part(t, q), in that order, for this thread's share of the n entries.
 template <typename T, typename Part>
-void sum_partials(int64_t n, int tid, int nt, Part part, T* out) {
+void sum_partials(int64_t n, int64_t parts, int tid, int nt, Part part, T* out) {
   const Rows e = thread_rows(n, tid, nt);
   for (int64_t q = e.begin; q < e.end; ++q) {
     T s = 0;
-    for (int t = 0; t < nt; ++t) s += part(t, q);
+    for (int64_t t = 0; t < parts; ++t) s += part(t, q);
     out[q] = s;
   }
 }
+
+// The sums over rows (grad_W, grad_b) run over fixed blocks of rows, each summed into its own partial, and
+// the partials are added in block order: the result is bitwise the same at any thread count (per-thread
+// partials would round differently at 1 and 2 threads, or when a concurrent call gets another team size).
+// Blocks of whole 128-row chunks (add_transposed_product's), at most 64 of them, at least 256 rows each.
+struct RowBlocks {
+  int64_t size = 0, count = 0;
+  explicit RowBlocks(int64_t rows) {
+    const int64_t want = std::clamp<int64_t>(rows / 256, 1, 64);
+    size = std::max<int64_t>(128, ((rows + want - 1) / want + 127) / 128 * 128);
+    count = rows ? (rows + size - 1) / size : 0;
+  }
+  Rows block(int64_t q, int64_t rows) const { return {q * size, std::min(rows, (q + 1) * size)}; }
+};
 
 // An output array, or nullptr when the caller passed a (0,) array for "not needed".
 template <typename T>
@@ -536,14 +550,19 @@ void cheb_conv_backward_output_space(const CsrView<T>& lap, int64_t nb, int64_t 
         for (int64_t j = 0; j < fout; ++j) wts[(k * fout + j) * fin + p] = w[(k * fin + p) * fout + j];
     wt.emplace(kq, fin, [&](int64_t p, int64_t j) { return wts[p * fin + j]; }, nullptr);
   }
-  const int nthreads_max = get_num_threads();
-  std::vector<RowMatrix<T>> partial_w(gw ? nthreads_max : 0);  // (K*F_out x F_in): [grad_y | S]^T x
-  std::vector<Eigen::Matrix<T, 1, Eigen::Dynamic>> partial_b(gb ? nthreads_max : 0);
+  const RowBlocks blocks(rows);
+  std::vector<RowMatrix<T>> partial_w(gw ? blocks.count : 0);  // (K*F_out x F_in): [grad_y | S]^T x
+  std::vector<Eigen::Matrix<T, 1, Eigen::Dynamic>> partial_b(gb ? blocks.count : 0);
   const double flops = 4.0 * rows * kq * fin + 2.0 * nb * (nk - 1) * lap.nnz() * fout;
   run_threads(flops, [&](int tid, int nt) {
     const Rows own = thread_rows(rows, tid, nt);
     const int64_t n = own.end - own.begin;
-    if (gb) partial_b[tid] = ConstMapMatrix<T>(gy + own.begin * fout, n, fout).colwise().sum();
+    const Rows mine = thread_rows(blocks.count, tid, nt);  // this thread's blocks of the row sums
+    if (gb)
+      for (int64_t q = mine.begin; q < mine.end; ++q) {
+        const Rows r = blocks.block(q, rows);
+        partial_b[q] = ConstMapMatrix<T>(gy + r.begin * fout, r.end - r.begin, fout).colwise().sum();
+      }
     if (fold) {
       const Rows vs = thread_rows(nv, tid, nt);
       fold_batch(gy, fout, nb, nv, fout, gf, fb, vs.begin, vs.end);
@@ -563,9 +582,12 @@ void cheb_conv_backward_output_space(const CsrView<T>& lap, int64_t nb, int64_t 
                    static_cast<const T*>(nullptr), gx + own.begin * fin);
     if (gw) {
       std::vector<T> scratch;
-      partial_w[tid].setZero(kq, fin);
-      add_transposed_product(gy + own.begin * fout, fout, fout, sp + own.begin * ks, ks, ks, xp + own.begin * fin, n,
-                             fin, partial_w[tid].data(), scratch);
+      for (int64_t q = mine.begin; q < mine.end; ++q) {
+        const Rows r = blocks.block(q, rows);
+        partial_w[q].setZero(kq, fin);
+        add_transposed_product(gy + r.begin * fout, fout, fout, sp + r.begin * ks, ks, ks, xp + r.begin * fin,
+                               r.end - r.begin, fin, partial_w[q].data(), scratch);
+      }
     }
     if (gw || gb) {
 #pragma omp barrier
@@ -576,12 +598,12 @@ void cheb_conv_backward_output_space(const CsrView<T>& lap, int64_t nb, int64_t 
           for (int64_t j = 0; j < fout; ++j) {
             const int64_t src = (k * fout + j) * fin + p;
             T s = 0;
-            for (int t = 0; t < nt; ++t) s += partial_w[t].data()[src];
+            for (int64_t t = 0; t < blocks.count; ++t) s += partial_w[t].data()[src];
             gw[kp * fout + j] = s;
           }
         }
       }
-      if (gb) sum_partials(fout, tid, nt, [&](int t, int64_t q) { return partial_b[t][q]; }, gb);
+      if (gb) sum_partials(fout, blocks.count, tid, nt, [&](int64_t t, int64_t q) { return partial_b[t][q]; }, gb);
     }
   });
 }
@@ -722,9 +744,9 @@ void cheb_conv_backward(const Array<int64_t>& indptr, const Array<int64_t>& indi
   }
   if (gx) advise_huge_pages(gx, sizeof(T) * rows * fin);
   const CsrView<T> lt = lap_t.view();
-  const int nthreads_max = get_num_threads();
-  std::vector<RowMatrix<T>> partial_w(gw ? nthreads_max : 0);
-  std::vector<Eigen::Matrix<T, 1, Eigen::Dynamic>> partial_b(gb ? nthreads_max : 0);
+  const RowBlocks blocks(rows);
+  std::vector<RowMatrix<T>> partial_w(gw ? blocks.count : 0);
+  std::vector<Eigen::Matrix<T, 1, Eigen::Dynamic>> partial_b(gb ? blocks.count : 0);
   std::vector<Rhs<T>> wt;  // W_k^T (F_out x F_in) for grad_y W_k^T
   if (gx) {
     wt.reserve(static_cast<size_t>(nk));
@@ -734,16 +756,22 @@ void cheb_conv_backward(const Array<int64_t>& indptr, const Array<int64_t>& indi
   const double flops = 4.0 * rows * kf * fout + 2.0 * nb * (nk - 1) * lap.nnz() * fin;
   run_threads(flops, [&](int tid, int nt) {
     const Rows own = thread_rows(rows, tid, nt);
-    const int64_t n = own.end - own.begin;
-    ConstMapMatrix<T> gyb(gy + own.begin * fout, n, fout);
+    const Rows mine = thread_rows(blocks.count, tid, nt);  // this thread's blocks of the row sums
     if (gw) {
       // grad_W = [x | Z]^T grad_y: the T_0 block from x, the others from Z
       std::vector<T> scratch;
-      partial_w[tid].setZero(kf, fout);
-      add_transposed_product(xp + own.begin * fin, fin, fin, zp + own.begin * kz, kz, kz, gy + own.begin * fout, n,
-                             fout, partial_w[tid].data(), scratch);
+      for (int64_t q = mine.begin; q < mine.end; ++q) {
+        const Rows r = blocks.block(q, rows);
+        partial_w[q].setZero(kf, fout);
+        add_transposed_product(xp + r.begin * fin, fin, fin, zp + r.begin * kz, kz, kz, gy + r.begin * fout,
+                               r.end - r.begin, fout, partial_w[q].data(), scratch);
+      }
     }
-    if (gb) partial_b[tid] = gyb.colwise().sum();
+    if (gb)
+      for (int64_t q = mine.begin; q < mine.end; ++q) {
+        const Rows r = blocks.block(q, rows);
+        partial_b[q] = ConstMapMatrix<T>(gy + r.begin * fout, r.end - r.begin, fout).colwise().sum();
+      }
     if (gx) {
       // Row blocks small enough that the block of grad_y W_k^T is still in cache when the sparse
       // part is added to it, and a whole number of register tiles (128 rows left a 2-row tile that
@@ -769,8 +797,9 @@ void cheb_conv_backward(const Array<int64_t>& indptr, const Array<int64_t>& indi
     if (gw || gb) {
 #pragma omp barrier
       // Sum the per-thread partials, each thread over its own slice of the entries.
-      if (gw) sum_partials(kf * fout, tid, nt, [&](int t, int64_t q) { return partial_w[t].data()[q]; }, gw);
-      if (gb) sum_partials(fout, tid, nt, [&](int t, int64_t q) { return partial_b[t][q]; }, gb);
+      if (gw)
+        sum_partials(kf * fout, blocks.count, tid, nt, [&](int64_t t, int64_t q) { return partial_w[t].data()[q]; }, gw);
+      if (gb) sum_partials(fout, blocks.count, tid, nt, [&](int64_t t, int64_t q) { return partial_b[t][q]; }, gb);
     }
   });
 }

@@ -4,6 +4,7 @@ import torch
 import trimesh
 from torch.autograd import gradcheck
 
+import pymeshpose
 from pymeshpose import _core
 from pymeshpose.graph import scaled_laplacian
 from pymeshpose.ops import cheb_conv, sparse_mm
@@ -68,6 +69,27 @@ class TestChebConv:
         g = torch.randn_like(y)
         for a, r in zip(torch.autograd.grad(y, (x, w, b), g), torch.autograd.grad(ref, (x, w, b), g)):
             torch.testing.assert_close(a, r, **TOL[dtype])
+
+    @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+    @FORMS
+    def test_bitwise_the_same_at_any_thread_count(self, dtype, fin, fout):
+        # grad_W and grad_b sum over rows in fixed blocks, not per thread: 1, 2 and 3 threads (and a
+        # concurrent call that gets another team size) give the same bits
+        lap = sphere_lap(3, dtype)
+        x, w, b = inputs(lap.shape[0], 16 * fin, 16 * fout, 3, batch=3, dtype=dtype, grad=True)
+        g = torch.randn(3, lap.shape[0], 16 * fout, dtype=dtype, generator=torch.Generator().manual_seed(5))
+        threads = pymeshpose.get_num_threads()
+        results = []
+        try:
+            for n in (1, 2, 3):
+                pymeshpose.set_num_threads(n)
+                y = cheb_conv(x, lap, w, b)
+                results.append((y.detach(), *torch.autograd.grad(y, (x, w, b), g)))
+        finally:
+            pymeshpose.set_num_threads(threads)
+        for other in results[1:]:
+            for a, r in zip(other, results[0]):
+                assert torch.equal(a, r)
 
     @pytest.mark.parametrize("fout", [1, 2, 4, 5, 7, 8, 9, 11])
     @pytest.mark.parametrize("k", [2, 3])
