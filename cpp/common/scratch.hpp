@@ -1,7 +1,8 @@
 // Work buffers that the kernels need only during a call (e.g. cheb_conv's Q and its batch-folded copy),
 // kept for the next call instead of being freed. A fresh buffer of a few MB costs a page fault for every
 // 4 KB page on its first touch each call (glibc hands memory of that size back to the kernel on free):
-// ~690 faults, ~13% of a 64 -> 3 cheb_conv forward at B = 8, V = 2562.
+// ~690 faults a 64 -> 3 cheb_conv forward at B = 8, V = 2562, which took 3.7-3.9 ms with fresh buffers and
+// 2.7 ms with cached ones.
 //
 // The cache holds at most kScratchCacheBytes; empty_scratch_cache() frees it all (pymeshpose.empty_cache()).
 // Thread-safe: concurrent calls take different buffers.

@@ -446,7 +446,8 @@ void chebyshev_terms(const CsrView<T>& a, int64_t vertices, int64_t f, int64_t n
 // is visited once for all of them. fold_batch writes that layout for the vertices [v0, v1):
 // dst[v * dst_stride + b * w + c] = src[(b * V + v) * src_stride + c] for c < w; unfold_batch is the
 // inverse. B = 1 needs neither: its rows are already per vertex.
-// One (item, vertex) row's w numbers to or from its place in a folded vertex row; W > 0 is w known at
+//
+// fold_copy moves one (item, vertex) row's w numbers to or from its place in a folded vertex row; W > 0 is w known at
 // compile time (a memcpy of constant size is inlined: the library call that a 3-number copy made cost
 // ~8% of a 64 -> 3 forward at V = 2562).
 template <int W, bool Unfold, typename T>
@@ -504,13 +505,13 @@ void sum_partials(int64_t n, int64_t parts, int tid, int nt, Part part, T* out) 
 // partials would round differently at 1 and 2 threads, or when a concurrent call gets another team size).
 // Blocks of whole 128-row chunks (add_transposed_product's), at most 64 of them, at least 256 rows each.
 struct RowBlocks {
-  int64_t size = 0, count = 0;
-  explicit RowBlocks(int64_t rows) {
+  int64_t rows = 0, size = 0, count = 0;
+  explicit RowBlocks(int64_t rows_) : rows(rows_) {
     const int64_t want = std::clamp<int64_t>(rows / 256, 1, 64);
     size = std::max<int64_t>(128, ((rows + want - 1) / want + 127) / 128 * 128);
     count = rows ? (rows + size - 1) / size : 0;
   }
-  Rows block(int64_t q, int64_t rows) const { return {q * size, std::min(rows, (q + 1) * size)}; }
+  Rows block(int64_t q) const { return {q * size, std::min(rows, (q + 1) * size)}; }
 };
 
 // An output array, or nullptr when the caller passed a (0,) array for "not needed".
@@ -560,7 +561,7 @@ void cheb_conv_backward_output_space(const CsrView<T>& lap, int64_t nb, int64_t 
     const Rows mine = thread_rows(blocks.count, tid, nt);  // this thread's blocks of the row sums
     if (gb)
       for (int64_t q = mine.begin; q < mine.end; ++q) {
-        const Rows r = blocks.block(q, rows);
+        const Rows r = blocks.block(q);
         partial_b[q] = ConstMapMatrix<T>(gy + r.begin * fout, r.end - r.begin, fout).colwise().sum();
       }
     if (fold) {
@@ -583,7 +584,7 @@ void cheb_conv_backward_output_space(const CsrView<T>& lap, int64_t nb, int64_t 
     if (gw) {
       std::vector<T> scratch;
       for (int64_t q = mine.begin; q < mine.end; ++q) {
-        const Rows r = blocks.block(q, rows);
+        const Rows r = blocks.block(q);
         partial_w[q].setZero(kq, fin);
         add_transposed_product(gy + r.begin * fout, fout, fout, sp + r.begin * ks, ks, ks, xp + r.begin * fin,
                                r.end - r.begin, fin, partial_w[q].data(), scratch);
@@ -761,7 +762,7 @@ void cheb_conv_backward(const Array<int64_t>& indptr, const Array<int64_t>& indi
       // grad_W = [x | Z]^T grad_y: the T_0 block from x, the others from Z
       std::vector<T> scratch;
       for (int64_t q = mine.begin; q < mine.end; ++q) {
-        const Rows r = blocks.block(q, rows);
+        const Rows r = blocks.block(q);
         partial_w[q].setZero(kf, fout);
         add_transposed_product(xp + r.begin * fin, fin, fin, zp + r.begin * kz, kz, kz, gy + r.begin * fout,
                                r.end - r.begin, fout, partial_w[q].data(), scratch);
@@ -769,7 +770,7 @@ void cheb_conv_backward(const Array<int64_t>& indptr, const Array<int64_t>& indi
     }
     if (gb)
       for (int64_t q = mine.begin; q < mine.end; ++q) {
-        const Rows r = blocks.block(q, rows);
+        const Rows r = blocks.block(q);
         partial_b[q] = ConstMapMatrix<T>(gy + r.begin * fout, r.end - r.begin, fout).colwise().sum();
       }
     if (gx) {
@@ -796,7 +797,7 @@ void cheb_conv_backward(const Array<int64_t>& indptr, const Array<int64_t>& indi
     }
     if (gw || gb) {
 #pragma omp barrier
-      // Sum the per-thread partials, each thread over its own slice of the entries.
+      // Sum the blocks' partials, each thread over its own slice of the entries.
       if (gw)
         sum_partials(kf * fout, blocks.count, tid, nt, [&](int64_t t, int64_t q) { return partial_w[t].data()[q]; }, gw);
       if (gb) sum_partials(fout, blocks.count, tid, nt, [&](int64_t t, int64_t q) { return partial_b[t][q]; }, gb);

@@ -192,7 +192,8 @@ def scaled_laplacian(
     Raises:
         TypeError: ``faces`` is not integer, ``dtype`` is not a float dtype.
         ValueError: ``faces`` is not (F, 3) or holds an index outside [0, ``num_vertices``);
-            ``lambda_max`` is not a finite number > 0 (or so small that 2 / lambda_max overflows ``dtype``); the matrix would need more than the machine's memory.
+            ``lambda_max`` is not a finite number > 0 (or so small that 2 / lambda_max overflows ``dtype``);
+            the matrix would need more than the machine's memory.
     """
     num_vertices = _check_num_vertices(num_vertices)
     dtype = _check_dtype(dtype)
@@ -252,7 +253,7 @@ def largest_eigenvalue(lap: torch.Tensor, tol: float = 1e-8, max_iter: int = 100
     if isinstance(max_iter, (bool, np.bool_)) or not isinstance(max_iter, numbers.Integral) or max_iter < 1:
         raise ValueError(f"max_iter: expected an integer >= 1, got {max_iter!r}")
     tol, max_iter = float(tol), int(max_iter)
-    return _core.csr_largest_eigenvalue(indptr.numpy(), indices.numpy(), values.numpy(), float(tol), max_iter)
+    return _core.csr_largest_eigenvalue(indptr.numpy(), indices.numpy(), values.numpy(), tol, max_iter)
 
 
 def csr_arrays(a: torch.Tensor, name: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
