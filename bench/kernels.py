@@ -4,7 +4,9 @@ Usage: python bench/kernels.py [--only cheb,procrustes,adi] [--threads 1,2] [--j
 
 Each section lives in bench/kernels_<name>.py and exposes ``cases(threads: int, quick: bool) -> list[dict]``;
 a row has kernel, case, ours_ms, ref, ref_ms, speedup (ref_ms / ours_ms), target, ok, and optionally
-bound: the highest speedup over ref that this CPU's float32 multiply-add peak allows (cheb).
+bound: the highest speedup over ref that this CPU's float32 multiply-add peak allows (cheb), and
+dense_bound: the highest that the same dense products allow, timed alone (ours or torch.addmm, the faster;
+cheb, 64 -> 64).
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import pymeshpose
 from _timing import machine, print_table, write_json
 
 SECTIONS = ("cheb", "procrustes", "adi")
-COLUMNS = ["threads", "kernel", "case", "ours_ms", "ref", "ref_ms", "speedup", "target", "ok", "bound"]
+COLUMNS = ["threads", "kernel", "case", "ours_ms", "ref", "ref_ms", "speedup", "target", "ok", "bound", "dense_bound"]
 
 
 def main(argv: list[str] | None = None) -> int:

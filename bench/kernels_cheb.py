@@ -8,7 +8,9 @@ References, in the same run:
   (a) torch_geometric's ChebConv, when installed (``pip install torch_geometric``; not a dependency of
       pymeshpose), with the same weights and lambda_max. It takes (N, F) features with an edge_index,
       so the batch runs either as one disjoint-union graph of B*V nodes or as a loop over the B items:
-      both are timed once and the faster is measured and named in the row.
+      both are timed in the same turns as the other sides, and the row gives the faster median and names it
+      (a choice from one untimed run each let one slow stretch of the chosen one stand as PyG's time: at
+      2 threads, V=2562, K=6 it once read 324 ms against 196-199 ms in three other runs).
   (b) the best pure-PyTorch formulation, pymeshpose.ops.chebconv._cheb_conv_torch: one CSR
       torch.sparse.mm per T_k on the shared graph with features folded to (V, B*F), the T_k stacked,
       one fused matmul (the path pymeshpose runs on a GPU).
@@ -22,6 +24,12 @@ multiply-add peak, measured in the same run at the same thread count (pymeshpose
 independent FMA chains, nothing but the FMA units bounding them). Each row prints that ceiling as
 ``bound``, and the JSON also holds the peak (``fma_peak_gflops``) and the dense work (``dense_gflop``).
 Where ``bound`` is below the target, the target is out of reach on this CPU for any implementation.
+
+``dense_bound`` (64 -> 64 rows) is that ceiling measured rather than computed: ref_ms over the time of the
+same dense products with no recursion at all, timed in the same turns, the faster of two ways: our kernel at
+K = 1 on (B, V, K*64) features, and torch.addmm (MKL here) on (B*V, K*64) rows (one product forward; the
+same three forward + backward). It is the speedup that these products allow if the sparse recursion took no
+time (JSON: ``ours_dense_ms``, ``addmm_dense_ms``).
 """
 
 from __future__ import annotations
@@ -29,7 +37,7 @@ from __future__ import annotations
 import torch
 import trimesh
 
-from _timing import median_ms, medians_ms, row
+from _timing import medians_ms, row
 from pymeshpose import _core
 from pymeshpose.graph import laplacian, largest_eigenvalue, scaled_laplacian
 from pymeshpose.ops import cheb_conv
@@ -91,6 +99,25 @@ def _with_bound(r: dict, dense_gflop: float, peak_gflops: float) -> dict:
             "bound": None if r["ref_ms"] is None else r["ref_ms"] / dense_ms}
 
 
+def _dense_only(x: torch.Tensor, lap: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, grad: torch.Tensor):
+    """Closures (fwd, fwd+bwd) of the dense products of a K-term layer without its recursion, our kernel's and
+    torch.addmm's: X (B*V, K*F_in) times W (K*F_in, F_out) plus the bias, then grad_W = X^T grad_y and
+    grad_X = grad_y W^T (the flops of the forward and backward of K terms on F_in)."""
+    k, fin, fout = weight.shape
+    g = torch.Generator().manual_seed(1)
+    xw = torch.randn(*x.shape[:2], k * fin, generator=g).requires_grad_()
+    ww = weight.detach().reshape(1, k * fin, fout).clone().requires_grad_()
+    bw = bias.detach().clone().requires_grad_()
+    x2 = xw.detach().reshape(-1, k * fin).clone().requires_grad_()
+    w2 = ww.detach()[0].clone().requires_grad_()
+    grad2 = grad.reshape(-1, fout)
+    ours = {"fwd": _fwd(lambda t: cheb_conv(t, lap, ww, bw), xw),
+            "fwd+bwd": _fwd_bwd(lambda t: cheb_conv(t, lap, ww, bw), xw, (xw, ww, bw), grad)}
+    addmm = {"fwd": _fwd(lambda t: torch.addmm(bw, t, w2), x2),
+             "fwd+bwd": _fwd_bwd(lambda t: torch.addmm(bw, t, w2), x2, (x2, w2, bw), grad2)}
+    return ours, addmm
+
+
 def cases(threads: int, quick: bool) -> list[dict]:
     rows = []
     peak = _core._fma_peak_gflops(0.05 if quick else 0.3)  # at the thread count kernels.py has set
@@ -121,22 +148,29 @@ def cases(threads: int, quick: bool) -> list[dict]:
                 torch.testing.assert_close(torch_path(x), y, rtol=1e-3, atol=1e-3)
                 for fn in pyg.values():
                     torch.testing.assert_close(fn(x), y, rtol=1e-3, atol=1e-3)
-            if pyg:  # one untimed-in-the-table run each, to pick the faster batching for PyG
-                choice = min(pyg, key=lambda name: median_ms(_fwd_bwd(pyg[name], x, (x, weight), grad), 1, 0))
-                pyg = {choice: pyg[choice]}
             case = f"B={BATCH} V={nv} {fin}->{fout} K={k}"
             params = (x, weight, bias)
+            dense_ours, dense_addmm = _dense_only(x, lap, weight, bias, grad)
             for mode, make, target_pyg, target_torch in (
                 ("fwd", lambda fn: _fwd(fn, x), None, None),
                 ("fwd+bwd", lambda fn: _fwd_bwd(fn, x, params, grad), TARGET_VS_PYG if targeted else None,
                  TARGET_VS_TORCH if targeted else None),
             ):
-                # In turn (ours, torch, PyG, ours, ...): the machine's drift affects all sides alike.
-                ours_ms, torch_ms, *pyg_ms = medians_ms([make(ours), make(torch_path), *map(make, pyg.values())],
-                                                        repeat, warmup)
+                # In turn (ours, torch, PyG, [the dense products alone,] ours, ...): the machine's drift
+                # affects all sides alike.
+                fns = [make(ours), make(torch_path), *map(make, pyg.values())]
+                dense_fns = [dense_ours[mode], dense_addmm[mode]] if targeted else []
+                times = medians_ms(fns + dense_fns, repeat, warmup)
+                ours_ms, torch_ms, *pyg_ms = times[:len(fns)]
+                dense_ms = times[len(fns):]
                 dense = (1 if mode == "fwd" else 3) * 2 * BATCH * nv * k * fin * fout / 1e9
-                rows.append(_with_bound(row(f"cheb_conv {mode}", case, ours_ms, "torch sparse.mm+matmul", torch_ms,
-                                            target_torch), dense, peak))
-                for name, ms in zip(pyg, pyg_ms):
-                    rows.append(_with_bound(row(f"cheb_conv {mode}", case, ours_ms, name, ms, target_pyg), dense, peak))
+                # PyG's row: the faster of its two batchings, each timed in the same turns
+                fastest_pyg = sorted(zip(pyg, pyg_ms), key=lambda t: t[1])[:1]
+                for name, ms, target in (("torch sparse.mm+matmul", torch_ms, target_torch),
+                                         *((name, ms, target_pyg) for name, ms in fastest_pyg)):
+                    r = _with_bound(row(f"cheb_conv {mode}", case, ours_ms, name, ms, target), dense, peak)
+                    if dense_ms:
+                        r = {**r, "ours_dense_ms": dense_ms[0], "addmm_dense_ms": dense_ms[1],
+                             "dense_bound": ms / min(dense_ms)}
+                    rows.append(r)
     return rows
