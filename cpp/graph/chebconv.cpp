@@ -158,6 +158,9 @@ void recurrence_rows(const CsrView<T>& a, int64_t vertices, int64_t f, T alpha, 
 
 constexpr int kMR = 6;   // rows of a register tile
 constexpr int kNR = 16;  // columns of a register tile (two 8-float AVX registers)
+// Rows of a chunk of add_transposed_product's sum over rows: a strip of A (kSumChunk x 6) and a panel of B
+// (kSumChunk x 16) stay in L1. RowBlocks makes its blocks whole chunks.
+constexpr int64_t kSumChunk = 128;
 
 #if PYMESHPOSE_X86_SIMD
 // An operand A of a product, A(i, p) = a[i * is + p * ps] for p < k: the left factor (rows i, inner
@@ -372,13 +375,11 @@ void add_transposed_product(const T* a, int64_t k, int64_t lda, const T* a2, int
 #if PYMESHPOSE_X86_SIMD
   if constexpr (std::is_same<T, float>::value) {
     if (use_simd<T>()) {
-      // Blocks of kChunk rows: a strip of A (kChunk x 6) and a panel of B (kChunk x 16) stay in L1.
-      constexpr int64_t kChunk = 128;
       const int64_t panels = (n + kNR - 1) / kNR, kd = k + k2;
-      pack.resize(static_cast<size_t>(panels * kChunk * kNR + kChunk * kMR));
-      float* gather = pack.data() + panels * kChunk * kNR;  // a strip that straddles A and A2
-      for (int64_t m0 = 0; m0 < m; m0 += kChunk) {
-        const int64_t mc = std::min(kChunk, m - m0);
+      pack.resize(static_cast<size_t>(panels * kSumChunk * kNR + kSumChunk * kMR));
+      float* gather = pack.data() + panels * kSumChunk * kNR;  // a strip that straddles A and A2
+      for (int64_t m0 = 0; m0 < m; m0 += kSumChunk) {
+        const int64_t mc = std::min(kSumChunk, m - m0);
         pack_panels_rows<T>(mc, n, b + m0 * n, n, pack.data());
         for (int64_t i = 0; i < kd; i += kMR) {
           const int mr = static_cast<int>(std::min<int64_t>(kMR, kd - i));
@@ -503,16 +504,26 @@ void sum_partials(int64_t n, int64_t parts, int tid, int nt, Part part, T* out) 
 // The sums over rows (grad_W, grad_b) run over fixed blocks of rows, each summed into its own partial, and
 // the partials are added in block order: the result is bitwise the same at any thread count (per-thread
 // partials would round differently at 1 and 2 threads, or when a concurrent call gets another team size).
-// Blocks of whole 128-row chunks (add_transposed_product's), at most 64 of them, at least 256 rows each.
+// Blocks of whole kSumChunk-row chunks (add_transposed_product's), at most 64 of them, at least 256 rows each.
 struct RowBlocks {
   int64_t rows = 0, size = 0, count = 0;
   explicit RowBlocks(int64_t rows_) : rows(rows_) {
     const int64_t want = std::clamp<int64_t>(rows / 256, 1, 64);
-    size = std::max<int64_t>(128, ((rows + want - 1) / want + 127) / 128 * 128);
+    size = std::max(kSumChunk, ((rows + want - 1) / want + kSumChunk - 1) / kSumChunk * kSumChunk);
     count = rows ? (rows + size - 1) / size : 0;
   }
   Rows block(int64_t q) const { return {q * size, std::min(rows, (q + 1) * size)}; }
 };
+
+// partial[q] = the column sums of the rows of block q of g (rows x f), for the blocks `mine` of this thread.
+template <typename T>
+void block_column_sums(const T* g, int64_t f, const RowBlocks& blocks, Rows mine,
+                       std::vector<Eigen::Matrix<T, 1, Eigen::Dynamic>>& partial) {
+  for (int64_t q = mine.begin; q < mine.end; ++q) {
+    const Rows r = blocks.block(q);
+    partial[q] = ConstMapMatrix<T>(g + r.begin * f, r.end - r.begin, f).colwise().sum();
+  }
+}
 
 // An output array, or nullptr when the caller passed a (0,) array for "not needed".
 template <typename T>
@@ -559,11 +570,7 @@ void cheb_conv_backward_output_space(const CsrView<T>& lap, int64_t nb, int64_t 
     const Rows own = thread_rows(rows, tid, nt);
     const int64_t n = own.end - own.begin;
     const Rows mine = thread_rows(blocks.count, tid, nt);  // this thread's blocks of the row sums
-    if (gb)
-      for (int64_t q = mine.begin; q < mine.end; ++q) {
-        const Rows r = blocks.block(q);
-        partial_b[q] = ConstMapMatrix<T>(gy + r.begin * fout, r.end - r.begin, fout).colwise().sum();
-      }
+    if (gb) block_column_sums(gy, fout, blocks, mine, partial_b);
     if (fold) {
       const Rows vs = thread_rows(nv, tid, nt);
       fold_batch(gy, fout, nb, nv, fout, gf, fb, vs.begin, vs.end);
@@ -768,11 +775,7 @@ void cheb_conv_backward(const Array<int64_t>& indptr, const Array<int64_t>& indi
                                r.end - r.begin, fout, partial_w[q].data(), scratch);
       }
     }
-    if (gb)
-      for (int64_t q = mine.begin; q < mine.end; ++q) {
-        const Rows r = blocks.block(q);
-        partial_b[q] = ConstMapMatrix<T>(gy + r.begin * fout, r.end - r.begin, fout).colwise().sum();
-      }
+    if (gb) block_column_sums(gy, fout, blocks, mine, partial_b);
     if (gx) {
       // Row blocks small enough that the block of grad_y W_k^T is still in cache when the sparse
       // part is added to it, and a whole number of register tiles (128 rows left a 2-row tile that

@@ -10,7 +10,6 @@ from torch.testing import assert_close
 
 from pymeshpose import _core
 from pymeshpose.geometry import allo_to_ego, ego_to_allo, lift_pose, pixel_rays, project, ray_rotation
-from pymeshpose.geometry.camera import _ray_rotation_torch
 from pymeshpose.geometry.camera import _project_torch, _ray_rotation_torch
 
 RAY_PATHS = {"core": ray_rotation, "torch": _ray_rotation_torch}

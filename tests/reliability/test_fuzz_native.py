@@ -409,9 +409,14 @@ def _reference_edges(faces) -> np.ndarray:
     return np.array(sorted(edges), np.int64).reshape(-1, 2)
 
 
-def _reference_laplacian(edges: np.ndarray, n: int) -> np.ndarray:
+def _reference_adjacency(edges: np.ndarray, n: int) -> np.ndarray:
     w = np.zeros((n, n))
     w[edges[:, 0], edges[:, 1]] = w[edges[:, 1], edges[:, 0]] = 1
+    return w
+
+
+def _reference_laplacian(edges: np.ndarray, n: int) -> np.ndarray:
+    w = _reference_adjacency(edges, n)
     deg = w.sum(1)
     dinv = np.where(deg > 0, 1 / np.sqrt(np.maximum(deg, 1)), 0)
     return np.eye(n) - dinv[:, None] * w * dinv[None, :]
@@ -435,29 +440,27 @@ def fuzz_mesh_edges(data, rec):
         np.testing.assert_array_equal(out.numpy(), _reference_edges(faces))
 
 
-@target("graph", "graph.adjacency")
-def fuzz_adjacency(data, rec):
+def _graph_matrix(data, rec, build):
+    """build(faces, num_vertices, dtype) on drawn, valid or not, arguments: (faces, V, dtype, the dense
+    result checked as a CSR matrix, or None where it was rejected)."""
     faces, nv, _, huge = _faces(data, rng_of(data))
     dtype = defect(data, "dtype", (F32, F64, F64, torch.float16, torch.int64, np.float32, "float32"))
     note(rec, faces=faces, num_vertices=nv, dtype=dtype)
-    w = call(rec, ("faces", "num_vertices", "dtype"), graph.adjacency, faces, nv, dtype, huge=huge)
-    if w is not REJECTED:
-        dense = _check_csr_result(w, nv, dtype)
-        ref = np.zeros((nv, nv))
-        edges = _reference_edges(faces)
-        if len(edges):
-            ref[edges[:, 0], edges[:, 1]] = ref[edges[:, 1], edges[:, 0]] = 1.0
-        np.testing.assert_array_equal(dense, ref)
+    out = call(rec, ("faces", "num_vertices", "dtype"), build, faces, nv, dtype, huge=huge)
+    return faces, nv, dtype, None if out is REJECTED else _check_csr_result(out, nv, dtype)
+
+
+@target("graph", "graph.adjacency")
+def fuzz_adjacency(data, rec):
+    faces, nv, _, dense = _graph_matrix(data, rec, graph.adjacency)
+    if dense is not None:
+        np.testing.assert_array_equal(dense, _reference_adjacency(_reference_edges(faces), nv))
 
 
 @target("graph", "graph.laplacian")
 def fuzz_laplacian(data, rec):
-    faces, nv, _, huge = _faces(data, rng_of(data))
-    dtype = defect(data, "dtype", (F32, F64, F64, torch.float16, torch.int64, np.float32, "float32"))
-    note(rec, faces=faces, num_vertices=nv, dtype=dtype)
-    lap = call(rec, ("faces", "num_vertices", "dtype"), graph.laplacian, faces, nv, dtype, huge=huge)
-    if lap is not REJECTED:
-        dense = _check_csr_result(lap, nv, dtype)
+    faces, nv, dtype, dense = _graph_matrix(data, rec, graph.laplacian)
+    if dense is not None:
         allclose(dense, _reference_laplacian(_reference_edges(faces), nv), float_tol(dtype), "laplacian")
 
 
