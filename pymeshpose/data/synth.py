@@ -273,21 +273,27 @@ def _check_pair(value, name: str, low: float = -np.inf, high: float = np.inf) ->
 
 @dataclass(frozen=True)
 class PoseRanges:
-    """Ranges of the random poses (uniform in each range). Defaults suit LM-O (LINEMOD objects on a table).
+    """Ranges of the random poses (uniform in each range). Defaults: the LINEMOD recipe of BOP's PBR data.
+
+    The defaults are the camera ranges of the official BOP Challenge training renders of LINEMOD
+    (BlenderProc's ``main_lm_upright``: objects upright on a plane, rotated about the vertical only;
+    the camera on a shell of radius 0.35-1.5 m at elevations 5-89 degrees, at least 0.3 m from any
+    object, rolled by up to +-45 degrees about its optical axis). They are a prior for objects on a
+    table in general, not a fit to any test set: distance 400-1500 mm (the shell's radius, which is
+    to the scene's centre, made the distance to the object: 0.3 m at least, and objects far from
+    the centre), full azimuth, elevation 5-89, in-plane -45 to 45.
 
     The viewpoint: the camera sits at ``d (cos e cos a, cos e sin a, sin e)`` in the model frame
     (azimuth a about the model's z axis from its x axis, elevation e above its xy plane), looks at
     the origin with the model's +z axis pointing up in the image, and rolls by the in-plane angle
     (a positive angle turns the image content clockwise on screen, i.e. counter-clockwise about the
-    optical axis +z: ``R_a = Rz(inplane) R_lookat``). The LM-O test poses have distances 470-1480 mm
-    (5-95%: 700-1300), elevations 1-86 degrees (5-95%: 12-71), in-plane angles 5-95%: -53 to 33
-    degrees.
+    optical axis +z: ``R_a = Rz(inplane) R_lookat``).
 
     Attributes:
-        distance: (min, max) |t| in mm, the camera-centre to model-origin distance (600-1200 mm).
+        distance: (min, max) |t| in mm, the camera-centre to model-origin distance (400-1500 mm).
         azimuth_deg: (min, max) azimuth in degrees (full circle).
-        elevation_deg: (min, max) elevation in degrees, within [-90, 90] (0-85: the upper hemisphere).
-        inplane_deg: (min, max) in-plane rotation in degrees (-60 to 60).
+        elevation_deg: (min, max) elevation in degrees, within [-90, 90] (5-89: the upper hemisphere).
+        inplane_deg: (min, max) in-plane rotation in degrees (-45 to 45).
         inside: how much of the object stays in the image: the projected centroid is drawn
             uniformly among pixels at least ``inside * r_px`` from the image border, with
             ``r_px = fx * radius / d`` the projected radius of the model's bounding sphere about
@@ -295,10 +301,10 @@ class PoseRanges:
             the border. In [0, 1]; default 0.8 ("mostly inside").
     """
 
-    distance: tuple[float, float] = (600.0, 1200.0)
+    distance: tuple[float, float] = (400.0, 1500.0)
     azimuth_deg: tuple[float, float] = (0.0, 360.0)
-    elevation_deg: tuple[float, float] = (0.0, 85.0)
-    inplane_deg: tuple[float, float] = (-60.0, 60.0)
+    elevation_deg: tuple[float, float] = (5.0, 89.0)
+    inplane_deg: tuple[float, float] = (-45.0, 45.0)
     inside: float = 0.8
 
     def __post_init__(self):
