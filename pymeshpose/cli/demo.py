@@ -288,6 +288,9 @@ def run_demo(
         mesh_vertices=mesh_vertices,
         val_fraction=0.0,
         lambda_m=DEMO_LAMBDA_M,
+        # A few minutes of training: the settings its figures were measured with (the paper's
+        # colour jitter); the strong recipe pays off over longer runs.
+        augment_recipe="basic",
         seed=seed,
         workers=0,
         progress=progress,

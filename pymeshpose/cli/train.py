@@ -22,7 +22,7 @@ _FIELDS = {
     "checkpoint_every": "checkpoint_every", "val_every": "val_every", "mesh_vertices": "mesh_vertices",
     "mesh_levels": "mesh_levels", "augment": "augment", "progress": "progress", "lambda_m": "lambda_m",
     "lambda_p": "lambda_p", "pose_warmup": "pose_warmup", "lr_step": "lr_step", "lr_gamma": "lr_gamma",
-    "grad_clip": "grad_clip",
+    "grad_clip": "grad_clip", "augment_recipe": "augment_recipe",
 }
 
 
@@ -69,7 +69,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--checkpoint-every", type=int, metavar="N",
                    help="also write last.pt every N steps (default 0: once per epoch)")
     t.add_argument("--val-every", type=int, metavar="N", help="validate every N epochs and after the last (default 1)")
-    t.add_argument("--no-augment", dest="augment", action="store_false", help="no colour/noise augmentation")
+    t.add_argument("--no-augment", dest="augment", action="store_false", help="no photometric augmentation")
+    t.add_argument("--augment-recipe", choices=("strong", "basic"),
+                   help="photometric augmentation: strong (sim-to-real, default) or basic (the paper's HSV jitter)")
     r = p.add_argument_group("runtime")
     r.add_argument("--device", choices=("cpu", "cuda"), help="compute device (default cpu)")
     r.add_argument("--workers", type=int, metavar="N", help="data-loading worker processes (default 0)")

@@ -22,6 +22,8 @@ import numpy as np
 
 __all__ = [
     "Augment",
+    "StrongAugment",
+    "make_augment",
     "add_gaussian_noise",
     "gaussian_blur",
     "jitter_hsv",
@@ -210,3 +212,149 @@ class Augment:
         if do_noise and std > 0:
             out = add_gaussian_noise(out, std, rng)
         return out
+
+
+def _albumentations():
+    """albumentations, imported on first use (it is heavy) and kept from checking online for updates."""
+    import os
+
+    os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
+    import albumentations
+
+    return albumentations
+
+
+_LUMA = np.array([0.299, 0.587, 0.114], np.float32)
+
+
+def _grey(image: np.ndarray) -> np.ndarray:
+    return (image @ _LUMA)[..., None]
+
+
+def _blend(image: np.ndarray, other, alpha: float) -> np.ndarray:
+    """``other + alpha (image - other)``: alpha 0 gives ``other``, 1 the image, > 1 extrapolates."""
+    return other + np.float32(alpha) * (image - other)
+
+
+# Per-pixel operations of StrongAugment, written here: each is one line of arithmetic, where
+# albumentations' per-call validation costs ~0.5-2.5 ms on a 128x128 crop.
+_POINT_OPS = {
+    "contrast": lambda x, r: _blend(x, _grey(x).mean(), r.uniform(0.2, 3.0)),
+    "brightness": lambda x, r: x * np.float32(r.uniform(0.3, 2.0)),
+    "colour": lambda x, r: _blend(x, _grey(x), r.uniform(0.0, 3.0)),
+    "shift": lambda x, r: x + r.uniform(-25 / 255, 25 / 255, size=3).astype(np.float32),
+    "invert": lambda x, r: np.where(r.random(3) < 0.2, 1.0 - x, x).astype(np.float32),
+    "multiply_channels": lambda x, r: x * r.uniform(0.6, 1.4, size=3).astype(np.float32),
+    "multiply": lambda x, r: x * np.float32(r.uniform(0.6, 1.4)),
+    "linear_contrast": lambda x, r: _blend(x, x.mean(axis=(0, 1), keepdims=True), r.uniform(0.5, 2.2)),
+    "grey": lambda x, r: _blend(x, _grey(x), 1.0 - r.uniform(0.0, 1.0)),
+}
+
+
+@dataclass(frozen=True)
+class StrongAugment:
+    """Sim-to-real photometric augmentation: the GDR-Net / CosyPose recipe; ``augment(image, rng)``.
+
+    With probability ``prob`` (0.8) the image goes through these operations in a random order, each
+    applied with its own probability (the recipe's); otherwise it is returned unchanged (a copy):
+
+    ==========================================  =====  ==========================================
+    operation                                     p     parameters
+    ==========================================  =====  ==========================================
+    coarse dropout (black rectangles)            0.5    1-6 holes, sides 5-15% of the image's
+    Gaussian blur                                0.4    sigma 0.1-3 px
+    sharpening                                   0.3    alpha 0-1
+    contrast                                     0.3    factor 0.2-3
+    brightness                                   0.5    factor 0.3-2
+    colour (saturation; 0 = greyscale)           0.3    factor 0-3
+    additive shift, per channel                  0.5    -25..25 grey levels
+    inversion of each channel                    0.3    each channel with probability 0.2
+    multiply, per channel                        0.5    0.6-1.4
+    multiply, all channels                       0.5    0.6-1.4
+    Gaussian noise                               0.3    std 2-15 grey levels
+    linear contrast about the mean               0.5    0.5-2.2
+    greyscale blend                              0.5    alpha 0-1
+    ==========================================  =====  ==========================================
+
+    The recipe's brightness, contrast and colour factors (up to 6, 50 and 20, in PIL's units on
+    uint8 images) are narrowed here to the range where an image still shows its object; the rest
+    follow it. Dropout, blur, sharpening and noise are albumentations' (a maintained library, its
+    ops tested on float images); the per-pixel arithmetic is written here (albumentations' per-call
+    overhead is 10-50x the arithmetic on a 128x128 crop). Randomness: every draw
+    comes from ``rng`` (it seeds albumentations' generators per call), so one seed gives one
+    augmentation.
+
+    Attributes:
+        prob: probability of augmenting an image at all, in [0, 1].
+    """
+
+    prob: float = 0.8
+
+    def __post_init__(self):
+        if not (0.0 <= self.prob <= 1.0):
+            raise ValueError(f"prob: expected a probability in [0, 1], got {self.prob}")
+        A = _albumentations()
+        ops = [
+            (0.5, A.CoarseDropout(num_holes_range=(1, 6), hole_height_range=(0.05, 0.15),
+                                  hole_width_range=(0.05, 0.15), fill=0, p=1.0)),
+            (0.4, A.GaussianBlur(sigma_limit=(0.1, 3.0), p=1.0)),
+            (0.3, A.Sharpen(alpha=(0.0, 1.0), lightness=(1.0, 1.0), p=1.0)),
+            (0.3, "contrast"),
+            (0.5, "brightness"),
+            (0.3, "colour"),
+            (0.5, "shift"),
+            (0.3, "invert"),
+            (0.5, "multiply_channels"),
+            (0.5, "multiply"),
+            (0.3, A.GaussNoise(std_range=(2 / 255, 15 / 255), p=1.0)),
+            (0.5, "linear_contrast"),
+            (0.5, "grey"),
+        ]
+        object.__setattr__(self, "_ops", tuple(ops))
+
+    def __call__(self, image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Augments one image.
+
+        Args:
+            image: (H, W, 3) float32, RGB in [0, 1].
+            rng: the random generator (the only source of randomness).
+
+        Returns:
+            (H, W, 3) float32, RGB in [0, 1]; a new array.
+        """
+        _check_image(image)
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng: expected a numpy.random.Generator, got {type(rng).__name__}")
+        out = np.array(image, dtype=np.float32, copy=True)
+        # Every draw up front, in a fixed order, so one seed gives one augmentation.
+        active = rng.random() < self.prob
+        order = rng.permutation(len(self._ops))
+        draws = rng.random(len(self._ops))
+        seeds = rng.integers(0, 2**31 - 1, size=len(self._ops))
+        if not active or out.size == 0:
+            return out
+        for i in order:
+            p, op = self._ops[i]
+            if draws[i] >= p:
+                continue
+            if isinstance(op, str):
+                out = _POINT_OPS[op](out, np.random.default_rng(int(seeds[i])))
+            else:
+                op.set_random_seed(int(seeds[i]))
+                out = op(image=out)["image"]
+            out = np.clip(out, 0.0, 1.0).astype(np.float32, copy=False)
+        return np.ascontiguousarray(out)
+
+
+#: The photometric recipes :func:`make_augment` builds, by name.
+AUGMENT_RECIPES = ("basic", "strong")
+
+
+def make_augment(recipe: str):
+    """The training augmentation of a recipe name: ``"basic"`` (:class:`Augment`: the paper's HSV
+    jitter, blur and noise) or ``"strong"`` (:class:`StrongAugment`: the sim-to-real recipe)."""
+    if recipe == "basic":
+        return Augment()
+    if recipe == "strong":
+        return StrongAugment()
+    raise ValueError(f"augment_recipe: expected one of {', '.join(AUGMENT_RECIPES)}, got {recipe!r}")

@@ -54,7 +54,9 @@ class TrainConfig:
             reconstructs (:func:`pymeshpose.geometry.hierarchy.build_mesh_hierarchy`).
         mesh_levels: number of hierarchy levels (the GraphCNN upsamples from the coarsest).
         mesh_factor: vertex ratio between consecutive levels.
-        augment: colour/noise augmentation of the training crops.
+        augment: photometric augmentation of the training crops.
+        augment_recipe: which one (:func:`pymeshpose.data.augment.make_augment`): ``"strong"``
+            (the sim-to-real recipe, default) or ``"basic"`` (the paper's HSV jitter and noise).
         add_threshold: ADD(-S) correctness threshold as a fraction of the object diameter.
         proj_threshold: 2D projection correctness threshold, pixels.
         seed: seeds model initialisation, data order, augmentation and the validation split.
@@ -92,6 +94,7 @@ class TrainConfig:
     mesh_levels: int = 3
     mesh_factor: int = 4
     augment: bool = True
+    augment_recipe: str = "strong"
     add_threshold: float = 0.1
     proj_threshold: float = 5.0
     seed: int = 0
@@ -114,6 +117,7 @@ class TrainConfig:
             raise ValueError(f"mesh_levels: the coarsest of {self.mesh_levels} levels would have "
                              f"{self.mesh_vertices} / {self.mesh_factor}^{self.mesh_levels - 1} < 4 vertices")
         check_runtime(self)
+        check_augment_recipe(self)
 
     def to_dict(self) -> dict[str, Any]:
         """The config as a plain dict of str, int, float, bool and None (JSON and weights_only safe)."""
@@ -206,6 +210,14 @@ def check_runtime(config) -> None:
         raise ValueError(f"val_fraction: expected a value in [0, 1), got {config.val_fraction!r}")
     if config.device.split(":")[0] not in ("cpu", "cuda"):
         raise ValueError(f"device: expected 'cpu' or 'cuda', got {config.device!r}")
+
+
+def check_augment_recipe(config) -> None:
+    """ValueError unless ``augment_recipe`` names a recipe of :data:`pymeshpose.data.augment.AUGMENT_RECIPES`."""
+    from pymeshpose.data.augment import AUGMENT_RECIPES
+
+    if config.augment_recipe not in AUGMENT_RECIPES:
+        raise ValueError(f"augment_recipe: expected one of {', '.join(AUGMENT_RECIPES)}, got {config.augment_recipe!r}")
 
 
 def training_differences(config, other) -> list[str]:

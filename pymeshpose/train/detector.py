@@ -35,8 +35,8 @@ from torch import nn
 
 from pymeshpose.inference import coco_to_box
 from pymeshpose.train import distributed as D
-from pymeshpose.train.config import (check_field_types, check_runtime, check_signs, field_types, read_config_json,
-                                     training_differences)
+from pymeshpose.train.config import (check_augment_recipe, check_field_types, check_runtime, check_signs, field_types,
+                                     read_config_json, training_differences)
 from pymeshpose.train.loop import FitResult, TrainTask, fit
 
 #: Ground-truth boxes per image kept for validation (padded to this many, so batches stack).
@@ -56,6 +56,7 @@ class DetectorConfig:
         input_width, input_height: the network's input size (multiples of 8; images are resized).
         min_visib_fract: instances less visible than this are not targets.
         augment: photometric augmentation of the training images.
+        augment_recipe: which one, as :class:`pymeshpose.train.TrainConfig`'s (default ``"strong"``).
         score_threshold, iou_threshold: of the validation's matching (module docstring).
         seed, checkpoint_every, val_every, device, workers, progress: as for the pose network.
     """
@@ -77,6 +78,7 @@ class DetectorConfig:
     input_height: int = 240
     min_visib_fract: float = 0.1
     augment: bool = True
+    augment_recipe: str = "strong"
     score_threshold: float = 0.3
     iou_threshold: float = 0.5
     seed: int = 0
@@ -105,6 +107,7 @@ class DetectorConfig:
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name}: expected a value in [0, 1], got {getattr(self, name)!r}")
         check_runtime(self)
+        check_augment_recipe(self)
 
     @property
     def input_size(self) -> tuple[int, int]:
@@ -328,7 +331,7 @@ def split_objects(config: DetectorConfig) -> tuple[int, ...]:
 
 def build_detector_task(config: DetectorConfig) -> TrainTask:
     """The detector (initialised from ``seed``), its data, loss and validation for the config."""
-    from pymeshpose.data.augment import Augment
+    from pymeshpose.data.augment import make_augment
     from pymeshpose.data.bop import BopDataset
     from pymeshpose.models.detector import CenterNetDetector
     from pymeshpose.train.task import split_by_image
@@ -344,7 +347,8 @@ def build_detector_task(config: DetectorConfig) -> TrainTask:
         train_keys, val_keys, val_split = None, None, config.val_split
     common = dict(obj_ids=config.obj_ids, input_size=config.input_size, min_visib_fract=config.min_visib_fract)
     train_set = DetectionImages(config.bop_root, config.dataset, config.split, images=train_keys,
-                                augment=Augment() if config.augment else None, **common)
+                                augment=make_augment(config.augment_recipe) if config.augment else None,
+                                **common)
     val_set = None
     if val_keys is None or val_keys:
         val_set = DetectionImages(config.bop_root, config.dataset, val_split, images=val_keys, **common)

@@ -192,7 +192,7 @@ def build_task(config: TrainConfig) -> TrainTask:
     ``augment``) photometric augmentation. Validation crops: ``val_split``, or the images
     :func:`split_by_image` holds out of ``split``; GT boxes, no jitter, no augmentation.
     """
-    from pymeshpose.data.augment import Augment
+    from pymeshpose.data.augment import make_augment
     from pymeshpose.data.bop import BopDataset
     from pymeshpose.data.crops import RoiDataset
     from pymeshpose.data.objects import ObjectModel
@@ -216,7 +216,8 @@ def build_task(config: TrainConfig) -> TrainTask:
         val_split = config.val_split
     common = dict(size=config.roi_size, hierarchy=hierarchy, seed=config.seed)
     train_set = RoiDataset(config.bop_root, config.dataset, config.split, config.obj_id, train=True,
-                           augment=Augment() if config.augment else None, images=train_images, **common)
+                           augment=make_augment(config.augment_recipe) if config.augment else None,
+                           images=train_images, **common)
     val_set = None
     if val_images is None or val_images:
         try:

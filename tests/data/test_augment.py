@@ -4,7 +4,11 @@ import numpy as np
 import pytest
 
 from pymeshpose.data.augment import (
+    _POINT_OPS,
+    AUGMENT_RECIPES,
     Augment,
+    StrongAugment,
+    make_augment,
     add_gaussian_noise,
     gaussian_blur,
     jitter_hsv,
@@ -212,3 +216,68 @@ class TestAugment:
     def test_bad_rng(self):
         with pytest.raises(TypeError, match="rng: expected a numpy.random.Generator"):
             Augment()(_image(), 0)
+
+
+class TestStrongAugment:
+    def test_same_seed_same_image_other_seed_other_image(self):
+        img = _image(shape=(64, 64, 3))
+        aug = StrongAugment()
+        outs = [aug(img, np.random.default_rng(s)) for s in range(12)]
+        again = [aug(img, np.random.default_rng(s)) for s in range(12)]
+        for a, b in zip(outs, again):
+            np.testing.assert_array_equal(a, b)
+        changed = [not np.array_equal(o, img) for o in outs]
+        assert 6 <= sum(changed) < 12  # prob 0.8: most seeds augment, some leave the image as it is
+
+    def test_output_is_a_new_float32_image_in_range(self):
+        img = _image(shape=(40, 56, 3))
+        before = img.copy()
+        for s in range(20):
+            out = StrongAugment()(img, np.random.default_rng(s))
+            assert out.dtype == np.float32 and out.shape == img.shape and out.flags.c_contiguous
+            assert out.min() >= 0.0 and out.max() <= 1.0
+            assert out is not img
+        np.testing.assert_array_equal(img, before)
+
+    def test_prob_zero_is_identity_and_one_always_augments(self):
+        img = _image(shape=(32, 32, 3))
+        for s in range(10):
+            np.testing.assert_array_equal(StrongAugment(prob=0.0)(img, np.random.default_rng(s)), img)
+        assert all(not np.array_equal(StrongAugment(prob=1.0)(img, np.random.default_rng(s)), img) for s in range(10))
+
+    def test_point_operations_against_their_formulas(self):
+        img = _image(shape=(8, 8, 3))
+        grey = img @ np.array([0.299, 0.587, 0.114], np.float32)
+        r = np.random.default_rng(3)
+        f = np.random.default_rng(3).uniform(0.3, 2.0)
+        np.testing.assert_allclose(_POINT_OPS["brightness"](img, r), img * f, rtol=1e-6)
+        a = np.random.default_rng(4).uniform(0.0, 3.0)
+        np.testing.assert_allclose(_POINT_OPS["colour"](img, np.random.default_rng(4)),
+                                   grey[..., None] + a * (img - grey[..., None]), rtol=1e-5, atol=1e-6)
+        c = np.random.default_rng(5).uniform(0.5, 2.2)
+        mean = img.reshape(-1, 3).mean(0)
+        np.testing.assert_allclose(_POINT_OPS["linear_contrast"](img, np.random.default_rng(5)),
+                                   mean + c * (img - mean), rtol=1e-5, atol=1e-6)
+        flip = np.random.default_rng(6).random(3) < 0.2
+        np.testing.assert_allclose(_POINT_OPS["invert"](img, np.random.default_rng(6)),
+                                   np.where(flip, 1 - img, img), atol=1e-7)
+
+    def test_empty_image(self):
+        out = StrongAugment(prob=1.0)(np.zeros((0, 0, 3), np.float32), np.random.default_rng(0))
+        assert out.shape == (0, 0, 3)
+
+    def test_bad_input(self):
+        with pytest.raises(ValueError, match="prob: expected a probability in \\[0, 1\\], got 1.5"):
+            StrongAugment(prob=1.5)
+        with pytest.raises(TypeError, match="image: expected dtype float32"):
+            StrongAugment()(np.zeros((4, 4, 3), np.uint8), np.random.default_rng(0))
+        with pytest.raises(TypeError, match="rng: expected a numpy.random.Generator"):
+            StrongAugment()(_image(), 0)
+
+
+def test_make_augment_recipes():
+    assert AUGMENT_RECIPES == ("basic", "strong")
+    assert isinstance(make_augment("basic"), Augment)
+    assert isinstance(make_augment("strong"), StrongAugment)
+    with pytest.raises(ValueError, match="augment_recipe: expected one of basic, strong, got 'x'"):
+        make_augment("x")

@@ -11,6 +11,12 @@ def test_defaults_follow_the_paper():
     assert (c.lr, c.batch_size, c.epochs) == (1e-3, 8, 20)
     assert (c.lambda_s, c.lambda_g, c.lambda_p) == (1.0, 1.0, 5.0)
     assert (c.lambda_v, c.lambda_e, c.lambda_l) == (1.0, 1.0, 1.0)
+    assert c.augment and c.augment_recipe == "strong"
+
+
+def test_unknown_augment_recipe_is_refused():
+    with pytest.raises(ValueError, match="augment_recipe: expected one of basic, strong, got 'heavy'"):
+        TrainConfig(augment_recipe="heavy")
 
 
 def test_frozen():
