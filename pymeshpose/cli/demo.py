@@ -288,8 +288,10 @@ def run_demo(
         mesh_vertices=mesh_vertices,
         val_fraction=0.0,
         lambda_m=DEMO_LAMBDA_M,
-        # A few minutes of training: the settings its figures were measured with (the paper's
-        # colour jitter); the strong recipe pays off over longer runs.
+        # A few minutes of training: the settings its figures were measured with (constant rate, the
+        # paper's lambda_p, the paper's colour jitter); the strong recipe pays off over longer runs.
+        lambda_p=5.0,
+        lr_step=0,
         augment_recipe="basic",
         seed=seed,
         workers=0,

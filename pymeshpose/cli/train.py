@@ -50,7 +50,7 @@ def _parser() -> argparse.ArgumentParser:
                         "eval / predict take")
     t.add_argument("--resume", action="store_true", default=False,
                    help="continue the run in RUN_DIR from last.pt (its saved config is used; --epochs may extend it)")
-    t.add_argument("--epochs", type=int, help="epochs (default 20; detector 30)")
+    t.add_argument("--epochs", type=int, help="epochs (default 75; detector 30)")
     t.add_argument("--batch-size", type=int, metavar="B", help="batch size over all processes (default 8)")
     t.add_argument("--lr", type=float, help="Adam learning rate (default 1e-3)")
     t.add_argument("--seed", type=int, help="random seed (default 0)")
@@ -59,11 +59,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="vertices of the reconstructed (finest) mesh level (default 1000)")
     t.add_argument("--mesh-levels", type=int, metavar="L", help="mesh hierarchy levels (default 3)")
     t.add_argument("--lr-step", type=int, metavar="E",
-                   help="multiply the learning rate by --lr-gamma every E epochs (default 0: constant)")
-    t.add_argument("--lr-gamma", type=float, metavar="G", help="learning-rate factor of --lr-step (default 0.1)")
+                   help="multiply the learning rate by --lr-gamma every E epochs (default 25; 0: constant)")
+    t.add_argument("--lr-gamma", type=float, metavar="G", help="learning-rate factor of --lr-step (default 0.3)")
     t.add_argument("--grad-clip", type=float, metavar="N", help="clip the global gradient norm to N (default 0: off)")
-    t.add_argument("--lambda-m", type=float, metavar="W", help="mask loss weight inside L_s (default 1)")
-    t.add_argument("--lambda-p", type=float, metavar="W", help="rotation loss L_a weight (default 5, the paper's)")
+    t.add_argument("--lambda-m", type=float, metavar="W", help="mask loss weight inside L_s (default 1000)")
+    t.add_argument("--lambda-p", type=float, metavar="W", help="rotation loss L_a weight (default 0.5; the paper's is 5)")
     t.add_argument("--pose-warmup", type=float, metavar="E",
                    help="epochs over which L_a's weight ramps up from 0 (default 2; 0: none)")
     t.add_argument("--checkpoint-every", type=int, metavar="N",

@@ -1,9 +1,14 @@
 """The training configuration: one frozen dataclass, saved in every checkpoint and in RUN_DIR/config.json.
 
-Defaults follow the paper (section 4, implementation details): Adam, learning rate 1e-3, batch 8,
-20 epochs, loss weights lambda_s = lambda_g = 1 and 5 for the allocentric-rotation loss (the paper
-prints it as "lambda_l = 5.0"; the only weight left in L = lambda_s L_s + lambda_g L_g + lambda_p L_a
-is lambda_p), lambda_v = lambda_e = lambda_l = 1 inside L_g.
+The paper (section 4, implementation details) gives Adam, learning rate 1e-3, batch 8, 20 epochs,
+loss weights lambda_s = lambda_g = 1 and 5 for the allocentric-rotation loss (it prints it as
+"lambda_l = 5.0"; the only weight left in L = lambda_s L_s + lambda_g L_g + lambda_p L_a is
+lambda_p), lambda_v = lambda_e = lambda_l = 1 inside L_g. On CPU training from synthetic images
+those settings fail (docs/usage.md, training notes): the defaults here are the recipe that trained
+LM-O's ape to the paper's 2D-projection recall on the real test images: Adam at 1e-3 for 25 epochs,
+then x0.3 every 25 (75 epochs), lambda_m = 1000 (the mask BCE is a per-pixel mean, the centroid
+loss a per-pixel sum), lambda_p = 0.5 ramped in over 2 epochs, and the strong photometric
+augmentation.
 """
 
 from __future__ import annotations
@@ -73,17 +78,17 @@ class TrainConfig:
     split: str = "train_synth"
     val_split: str | None = None
     val_fraction: float = 0.1
-    epochs: int = 20
+    epochs: int = 75
     batch_size: int = 8
     lr: float = 1e-3
     weight_decay: float = 0.0
-    lr_step: int = 0
-    lr_gamma: float = 0.1
+    lr_step: int = 25
+    lr_gamma: float = 0.3
     grad_clip: float = 0.0
     lambda_s: float = 1.0
     lambda_g: float = 1.0
-    lambda_p: float = 5.0
-    lambda_m: float = 1.0
+    lambda_p: float = 0.5
+    lambda_m: float = 1000.0
     lambda_c: float = 1.0
     pose_warmup: float = 2.0
     lambda_v: float = 1.0

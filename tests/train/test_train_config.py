@@ -6,10 +6,10 @@ from pymeshpose.train import TrainConfig, load_config, save_config
 from pymeshpose.train.config import RUNTIME_FIELDS
 
 
-def test_defaults_follow_the_paper():
+def test_defaults_are_the_recipe_that_trains_on_synthetic_images():
     c = TrainConfig()
-    assert (c.lr, c.batch_size, c.epochs) == (1e-3, 8, 20)
-    assert (c.lambda_s, c.lambda_g, c.lambda_p) == (1.0, 1.0, 5.0)
+    assert (c.lr, c.batch_size, c.epochs, c.lr_step, c.lr_gamma) == (1e-3, 8, 75, 25, 0.3)
+    assert (c.lambda_s, c.lambda_g, c.lambda_p, c.lambda_m) == (1.0, 1.0, 0.5, 1000.0)
     assert (c.lambda_v, c.lambda_e, c.lambda_l) == (1.0, 1.0, 1.0)
     assert c.augment and c.augment_recipe == "strong"
 
