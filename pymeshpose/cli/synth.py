@@ -46,9 +46,10 @@ def _parser() -> argparse.ArgumentParser:
         "--obj",
         required=True,
         type=int,
-        action="append",
+        nargs="+",
+        action="extend",
         dest="obj_ids",
-        help="target object id (repeat for several)",
+        help="target object ids, each rendered once per image (--obj 1 5 6, or --obj repeated)",
     )
     g.add_argument("--out", required=True, type=Path, help="output root (OUT/DATASET/SPLIT is written)")
     g.add_argument("--split", default="train_synth", help="output split name")

@@ -62,3 +62,11 @@ def test_bad_arguments(shared_data, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(base)  # no --obj
     assert e.value.code == 2
+
+
+def test_several_objects_after_one_obj_flag(shared_data, tmp_path):
+    args = ["--bop-root", str(shared_data), "--dataset", "lmo", "--obj", "1", "5", "--obj", "6", "--out", str(tmp_path),
+            "--workers", "1", "--num-images", "1", "--occluders", "0", "0", "--no-progress"]
+    assert main(args) == 0
+    assert load_json(tmp_path / "lmo" / "train_synth" / "synth_config.json")["obj_ids"] == [1, 5, 6]
+    assert sorted(inst.obj_id for inst in BopDataset(tmp_path, "lmo", "train_synth")) == [1, 5, 6]
