@@ -378,78 +378,112 @@ class PoseEstimator:
         fuse: bool = True,
         **options,
     ) -> "PoseEstimator":
-        """Loads pose networks from training checkpoints (``pymeshpose train``'s best.pt / last.pt).
+        """Loads pose networks from training checkpoints, release files or a shipped model set.
 
-        The network is rebuilt from the object's model and the checkpoint's config (ROI size, mesh
-        hierarchy), and the hierarchy's fingerprint must match the one saved at training.
+        * A training checkpoint (``pymeshpose train``'s best.pt / last.pt): the network is rebuilt
+          from the object's model and the checkpoint's config (ROI size, mesh hierarchy), and the
+          hierarchy's fingerprint must match the one saved at training.
+        * A release file (``pymeshpose export``, :mod:`pymeshpose.models.release`): holds the
+          network, its mesh hierarchy and the object's model, so no models folder is needed; a
+          model given by ``objects`` or ``models_dir`` replaces the stored one and must be the same
+          mesh. A detector release among the files is the estimator's detector.
+        * The name of a model set shipped in the package (``"lmo"``: the release files in
+          ``pymeshpose/weights/lmo/``, pose networks ``obj_XXXXXX.pt`` and ``detector.pt``): a
+          string that names no existing path and has no folder separator or file extension
+          (:func:`pymeshpose.models.release.resolve_checkpoints`). A set holding only a detector
+          gives an estimator with no pose network: :meth:`detect` works, :meth:`predict` finds no poses.
 
         Args:
-            checkpoints: a checkpoint path, or several (one per object).
+            checkpoints: a checkpoint or release path or a shipped set's name, or several (one per object).
             objects: optional {obj_id: ObjectModel}; else each model is read from ``models_dir``, or
-                from ``<bop_root>/<dataset>/models`` of the checkpoint's config.
+                from ``<bop_root>/<dataset>/models`` of the checkpoint's config (release files: the
+                model they hold).
             models_dir: a BOP models folder holding ``obj_{obj_id:06d}.ply`` (and models_info.json).
             detector: a CenterNetDetector, or a file holding a ``"detector"`` entry
-                ({"object_ids", "input_size", "state_dict"}, optionally "widths" and "head_channels");
-                None: the first checkpoint with such an entry, if any.
+                ({"object_ids", "input_size", "state_dict"}, optionally "widths" and "head_channels";
+                a detector file or a detector release); None: the first checkpoint, release or
+                shipped set with a detector, if any.
             device: "cpu" or "cuda".
             fuse: fold BatchNorm into the convolutions (faster; the networks are then inference-only).
             **options: the constructor's keyword options (pad, score_alpha, ...).
 
         Raises:
-            CheckpointError: a missing, corrupt or incompatible checkpoint (names the file).
+            CheckpointError: a missing, corrupt or incompatible checkpoint or release file, or a
+                model that is not the mesh a network was trained on (names the file).
             FileNotFoundError: the object's model cannot be found (names the path).
+            ValueError: no file, an unknown shipped set's name (lists the shipped sets), or two
+                files for one object.
         """
-        from pymeshpose.train.checkpoint import CheckpointError, load_checkpoint
+        from pymeshpose.models import release as rel
+        from pymeshpose.train.checkpoint import CheckpointError, check_checkpoint
         from pymeshpose.train.config import TrainConfig
 
-        paths = [checkpoints] if isinstance(checkpoints, (str, Path)) else list(checkpoints)
-        if not paths:
-            raise ValueError("checkpoints: expected at least one checkpoint file, got none")
+        paths, shipped_detector = rel.resolve_checkpoints(checkpoints)
+        if not paths and shipped_detector is None and detector is None:
+            raise ValueError("checkpoints: expected at least one checkpoint file (or a detector), got none")
         networks, models, faces, detector_state = {}, {}, {}, None
         for path in paths:
-            state = load_checkpoint(path, map_location=device)
-            try:
-                config = TrainConfig.from_dict(state["config"])
-            except (TypeError, ValueError) as e:
-                raise CheckpointError(f"{path}: unreadable training config ({e})") from None
-            obj_id = int(state["obj_id"])
-            if obj_id in networks:
-                raise ValueError(f"checkpoints: two checkpoints for object {obj_id} ({path})")
-            if objects is not None and obj_id in objects:
-                model = objects[obj_id]
+            state = rel.read_weights_file(path)
+            if rel.is_release(state):
+                release = rel.release_from_state(state, path)
+                if isinstance(release, rel.DetectorRelease):
+                    if detector is None and detector_state is None:
+                        detector_state = (path, release.detector)
+                    continue
+                obj_id, net, hierarchy = release.obj_id, release.network, release.hierarchy
+                if obj_id in networks:
+                    raise ValueError(f"checkpoints: two checkpoints for object {obj_id} ({path})")
+                model = _given_model(obj_id, objects, models_dir, path)
+                if model is None:
+                    model = release.object
+                elif model.content_hash() != release.mesh_hash:
+                    raise CheckpointError(f"{path}: exported with another mesh of object {obj_id} than "
+                                          f"{model.source} (the network would not fit its model)")
+                own_detector = release.detector
             else:
-                folder = (
-                    Path(models_dir) if models_dir is not None else Path(config.bop_root) / config.dataset / "models"
-                )
-                ply = folder / f"obj_{obj_id:06d}.ply"
-                if not ply.is_file():
-                    raise FileNotFoundError(
-                        f"{path}: the model of object {obj_id} is not at {ply} (the training "
-                        "dataset's models folder); pass models_dir or objects"
-                    )
-                model = ObjectModel.from_bop(folder, obj_id)
-            net, hierarchy = _build_network(model, config)
-            if state["fingerprint"] and hierarchy.key != state["fingerprint"]:
-                raise CheckpointError(f"{path}: trained on mesh hierarchy {state['fingerprint'][:12]}..., the model "
-                                      f"of object {obj_id} gives {hierarchy.key[:12]}... (another mesh or settings)")
-            try:
-                net.load_state_dict(state["model"])
-            except RuntimeError as e:
-                raise CheckpointError(
-                    f"{path}: the weights do not fit the network ({str(e).splitlines()[0]})"
-                ) from None
+                state = check_checkpoint(state, path)
+                try:
+                    config = TrainConfig.from_dict(state["config"])
+                except (TypeError, ValueError) as e:
+                    raise CheckpointError(f"{path}: unreadable training config ({e})") from None
+                obj_id = int(state["obj_id"])
+                if obj_id in networks:
+                    raise ValueError(f"checkpoints: two checkpoints for object {obj_id} ({path})")
+                model = _given_model(obj_id, objects, models_dir, path)
+                if model is None:
+                    model = _dataset_model(obj_id, Path(config.bop_root) / config.dataset / "models", path)
+                net, hierarchy = _build_network(model, config)
+                if state["fingerprint"] and hierarchy.key != state["fingerprint"]:
+                    raise CheckpointError(f"{path}: trained on mesh hierarchy {state['fingerprint'][:12]}..., the "
+                                          f"model of object {obj_id} gives {hierarchy.key[:12]}... (another mesh or "
+                                          "settings)")
+                try:
+                    net.load_state_dict(state["model"])
+                except RuntimeError as e:
+                    raise CheckpointError(
+                        f"{path}: the weights do not fit the network ({str(e).splitlines()[0]})"
+                    ) from None
+                own_detector = state.get("detector")
             net = net.to(device).eval()
             if fuse:
                 net.fuse_batchnorm()
             networks[obj_id], models[obj_id] = net, model
             faces[obj_id] = _level0_faces(hierarchy)
-            if detector is None and detector_state is None and isinstance(state.get("detector"), dict):
-                detector_state = (path, state["detector"])
+            if detector is None and detector_state is None and isinstance(own_detector, dict):
+                detector_state = (path, own_detector)
+        if detector is None and detector_state is None and shipped_detector is not None:
+            detector = shipped_detector
         if isinstance(detector, (str, Path)):
-            det = load_checkpoint_any(detector, device)
-            if not isinstance(det.get("detector"), dict):
+            det = rel.read_weights_file(detector)
+            if rel.is_release(det):
+                release = rel.release_from_state(det, detector)
+                if not isinstance(release, rel.DetectorRelease):
+                    raise CheckpointError(f"{detector}: a pose network's release file, not a detector")
+                detector_state = (detector, release.detector)
+            elif isinstance(det, dict) and isinstance(det.get("detector"), dict):
+                detector_state = (detector, det["detector"])
+            else:
                 raise CheckpointError(f"{detector}: no 'detector' entry")
-            detector_state = (detector, det["detector"])
         if detector_state is not None:
             detector = _build_detector(*detector_state, device=device, fuse=fuse)
         return cls(networks, models, detector, mesh_faces=faces, **options)
@@ -735,22 +769,24 @@ class PoseEstimator:
         return poses, timings
 
 
-def load_checkpoint_any(path, device: str = "cpu") -> dict[str, Any]:
-    """``torch.load(path, weights_only=True)`` with the checkpoint module's error messages."""
-    from pymeshpose.train.checkpoint import CheckpointError
+def _given_model(obj_id: int, objects, models_dir, path) -> ObjectModel | None:
+    """The model of ``obj_id`` given by ``objects`` or ``models_dir`` (FileNotFoundError where that
+    folder lacks it), or None when neither gives one."""
+    if objects is not None and obj_id in objects:
+        return objects[obj_id]
+    if models_dir is not None:
+        return _dataset_model(obj_id, Path(models_dir), path)
+    return None
 
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such file")
-    try:
-        state = torch.load(path, map_location=device, weights_only=True)
-    except Exception as e:  # noqa: BLE001 - any failure to read is reported with the file's name
-        raise CheckpointError(
-            f"{path}: unreadable ({str(e).splitlines()[0] if str(e) else type(e).__name__})"
-        ) from None
-    if not isinstance(state, dict):
-        raise CheckpointError(f"{path}: expected a dict, got {type(state).__name__}")
-    return state
+
+def _dataset_model(obj_id: int, folder: Path, path) -> ObjectModel:
+    ply = folder / f"obj_{obj_id:06d}.ply"
+    if not ply.is_file():
+        raise FileNotFoundError(
+            f"{path}: the model of object {obj_id} is not at {ply} (the training "
+            "dataset's models folder); pass models_dir or objects"
+        )
+    return ObjectModel.from_bop(folder, obj_id)
 
 
 def _build_network(model: ObjectModel, config):
@@ -770,17 +806,7 @@ def _level0_faces(hierarchy) -> np.ndarray:
 
 
 def _build_detector(path, entry: Mapping, device: str, fuse: bool):
-    from pymeshpose.models.detector import CenterNetDetector
-    from pymeshpose.train.checkpoint import CheckpointError
+    from pymeshpose.models.release import build_detector
 
-    try:
-        kwargs = {"object_ids": [int(i) for i in entry["object_ids"]], "input_size": tuple(entry["input_size"])}
-        for key in ("widths", "head_channels"):
-            if key in entry:
-                kwargs[key] = tuple(entry[key]) if key == "widths" else int(entry[key])
-        det = CenterNetDetector(**kwargs)
-        det.load_state_dict(entry["state_dict"])
-    except (KeyError, TypeError, ValueError, RuntimeError) as e:
-        raise CheckpointError(f"{path}: unusable 'detector' entry ({str(e).splitlines()[0]})") from None
-    det = det.to(device).eval()
+    det = build_detector(entry, path).to(device).eval()
     return det.fuse_batchnorm() if fuse else det

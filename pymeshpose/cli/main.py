@@ -11,6 +11,7 @@ COMMANDS = {
     "train": "train a pose network on a BOP dataset",
     "eval": "evaluate a checkpoint on a BOP dataset split",
     "predict": "estimate poses in one image",
+    "export": "write the compact release file of a trained network",
     "bench": "run the benchmarks",
 }
 

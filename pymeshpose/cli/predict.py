@@ -3,6 +3,7 @@
     pymeshpose predict --checkpoint runs/lmo-1/best.pt --image scene/rgb/000003.png --camera lmo/camera.json \\
         --box 1 300 180 360 250
     pymeshpose predict --checkpoint a.pt b.pt --image im.png --camera camera.json --detections dets.json
+    pymeshpose predict --checkpoint lmo --image im.png --camera camera.json   # the shipped LM-O models
 
 Output (stdout): a JSON list, one entry per pose: obj_id, R (9 numbers, row-major), t (mm), score,
 box, centroid (pixels), residual_mm, reconstruction_score, detection_score; plus ``time_s`` per image.
@@ -27,7 +28,8 @@ def _parser() -> argparse.ArgumentParser:
         nargs="+",
         required=True,
         metavar="CKPT",
-        help="trained checkpoint(s) (pymeshpose train's best.pt), one per object",
+        help="trained checkpoint(s) (pymeshpose train's best.pt) or release files (pymeshpose export), one per "
+        "object, or the name of a model set shipped in the package (e.g. lmo)",
     )
     p.add_argument("--image", required=True, metavar="PATH", help="RGB image (PNG/JPEG)")
     p.add_argument(
@@ -52,7 +54,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--models-dir",
         metavar="DIR",
-        help="BOP models folder of the objects (default: the training dataset's, from the checkpoint)",
+        help="BOP models folder of the objects (default: the training dataset's, from the checkpoint; release "
+        "files hold their objects' models)",
     )
     p.add_argument("--detector", metavar="FILE",
                    help="a trained detector (pymeshpose train --detector's RUN_DIR/detector.pt), used when no "
@@ -116,6 +119,8 @@ def main(argv: list[str] | None = None) -> int:
                 return _fail(f"--detections: {path}: expected a JSON list of detections")
             detections = (detections or []) + extra
         estimator = pymeshpose.PoseEstimator.load(args.checkpoint, models_dir=args.models_dir, detector=args.detector)
+        if not estimator.obj_ids:
+            return _fail(f"--checkpoint: no pose network in {' '.join(args.checkpoint)} (a detector only)")
         if detections is None and estimator.detector is None:
             return _fail(
                 "no detections: the checkpoint has no detector; give --box OBJ X0 Y0 X1 Y1, --detections FILE "

@@ -342,7 +342,12 @@ class MeshHierarchy:
 
     # -- (de)serialisation ----------------------------------------------------------------------
 
-    def _arrays(self) -> dict[str, np.ndarray]:
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """The hierarchy as named numpy arrays (what :meth:`save` writes; :meth:`from_arrays` reads them):
+        format, key, settings (0-d), num_levels, per level l vertices_l (V_l, 3) float64 mm and
+        faces_l (F_l, 3) int64, per l < L - 1 up_cols_l / up_weights_l (V_l, 3) (U_l's columns and
+        barycentric weights) and down_cols_l (V_{l+1},) (D_l's columns). No Laplacians: they follow
+        from the faces."""
         out = {
             "format": np.array(_FORMAT),
             "key": np.array(self.key),
@@ -361,7 +366,7 @@ class MeshHierarchy:
     def save(self, path) -> None:
         """Saves to an .npz file, atomically (temporary file in the same folder + os.replace)."""
         buf = io.BytesIO()
-        np.savez(buf, **self._arrays())
+        np.savez(buf, **self.to_arrays())
         atomic_write_bytes(path, buf.getvalue())
 
     @classmethod
@@ -376,12 +381,18 @@ class MeshHierarchy:
         except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
             raise ValueError(f"{path}: not a readable mesh hierarchy file ({type(e).__name__}: {e})") from None
         try:
-            return cls._from_arrays(data)
+            return cls.from_arrays(data)
         except (KeyError, ValueError, TypeError, IndexError, RuntimeError) as e:
             raise ValueError(f"{path}: invalid mesh hierarchy file ({type(e).__name__}: {e})") from None
 
     @classmethod
-    def _from_arrays(cls, data: dict[str, np.ndarray]) -> "MeshHierarchy":
+    def from_arrays(cls, data: dict[str, np.ndarray]) -> "MeshHierarchy":
+        """The hierarchy of :meth:`to_arrays`' arrays, validated, with the Laplacians recomputed.
+
+        Raises:
+            KeyError: a missing array. ValueError: another format, or arrays that do not fit
+                together (shapes, face indices, up-sampling weights that are not convex combinations).
+        """
         if int(data["format"]) != _FORMAT:
             raise ValueError(f"format {int(data['format'])}, expected {_FORMAT}")
         n = int(data["num_levels"])

@@ -22,24 +22,19 @@ object is ever executed. Keys written by the training loop:
 from __future__ import annotations
 
 import os
-import pickle
 import random
-import zipfile
-from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 import torch
 
 from pymeshpose._io import atomic_write
+# defined below training and inference, which both read these files; re-exported from here
+from pymeshpose.models.release import CheckpointError, is_release, read_weights_file
 
 FORMAT_VERSION = 1
 REQUIRED_KEYS = ("format_version", "obj_id", "fingerprint", "config", "epoch", "epoch_step", "step",
                  "model", "optimizer", "rng", "history", "best", "epoch_sums")
-
-
-class CheckpointError(Exception):
-    """A checkpoint file that cannot be used: unreadable, truncated, unsafe, or of another run."""
 
 
 def save_checkpoint(path: str | os.PathLike, state: Mapping[str, Any]) -> None:
@@ -81,17 +76,17 @@ def load_checkpoint(
             (refused, never executed), has another format version, lacks keys, or belongs to
             another object or mesh hierarchy. The message names the file.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such checkpoint file")
-    try:
-        state = torch.load(path, map_location=map_location, weights_only=True)
-    except pickle.UnpicklingError as e:
-        raise CheckpointError(
-            f"{path}: refused, the file holds pickled objects that weights-only loading does not allow "
-            f"(not a pymeshpose checkpoint, or an unsafe one): {_first_line(e)}") from None
-    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as e:
-        raise CheckpointError(f"{path}: truncated or corrupt checkpoint ({_first_line(e)})") from None
+    return check_checkpoint(read_weights_file(path, map_location), path, obj_id=obj_id, fingerprint=fingerprint)
+
+
+def check_checkpoint(
+    state: Any, path: str | os.PathLike, *, obj_id: int | None = None, fingerprint: str | None = None
+) -> dict[str, Any]:
+    """:func:`load_checkpoint`'s checks of a file already read (``read_weights_file``): ``state``, or
+    CheckpointError naming ``path``."""
+    if is_release(state):
+        raise CheckpointError(f"{path}: a release file (for inference, PoseEstimator.load), not a training "
+                              "checkpoint")
     if not isinstance(state, dict) or "format_version" not in state:
         raise CheckpointError(f"{path}: not a pymeshpose checkpoint (no format_version)")
     version = state["format_version"]
@@ -155,10 +150,3 @@ def _check_plain(value: Any, where: str) -> None:
         return
     raise TypeError(f"{where}: expected tensors, containers, numbers or strings (weights-only), "
                     f"got {type(value).__name__}")
-
-
-def _first_line(e: BaseException) -> str:
-    lines = str(e).strip().splitlines()
-    return lines[0] if lines else type(e).__name__
-
-

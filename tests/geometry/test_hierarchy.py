@@ -176,7 +176,7 @@ class TestCache:
         elif corruption == "truncated":
             path.write_bytes(path.read_bytes()[:200])
         else:
-            arrays = h._arrays()
+            arrays = h.to_arrays()
             arrays["up_weights_0"] = arrays["up_weights_0"] * 2
             np.savez(path, **arrays)
         calls = self._count_builds(monkeypatch)
