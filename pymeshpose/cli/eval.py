@@ -2,12 +2,17 @@
 
     pymeshpose eval --checkpoint runs/lmo-1/best.pt --bop-root data --dataset lmo --out eval/lmo-1
     pymeshpose eval ... --gt-mask --gt-centroid          # the paper's Table 4 ablation
+    pymeshpose eval --checkpoint lmo --bop-root data --dataset lmo --out eval/shipped   # the shipped models
+    pymeshpose eval --detector runs/det/detector.pt --bop-root data --dataset lmo --out eval/det  # detector only
 
 Writes into --out (see :mod:`pymeshpose.eval.report`): metrics.md / metrics.csv (per object:
 ADD(-S) recall at 10% of the diameter, 2D projection recall at 5 px, AUC of ADD(-S) up to 100 mm,
 mean rotation and translation errors), results.json, the BOP results CSV
 ``pymeshpose_<dataset>-<split>.csv`` (for the BOP toolkit), accuracy_curve.png, residual_hist.png
-and pictures/ (the estimate in blue, the ground truth in green).
+and pictures/ (the estimate in blue, the ground truth in green). With ROIs from the detector
+(``--boxes detector``), or with a ``--detector`` and no ``--checkpoint``, also detector.md and
+detector.json: the detector's recall and precision per object at IoU >= 0.5 against the same
+targets (:func:`pymeshpose.train.detector.evaluate_detector`).
 """
 
 from __future__ import annotations
@@ -24,7 +29,9 @@ def _parser() -> argparse.ArgumentParser:
         description="Evaluate checkpoints on a BOP split: per-object ADD(-S), 2D projection, AUC, rotation and "
         "translation errors, self-validation; tables, BOP results CSV and pictures in --out.",
     )
-    p.add_argument("--checkpoint", nargs="+", required=True, metavar="CKPT", help="checkpoint(s), one per object")
+    p.add_argument("--checkpoint", nargs="+", metavar="CKPT",
+                   help="checkpoint(s) or release files, one per object, or a shipped model set's name (e.g. lmo); "
+                        "without it, --detector alone is evaluated")
     p.add_argument("--bop-root", required=True, metavar="ROOT", help="folder holding BOP datasets")
     p.add_argument("--dataset", required=True, metavar="NAME", help="BOP dataset name, e.g. lmo")
     p.add_argument("--split", default="test", help="split folder (default test)")
@@ -52,7 +59,9 @@ def _parser() -> argparse.ArgumentParser:
         help="ground-truth mask prior (mask_visib files; rendered from the GT poses when the split has none)",
     )
     p.add_argument("--gt-centroid", action="store_true", help="ground-truth centroid prior (projected model origin)")
-    p.add_argument("--models-dir", metavar="DIR", help="models folder (default: ROOT/NAME/models)")
+    p.add_argument("--models-dir", metavar="DIR",
+                   help="models folder (default: ROOT/NAME/models; also replaces the models release files hold, "
+                        "which must be the same meshes)")
     p.add_argument("--pictures", type=int, default=6, metavar="N", help="pictures to draw (default 6, 0: none)")
     p.add_argument("--max-images", type=int, metavar="N", help="evaluate only the first N images")
     p.add_argument("--threads", type=int, metavar="N", help="torch and native-core threads")
@@ -63,6 +72,30 @@ def _parser() -> argparse.ArgumentParser:
 def _fail(message: str) -> int:
     print(f"pymeshpose eval: error: {message}", file=sys.stderr)
     return 2
+
+
+def evaluate_detector_files(detector, bop_root, dataset: str, out, *, split: str = "test", targets="bop19",
+                            max_images: int | None = None, names: dict | None = None) -> dict:
+    """Evaluates a detector on a split's full images and writes ``detector.md`` and ``detector.json``
+    into ``out``; the result of :func:`pymeshpose.train.detector.evaluate_detector`."""
+    from pymeshpose._io import atomic_write_text
+    from pymeshpose.eval import LMO_NAMES, detection_table
+    from pymeshpose.train.detector import evaluate_detector
+
+    if targets == "bop19" and not (Path(bop_root) / dataset / "test_targets_bop19.json").is_file():
+        targets = None
+    result = evaluate_detector(detector, bop_root, dataset, split, targets=targets, max_images=max_images)
+    if names is None:
+        names = LMO_NAMES if dataset in ("lm", "lmo") else {}
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    which = {None: "every instance at least 10% visible", "bop19": "the BOP19 targets"}.get(result["targets"],
+                                                                                             result["targets"])
+    text = (f"# Detector: {dataset} {split}\n\n{result['images']} images; targets: {which}; a detection is "
+            "correct at IoU >= 0.5 with a target's visible box (score >= 0.3).\n\n" + detection_table(result, names))
+    atomic_write_text(out / "detector.md", text)
+    atomic_write_text(out / "detector.json", json.dumps(result, indent=1) + "\n")
+    return result
 
 
 def evaluate_checkpoints(
@@ -163,11 +196,22 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(f"--boxes: {boxes}: expected gt, detector or a detections file")
     if (args.gt_mask or args.gt_centroid) and boxes != "gt":
         return _fail("--gt-mask/--gt-centroid: need --boxes gt (one ROI per ground-truth target)")
+    if not args.checkpoint and not args.detector:
+        return _fail("--checkpoint: give the pose networks to evaluate, or --detector FILE alone to evaluate a detector")
     try:
         if args.threads is not None:
             pymeshpose.set_num_threads(args.threads)
+        if not args.checkpoint:
+            detector = pymeshpose.PoseEstimator.load([], detector=args.detector).detector
+            result = evaluate_detector_files(detector, args.bop_root, args.dataset, args.out, split=args.split,
+                                             targets=targets, max_images=args.max_images)
+            print((Path(args.out) / "detector.md").read_text(), end="")
+            print(f"results in {args.out}")
+            return 0
         estimator = pymeshpose.PoseEstimator.load(args.checkpoint, models_dir=args.models_dir or root / "models",
                                                   detector=args.detector)
+        if not estimator.obj_ids:
+            return _fail(f"--checkpoint: no pose network to evaluate in {' '.join(args.checkpoint)} (a detector only)")
         if boxes == "detector" and estimator.detector is None:
             return _fail("--boxes detector: the checkpoints hold no detector; give --detector FILE")
         result = evaluate_checkpoints(
@@ -188,6 +232,13 @@ def main(argv: list[str] | None = None) -> int:
     except (CheckpointError, FileNotFoundError, ValueError, TypeError) as e:
         return _fail(str(e))
     print(metrics_table(result["evaluation"]), end="")
+    if boxes == "detector":
+        try:
+            evaluate_detector_files(estimator.detector, args.bop_root, args.dataset, args.out, split=args.split,
+                                    targets=targets, max_images=args.max_images)
+        except (FileNotFoundError, ValueError) as e:
+            return _fail(str(e))
+        print((Path(args.out) / "detector.md").read_text(), end="")
     print(f"results in {args.out}")
     return 0
 

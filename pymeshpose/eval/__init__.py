@@ -6,7 +6,7 @@
 """
 
 from pymeshpose.eval.evaluate import EvalObject, Evaluation, accuracy_curve, evaluate_poses, rank_correlation
-from pymeshpose.eval.report import LMO_NAMES, PAPER_OCCLUSION_PROJ2D, metrics_table, write_report
+from pymeshpose.eval.report import LMO_NAMES, PAPER_OCCLUSION_PROJ2D, detection_table, metrics_table, write_report
 
 __all__ = [
     "EvalObject",
@@ -14,6 +14,7 @@ __all__ = [
     "LMO_NAMES",
     "PAPER_OCCLUSION_PROJ2D",
     "accuracy_curve",
+    "detection_table",
     "evaluate_poses",
     "metrics_table",
     "rank_correlation",

@@ -26,7 +26,7 @@ import numpy as np
 from pymeshpose.eval.evaluate import Evaluation, accuracy_curve
 from pymeshpose.eval.viz import plot_bars, plot_curves, save_png
 
-__all__ = ["LMO_NAMES", "PAPER_OCCLUSION_PROJ2D", "metrics_table", "write_report"]
+__all__ = ["LMO_NAMES", "PAPER_OCCLUSION_PROJ2D", "detection_table", "metrics_table", "write_report"]
 
 #: Object names of LINEMOD / LM-O by BOP obj_id.
 LMO_NAMES = {
@@ -234,3 +234,21 @@ def write_report(
     save_png(paths["curve"], accuracy_curve_image(evaluation))
     save_png(paths["histogram"], residual_histogram_image(evaluation))
     return paths
+
+
+def detection_table(result: Mapping, names: Mapping[int, str] | None = None) -> str:
+    """Markdown table of a detector evaluation (:func:`pymeshpose.train.detector.evaluate_detector`'s
+    result): per object and over all, the targets, the detections counted, the correct ones (IoU >=
+    the threshold), recall and precision in percent."""
+    names = names or {}
+    rows = ["| object | targets | detections | correct | recall [%] | precision [%] |",
+            "|---|---:|---:|---:|---:|---:|"]
+
+    def line(label: str, c: Mapping) -> str:
+        return f"| {label} | {c['gt']} | {c['det']} | {c['tp']} | {_cell(c['recall'], 'pct')} | {_cell(c['precision'], 'pct')} |"
+
+    for obj_id in sorted(result["objects"], key=int):
+        label = f"{int(obj_id)} {names.get(int(obj_id), '')}".strip()
+        rows.append(line(label, result["objects"][obj_id]))
+    rows.append(line("**all**", result["all"]))
+    return "\n".join(rows) + "\n"

@@ -195,8 +195,8 @@ class DetectionImages(torch.utils.data.Dataset):
         """The target boxes (N, 4) (x0, y0, x1, y1) pixels and their object ids (N,) of image ``index``."""
         return self._boxes_of(self.bop.image(*self.keys[index]))
 
-    def _boxes_of(self, img) -> tuple[np.ndarray, np.ndarray]:
-        boxes, ids = [], []
+    def _boxes_of(self, img, with_inst_ids: bool = False):
+        boxes, ids, inst_ids = [], [], []
         for inst in img.instances:
             if inst.obj_id not in self.obj_ids or inst.bbox_visib is None:
                 continue
@@ -206,7 +206,9 @@ class DetectionImages(torch.utils.data.Dataset):
                 continue
             boxes.append(coco_to_box(inst.bbox_visib))
             ids.append(inst.obj_id)
-        return np.array(boxes, dtype=np.float64).reshape(-1, 4), np.array(ids, dtype=np.int64)
+            inst_ids.append(inst.inst_id)
+        out = np.array(boxes, dtype=np.float64).reshape(-1, 4), np.array(ids, dtype=np.int64)
+        return (*out, np.array(inst_ids, dtype=np.int64)) if with_inst_ids else out
 
     def sample(self, index: int, rng: np.random.Generator | None) -> dict[str, torch.Tensor]:
         """Item ``index``; augmented with ``rng`` when the dataset has an augmentation."""
@@ -409,21 +411,32 @@ def export_detector(checkpoint: str | Path, out: str | Path) -> None:
 
 
 @torch.no_grad()
-def evaluate_detector(detector, bop_root, dataset: str, split: str = "test", *, score_threshold: float = 0.3,
-                      iou_threshold: float = 0.5, k: int = 20, min_visib_fract: float = 0.1,
-                      max_images: int | None = None) -> dict[str, Any]:
+def evaluate_detector(detector, bop_root, dataset: str, split: str = "test", *, targets=None,
+                      score_threshold: float = 0.3, iou_threshold: float = 0.5, k: int = 20,
+                      min_visib_fract: float = 0.1, max_images: int | None = None) -> dict[str, Any]:
     """Recall and precision of a detector on the full images of a BOP split, per object.
 
-    Each image goes through :meth:`CenterNetDetector.detect` (what ``PoseEstimator.predict`` runs);
-    the detections are matched to the visible boxes of the instances at least ``min_visib_fract``
-    visible as in validation (module docstring). A detection of an object the split does not
-    annotate in that image counts against precision.
+    Each image goes through :meth:`CenterNetDetector.detect` (what ``PoseEstimator.predict`` runs).
+    The ground truth is, with ``targets`` None, the visible boxes of the instances at least
+    ``min_visib_fract`` visible; with ``targets`` ("bop19": the dataset's test_targets_bop19.json,
+    or a targets file), the visible boxes of the targets. The detections are matched to them as in
+    validation (module docstring); a detection left unmatched that matches an annotated instance
+    which is not a target (too little of it visible) is ignored, neither right nor wrong, as BOP
+    ignores estimates of such instances; any other unmatched detection counts against precision.
 
     Returns:
-        {"objects": {obj_id: {"gt", "det", "tp", "recall", "precision"}}, "all": {...}, "images": n}.
+        {"objects": {obj_id: {"gt", "det", "tp", "recall", "precision"}}, "all": {...}, "images": n,
+        "targets": "bop19" | path | None}.
     """
+    from pymeshpose.data.bop import BopDataset
+
     ids = [int(i) for i in detector.object_ids.tolist()]
-    ds = DetectionImages(bop_root, dataset, split, ids, detector.input_size, min_visib_fract=min_visib_fract)
+    ds = DetectionImages(bop_root, dataset, split, ids, detector.input_size,
+                         min_visib_fract=0.0 if targets is not None else min_visib_fract)
+    if targets is not None:
+        chosen = BopDataset(bop_root, dataset, split, targets=targets, obj_ids=ids)
+        wanted = {(i.scene_id, i.im_id, i.inst_id) for i in chosen}
+        ds.keys = [k for k in ds.keys if k in set(chosen.image_keys)]
     counts = {i: {"gt": 0, "det": 0, "tp": 0} for i in ids}
     n = len(ds) if max_images is None else min(len(ds), int(max_images))
     device = next(detector.parameters()).device
@@ -431,18 +444,31 @@ def evaluate_detector(detector, bop_root, dataset: str, split: str = "test", *, 
         img = ds.bop.image(*ds.keys[index])
         x = torch.from_numpy(np.ascontiguousarray(img.image)).to(device).permute(2, 0, 1).float() / 255.0
         found = detector.detect(x, k=k, score_threshold=score_threshold)[0]
-        boxes, labels = ds._boxes_of(img)
-        hit = match_detections(found.boxes.cpu(), found.scores.cpu(), found.obj_ids.cpu(), torch.from_numpy(boxes),
-                               torch.from_numpy(labels), iou_threshold)
-        for o in labels.tolist():
+        boxes, labels, inst = ds._boxes_of(img, with_inst_ids=True)
+        if targets is None:
+            is_target = np.ones(len(labels), dtype=bool)
+        else:
+            is_target = np.array([(img.scene_id, img.im_id, int(j)) in wanted for j in inst], dtype=bool)
+        found_boxes, found_scores, found_ids = found.boxes.cpu(), found.scores.cpu(), found.obj_ids.cpu()
+        hit = match_detections(found_boxes, found_scores, found_ids, torch.from_numpy(boxes[is_target]),
+                               torch.from_numpy(labels[is_target]), iou_threshold)
+        ignored = torch.zeros_like(hit)
+        if (~is_target).any() and (~hit).any():
+            rest = ~hit
+            ignored[rest] = match_detections(found_boxes[rest], found_scores[rest], found_ids[rest],
+                                             torch.from_numpy(boxes[~is_target]),
+                                             torch.from_numpy(labels[~is_target]), iou_threshold)
+        for o in labels[is_target].tolist():
             counts[o]["gt"] += 1
-        for o, h in zip(found.obj_ids.tolist(), hit.tolist()):
-            counts[o]["det"] += 1
-            counts[o]["tp"] += int(h)
+        for o, h, skip in zip(found_ids.tolist(), hit.tolist(), ignored.tolist()):
+            if not skip:
+                counts[o]["det"] += 1
+                counts[o]["tp"] += int(h)
 
     def rates(c: dict) -> dict:
         return {**c, "recall": c["tp"] / c["gt"] if c["gt"] else float("nan"),
                 "precision": c["tp"] / c["det"] if c["det"] else float("nan")}
 
     total = {key: sum(c[key] for c in counts.values()) for key in ("gt", "det", "tp")}
-    return {"objects": {o: rates(c) for o, c in counts.items()}, "all": rates(total), "images": n}
+    return {"objects": {o: rates(c) for o, c in counts.items()}, "all": rates(total), "images": n,
+            "targets": None if targets is None else str(targets)}
