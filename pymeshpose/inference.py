@@ -386,7 +386,18 @@ class PoseEstimator:
         * A release file (``pymeshpose export``, :mod:`pymeshpose.models.release`): holds the
           network, its mesh hierarchy and the object's model, so no models folder is needed; a
           model given by ``objects`` or ``models_dir`` replaces the stored one and must be the same
-          mesh. A detector release among the files is the estimator's detector.
+          mesh (the content hash recorded at export). A detector release among the files is the
+          estimator's detector.
+        * A release without the mesh (``pymeshpose export --no-mesh``, as the shipped sets are)
+          loaded with no model given: the object model is the network's output mesh (level 0 of
+          its hierarchy, about ``mesh_vertices`` vertices, mm, model frame, no colours) with the
+          stored diameter and symmetries. The network's outputs (``Pose.mesh``, mask, heatmap,
+          centroid, residual), R and the score (from the diameter) are those of the full model;
+          t differs in length only, along the same ray, because the distance is lifted with the
+          output mesh's convex hull instead of the full model's (relative difference of the
+          projected box, hence of the distance, below 1% for the LM-O objects; docs/usage.md).
+          ``object(obj_id)`` is then that mesh, so metrics and pictures computed from it use it:
+          give ``models_dir`` (``pymeshpose eval`` does) where they should use the full model.
         * The name of a model set shipped in the package (``"lmo"``: the release files in
           ``pymeshpose/weights/lmo/``, pose networks ``obj_XXXXXX.pt`` and ``detector.pt``): a
           string that names no existing path and has no folder separator or file extension
@@ -397,7 +408,7 @@ class PoseEstimator:
             checkpoints: a checkpoint or release path or a shipped set's name, or several (one per object).
             objects: optional {obj_id: ObjectModel}; else each model is read from ``models_dir``, or
                 from ``<bop_root>/<dataset>/models`` of the checkpoint's config (release files: the
-                model they hold).
+                model they hold, or for a release without it the network's output mesh).
             models_dir: a BOP models folder holding ``obj_{obj_id:06d}.ply`` (and models_info.json).
             detector: a CenterNetDetector, or a file holding a ``"detector"`` entry
                 ({"object_ids", "input_size", "state_dict"}, optionally "widths" and "head_channels";

@@ -20,12 +20,14 @@ A pose network (:func:`export_pose_release`, from a ``pymeshpose train`` checkpo
                      in float32 and the integer buffers as trained
     hierarchy        dict, :meth:`pymeshpose.geometry.hierarchy.MeshHierarchy.to_arrays` (tensors,
                      integers as int32): the network is rebuilt from it without decimating the mesh
-    object           dict, the object model: vertices (V, 3) mm, model frame (float32 where that is
-                     exact, as for the float PLY files of BOP, else float64), faces (F, 3) int32,
-                     colors (V, 3) uint8 or None, diameter (mm), symmetries_discrete (S, 4, 4) and
-                     symmetries_continuous (as :class:`pymeshpose.data.objects.ObjectModel` has
-                     them), mesh_hash (:meth:`ObjectModel.content_hash`); no normals (an
-                     ObjectModel computes them from the faces)
+    object           dict, the object model: mesh_included (bool; a file without the key has the
+                     mesh), diameter (mm), symmetries_discrete (S, 4, 4) and symmetries_continuous
+                     (as :class:`pymeshpose.data.objects.ObjectModel` has them), mesh_hash
+                     (:meth:`ObjectModel.content_hash` of the full model the network was exported
+                     with), and with mesh_included: vertices (V, 3) mm, model frame (float32 where
+                     that is exact, as for the float PLY files of BOP, else float64), faces (F, 3)
+                     int32, colors (V, 3) uint8 or None; no normals (an ObjectModel computes them
+                     from the faces)
     detector         optional, a detector entry (below), when the checkpoint held one
 
 A detector (:func:`export_detector_release`, from a detector file or a detector training checkpoint):
@@ -40,6 +42,16 @@ value beyond float16's range (65504) stays float32. :func:`load_release` casts t
 as they are loaded into the network. The mesh and the hierarchy give inference the same network,
 convex hull (for the distance) and model (for pictures and metrics) as the training checkpoint and
 the dataset's PLY did, so a release loads with no dataset on disk.
+
+A release without the mesh (``export_pose_release(..., include_mesh=False)``, ``pymeshpose export
+--no-mesh``: for files shipped in the repository, which must not copy a dataset's models) stores
+no vertex, face or colour of the object's model, only its diameter, symmetries and mesh_hash. Its
+object model is then the network's own output mesh, level 0 of the hierarchy (the model decimated
+to ``mesh_vertices`` vertices, in mm, model frame; no colours), with the stored diameter and
+symmetries: the network, its outputs and the score are the same, and R too; t differs because the
+distance is lifted with that mesh's convex hull instead of the full model's (see
+:meth:`pymeshpose.PoseEstimator.load`). A model given at load time (``objects=`` /
+``models_dir=``) replaces it and must still have the recorded mesh_hash.
 
 Shipped model sets: the folders under :data:`WEIGHTS_ROOT` (``pymeshpose/weights/<name>/``), each
 holding release files ``obj_XXXXXX.pt`` (pose networks) and optionally ``detector.pt``;
@@ -115,10 +127,14 @@ class PoseRelease:
         network: the :class:`MeshPoseNet`, float32 weights, eval mode, not fused; on the CPU
             (:func:`load_release`: on its ``device``).
         hierarchy: its :class:`MeshHierarchy` (level 0: the output mesh).
-        object: the object model stored in the file (mm, model frame).
-        mesh_hash: :meth:`ObjectModel.content_hash` of the mesh the network was exported with.
+        object: the object model stored in the file (mm, model frame); for a release without the
+            mesh (``mesh_included`` False), the hierarchy's level-0 mesh with the stored diameter
+            and symmetries, and no colours.
+        mesh_hash: :meth:`ObjectModel.content_hash` of the full model the network was exported
+            with (that of ``object`` only when the mesh is included).
         detector: a detector entry (float32 state_dict), or None.
         precision: "float16" or "float32", the learned tensors' dtype in the file.
+        mesh_included: whether the file holds the object's full model.
     """
 
     path: Path
@@ -131,6 +147,7 @@ class PoseRelease:
     mesh_hash: str
     detector: dict | None
     precision: str
+    mesh_included: bool
 
 
 @dataclass(frozen=True, eq=False)
@@ -214,7 +231,8 @@ def release_from_state(state: Any, path: str | os.PathLike) -> PoseRelease | Det
             return DetectorRelease(path=path, detector=entry, precision=precision)
         obj_id = int(state["obj_id"])
         hierarchy = MeshHierarchy.from_arrays(_unpack_arrays(state["hierarchy"]))
-        model = _object_from_entry(state["object"], obj_id, f"{path} (object {obj_id})")
+        mesh_included = bool(state["object"].get("mesh_included", True))
+        model = _object_from_entry(state["object"], obj_id, hierarchy, path)
         mesh_hash = str(state["object"]["mesh_hash"])
         config = dict(state["config"])
         fingerprint = str(state["fingerprint"])
@@ -223,7 +241,7 @@ def release_from_state(state: Any, path: str | os.PathLike) -> PoseRelease | Det
         if hierarchy.key != fingerprint:
             raise CheckpointError(f"{path}: the stored mesh hierarchy {hierarchy.key[:12]}... is not the one the "
                                   f"network was trained on ({fingerprint[:12]}...)")
-        if model.content_hash() != mesh_hash:
+        if mesh_included and model.content_hash() != mesh_hash:
             raise CheckpointError(f"{path}: the stored mesh of object {obj_id} is corrupt (its hash differs from "
                                   "the one recorded at export)")
         network = _network(hierarchy, model.diameter, config, weights, path)
@@ -234,7 +252,7 @@ def release_from_state(state: Any, path: str | os.PathLike) -> PoseRelease | Det
                               f"{_first_line(e)})") from None
     return PoseRelease(path=path, obj_id=obj_id, config=config, fingerprint=fingerprint, network=network,
                        hierarchy=hierarchy, object=model, mesh_hash=mesh_hash, detector=detector,
-                       precision=precision)
+                       precision=precision, mesh_included=mesh_included)
 
 
 def build_detector(entry: Mapping[str, Any], path: str | os.PathLike) -> CenterNetDetector:
@@ -266,6 +284,7 @@ def export_pose_release(
     *,
     models_dir: str | os.PathLike | None = None,
     half: bool = True,
+    include_mesh: bool = True,
 ) -> Path:
     """Writes the release file of a pose network's training checkpoint, atomically.
 
@@ -279,6 +298,11 @@ def export_pose_release(
         models_dir: a BOP models folder; None: the training dataset's.
         half: store the learned tensors as float16 (about half the size); False keeps float32,
             and the release then predicts exactly what the checkpoint does.
+        include_mesh: store the object's full model (vertices, faces, colours). False stores only
+            its diameter, symmetries and content hash (module docstring): for files shipped in
+            the repository, which must not copy a dataset's models. The network's own mesh
+            hierarchy is stored either way; level 0 is the model decimated to the config's
+            ``mesh_vertices``, or the model itself (cleaned) when it has no more vertices.
 
     Returns:
         ``out_path`` as a Path.
@@ -325,7 +349,7 @@ def export_pose_release(
         "config": dict(config),
         "model": _compact_weights(state["model"], network, half),
         "hierarchy": _pack_arrays(hierarchy.to_arrays()),
-        "object": _object_entry(model),
+        "object": _object_entry(model, include_mesh),
     }
     if isinstance(state.get("detector"), Mapping):
         payload["detector"] = _detector_entry(state["detector"], path, half)
@@ -491,28 +515,42 @@ def _detector_entry(entry: Mapping[str, Any], path, half: bool) -> dict[str, Any
     return out
 
 
-def _object_entry(model: ObjectModel) -> dict[str, Any]:
-    v = np.asarray(model.vertices, dtype=np.float64)
-    v32 = v.astype(np.float32)
-    exact = np.array_equal(v32.astype(np.float64), v)
-    return {
-        "vertices": torch.from_numpy(v32 if exact else v.copy()),
-        "faces": torch.from_numpy(_small_ints(np.asarray(model.faces))),
-        "colors": None if model.colors is None else torch.from_numpy(np.array(model.colors, dtype=np.uint8)),
+def _object_entry(model: ObjectModel, include_mesh: bool) -> dict[str, Any]:
+    entry: dict[str, Any] = {
+        "mesh_included": bool(include_mesh),
         "diameter": float(model.diameter),
         "symmetries_discrete": torch.from_numpy(np.array(model.symmetries_discrete, dtype=np.float64)),
         "symmetries_continuous": [{k: torch.from_numpy(np.array(a, dtype=np.float64)) for k, a in s.items()}
                                   for s in model.symmetries_continuous],
         "mesh_hash": model.content_hash(),
     }
+    if include_mesh:
+        v = np.asarray(model.vertices, dtype=np.float64)
+        v32 = v.astype(np.float32)
+        exact = np.array_equal(v32.astype(np.float64), v)
+        entry["vertices"] = torch.from_numpy(v32 if exact else v.copy())
+        entry["faces"] = torch.from_numpy(_small_ints(np.asarray(model.faces)))
+        entry["colors"] = None if model.colors is None else torch.from_numpy(np.array(model.colors, dtype=np.uint8))
+    return entry
 
 
-def _object_from_entry(entry: Mapping[str, Any], obj_id: int, source: str) -> ObjectModel:
-    colors = entry["colors"]
+def _object_from_entry(entry: Mapping[str, Any], obj_id: int, hierarchy: MeshHierarchy, path: Path) -> ObjectModel:
+    """The release's object model: the stored one, or (no mesh stored) the hierarchy's level 0 with the
+    stored diameter and symmetries."""
+    if entry.get("mesh_included", True):
+        vertices = entry["vertices"].numpy().astype(np.float64)
+        faces = entry["faces"].numpy().astype(np.int64)
+        colors = None if entry["colors"] is None else entry["colors"].numpy()
+        source = f"{path} (object {obj_id})"
+    else:
+        vertices = hierarchy.vertices[0].numpy().astype(np.float64)
+        faces = hierarchy.faces[0].numpy().astype(np.int64)
+        colors = None
+        source = f"{path} (object {obj_id}, no mesh stored: the network's {len(vertices)}-vertex output mesh)"
     return ObjectModel(
-        entry["vertices"].numpy().astype(np.float64),
-        entry["faces"].numpy().astype(np.int64),
-        colors=None if colors is None else colors.numpy(),
+        vertices,
+        faces,
+        colors=colors,
         obj_id=obj_id,
         diameter=float(entry["diameter"]),
         symmetries_discrete=entry["symmetries_discrete"].numpy(),

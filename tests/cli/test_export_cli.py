@@ -25,7 +25,7 @@ def detector_file(tmp_path_factory):
 def test_help_and_dispatch(capfd):
     assert export.main(["--help"]) == 0
     out = capfd.readouterr().out
-    assert "--checkpoint" in out and "--detector" in out and "--full-precision" in out
+    assert "--checkpoint" in out and "--detector" in out and "--full-precision" in out and "--no-mesh" in out
     assert cli_main.main(["--help"]) == 0
     assert "export" in capfd.readouterr().out
     assert cli_main.main(["export", "--help"]) == 0
@@ -46,6 +46,21 @@ def test_export_a_pose_network(tiny_dataset, tiny_checkpoint, tmp_path, capfd):
     assert out.stat().st_size < full.stat().st_size
 
 
+def test_export_without_the_mesh(tiny_dataset, tiny_checkpoint, tmp_path, capfd):
+    from pymeshpose.data.objects import ObjectModel
+
+    out = tmp_path / "obj_000001.pt"
+    assert export.main(["--checkpoint", str(tiny_checkpoint), "--out", str(out), "--no-mesh"]) == 0
+    printed = capfd.readouterr().out
+    assert re.search(r"MB \(float16 weights, no copy of the object's mesh;", printed), printed
+    entry = torch.load(out, weights_only=True)["object"]
+    assert entry["mesh_included"] is False and not {"vertices", "faces", "colors"} & set(entry)
+    loaded = release.load_release(out)
+    model = ObjectModel.from_bop(tiny_dataset / "demo" / "models", 1)
+    assert not loaded.mesh_included and loaded.mesh_hash == model.content_hash()
+    assert loaded.object.num_vertices == loaded.hierarchy.num_vertices[0] < model.num_vertices
+
+
 def test_export_a_detector(detector_file, tmp_path, capfd):
     out = tmp_path / "detector.pt"
     assert export.main(["--detector", str(detector_file), "--out", str(out)]) == 0
@@ -59,6 +74,7 @@ def test_export_a_detector(detector_file, tmp_path, capfd):
         (["--checkpoint", "nope.pt", "--out", "x.pt"], "nope.pt: no such checkpoint file"),
         (["--detector", "nope.pt", "--out", "x.pt"], "nope.pt: no such checkpoint file"),
         (["--detector", "d.pt", "--models-dir", "m", "--out", "x.pt"], "--models-dir: only with --checkpoint"),
+        (["--detector", "d.pt", "--no-mesh", "--out", "x.pt"], "--no-mesh: only with --checkpoint"),
         (["--out", "x.pt"], "one of the arguments --checkpoint --detector is required"),
         (["--checkpoint", "a.pt", "--detector", "b.pt", "--out", "x.pt"], "not allowed with argument"),
         (["--checkpoint", "a.pt"], "required: --out"),

@@ -69,6 +69,24 @@ def releases(checkpoint, tmp_path_factory) -> dict[bool, Path]:
     return {half: export_pose_release(checkpoint, out / f"half_{half}.pt", half=half) for half in (True, False)}
 
 
+@pytest.fixture(scope="module")
+def bare(checkpoint, tmp_path_factory) -> Path:
+    """The float16 release of ``checkpoint`` without the object's mesh."""
+    return export_pose_release(checkpoint, tmp_path_factory.mktemp("bare") / "bare.pt", include_mesh=False)
+
+
+def _tensors(value, where: str = ""):
+    """(where, tensor) of every tensor in a release file's nested dicts and lists."""
+    if torch.is_tensor(value):
+        yield where, value
+    elif isinstance(value, dict):
+        for k, v in value.items():
+            yield from _tensors(v, f"{where}/{k}")
+    elif isinstance(value, (list, tuple)):
+        for k, v in enumerate(value):
+            yield from _tensors(v, f"{where}/{k}")
+
+
 def _detector_file(path: Path, seed: int = 0) -> Path:
     """A detector file as ``pymeshpose train --detector`` writes it (fresh weights, trained-looking BN stats)."""
     torch.manual_seed(seed)
@@ -119,6 +137,7 @@ class TestPoseRelease:
         assert set(state) == {"format", "release_version", "kind", "precision", "obj_id", "fingerprint", "config",
                               "model", "hierarchy", "object"}
         assert state["format"] == RELEASE_FORMAT and state["kind"] == "pose" and state["precision"] == "float16"
+        assert state["object"]["mesh_included"] is True
         trained = torch.load(checkpoint, weights_only=True)
         assert state["fingerprint"] == trained["fingerprint"] and state["config"] == trained["config"]
         weights = state["model"]
@@ -142,6 +161,7 @@ class TestPoseRelease:
         shutil.rmtree(tmp_path / "models")
         loaded = load_release(path)
         assert isinstance(loaded, PoseRelease) and loaded.obj_id == 1 and loaded.precision == "float16"
+        assert loaded.mesh_included and loaded.mesh_hash == original.content_hash()
         model = loaded.object
         np.testing.assert_array_equal(model.vertices, original.vertices)
         np.testing.assert_array_equal(model.faces, original.faces)
@@ -177,6 +197,14 @@ class TestPoseRelease:
         np.testing.assert_array_equal(model.symmetries_discrete, original.symmetries_discrete)
         np.testing.assert_array_equal(model.symmetries, original.symmetries)
         assert model.is_symmetric and len(model.symmetries_continuous) == 1
+        # without the mesh: the same diameter and symmetries on the level-0 mesh
+        bare = load_release(export_pose_release(ckpt, tmp_path / "sym_bare.pt", include_mesh=False)).object
+        assert bare.num_vertices < original.num_vertices and bare.diameter == original.diameter
+        np.testing.assert_array_equal(bare.symmetries_discrete, original.symmetries_discrete)
+        for got, expected in zip(bare.symmetries_continuous, original.symmetries_continuous, strict=True):
+            np.testing.assert_array_equal(got["axis"], expected["axis"])
+            np.testing.assert_array_equal(got["offset"], expected["offset"])
+        np.testing.assert_array_equal(bare.symmetries, original.symmetries)
 
     def test_a_given_model_must_be_the_exported_mesh(self, dataset, releases):
         box = trimesh.creation.box(extents=(30, 40, 50)).subdivide()
@@ -187,6 +215,73 @@ class TestPoseRelease:
         assert est.object(1).source.endswith("obj_000001.ply")  # the dataset's model, as eval uses
         with pytest.raises(FileNotFoundError, match="obj_000001.ply"):
             PoseEstimator.load(releases[True], models_dir=dataset)
+
+    def test_a_release_without_the_mesh_holds_no_copy_of_it(self, dataset, releases, bare):
+        original = ObjectModel.from_bop(dataset / "demo" / "models", 1)
+        full_rows = {original.num_vertices, original.num_faces}
+        state = torch.load(bare, weights_only=True)
+        entry = state["object"]
+        assert set(entry) == {"mesh_included", "diameter", "symmetries_discrete", "symmetries_continuous",
+                              "mesh_hash"}
+        assert entry["mesh_included"] is False and entry["mesh_hash"] == original.content_hash()
+        assert entry["diameter"] == original.diameter
+        assert original.num_vertices > state["hierarchy"]["vertices_0"].shape[0]  # the check below means something
+        for where, t in _tensors(state):
+            assert t.dim() == 0 or t.shape[0] not in full_rows, (where, tuple(t.shape))
+        # the full release holds the model: the same walk finds it there
+        with_mesh = dict(_tensors(torch.load(releases[True], weights_only=True)))
+        assert with_mesh["/object/vertices"].shape == (original.num_vertices, 3)
+        assert bare.stat().st_size < releases[True].stat().st_size
+
+    def test_a_release_without_the_mesh_loads_alone(self, dataset, releases, bare, image, tmp_path):
+        shutil.copy(bare, tmp_path / "ape.pt")  # no models folder beside it, none given
+        loaded = load_release(tmp_path / "ape.pt")
+        original = ObjectModel.from_bop(dataset / "demo" / "models", 1)
+        assert not loaded.mesh_included and loaded.mesh_hash == original.content_hash()
+        model = loaded.object
+        np.testing.assert_array_equal(model.vertices, loaded.hierarchy.vertices[0].numpy())
+        np.testing.assert_array_equal(model.faces, loaded.hierarchy.faces[0].numpy())
+        assert model.colors is None and model.obj_id == 1 and "no mesh stored" in model.source
+        # the stored diameter, not the level-0 mesh's own
+        assert model.diameter == original.diameter
+        np.testing.assert_array_equal(model.symmetries, original.symmetries)
+        est = PoseEstimator.load(tmp_path / "ape.pt")
+        full = PoseEstimator.load(releases[True])
+        # the network's canonical mesh is that mesh in float32
+        np.testing.assert_allclose(est.object(1).vertices, est.mesh_vertices(1), rtol=0, atol=1e-5)
+        np.testing.assert_array_equal(est.mesh_faces(1), full.mesh_faces(1))
+        got, expected = est.predict(image, K, DETECTIONS), full.predict(image, K, DETECTIONS)
+        assert len(got) == len(expected) == 2
+        for a, b in zip(expected, got):
+            # the network and R do not depend on the model; t is lifted with the level-0 mesh's hull
+            for name in ("R", "R_allo", "mesh", "mask", "heatmap", "centroid"):
+                np.testing.assert_array_equal(getattr(b, name), getattr(a, name), err_msg=name)
+            assert a.residual == b.residual and a.score == b.score
+            np.testing.assert_allclose(b.t / np.linalg.norm(b.t), a.t / np.linalg.norm(a.t), atol=1e-12)
+            assert np.linalg.norm(b.t - a.t) < 0.02 * np.linalg.norm(a.t)
+
+    def test_a_release_without_the_mesh_with_models_dir(self, dataset, releases, bare, image):
+        est = PoseEstimator.load(bare, models_dir=dataset / "demo" / "models")
+        assert est.object(1).source.endswith("obj_000001.ply") and est.object(1).colors is not None
+        # the same float16 weights and the same model as the full release: the same poses
+        expected = PoseEstimator.load(releases[True]).predict(image, K, DETECTIONS)
+        got = est.predict(image, K, DETECTIONS)
+        assert len(got) == len(expected) == 2
+        for a, b in zip(expected, got):
+            for name in ("R", "t", "mesh", "mask", "centroid"):
+                np.testing.assert_array_equal(getattr(b, name), getattr(a, name), err_msg=name)
+            assert a.score == b.score
+
+    def test_a_release_without_the_mesh_checks_a_given_model(self, dataset, bare):
+        box = trimesh.creation.box(extents=(30, 40, 50)).subdivide()
+        with pytest.raises(CheckpointError, match=r"bare.pt: exported with another mesh of object 1"):
+            PoseEstimator.load(bare, objects={1: ObjectModel(box.vertices, box.faces, obj_id=1)})
+        # the hash is the full model's: not even the network's own output mesh passes for it
+        level0 = load_release(bare).object
+        with pytest.raises(CheckpointError, match=r"bare.pt: exported with another mesh of object 1"):
+            PoseEstimator.load(bare, objects={1: ObjectModel(level0.vertices, level0.faces, obj_id=1)})
+        original = ObjectModel.from_bop(dataset / "demo" / "models", 1)
+        assert PoseEstimator.load(bare, objects={1: original}).object(1) is original
 
     def test_bad_files_name_the_file(self, checkpoint, releases, tmp_path):
         good = releases[True]
