@@ -410,7 +410,8 @@ class PoseEstimator:
                 from ``<bop_root>/<dataset>/models`` of the checkpoint's config (release files: the
                 model they hold, or for a release without it the network's output mesh).
             models_dir: a BOP models folder holding ``obj_{obj_id:06d}.ply`` (and models_info.json).
-            detector: a CenterNetDetector, or a file holding a ``"detector"`` entry
+            detector: a CenterNetDetector, a shipped set's name (its ``detector.pt``), or a file
+                holding a ``"detector"`` entry
                 ({"object_ids", "input_size", "state_dict"}, optionally "widths" and "head_channels";
                 a detector file or a detector release); None: the first checkpoint, release or
                 shipped set with a detector, if any.
@@ -484,6 +485,11 @@ class PoseEstimator:
                 detector_state = (path, own_detector)
         if detector is None and detector_state is None and shipped_detector is not None:
             detector = shipped_detector
+        if isinstance(detector, str) and rel.is_set_name(detector):
+            _, shipped = rel.resolve_checkpoints(detector)
+            if shipped is None:
+                raise ValueError(f"detector: the shipped model set {detector!r} holds no detector")
+            detector = shipped
         if isinstance(detector, (str, Path)):
             det = rel.read_weights_file(detector)
             if rel.is_release(det):

@@ -52,7 +52,8 @@ def _parser() -> argparse.ArgumentParser:
         "checkpoint's), or a BOP detections JSON file",
     )
     p.add_argument("--detector", metavar="FILE",
-                   help="a trained detector (pymeshpose train --detector's RUN_DIR/detector.pt) for --boxes detector")
+                   help="a trained detector (pymeshpose train --detector's RUN_DIR/detector.pt, a release, or a shipped "
+                        "set's name, e.g. lmo) for --boxes detector, or alone")
     p.add_argument(
         "--gt-mask",
         action="store_true",

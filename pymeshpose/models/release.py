@@ -89,6 +89,7 @@ __all__ = [
     "export_detector_release",
     "export_pose_release",
     "is_release",
+    "is_set_name",
     "load_release",
     "read_weights_file",
     "release_from_state",
@@ -429,7 +430,7 @@ def resolve_checkpoints(checkpoints) -> tuple[list[Path], Path | None]:
     paths: list[Path] = []
     detector = None
     for item in items:
-        if not _is_set_name(item):
+        if not is_set_name(item):
             paths.append(Path(item))
             continue
         available = shipped_sets()
@@ -448,7 +449,8 @@ def resolve_checkpoints(checkpoints) -> tuple[list[Path], Path | None]:
     return paths, detector
 
 
-def _is_set_name(item) -> bool:
+def is_set_name(item) -> bool:
+    """Whether ``item`` is read as a shipped set's name (:func:`resolve_checkpoints`' rule)."""
     if not isinstance(item, str) or not item or os.path.exists(item):
         return False
     return "/" not in item and os.sep not in item and not Path(item).suffix
