@@ -289,10 +289,9 @@ def run_demo(
         val_fraction=0.0,
         lambda_m=DEMO_LAMBDA_M,
         # A few minutes of training: the settings its figures were measured with (constant rate, the
-        # paper's lambda_p, the paper's colour jitter); the strong recipe pays off over longer runs.
+        # paper's lambda_p).
         lambda_p=5.0,
         lr_step=0,
-        augment_recipe="basic",
         seed=seed,
         workers=0,
         progress=progress,

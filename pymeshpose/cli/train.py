@@ -71,7 +71,7 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--val-every", type=int, metavar="N", help="validate every N epochs and after the last (default 1)")
     t.add_argument("--no-augment", dest="augment", action="store_false", help="no photometric augmentation")
     t.add_argument("--augment-recipe", choices=("strong", "basic"),
-                   help="photometric augmentation: strong (sim-to-real, default) or basic (the paper's HSV jitter)")
+                   help="photometric augmentation: basic (the paper's HSV jitter, default) or strong (sim-to-real)")
     r = p.add_argument_group("runtime")
     r.add_argument("--device", choices=("cpu", "cuda"), help="compute device (default cpu)")
     r.add_argument("--workers", type=int, metavar="N", help="data-loading worker processes (default 0)")

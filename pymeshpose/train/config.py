@@ -7,8 +7,8 @@ lambda_p), lambda_v = lambda_e = lambda_l = 1 inside L_g. On CPU training from s
 those settings fail (docs/usage.md, training notes): the defaults here are the recipe that trained
 LM-O's ape to the paper's 2D-projection recall on the real test images: Adam at 1e-3 for 25 epochs,
 then x0.3 every 25 (75 epochs), lambda_m = 1000 (the mask BCE is a per-pixel mean, the centroid
-loss a per-pixel sum), lambda_p = 0.5 ramped in over 2 epochs, and the strong photometric
-augmentation.
+loss a per-pixel sum), lambda_p = 0.5 ramped in over 2 epochs, and the basic photometric
+augmentation that run had.
 """
 
 from __future__ import annotations
@@ -60,8 +60,9 @@ class TrainConfig:
         mesh_levels: number of hierarchy levels (the GraphCNN upsamples from the coarsest).
         mesh_factor: vertex ratio between consecutive levels.
         augment: photometric augmentation of the training crops.
-        augment_recipe: which one (:func:`pymeshpose.data.augment.make_augment`): ``"strong"``
-            (the sim-to-real recipe, default) or ``"basic"`` (the paper's HSV jitter and noise).
+        augment_recipe: which one (:func:`pymeshpose.data.augment.make_augment`): ``"basic"``
+            (the paper's HSV jitter, blur and noise; default) or ``"strong"`` (the GDR-Net /
+            CosyPose sim-to-real recipe, which has not yet measured better on real images).
         add_threshold: ADD(-S) correctness threshold as a fraction of the object diameter.
         proj_threshold: 2D projection correctness threshold, pixels.
         seed: seeds model initialisation, data order, augmentation and the validation split.
@@ -99,7 +100,7 @@ class TrainConfig:
     mesh_levels: int = 3
     mesh_factor: int = 4
     augment: bool = True
-    augment_recipe: str = "strong"
+    augment_recipe: str = "basic"
     add_threshold: float = 0.1
     proj_threshold: float = 5.0
     seed: int = 0

@@ -56,7 +56,8 @@ class DetectorConfig:
         input_width, input_height: the network's input size (multiples of 8; images are resized).
         min_visib_fract: instances less visible than this are not targets.
         augment: photometric augmentation of the training images.
-        augment_recipe: which one, as :class:`pymeshpose.train.TrainConfig`'s (default ``"strong"``).
+        augment_recipe: which one, as :class:`pymeshpose.train.TrainConfig`'s (default ``"basic"``: on
+            the real LM-O images it found 27% of the targets after 8 epochs, the strong one 14%).
         score_threshold, iou_threshold: of the validation's matching (module docstring).
         seed, checkpoint_every, val_every, device, workers, progress: as for the pose network.
     """
@@ -78,7 +79,7 @@ class DetectorConfig:
     input_height: int = 240
     min_visib_fract: float = 0.1
     augment: bool = True
-    augment_recipe: str = "strong"
+    augment_recipe: str = "basic"
     score_threshold: float = 0.3
     iou_threshold: float = 0.5
     seed: int = 0

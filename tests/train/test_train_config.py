@@ -11,7 +11,7 @@ def test_defaults_are_the_recipe_that_trains_on_synthetic_images():
     assert (c.lr, c.batch_size, c.epochs, c.lr_step, c.lr_gamma) == (1e-3, 8, 75, 25, 0.3)
     assert (c.lambda_s, c.lambda_g, c.lambda_p, c.lambda_m) == (1.0, 1.0, 0.5, 1000.0)
     assert (c.lambda_v, c.lambda_e, c.lambda_l) == (1.0, 1.0, 1.0)
-    assert c.augment and c.augment_recipe == "strong"
+    assert c.augment and c.augment_recipe == "basic"
 
 
 def test_unknown_augment_recipe_is_refused():
