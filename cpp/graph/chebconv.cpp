@@ -583,7 +583,11 @@ void cheb_conv_backward_output_space(const CsrView<T>& lap, int64_t nb, int64_t 
 #pragma omp barrier
     } else if (gx || gw) {
       chebyshev_terms(lt, nv, fout, nk, gy, fout, sp, own.begin, own.end);  // S_1 .. S_{K-1}
-      // Only this thread's rows of S enter its products: no barrier needed.
+      // grad_x's products read only this thread's rows of S, but grad_W's fixed row blocks are not
+      // this thread's rows: they read rows of S that other threads wrote.
+      if (gw) {
+#pragma omp barrier
+      }
     }
     if (gx)
       product_rows(n, gy + own.begin * fout, fout, fout, sp + own.begin * ks, ks, *wt,
