@@ -29,16 +29,20 @@ def test_split_by_image_bounds():
 
 # -- the real task on a small synthetic LM-O set -------------------------------------------------
 
+# The loss weights and schedule these short runs were tuned with (the paper's lambda_p and lambda_m, a
+# constant rate): the defaults are the recipe for full-length runs.
 SMALL = dict(dataset="lmo", obj_id=1, roi_size=64, mesh_vertices=128, mesh_levels=2, val_fraction=0.5,
-             batch_size=4, progress=False)
+             batch_size=4, progress=False, lambda_p=5.0, lambda_m=1.0, lr_step=0)
 
 
 @pytest.fixture(scope="session")
 def synth_root(tmp_path_factory, shared_data):
-    from pymeshpose.data.synth import synthesize
+    from pymeshpose.data.synth import PoseRanges, synthesize
 
     root = tmp_path_factory.mktemp("synth")
-    synthesize(shared_data, "lmo", [1], root, 12, seed=0, workers=1, progress=False)
+    # the poses these tests' thresholds were measured on (a fixed training set, not a prior)
+    poses = PoseRanges(distance=(600.0, 1200.0), elevation_deg=(0.0, 85.0), inplane_deg=(-60.0, 60.0))
+    synthesize(shared_data, "lmo", [1], root, 12, seed=0, workers=1, poses=poses, progress=False)
     return root
 
 
