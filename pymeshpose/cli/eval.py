@@ -127,6 +127,7 @@ def evaluate_checkpoints(
     """
     from pymeshpose.data.bop import save_bop_results
     from pymeshpose.eval import EvalObject, LMO_NAMES, PAPER_OCCLUSION_PROJ2D, evaluate_poses, write_report
+    from pymeshpose.eval.report import LMO_REFERENCES
     from pymeshpose.eval.run import bop_results_rows, run_evaluation, timing_summary, write_pictures
 
     out = Path(out)
@@ -164,7 +165,8 @@ def evaluate_checkpoints(
     )
     paper = PAPER_OCCLUSION_PROJ2D if dataset == "lmo" else None
     files = write_report(
-        evaluation, out, title=title or f"pymeshpose evaluation: {dataset} {split}", paper=paper, notes=text
+        evaluation, out, title=title or f"pymeshpose evaluation: {dataset} {split}", paper=paper, notes=text,
+        references=LMO_REFERENCES if dataset == "lmo" else None,
     )
     bop_csv = out / f"pymeshpose_{dataset}-{split}.csv"
     save_bop_results(bop_csv, bop_results_rows(run))

@@ -26,7 +26,16 @@ import numpy as np
 from pymeshpose.eval.evaluate import Evaluation, accuracy_curve
 from pymeshpose.eval.viz import plot_bars, plot_curves, save_png
 
-__all__ = ["LMO_NAMES", "PAPER_OCCLUSION_PROJ2D", "detection_table", "metrics_table", "write_report"]
+__all__ = [
+    "GDRNET_PBR_ADDS",
+    "GDRNET_PBR_PROJ2D",
+    "LMO_NAMES",
+    "LMO_REFERENCES",
+    "PAPER_OCCLUSION_PROJ2D",
+    "detection_table",
+    "metrics_table",
+    "write_report",
+]
 
 #: Object names of LINEMOD / LM-O by BOP obj_id.
 LMO_NAMES = {
@@ -46,6 +55,16 @@ LMO_NAMES = {
 }
 #: The paper's Table 3: 2D projection accuracy (%) on OCCLUSION (LM-O), by BOP obj_id.
 PAPER_OCCLUSION_PROJ2D = {1: 42.50, 5: 30.72, 6: 22.32, 8: 44.89, 9: 16.80, 10: 15.57, 11: 4.28, 12: 57.5}
+#: GDR-Net (Wang et al., CVPR 2021) trained on BOP's PBR renders only, LM-O, by BOP obj_id (%): its
+#: authors' per-object models, ImageNet-pretrained backbone, YOLOv4 boxes. 2D projection < 5 px and
+#: ADD(-S) < 10% of the diameter: the synthetic-only state of the art to compare with.
+GDRNET_PBR_PROJ2D = {1: 72.4, 5: 93.8, 6: 80.4, 8: 79.6, 9: 81.3, 10: 43.5, 11: 49.2, 12: 84.2}
+GDRNET_PBR_ADDS = {1: 41.5, 5: 88.7, 6: 46.7, 8: 88.9, 9: 12.2, 10: 38.6, 11: 67.3, 12: 27.2}
+#: The reference columns of an LM-O evaluation's table: {header: {obj_id: %}}.
+LMO_REFERENCES = {
+    "GDR-Net PBR 2D proj [%]": GDRNET_PBR_PROJ2D,
+    "GDR-Net PBR ADD(-S) [%]": GDRNET_PBR_ADDS,
+}
 
 _COLUMNS = (  # (key, header, format)
     ("count", "N", "{:d}"),
@@ -87,7 +106,10 @@ def _name(m: Mapping) -> str:
 
 
 def metrics_table(
-    evaluation: Evaluation, paper: Mapping[int, float] | None = None, paper_label: str = "paper 2D proj [%]"
+    evaluation: Evaluation,
+    paper: Mapping[int, float] | None = None,
+    paper_label: str = "paper 2D proj [%]",
+    references: Mapping[str, Mapping[int, float]] | None = None,
 ) -> str:
     """The per-object table in markdown (symmetric objects marked *, as in the paper).
 
@@ -95,19 +117,20 @@ def metrics_table(
         evaluation: from :func:`pymeshpose.eval.evaluate_poses`.
         paper: optional {obj_id: value} printed in an extra column (e.g. :data:`PAPER_OCCLUSION_PROJ2D`).
         paper_label: that column's header.
+        references: more such columns, {header: {obj_id: value}} (e.g. :data:`LMO_REFERENCES`).
     """
-    headers = ["object"] + _headers(evaluation) + ([paper_label] if paper else [])
+    extra = ([(paper_label, paper)] if paper else []) + list((references or {}).items())
+    headers = ["object"] + _headers(evaluation) + [label for label, _ in extra]
     lines = ["| " + " | ".join(headers) + " |", "|" + "|".join(["---"] + ["---:"] * (len(headers) - 1)) + "|"]
     for obj_id, m in evaluation.per_object.items():
         cells = [_name(m)] + [_cell(m[k], f) for k, _, f in _COLUMNS]
-        if paper:
-            cells.append(f"{paper[obj_id]:.2f}" if obj_id in paper else "-")
+        cells += [f"{ref[obj_id]:.2f}" if obj_id in ref else "-" for _, ref in extra]
         lines.append("| " + " | ".join(cells) + " |")
     if len(evaluation.per_object) > 1:
         mean = evaluation.mean
         cells = ["**mean**"] + [_cell(mean.get(k), f) for k, _, f in _COLUMNS]
-        if paper:
-            vals = [paper[o] for o in evaluation.per_object if o in paper]
+        for _, ref in extra:
+            vals = [ref[o] for o in evaluation.per_object if o in ref]
             cells.append(f"{np.mean(vals):.2f}" if vals else "-")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
@@ -192,7 +215,12 @@ def residual_histogram_image(evaluation: Evaluation):
 
 
 def write_report(
-    evaluation: Evaluation, folder, title: str = "Evaluation", paper: Mapping[int, float] | None = None, notes: str = ""
+    evaluation: Evaluation,
+    folder,
+    title: str = "Evaluation",
+    paper: Mapping[int, float] | None = None,
+    notes: str = "",
+    references: Mapping[str, Mapping[int, float]] | None = None,
 ) -> dict[str, Path]:
     """Writes metrics.md, metrics.csv, results.json and the two plots into ``folder`` (module docstring).
 
@@ -202,6 +230,7 @@ def write_report(
         title: heading of metrics.md.
         paper: optional {obj_id: paper value} column (e.g. :data:`PAPER_OCCLUSION_PROJ2D`).
         notes: markdown paragraph placed under the title (what was evaluated, how).
+        references: more reference columns, as :func:`metrics_table` takes them.
 
     Returns:
         {"markdown", "csv", "json", "curve", "histogram"}: the files written.
@@ -213,7 +242,7 @@ def write_report(
     if notes:
         md += [notes.strip(), ""]
     md += [
-        metrics_table(evaluation, paper),
+        metrics_table(evaluation, paper, references=references),
         "",
         f"{evaluation.mean['count']} ground-truth instances, {evaluation.mean['found']} with a prediction, "
         f"{evaluation.false_positives} unmatched predictions. Thresholds: ADD(-S) < {s['add_threshold']:g} x diameter "

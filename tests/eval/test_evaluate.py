@@ -211,3 +211,19 @@ def test_report_files(obj, tmp_path):
     assert data["per_object"]["1"]["count"] == 6 and len(data["instances"]) == 6
     for key in ("curve", "histogram"):
         assert load_image(files[key]).shape[2] == 3
+
+
+def test_reference_columns(obj, tmp_path):
+    from pymeshpose.eval import metrics_table
+    from pymeshpose.eval.report import GDRNET_PBR_ADDS, GDRNET_PBR_PROJ2D, LMO_REFERENCES
+
+    ev = evaluate_poses([], _gt(2), [obj])
+    table = metrics_table(ev, {1: 42.5}, references={"A [%]": {1: 72.4}, "B [%]": {5: 1.0}})
+    header, _, row = table.splitlines()
+    assert header.endswith("| paper 2D proj [%] | A [%] | B [%] |")
+    assert row.endswith("| 42.50 | 72.40 | - |")
+    assert list(LMO_REFERENCES.values()) == [GDRNET_PBR_PROJ2D, GDRNET_PBR_ADDS]
+    assert sorted(GDRNET_PBR_PROJ2D) == sorted(GDRNET_PBR_ADDS) == [1, 5, 6, 8, 9, 10, 11, 12]
+    assert round(sum(GDRNET_PBR_PROJ2D.values()) / 8, 1) == 73.0 and round(sum(GDRNET_PBR_ADDS.values()) / 8, 1) == 51.4
+    md = write_report(ev, tmp_path / "rep", references={"A [%]": {1: 72.4}})["markdown"].read_text()
+    assert "| A [%] |" in md and "72.40" in md
