@@ -44,6 +44,13 @@ def _check_image(image, name: str = "image") -> np.ndarray:
     return image
 
 
+def _check_call(image, rng) -> None:
+    """The arguments of an augmentation's ``__call__``: an image as :func:`_check_image` wants it and a generator."""
+    _check_image(image)
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng: expected a numpy.random.Generator, got {type(rng).__name__}")
+
+
 def _check_range(value, name: str, low: float = 0.0) -> tuple[float, float]:
     try:
         lo, hi = (float(v) for v in value)
@@ -194,9 +201,7 @@ class Augment:
         Returns:
             (H, W, 3) float32, RGB in [0, 1]; a new array.
         """
-        _check_image(image)
-        if not isinstance(rng, np.random.Generator):
-            raise TypeError(f"rng: expected a numpy.random.Generator, got {type(rng).__name__}")
+        _check_call(image, rng)
         # Draw every random number up front, in a fixed order, so one seed gives one augmentation
         # whatever the probabilities select.
         hue_deg = rng.uniform(-self.hue, self.hue) * 360.0
@@ -322,9 +327,7 @@ class StrongAugment:
         Returns:
             (H, W, 3) float32, RGB in [0, 1]; a new array.
         """
-        _check_image(image)
-        if not isinstance(rng, np.random.Generator):
-            raise TypeError(f"rng: expected a numpy.random.Generator, got {type(rng).__name__}")
+        _check_call(image, rng)
         out = np.array(image, dtype=np.float32, copy=True)
         # Every draw up front, in a fixed order, so one seed gives one augmentation.
         active = rng.random() < self.prob
