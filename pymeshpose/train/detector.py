@@ -437,7 +437,8 @@ def evaluate_detector(detector, bop_root, dataset: str, split: str = "test", *, 
     if targets is not None:
         chosen = BopDataset(bop_root, dataset, split, targets=targets, obj_ids=ids)
         wanted = {(i.scene_id, i.im_id, i.inst_id) for i in chosen}
-        ds.keys = [k for k in ds.keys if k in set(chosen.image_keys)]
+        with_targets = set(chosen.image_keys)
+        ds.keys = [k for k in ds.keys if k in with_targets]
     counts = {i: {"gt": 0, "det": 0, "tp": 0} for i in ids}
     n = len(ds) if max_images is None else min(len(ds), int(max_images))
     device = next(detector.parameters()).device
