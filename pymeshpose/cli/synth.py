@@ -31,9 +31,10 @@ def _workers_default() -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
+    from pymeshpose.data.distractors import Distractors
     from pymeshpose.data.synth import Lighting, Occlusion, PoseRanges
 
-    pose, occ, light = PoseRanges(), Occlusion(), Lighting()
+    pose, occ, light, dis = PoseRanges(), Occlusion(), Lighting(), Distractors()
     p = argparse.ArgumentParser(
         prog="pymeshpose synth",
         description=__doc__.splitlines()[0],
@@ -132,6 +133,22 @@ def _parser() -> argparse.ArgumentParser:
     )
     g.add_argument("--ambient", nargs=2, type=float, default=light.ambient, metavar=("MIN", "MAX"))
     g.add_argument("--diffuse", nargs=2, type=float, default=light.diffuse, metavar=("MIN", "MAX"))
+    g.add_argument(
+        "--distractors",
+        nargs=2,
+        type=int,
+        default=dis.count,
+        metavar=("MIN", "MAX"),
+        help="random 3D shapes rendered among the objects, never annotated (render mode)",
+    )
+    g.add_argument(
+        "--distractor-size",
+        nargs=2,
+        type=float,
+        default=dis.diameter,
+        metavar=("MIN", "MAX"),
+        help="distractors' bounding-sphere diameter, mm",
+    )
     return p
 
 
@@ -155,6 +172,7 @@ def _source_images(args) -> list | None:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     from pymeshpose.data.splits import linemod_split, save_split
+    from pymeshpose.data.distractors import Distractors
     from pymeshpose.data.synth import Lighting, Occlusion, PoseRanges, synthesize
 
     try:
@@ -167,6 +185,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         occlusion = Occlusion(objects=tuple(args.occluders), shapes=tuple(args.shapes))
         lighting = Lighting(ambient=tuple(args.ambient), diffuse=tuple(args.diffuse))
+        distractors = Distractors(count=tuple(args.distractors), diameter=tuple(args.distractor_size))
         source_images = _source_images(args)
         if args.linemod_split:
             if args.source_split is None or len(args.obj_ids) != 1:
@@ -192,6 +211,7 @@ def main(argv: list[str] | None = None) -> int:
             poses=poses,
             occlusion=occlusion,
             lighting=lighting,
+            distractors=distractors,
             occluder_ids=args.occluder_ids,
             reposition=args.reposition,
             min_visib=args.min_visib,

@@ -54,6 +54,7 @@ from pymeshpose.data.bop import (
     save_scene_gt,
     save_scene_gt_info,
 )
+from pymeshpose.data.distractors import Distractors, distractor_mesh
 from pymeshpose.geometry import lift_pose, ray_rotation
 from pymeshpose.render import RenderObject, render, render_masks
 
@@ -604,6 +605,10 @@ def _finish(
     return SynthImage(image, np.asarray(K, dtype=np.float64), tuple(instances))
 
 
+# Layer labels of distractors in the edge blur's map start this far above the instances'.
+_DISTRACTOR_LAYERS = 10_000
+
+
 class RenderedScenes:
     """Images of rendered objects on random backgrounds, with occluders (the ``render`` mode).
 
@@ -622,6 +627,8 @@ class RenderedScenes:
         backgrounds: the background source (its size must be width x height).
         poses: :class:`PoseRanges` of the random target poses.
         occlusion: :class:`Occlusion`. lighting: :class:`Lighting`.
+        distractors: :class:`pymeshpose.data.distractors.Distractors`: random shapes rendered with
+            the objects (placed after the occluders, drawn from the same generator), never annotated.
         source_poses: None, or a sequence of source images, each a sequence of (obj_id, R (3, 3),
             t (3,) mm) of target objects (e.g. a BOP split's GT); each image then uses one of them.
         seed: the run's seed.
@@ -639,6 +646,7 @@ class RenderedScenes:
         poses: PoseRanges = PoseRanges(),
         occlusion: Occlusion = Occlusion(),
         lighting: Lighting = Lighting(),
+        distractors: Distractors = Distractors(),
         source_poses=None,
         seed: int = 0,
     ):
@@ -661,6 +669,9 @@ class RenderedScenes:
             )
         self.backgrounds = backgrounds
         self.poses, self.occlusion, self.lighting = poses, occlusion, lighting
+        if not isinstance(distractors, Distractors):
+            raise TypeError(f"distractors: expected a Distractors, got {type(distractors).__name__}")
+        self.distractors = distractors
         self.source_poses = None
         if source_poses is not None:
             kept = [
@@ -713,9 +724,10 @@ class RenderedScenes:
             )
             meshes.append(occ)
             poses.append((R.numpy(), t.numpy()))
+        extra = self._distractors(rng, meshes, poses, targets) if self.distractors.enabled else []
         light = self.lighting.sample(rng)
         r = render(
-            [m.posed(R, t) for m, (R, t) in zip(meshes, poses)],
+            [m.posed(R, t) for m, (R, t) in zip(meshes, poses)] + [m.posed(R, t) for m, R, t in extra],
             self.K,
             self.height,
             self.width,
@@ -725,9 +737,42 @@ class RenderedScenes:
         drawn = r.ids >= 0
         image[drawn] = r.rgb[drawn]
         visible = [r.ids == k for k in range(len(meshes))]
+        ids = r.ids
+        if extra:
+            # distractors are background for every instance; keep their own layers for the edge blur
+            ids = np.where(ids >= len(meshes), ids + _DISTRACTOR_LAYERS, ids)
         return _finish(
-            image, self.K, meshes, poses, r.ids, visible, targets, self.occlusion, self.backgrounds, rng
+            image, self.K, meshes, poses, ids, visible, targets, self.occlusion, self.backgrounds, rng
         )
+
+    def _distractors(self, rng: np.random.Generator, meshes, poses, targets) -> list:
+        """Random shapes placed as :class:`pymeshpose.data.distractors.Distractors` says: (mesh, R, t)."""
+        cfg = self.distractors
+        out = []
+        for _ in range(int(rng.integers(cfg.count[0], cfg.count[1] + 1))):
+            texture = None if rng.random() < 1 / 3 else np.ascontiguousarray(_shape_fill(rng, self.backgrounds, 64, 64))
+            mesh = _Mesh(distractor_mesh(rng, rng.uniform(*cfg.diameter), texture))
+            if targets and rng.random() < cfg.near:
+                k = targets[int(rng.integers(len(targets)))]
+                d_t = float(np.linalg.norm(poses[k][1]))
+                d = max(d_t * rng.uniform(*cfg.distance), mesh.radius + 50.0)
+                reach = float(self.K[0, 0]) * (meshes[k].radius / d_t + mesh.radius / d)
+                phi = rng.uniform(0, 2 * np.pi)
+                uv = _project(self.K, poses[k][1]) + rng.uniform(*cfg.offset) * reach * np.array(
+                    [np.cos(phi), np.sin(phi)]
+                )
+            else:
+                d = max(rng.uniform(*self.poses.distance), mesh.radius + 50.0)
+                uv = rng.uniform((0.0, 0.0), (self.width - 1.0, self.height - 1.0))
+            R_a = look_at_rotation(
+                rng.uniform(0, 2 * np.pi), np.arcsin(rng.uniform(-1, 1)), rng.uniform(0, 2 * np.pi)
+            )
+            R, t = lift_pose(
+                torch.from_numpy(R_a), torch.from_numpy(np.asarray(uv, np.float64)),
+                torch.tensor(d, dtype=torch.float64), torch.from_numpy(self.K),
+            )
+            out.append((mesh, R.numpy(), t.numpy()))
+        return out
 
 
 class PastedScenes:
@@ -1116,6 +1161,7 @@ def synthesize(
     poses: PoseRanges = PoseRanges(),
     occlusion: Occlusion = Occlusion(),
     lighting: Lighting = Lighting(),
+    distractors: Distractors = Distractors(),
     occluder_ids=None,
     reposition: bool = False,
     min_visib: float = 0.1,
@@ -1156,6 +1202,8 @@ def synthesize(
         source_split: split of the source dataset giving poses (render) or instances (paste).
         source_images: None, or (scene_id, im_id) pairs of source_split to use.
         poses, occlusion, lighting: :class:`PoseRanges`, :class:`Occlusion`, :class:`Lighting`.
+        distractors: :class:`pymeshpose.data.distractors.Distractors` (render mode; the paste mode
+            refuses any).
         occluder_ids: objects that may occlude (render mode); None = every non-target object of the
             dataset when ``occlusion.objects`` allows any.
         reposition: paste mode, see :class:`PastedScenes`. min_visib: paste mode, see there.
@@ -1171,6 +1219,8 @@ def synthesize(
     src = Path(bop_root) / dataset
     if mode not in ("render", "paste"):
         raise ValueError(f"mode: expected 'render' or 'paste', got {mode!r}")
+    if mode == "paste" and distractors.enabled:
+        raise ValueError(f"distractors: the paste mode takes none, got count {distractors.count}")
     if mode == "paste" and source_split is None:
         raise ValueError("source_split: the paste mode needs a source split with mask_visib files, got None")
     camera = load_camera(src / "camera.json")
@@ -1214,6 +1264,7 @@ def synthesize(
             poses=poses,
             occlusion=occlusion,
             lighting=lighting,
+            distractors=distractors,
             source_poses=source_poses,
             seed=seed,
         )
@@ -1252,6 +1303,8 @@ def synthesize(
         "occlusion": asdict(occlusion),
         "lighting": asdict(lighting),
         "reposition": bool(reposition),
+        # only when used, so that splits made before distractors existed still resume
+        **({"distractors": asdict(distractors)} if distractors.enabled and mode == "render" else {}),
         "min_visib": float(min_visib),
         "K": np.asarray(camera["K"]).reshape(-1).tolist(),
         "width": width,

@@ -70,3 +70,14 @@ def test_several_objects_after_one_obj_flag(shared_data, tmp_path):
     assert main(args) == 0
     assert load_json(tmp_path / "lmo" / "train_synth" / "synth_config.json")["obj_ids"] == [1, 5, 6]
     assert sorted(inst.obj_id for inst in BopDataset(tmp_path, "lmo", "train_synth")) == [1, 5, 6]
+
+
+def test_distractors_flags(shared_data, tmp_path, capsys):
+    base = ["--bop-root", str(shared_data), "--dataset", "lmo", "--obj", "1", "--out", str(tmp_path),
+            "--workers", "1", "--no-progress", "--num-images", "1"]
+    assert main(base + ["--occluders", "0", "0", "--distractors", "2", "3", "--distractor-size", "50", "60"]) == 0
+    config = load_json(tmp_path / "lmo" / "train_synth" / "synth_config.json")
+    assert config["distractors"]["count"] == [2, 3] and config["distractors"]["diameter"] == [50.0, 60.0]
+    assert len(BopDataset(tmp_path, "lmo", "train_synth")) == 1  # the distractors are not annotated
+    assert main(base + ["--out", str(tmp_path / "b"), "--distractors", "3", "2"]) == 2
+    assert "count: expected 0 <= min <= max" in capsys.readouterr().err
