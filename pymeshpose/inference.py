@@ -64,14 +64,15 @@ from pymeshpose import _core
 from pymeshpose.data.crops import crop_roi, roi_matrix
 from pymeshpose.data.objects import ObjectModel
 from pymeshpose.models.localizer import decode_centroid, gaussian_heatmap
+from pymeshpose.geometry.boxes import ROI_PAD
+from pymeshpose.geometry.boxes import coco_to_corners as coco_to_box
+from pymeshpose.geometry.boxes import square_roi as roi_from_box
 from pymeshpose.geometry.lifting import MASK_MIN_FRACTION, drop_speckle, lift_network_outputs
 
 __all__ = ["Pose", "PoseEstimator", "clean_masks", "coco_to_box", "parse_detections", "roi_from_box"]
 
 #: Residual scale of the score, as a fraction of the object's diameter (module docstring).
 SCORE_ALPHA = 0.05
-#: ROI padding factor (the one the training crops use, :class:`pymeshpose.data.crops.RoiDataset`).
-ROI_PAD = 1.5
 #: The timed stages of :meth:`PoseEstimator.estimate` (``last_timings``), in order.
 _STAGES = ("crop", "network", "centroid", "lift", "output")
 
@@ -155,26 +156,6 @@ class Pose:
 clean_masks = drop_speckle
 
 
-def roi_from_box(box, pad: float = ROI_PAD) -> np.ndarray:
-    """The square ROI (x0, y0, x1, y1) around a box: same centre, side ``pad * max(x1 - x0, y1 - y0)``.
-
-    Args:
-        box: (4,) (x0, y0, x1, y1), continuous image pixels (module docstring), x1 > x0, y1 > y0.
-        pad: padding factor > 0.
-
-    Returns:
-        (4,) float64.
-    """
-    x0, y0, x1, y1 = (float(v) for v in box)
-    if not (x1 > x0 and y1 > y0 and all(math.isfinite(v) for v in (x0, y0, x1, y1))):
-        raise ValueError(f"box: expected finite (x0, y0, x1, y1) with x1 > x0 and y1 > y0, got {[x0, y0, x1, y1]}")
-    if not (pad > 0 and math.isfinite(pad)):
-        raise ValueError(f"pad: expected a finite factor > 0, got {pad}")
-    cu, cv = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
-    half = 0.5 * pad * max(x1 - x0, y1 - y0)
-    return np.array([cu - half, cv - half, cu + half, cv + half])
-
-
 def parse_detections(detections) -> list[tuple[int, np.ndarray, float | None]]:
     """Detections in any accepted form (module docstring) -> [(obj_id, box (4,) x0 y0 x1 y1, score or None)].
 
@@ -227,13 +208,6 @@ def parse_detections(detections) -> list[tuple[int, np.ndarray, float | None]]:
         score = d.get("score")
         out.append((int(obj_id), box, None if score is None else float(score)))
     return out
-
-
-def coco_to_box(bbox: Sequence[float]) -> np.ndarray:
-    """A BOP/COCO box [x, y, w, h] (integer pixel edges) as (x0, y0, x1, y1) in the continuous pixel
-    coordinates of this module (pixel centres at integers): (x - 0.5, y - 0.5, x + w - 0.5, y + h - 0.5)."""
-    x, y, w, h = (float(v) for v in bbox)
-    return np.array([x - 0.5, y - 0.5, x + w - 0.5, y + h - 0.5])
 
 
 def _check_box(box, k: int, xywh: bool = False) -> np.ndarray:

@@ -46,6 +46,7 @@ import cv2
 import numpy as np
 
 from pymeshpose._io import atomic_write_bytes
+from pymeshpose.geometry.boxes import mask_to_bop
 
 __all__ = [
     "load_json",
@@ -714,13 +715,6 @@ def save_bop_results(path, rows: Sequence[dict]) -> None:
 # ----------------------------------------------------------------------------------------------
 
 
-def _bbox(mask: np.ndarray) -> list[int]:
-    ys, xs = np.nonzero(mask)
-    if xs.size == 0:
-        return [-1, -1, -1, -1]
-    return [int(xs.min()), int(ys.min()), int(xs.max() - xs.min()), int(ys.max() - ys.min())]
-
-
 def gt_info_from_masks(mask: np.ndarray, mask_visib: np.ndarray, depth_valid: np.ndarray | None = None) -> dict:
     """Computes a ``scene_gt_info`` entry of one instance from its masks.
 
@@ -743,8 +737,8 @@ def gt_info_from_masks(mask: np.ndarray, mask_visib: np.ndarray, depth_valid: np
         raise ValueError(f"depth_valid: expected shape {mask.shape}, got {valid.shape}")
     px_all, px_visib = int(mask.sum()), int(mask_visib.sum())
     return {
-        "bbox_obj": np.array(_bbox(mask) if px_visib else [-1] * 4, dtype=np.int64),
-        "bbox_visib": np.array(_bbox(mask_visib), dtype=np.int64),
+        "bbox_obj": mask_to_bop(mask) if px_visib else np.full(4, -1, np.int64),
+        "bbox_visib": mask_to_bop(mask_visib),
         "px_count_all": px_all,
         "px_count_valid": int((mask & valid).sum()),
         "px_count_visib": px_visib,

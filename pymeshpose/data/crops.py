@@ -28,6 +28,8 @@ from pymeshpose.data.augment import Augment
 from pymeshpose.data.bop import BopDataset
 from pymeshpose.data.objects import ObjectModel
 from pymeshpose.geometry import ego_to_allo
+from pymeshpose.geometry.boxes import ROI_PAD, bop_to_corners
+from pymeshpose.geometry.boxes import square_roi as _square_roi
 from pymeshpose.models.localizer import localizer_targets
 from pymeshpose.render import RenderObject, render_masks
 
@@ -36,8 +38,11 @@ __all__ = ["RoiDataset", "crop_roi", "jitter_roi", "roi_matrix", "square_roi"]
 _DEFAULT_AUGMENT = Augment()
 
 
-def square_roi(bbox, pad: float = 1.5) -> np.ndarray:
+def square_roi(bbox, pad: float = ROI_PAD) -> np.ndarray:
     """Square ROI around a BOP box: same centre, side ``pad * max(w + 1, h + 1)`` (its padded extent).
+
+    The ROI of :func:`pymeshpose.geometry.boxes.square_roi` of the box's corners
+    (:func:`pymeshpose.geometry.boxes.bop_to_corners`), the same as inference takes about a detection.
 
     Args:
         bbox: ``[x, y, w, h]`` BOP box (module docstring), w, h >= 0.
@@ -46,14 +51,7 @@ def square_roi(bbox, pad: float = 1.5) -> np.ndarray:
     Returns:
         (4,) float64 ``(x0, y0, x1, y1)``, image pixels (module docstring).
     """
-    x, y, w, h = (float(v) for v in bbox)
-    if not (w >= 0 and h >= 0):
-        raise ValueError(f"bbox: expected w, h >= 0 (an empty box is [-1, -1, -1, -1]), got {list(bbox)}")
-    if not (pad > 0 and np.isfinite(pad)):
-        raise ValueError(f"pad: expected a finite factor > 0, got {pad}")
-    cu, cv_ = x + 0.5 * w, y + 0.5 * h
-    half = 0.5 * pad * (max(w, h) + 1.0)
-    return np.array([cu - half, cv_ - half, cu + half, cv_ + half])
+    return _square_roi(bop_to_corners(bbox), pad)
 
 
 def jitter_roi(roi, rng: np.random.Generator, shift: float = 0.1, scale: float = 0.25) -> np.ndarray:
@@ -210,7 +208,7 @@ class RoiDataset(torch.utils.data.Dataset):
         obj_id: int,
         *,
         size: int = 128,
-        pad: float = 1.5,
+        pad: float = ROI_PAD,
         box: str = "visib",
         train: bool = True,
         shift: float = 0.1,

@@ -36,6 +36,7 @@ import torch
 
 from pymeshpose import _core
 from pymeshpose._checks import check_memory
+from pymeshpose.geometry.boxes import mask_to_bop
 
 #: Largest accepted image side in pixels; larger requests raise ValueError instead of exhausting memory.
 MAX_SIDE = 16384
@@ -426,15 +427,6 @@ def render(
     return Rendering(rgb=rgb, depth=depth, ids=ids)
 
 
-def _bbox(mask: np.ndarray, ox: int = 0, oy: int = 0) -> np.ndarray:
-    """BOP ``calc_2d_bbox`` of a mask's pixels: [x, y, x_max - x_min, y_max - y_min], -1s if empty."""
-    cols = np.flatnonzero(mask.any(axis=0))
-    if cols.size == 0:
-        return np.full(4, -1, np.int64)
-    rows = np.flatnonzero(mask.any(axis=1))
-    return np.array([cols[0] + ox, rows[0] + oy, cols[-1] - cols[0], rows[-1] - rows[0]], np.int64)
-
-
 def render_masks(
     objects: RenderObject | Sequence[RenderObject], K, height: int, width: int, *, near: float = 1.0
 ) -> Masks:
@@ -488,13 +480,13 @@ def render_masks(
             continue
         lone = render(obj, k, y1 - y0 + 1, x1 - x0 + 1, outputs=("ids",), near=near, origin=(x0, y0)).ids >= 0
         px_all[i] = lone.sum()
-        bbox_obj[i] = _bbox(lone, x0, y0)
+        bbox_obj[i] = mask_to_bop(lone, (x0, y0))
         ix0, ix1, iy0, iy1 = max(x0, 0), min(x1, width - 1), max(y0, 0), min(y1, height - 1)
         if ix0 <= ix1 and iy0 <= iy1:
             full[i, iy0 : iy1 + 1, ix0 : ix1 + 1] = lone[iy0 - y0 : iy1 - y0 + 1, ix0 - x0 : ix1 - x0 + 1]
     px_visib = visible.sum(axis=(1, 2)).astype(np.int64)
     fract = np.divide(px_visib, px_all, out=np.zeros(n, np.float64), where=px_all > 0)
-    bbox_visib = np.stack([_bbox(m) for m in visible]) if n else np.zeros((0, 4), np.int64)
+    bbox_visib = np.stack([mask_to_bop(m) for m in visible]) if n else np.zeros((0, 4), np.int64)
     return Masks(
         full=full, visible=visible, px_count_all=px_all, px_count_visib=px_visib, visib_fract=fract,
         bbox_obj=bbox_obj, bbox_visib=bbox_visib,

@@ -33,7 +33,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from pymeshpose.inference import coco_to_box
+from pymeshpose.geometry.boxes import bop_to_corners
 from pymeshpose.train import distributed as D
 from pymeshpose.train.config import (check_augment_recipe, check_field_types, check_runtime, check_signs, field_types,
                                      read_config_json, training_differences)
@@ -205,7 +205,7 @@ class DetectionImages(torch.utils.data.Dataset):
                 continue
             if inst.visib_fract is not None and inst.visib_fract < self.min_visib_fract:
                 continue
-            boxes.append(coco_to_box(inst.bbox_visib))
+            boxes.append(bop_to_corners(inst.bbox_visib))
             ids.append(inst.obj_id)
             inst_ids.append(inst.inst_id)
         out = np.array(boxes, dtype=np.float64).reshape(-1, 4), np.array(ids, dtype=np.int64)

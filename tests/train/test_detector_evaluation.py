@@ -10,7 +10,7 @@ from torch import nn
 from pymeshpose.cli.eval import main as eval_main
 from pymeshpose.data.bop import BopDataset
 from pymeshpose.eval import detection_table
-from pymeshpose.inference import coco_to_box
+from pymeshpose.geometry.boxes import bop_to_corners
 from pymeshpose.models.detector import Detections
 from pymeshpose.train.detector import evaluate_detector
 
@@ -50,7 +50,7 @@ def _answers(shared_data, max_images, extra_false=True, drop_obj=None):
             if inst.obj_id == drop_obj:
                 expected["dropped"] += target
                 continue
-            boxes.append(coco_to_box(inst.bbox_visib))
+            boxes.append(bop_to_corners(inst.bbox_visib))
             ids.append(inst.obj_id)
             expected["targets" if target else "non_targets"] += 1
         if extra_false:

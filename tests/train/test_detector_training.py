@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from pymeshpose.geometry.boxes import bop_to_corners
 from pymeshpose.inference import coco_to_box
 from pymeshpose.train.detector import (
     MAX_BOXES,
@@ -98,7 +99,7 @@ def test_dataset_items_hold_the_visible_boxes_and_targets(detection_data):
     assert item["image"].shape == (3, 48, 64) and item["heatmap"].shape == (1, 6, 8)
     assert item["gt_boxes"].shape == (MAX_BOXES, 4) and item["stride"].tolist() == [16.0, 16.0]
     inst = BopDataset(detection_data, "demo", "train_synth")[0]
-    np.testing.assert_array_equal(item["gt_boxes"][0].numpy(), coco_to_box(inst.bbox_visib))
+    np.testing.assert_array_equal(item["gt_boxes"][0].numpy(), bop_to_corners(inst.bbox_visib))
     assert item["gt_labels"][0] == 1 and (item["gt_labels"][1:] == -1).all()
     assert float(item["heatmap"].max()) == 1.0 and float(item["mask"].sum()) == 1.0
     assert coco_to_box([10, 20, 5, 4]).tolist() == [9.5, 19.5, 14.5, 23.5]
@@ -130,7 +131,7 @@ def test_training_finds_the_object_and_exports_a_detector_the_estimator_loads(de
     img = BopDataset(detection_data, "demo", "train_synth").image(0, 0)
     dets = loaded.detect(img.image)
     assert len(dets.boxes) >= 1 and int(dets.obj_ids[0]) == 1
-    gt = torch.from_numpy(coco_to_box(img.instances[0].bbox_visib))[None]
+    gt = torch.from_numpy(bop_to_corners(img.instances[0].bbox_visib))[None]
     assert float(box_iou(dets.boxes[:1].double(), gt)[0, 0]) >= 0.5
     poses = loaded.predict(img.image, img.K)  # detections=None: the detector's boxes
     assert len(poses) >= 1 and poses[0].obj_id == 1
