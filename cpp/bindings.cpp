@@ -116,6 +116,18 @@ PYBIND11_MODULE(_core, m) {
   m.def("pose_error_proj", &pose_error_proj<float>, "points"_a.noconvert(), "K"_a.noconvert(), "R_gt"_a.noconvert(),
         "t_gt"_a.noconvert(), "R_est"_a.noconvert(), "t_est"_a.noconvert(), "out"_a.noconvert(),
         py::call_guard<py::gil_scoped_release>());
+  m.def("pose_error_mssd", &pose_error_mssd<double>, "points"_a.noconvert(), "sym_R"_a.noconvert(),
+        "sym_t"_a.noconvert(), "R_gt"_a.noconvert(), "t_gt"_a.noconvert(), "R_est"_a.noconvert(),
+        "t_est"_a.noconvert(), "out"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("pose_error_mssd", &pose_error_mssd<float>, "points"_a.noconvert(), "sym_R"_a.noconvert(),
+        "sym_t"_a.noconvert(), "R_gt"_a.noconvert(), "t_gt"_a.noconvert(), "R_est"_a.noconvert(),
+        "t_est"_a.noconvert(), "out"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("pose_error_mspd", &pose_error_mspd<double>, "points"_a.noconvert(), "K"_a.noconvert(), "sym_R"_a.noconvert(),
+        "sym_t"_a.noconvert(), "R_gt"_a.noconvert(), "t_gt"_a.noconvert(), "R_est"_a.noconvert(),
+        "t_est"_a.noconvert(), "out"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("pose_error_mspd", &pose_error_mspd<float>, "points"_a.noconvert(), "K"_a.noconvert(), "sym_R"_a.noconvert(),
+        "sym_t"_a.noconvert(), "R_gt"_a.noconvert(), "t_gt"_a.noconvert(), "R_est"_a.noconvert(),
+        "t_est"_a.noconvert(), "out"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
   // -- render --
   m.def("rasterize", &rasterize<float>, "vertices"_a.noconvert(), "faces"_a.noconvert(), "vertex_offsets"_a.noconvert(),
         "face_offsets"_a.noconvert(), "rotations"_a.noconvert(), "translations"_a.noconvert(), "colors"_a.noconvert(),

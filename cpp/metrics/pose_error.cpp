@@ -83,6 +83,57 @@ const T* check_points(const Array<T>& points) {
   return x;
 }
 
+template <typename T>
+struct Symmetries {
+  const T *R, *t;
+  std::int64_t count;
+};
+
+template <typename T>
+Symmetries<T> check_symmetries(const Array<T>& sym_R, const Array<T>& sym_t) {
+  Symmetries<T> s;
+  s.R = in_ptr(sym_R, "sym_R", {-1, 3, 3});
+  s.count = sym_R.shape(0);
+  require(s.count >= 1, "sym_R: expected at least one symmetry (the identity), got shape (0, 3, 3)");
+  s.t = in_ptr(sym_t, "sym_t", {s.count, 3});
+  require_finite(s.R, 9 * s.count, "sym_R");
+  require_finite(s.t, 3 * s.count, "sym_t");
+  return s;
+}
+
+template <typename T>
+const T* check_intrinsics(const Array<T>& K, std::int64_t count) {
+  const T* k = in_ptr(K, "K", {count, 3, 3});
+  require_finite(k, 9 * count, "K");
+  for (std::int64_t p = 0; p < count; ++p)
+    require(k[9 * p + 6] == T(0) && k[9 * p + 7] == T(0) && k[9 * p + 8] == T(1),
+            "K: expected last row (0, 0, 1) in pose " + std::to_string(p));
+  return k;
+}
+
+// out[p] = min over symmetries s of worst(p, s), the (pose, symmetry) pairs spread over threads.
+// A max and a min do not depend on the order of their terms, so neither does the result.
+template <typename F>
+void min_over_symmetries(std::int64_t n_poses, std::int64_t n_syms, double* out, const F& worst) {
+  std::vector<double> partial(static_cast<std::size_t>(n_poses * n_syms));
+#pragma omp parallel for schedule(dynamic, 1)
+  for (std::int64_t item = 0; item < n_poses * n_syms; ++item) partial[item] = worst(item / n_syms, item % n_syms);
+  for (std::int64_t p = 0; p < n_poses; ++p) {
+    double e = std::numeric_limits<double>::infinity();
+    for (std::int64_t s = 0; s < n_syms; ++s) e = std::min(e, partial[p * n_syms + s]);
+    out[p] = e;
+  }
+}
+
+// The ground-truth pose composed with a symmetry: x -> R_gt (S_R x + S_t) + t_gt.
+template <typename T>
+void symmetric_pose(const Poses<T>& ps, const Symmetries<T>& sy, std::int64_t p, std::int64_t s, Mat3<T>& R,
+                    Vec3<T>& t) {
+  const auto Rg = mat3(ps.R_gt + 9 * p);
+  R = Rg * mat3(sy.R + 9 * s);
+  t = Rg * vec3(sy.t + 3 * s) + vec3(ps.t_gt + 3 * p);
+}
+
 }  // namespace
 
 template <typename T>
@@ -186,11 +237,7 @@ void pose_error_proj(const Array<T>& points, const Array<T>& K, const Array<T>& 
                      const Array<T>& R_est, const Array<T>& t_est, const Array<double>& out) {
   const T* x = check_points(points);
   const Poses<T> ps = check_poses(R_gt, t_gt, R_est, t_est);
-  const T* k = in_ptr(K, "K", {ps.count, 3, 3});
-  require_finite(k, 9 * ps.count, "K");
-  for (std::int64_t p = 0; p < ps.count; ++p)
-    require(k[9 * p + 6] == T(0) && k[9 * p + 7] == T(0) && k[9 * p + 8] == T(1),
-            "K: expected last row (0, 0, 1) in pose " + std::to_string(p));
+  const T* k = check_intrinsics(K, ps.count);
   double* e = out_ptr(out, "out", {ps.count});
   mean_over_points(ps.count, points.shape(0), e, [&](std::int64_t p, std::int64_t begin, std::int64_t end) {
     const auto Kp = mat3(k + 9 * p);
@@ -203,7 +250,8 @@ void pose_error_proj(const Array<T>& points, const Array<T>& K, const Array<T>& 
       const auto xi = vec3(x + 3 * i);
       const Vec3<T> a = Rg * xi + tg;
       const Vec3<T> b = Re * xi + te;
-      if (!(a.z() > T(0)) || !(b.z() > T(0))) return std::numeric_limits<double>::infinity();
+      // projected as the toolkit does, behind the camera too; only the camera plane has no image
+      if (a.z() == T(0) || b.z() == T(0)) return std::numeric_limits<double>::infinity();
       const Vec3<T> pa = Kp * a;
       const Vec3<T> pb = Kp * b;
       const T du = pa.x() / a.z() - pb.x() / b.z();
@@ -214,13 +262,70 @@ void pose_error_proj(const Array<T>& points, const Array<T>& K, const Array<T>& 
   });
 }
 
+template <typename T>
+void pose_error_mssd(const Array<T>& points, const Array<T>& sym_R, const Array<T>& sym_t, const Array<T>& R_gt,
+                     const Array<T>& t_gt, const Array<T>& R_est, const Array<T>& t_est, const Array<double>& out) {
+  const T* x = check_points(points);
+  const Symmetries<T> sy = check_symmetries(sym_R, sym_t);
+  const Poses<T> ps = check_poses(R_gt, t_gt, R_est, t_est);
+  double* e = out_ptr(out, "out", {ps.count});
+  const std::int64_t n = points.shape(0);
+  min_over_symmetries(ps.count, sy.count, e, [&](std::int64_t p, std::int64_t s) {
+    Mat3<T> Rs;
+    Vec3<T> ts;
+    symmetric_pose(ps, sy, p, s, Rs, ts);
+    // (R_e x + t_e) - (R_s x + t_s) = (R_e - R_s) x + (t_e - t_s)
+    const Mat3<T> dR = mat3(ps.R_est + 9 * p) - Rs;
+    const Vec3<T> dt = vec3(ps.t_est + 3 * p) - ts;
+    double worst = 0.0;
+    for (std::int64_t i = 0; i < n; ++i) worst = std::max(worst, static_cast<double>((dR * vec3(x + 3 * i) + dt).norm()));
+    return worst;
+  });
+}
+
+template <typename T>
+void pose_error_mspd(const Array<T>& points, const Array<T>& K, const Array<T>& sym_R, const Array<T>& sym_t,
+                     const Array<T>& R_gt, const Array<T>& t_gt, const Array<T>& R_est, const Array<T>& t_est,
+                     const Array<double>& out) {
+  const T* x = check_points(points);
+  const Symmetries<T> sy = check_symmetries(sym_R, sym_t);
+  const Poses<T> ps = check_poses(R_gt, t_gt, R_est, t_est);
+  const T* k = check_intrinsics(K, ps.count);
+  double* e = out_ptr(out, "out", {ps.count});
+  const std::int64_t n = points.shape(0);
+  min_over_symmetries(ps.count, sy.count, e, [&](std::int64_t p, std::int64_t s) {
+    Mat3<T> Rs;
+    Vec3<T> ts;
+    symmetric_pose(ps, sy, p, s, Rs, ts);
+    const auto Kp = mat3(k + 9 * p);
+    const auto Re = mat3(ps.R_est + 9 * p);
+    const auto te = vec3(ps.t_est + 3 * p);
+    double worst = 0.0;
+    for (std::int64_t i = 0; i < n; ++i) {
+      const auto xi = vec3(x + 3 * i);
+      const Vec3<T> a = Kp * (Rs * xi + ts);
+      const Vec3<T> b = Kp * (Re * xi + te);
+      if (a.z() == T(0) || b.z() == T(0)) return std::numeric_limits<double>::infinity();
+      const double du = static_cast<double>(a.x() / a.z() - b.x() / b.z());
+      const double dv = static_cast<double>(a.y() / a.z() - b.y() / b.z());
+      worst = std::max(worst, std::sqrt(du * du + dv * dv));
+    }
+    return worst;
+  });
+}
+
 #define PYMESHPOSE_INSTANTIATE(T)                                                                              \
   template void pose_error_add<T>(const Array<T>&, const Array<T>&, const Array<T>&, const Array<T>&,          \
                                   const Array<T>&, const Array<double>&);                                      \
   template void pose_error_adi<T>(CellLists<T>&, const Array<T>&, const Array<T>&, const Array<T>&,         \
                                   const Array<T>&, const Array<double>&);                                      \
   template void pose_error_proj<T>(const Array<T>&, const Array<T>&, const Array<T>&, const Array<T>&,         \
-                                   const Array<T>&, const Array<T>&, const Array<double>&);
+                                   const Array<T>&, const Array<T>&, const Array<double>&);                  \
+  template void pose_error_mssd<T>(const Array<T>&, const Array<T>&, const Array<T>&, const Array<T>&,         \
+                                   const Array<T>&, const Array<T>&, const Array<T>&, const Array<double>&);  \
+  template void pose_error_mspd<T>(const Array<T>&, const Array<T>&, const Array<T>&, const Array<T>&,         \
+                                   const Array<T>&, const Array<T>&, const Array<T>&, const Array<T>&,         \
+                                   const Array<double>&);
 PYMESHPOSE_INSTANTIATE(float)
 PYMESHPOSE_INSTANTIATE(double)
 #undef PYMESHPOSE_INSTANTIATE

@@ -6,10 +6,13 @@ x_i, i = 1..N (mm, model frame):
     add(gt, est)  = mean_i || (R_est x_i + t_est) - (R_gt x_i + t_gt) ||                       [mm]
     adi(gt, est)  = mean_i min_j || (R_gt x_i + t_gt) - (R_est x_j + t_est) ||                  [mm]
     proj2d        = mean_i || pi(K, R_est x_i + t_est) - pi(K, R_gt x_i + t_gt) ||              [px]
+    mssd          = min_s max_i || (R_est x_i + t_est) - (R_gt S x_i + t_gt) ||                 [mm]
+    mspd          = min_s max_i || pi(K, R_est x_i + t_est) - pi(K, R_gt S x_i + t_gt) ||       [px]
     pi(K, X)      = (fx X_x / X_z + s X_y / X_z + cx,  fy X_y / X_z + cy)   for K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]]
 
 (ADD and ADI of Hinterstoisser et al., ACCV'12; the 2D projection error of Brachmann et al.,
-CVPR'16.) ADI is ADD with each ground-truth point matched to its nearest estimated point, for
+CVPR'16; MSSD and MSPD, over the object's symmetry transforms S, of the BOP challenge, Hodan et
+al., ECCVW'20.) ADI is ADD with each ground-truth point matched to its nearest estimated point, for
 objects with indistinguishable views; ADI <= ADD always.
 
 Every function takes one pose, R (3, 3) and t (3,) (or the BOP toolkit's (3, 1)), or a batch of P
@@ -222,6 +225,21 @@ def _poses(dtype, R_gt, t_gt, R_est, t_est, **extra):
     return out, single
 
 
+def _check_intrinsics(Kb: np.ndarray) -> None:
+    """(P, 3, 3) pinhole matrices: last row (0, 0, 1), non-singular."""
+    if not Kb.shape[0]:
+        return
+    last = Kb[:, 2, :]
+    bad = np.flatnonzero((last != np.array([0, 0, 1], dtype=Kb.dtype)).any(axis=1))
+    if bad.size:
+        raise ValueError(f"K: expected last row (0, 0, 1), got {tuple(last[bad[0]].tolist())} for pose {bad[0]}")
+    k64 = Kb.astype(np.float64)
+    scale = np.abs(k64).max(axis=(1, 2)) ** 3
+    singular = np.flatnonzero(np.abs(np.linalg.det(k64)) <= 1e-12 * scale)
+    if singular.size:
+        raise ValueError(f"K: expected a non-singular matrix (fx, fy != 0), got {k64[singular[0]].tolist()}")
+
+
 def _result(out: np.ndarray, single: bool):
     return float(out[0]) if single else out
 
@@ -306,8 +324,9 @@ def proj2d(points, K: ArrayLike, R_gt: ArrayLike, t_gt: ArrayLike, R_est: ArrayL
     ``proj2d = mean_i || pi(K, R_est x_i + t_est) - pi(K, R_gt x_i + t_gt) ||`` with the pinhole
     projection ``u = fx x/z + s y/z + cx, v = fy y/z + cy`` (OpenCV/BOP pixel coordinates).
 
-    A pose for which some model point lies on or behind the camera plane (z <= 0) under either
-    pose has no projection error: its result is ``inf`` (never within any threshold).
+    Points behind the camera (z < 0) are projected as the BOP toolkit projects them (through the
+    centre, mirrored); a pose for which some model point lies on the camera plane (z = 0) under
+    either pose has no projection error: its result is ``inf`` (never within any threshold).
 
     Args:
         points: (N, 3) float array, mm, model frame, or a :class:`ModelIndex`.
@@ -319,18 +338,72 @@ def proj2d(points, K: ArrayLike, R_gt: ArrayLike, t_gt: ArrayLike, R_est: ArrayL
     """
     pts = _points_of(points)
     (Rg, tg, Re, te, Kb), single = _poses(pts.dtype, R_gt, t_gt, R_est, t_est, K=K)
-    if Kb.shape[0]:
-        last = Kb[:, 2, :]
-        bad = np.flatnonzero((last != np.array([0, 0, 1], dtype=Kb.dtype)).any(axis=1))
-        if bad.size:
-            raise ValueError(f"K: expected last row (0, 0, 1), got {tuple(last[bad[0]].tolist())} for pose {bad[0]}")
-        k64 = Kb.astype(np.float64)
-        scale = np.abs(k64).max(axis=(1, 2)) ** 3
-        singular = np.flatnonzero(np.abs(np.linalg.det(k64)) <= 1e-12 * scale)
-        if singular.size:
-            raise ValueError(f"K: expected a non-singular matrix (fx, fy != 0), got {k64[singular[0]].tolist()}")
+    _check_intrinsics(Kb)
     out = np.empty(Rg.shape[0], dtype=np.float64)
     _core.pose_error_proj(pts, Kb, Rg, tg, Re, te, out)
+    return _result(out, single)
+
+
+def _symmetries(symmetries, dtype) -> tuple[np.ndarray, np.ndarray]:
+    """(S, 4, 4) transforms (or None: the identity alone) -> contiguous (S, 3, 3) rotations, (S, 3) mm."""
+    if symmetries is None:
+        return np.eye(3, dtype=dtype)[None].copy(), np.zeros((1, 3), dtype=dtype)
+    a = _float_array(symmetries, "symmetries")
+    if a.ndim != 3 or a.shape[1:] != (4, 4) or a.shape[0] == 0:
+        raise ValueError(f"symmetries: expected shape (S, 4, 4) with S >= 1, got {_fmt(a.shape)}")
+    _check_finite(a, "symmetries")
+    a = a.astype(dtype, copy=False)
+    return np.ascontiguousarray(a[:, :3, :3]), np.ascontiguousarray(a[:, :3, 3])
+
+
+def mssd(points, R_gt: ArrayLike, t_gt: ArrayLike, R_est: ArrayLike, t_est: ArrayLike, symmetries=None):
+    """Maximum symmetry-aware surface distance, MSSD [mm] (BOP toolkit ``mssd``, BOP19's error).
+
+    ``mssd = min_s max_i || (R_est x_i + t_est) - (R_gt (S_R x_i + S_t) + t_gt) ||`` over the
+    object's symmetry transforms S = (S_R, S_t): the largest deviation of any model point, for
+    the ground-truth pose nearest the estimate among those that look the same.
+
+    Args:
+        points: (N, 3) float array, mm, model frame (BOP scores the ``models_eval`` vertices), or a
+            :class:`ModelIndex`.
+        R_gt, t_gt, R_est, t_est: as in :func:`add`.
+        symmetries: (S, 4, 4) transforms, identity included, mm
+            (:func:`pymeshpose.data.objects.symmetry_transforms`, or ``ObjectModel.symmetries``);
+            None: none (the identity alone; MSSD is then the largest point distance of ADD).
+            Cast to the points' dtype.
+
+    Returns:
+        float for one pose, else (P,) float64 numpy array; mm.
+    """
+    pts = _points_of(points)
+    sym_R, sym_t = _symmetries(symmetries, pts.dtype)
+    (Rg, tg, Re, te), single = _poses(pts.dtype, R_gt, t_gt, R_est, t_est)
+    out = np.empty(Rg.shape[0], dtype=np.float64)
+    _core.pose_error_mssd(pts, sym_R, sym_t, Rg, tg, Re, te, out)
+    return _result(out, single)
+
+
+def mspd(points, K: ArrayLike, R_gt: ArrayLike, t_gt: ArrayLike, R_est: ArrayLike, t_est: ArrayLike, symmetries=None):
+    """Maximum symmetry-aware projection distance, MSPD [px] (BOP toolkit ``mspd``, BOP19's error).
+
+    ``mspd = min_s max_i || pi(K, R_est x_i + t_est) - pi(K, R_gt (S_R x_i + S_t) + t_gt) ||``,
+    with the projection of :func:`proj2d`. Points behind the camera are projected as the toolkit
+    projects them (through the centre, mirrored); a pose with a point on the camera plane (z = 0)
+    gives ``inf``.
+
+    Args:
+        points, symmetries: as in :func:`mssd`. K: as in :func:`proj2d`.
+        R_gt, t_gt, R_est, t_est: as in :func:`add`.
+
+    Returns:
+        float for one pose, else (P,) float64 numpy array; px.
+    """
+    pts = _points_of(points)
+    sym_R, sym_t = _symmetries(symmetries, pts.dtype)
+    (Rg, tg, Re, te, Kb), single = _poses(pts.dtype, R_gt, t_gt, R_est, t_est, K=K)
+    _check_intrinsics(Kb)
+    out = np.empty(Rg.shape[0], dtype=np.float64)
+    _core.pose_error_mspd(pts, Kb, sym_R, sym_t, Rg, tg, Re, te, out)
     return _result(out, single)
 
 

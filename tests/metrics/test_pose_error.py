@@ -11,6 +11,8 @@ from pymeshpose.metrics import (
     add,
     add_s,
     adi,
+    mspd,
+    mssd,
     proj2d,
     rotation_error_deg,
     translation_error_mm,
@@ -232,12 +234,16 @@ def test_result_does_not_depend_on_thread_count(rng):
         np.testing.assert_array_equal(a, b)
 
 
-def test_proj2d_behind_camera_is_inf(rng, model):
+def test_proj2d_projects_points_behind_the_camera_as_the_toolkit(rng, model):
     R_gt, t_gt, R_est, t_est = random_poses(rng, 3)
     t_est[1, 2] = 10.0  # the model straddles the camera plane
     t_gt[2, 2] = -800.0  # the whole model behind the camera
     out = proj2d(model, K, R_gt, t_gt, R_est, t_est)
-    assert np.isfinite(out[0]) and np.isinf(out[1]) and np.isinf(out[2])
+    ref = [ref_proj(model, K, *(p[i] for p in (R_gt, t_gt, R_est, t_est))) for i in range(3)]
+    np.testing.assert_allclose(out, ref, rtol=1e-12)
+    # a point on the camera plane has no projection
+    on_plane = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0]])
+    assert proj2d(on_plane, K, np.eye(3), np.array([0.0, 0.0, 500.0]), np.eye(3), np.zeros(3)) == np.inf
 
 
 def test_rotation_and_translation_errors(rng):
@@ -331,3 +337,107 @@ def test_core_entry_points_validate_directly(rng, model):
         _core.pose_error_add(model, np.full((2, 3, 3), np.nan), t_gt, R_est, t_est, out)
     with pytest.raises(TypeError):
         _core.pose_error_add(model.astype(np.float32), R_gt, t_gt, R_est, t_est, out)
+
+
+# -- MSSD and MSPD (BOP19) ---------------------------------------------------------------------
+
+
+def _syms_R_t(syms):
+    return [(S[:3, :3], S[:3, 3]) for S in syms]
+
+
+def ref_mssd(pts, R_gt, t_gt, R_est, t_est, syms):
+    # the toolkit's loop: the symmetry on the GT side, max over points, min over symmetries
+    est = transform(pts, R_est, t_est)
+    return min(np.linalg.norm(est - transform(pts, R_gt @ Rs, R_gt @ ts + t_gt), axis=1).max()
+               for Rs, ts in _syms_R_t(syms))
+
+
+def ref_mspd(pts, K, R_gt, t_gt, R_est, t_est, syms):
+    def project(R, t):
+        x = (K @ transform(pts, R, t).T)
+        return (x[:2] / x[2]).T
+
+    est = project(R_est, t_est)
+    return min(np.linalg.norm(est - project(R_gt @ Rs, R_gt @ ts + t_gt), axis=1).max() for Rs, ts in _syms_R_t(syms))
+
+
+def _half_turn_syms(offset=(0.0, 0.0, 0.0)):
+    S = np.eye(4)
+    S[:3, :3] = Rotation.from_euler("z", 180, degrees=True).as_matrix()
+    S[:3, 3] = np.asarray(offset) - S[:3, :3] @ np.asarray(offset)
+    return np.stack([np.eye(4), S])
+
+
+def test_mssd_mspd_match_the_toolkit(rng, model):
+    from pymeshpose.data.objects import symmetry_transforms
+
+    poses = random_poses(rng, 9, angle=1.0, shift=25.0)
+    syms = symmetry_transforms(symmetries_continuous=[{"axis": [0, 0, 1], "offset": [0, 0, 5.0]}])
+    assert len(syms) == 315
+    for S in (None, _half_turn_syms((3.0, -2.0, 0.0)), syms):
+        ref_syms = np.eye(4)[None] if S is None else S
+        ours = mssd(model, *poses, symmetries=S)
+        ref = [ref_mssd(model, *(p[i] for p in poses), ref_syms) for i in range(9)]
+        np.testing.assert_allclose(ours, ref, rtol=1e-12)
+        ours = mspd(model, K, *poses, symmetries=S)
+        ref = [ref_mspd(model, K, *(p[i] for p in poses), ref_syms) for i in range(9)]
+        np.testing.assert_allclose(ours, ref, rtol=1e-12)
+
+
+def test_mssd_mspd_hand_computed():
+    pts = np.array([[10.0, 0.0, 0.0], [-10.0, 0.0, 0.0], [0.0, 5.0, 0.0]])
+    t = np.array([0.0, 0.0, 1000.0])
+    # a shift of 3 mm along x moves every point by 3 mm: the maximum is 3
+    assert mssd(pts, np.eye(3), t, np.eye(3), t + [3.0, 0.0, 0.0]) == pytest.approx(3.0, abs=1e-12)
+    # a half turn about z: the points at x = +-10 swap (20 mm), the one at y = 5 moves 10 mm
+    Rz = Rotation.from_euler("z", 180, degrees=True).as_matrix()
+    assert mssd(pts, np.eye(3), t, Rz, t) == pytest.approx(20.0, abs=1e-9)
+    # ... and 0 once the half turn is among the object's symmetries (the GT composed with it is the estimate)
+    assert mssd(pts, np.eye(3), t, Rz, t, symmetries=_half_turn_syms()) == pytest.approx(0.0, abs=1e-9)
+    # MSPD of a lateral shift at 1 m: fx * 3 / 1000 px in u for every point
+    assert mspd(pts, K, np.eye(3), t, np.eye(3), t + [3.0, 0.0, 0.0]) == pytest.approx(K[0, 0] * 3e-3, rel=1e-12)
+    # points on the camera plane have no projection
+    assert mspd(pts, K, np.eye(3), np.zeros(3), np.eye(3), t) == np.inf
+
+
+def test_mssd_bounds_add_and_mspd_bounds_proj(rng, model):
+    poses = random_poses(rng, 20, angle=0.7, shift=20.0)
+    assert (mssd(model, *poses) >= add(model, *poses) - 1e-9).all()
+    assert (mspd(model, K, *poses) >= proj2d(model, K, *poses) - 1e-9).all()
+    # symmetries only lower the error
+    assert (mssd(model, *poses, symmetries=_half_turn_syms()) <= mssd(model, *poses) + 1e-12).all()
+
+
+def test_mssd_mspd_batch_threads_dtypes(rng, model):
+    poses = random_poses(rng, 6, angle=0.5)
+    S = _half_turn_syms()
+    items = [mssd(model, *(p[i] for p in poses), symmetries=S) for i in range(6)]
+    np.testing.assert_array_equal(mssd(model, *poses, symmetries=S), items)
+    before = pymeshpose.get_num_threads()
+    try:
+        pymeshpose.set_num_threads(1)
+        one = mspd(model, K, *poses, symmetries=S)
+        pymeshpose.set_num_threads(2)
+        two = mspd(model, K, *poses, symmetries=S)
+    finally:
+        pymeshpose.set_num_threads(before)
+    np.testing.assert_array_equal(one, two)
+    p32 = [p.astype(np.float32) for p in poses]
+    got = mssd(model.astype(np.float32), *p32, symmetries=S)  # symmetries cast to the points' dtype
+    np.testing.assert_allclose(got, mssd(model, *poses, symmetries=S), rtol=2e-4)
+
+
+@pytest.mark.parametrize(
+    "symmetries, match",
+    [
+        (np.zeros((0, 4, 4)), r"symmetries: expected shape \(S, 4, 4\) with S >= 1"),
+        (np.zeros((2, 3, 3)), r"symmetries: expected shape \(S, 4, 4\)"),
+        (np.full((1, 4, 4), np.nan), "symmetries: expected finite"),
+    ],
+)
+def test_mssd_bad_symmetries(model, symmetries, match):
+    with pytest.raises(ValueError, match=match):
+        mssd(model, np.eye(3), np.ones(3), np.eye(3), np.ones(3), symmetries=symmetries)
+    with pytest.raises(ValueError, match=match):
+        mspd(model, K, np.eye(3), np.ones(3), np.eye(3), np.ones(3), symmetries=symmetries)
