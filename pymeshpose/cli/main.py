@@ -10,6 +10,7 @@ COMMANDS = {
     "synth": "synthesise a BOP-format training dataset",
     "train": "train a pose network on a BOP dataset",
     "eval": "evaluate a checkpoint on a BOP dataset split",
+    "score": "BOP19 scores (AR of VSD, MSSD, MSPD) of any method's results CSV",
     "predict": "estimate poses in one image",
     "export": "write the compact release file of a trained network",
     "bench": "run the benchmarks",
