@@ -147,7 +147,8 @@ def evaluate_checkpoints(
     if names is None:
         names = LMO_NAMES if dataset in ("lm", "lmo") else {}
     objects = {
-        o: EvalObject.from_model(estimator.object(o), names.get(o, "")) for o in {g["obj_id"] for g in run.ground_truth}
+        o: EvalObject.from_model(_scoring_model(estimator, bop_root, dataset, o), names.get(o, ""))
+        for o in {g["obj_id"] for g in run.ground_truth}
     }
     evaluation = evaluate_poses(run.predictions, run.ground_truth, objects)
     timing = timing_summary(run)
@@ -169,12 +170,46 @@ def evaluate_checkpoints(
         references=LMO_REFERENCES if dataset == "lmo" else None,
     )
     bop_csv = out / f"pymeshpose_{dataset}-{split}.csv"
-    save_bop_results(bop_csv, bop_results_rows(run))
+    rows = bop_results_rows(run)
+    save_bop_results(bop_csv, rows)
     files["bop_csv"] = bop_csv
+    scores = _bop19_scores(rows, run, bop_root, dataset, split, targets, names)
+    if scores is not None:
+        from pymeshpose._io import atomic_write_text
+        from pymeshpose.eval.bop19 import scores_table
+
+        files["bop19_json"], files["bop19_md"] = out / "scores_bop19.json", out / "scores_bop19.md"
+        atomic_write_text(files["bop19_json"], json.dumps(scores, indent=1) + "\n")
+        atomic_write_text(files["bop19_md"], scores_table(scores, names))
     (out / "timing.json").write_text(json.dumps(timing, indent=1) + "\n")
     if pictures > 0:
         files["pictures"] = write_pictures(run, evaluation, estimator, out / "pictures", count=pictures)
-    return {"evaluation": evaluation, "run": run, "timing": timing, "files": files}
+    return {"evaluation": evaluation, "run": run, "timing": timing, "files": files, "bop19": scores}
+
+
+def _scoring_model(estimator, bop_root, dataset: str, obj_id: int):
+    """The model the metrics use: the dataset's models_eval (as the BOP toolkit scores), else the estimator's."""
+    from pymeshpose.data.objects import ObjectModel
+
+    folder = Path(bop_root) / dataset / "models_eval"
+    if (folder / f"obj_{int(obj_id):06d}.ply").is_file():
+        return ObjectModel.from_bop(folder, obj_id, repair=False)
+    return estimator.object(obj_id)
+
+
+def _bop19_scores(rows, run, bop_root, dataset: str, split: str, targets, names) -> dict | None:
+    """BOP19 scores of the evaluation's own estimates (:func:`pymeshpose.eval.bop19.score_estimates`),
+    over the targets of the evaluated objects and images; None without a targets file."""
+    from pymeshpose.eval.bop19 import score_estimates
+
+    path = Path(bop_root) / dataset / "test_targets_bop19.json" if targets == "bop19" else targets
+    if path is None or not Path(path).is_file():
+        return None
+    images = sorted({(g["scene_id"], g["im_id"]) for g in run.ground_truth})
+    obj_ids = sorted({g["obj_id"] for g in run.ground_truth})
+    if not images:
+        return None
+    return score_estimates(rows, bop_root, dataset, split, path, obj_ids=obj_ids, images=images)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -235,6 +270,8 @@ def main(argv: list[str] | None = None) -> int:
     except (CheckpointError, FileNotFoundError, ValueError, TypeError) as e:
         return _fail(str(e))
     print(metrics_table(result["evaluation"]), end="")
+    if result["bop19"] is not None:
+        print((Path(args.out) / "scores_bop19.md").read_text(), end="")
     if boxes == "detector":
         try:
             evaluate_detector_files(estimator.detector, args.bop_root, args.dataset, args.out, split=args.split,

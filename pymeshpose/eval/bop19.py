@@ -148,6 +148,8 @@ def score_estimates(
     *,
     vsd: bool | None = None,
     objects: Mapping[int, ScoreObject] | None = None,
+    obj_ids: Sequence[int] | None = None,
+    images: Sequence[tuple[int, int]] | None = None,
 ) -> dict[str, Any]:
     """BOP19 scores of pose estimates (module docstring).
 
@@ -160,6 +162,8 @@ def score_estimates(
         vsd: compute VSD: None (default) where every target image has a depth image; False: never;
             True: always (ValueError where an image has none).
         objects: the objects' :class:`ScoreObject`; None: :func:`load_score_objects` of the dataset.
+        obj_ids, images: score only the targets of these objects / these (scene_id, im_id) images
+            (e.g. what an evaluation of some objects or images covered); None: every target.
 
     Returns:
         {"ar", "ar_vsd", "ar_mssd", "ar_mspd", "ar_mssd_mspd", "add_s_recall", "proj_recall",
@@ -172,6 +176,15 @@ def score_estimates(
     dataset_dir = Path(bop_root) / dataset
     targets_path = dataset_dir / "test_targets_bop19.json" if targets is None else Path(targets)
     target_list = load_targets(targets_path)
+    if obj_ids is not None:
+        wanted = {int(o) for o in obj_ids}
+        target_list = [t for t in target_list if t["obj_id"] in wanted]
+    if images is not None:
+        chosen = {(int(a), int(b)) for a, b in images}
+        target_list = [t for t in target_list if (t["scene_id"], t["im_id"]) in chosen]
+    if not target_list:
+        raise ValueError(f"targets: no target of {targets_path} left to score (obj_ids {obj_ids}, images given: "
+                         f"{images is not None})")
     by_image: dict[tuple[int, int], dict[int, int]] = {}
     for t in target_list:
         by_image.setdefault((t["scene_id"], t["im_id"]), {})[t["obj_id"]] = t["inst_count"]

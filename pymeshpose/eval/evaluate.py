@@ -95,7 +95,8 @@ class Evaluation:
     Attributes:
         instances: one dict per ground-truth instance: scene_id, im_id, obj_id, inst_id, found (bool),
             add_mm (ADD, or ADI for symmetric objects), proj_px, rot_deg, trans_mm (+inf when not
-            found), score and residual (NaN when not found or not given), residual_z (the
+            found), apart (1.0 where the bounding spheres do not overlap, or not found: never
+            ADD(-S)-correct, as the BOP toolkit scores it), score and residual (NaN when not found or not given), residual_z (the
             standardised residual, NaN when unknown), add_correct, proj_correct.
         per_object: {obj_id: metrics} (see :func:`_summarise`).
         mean: the metrics averaged over objects (the paper's "Average" row).
@@ -161,18 +162,22 @@ def pose_errors(
         R, R_gt: (P, 3, 3); t, t_gt: (P, 3) mm; K: (P, 3, 3) intrinsics of each pose's image.
 
     Returns:
-        {"add_mm" (ADI if ``obj.symmetric``), "proj_px", "rot_deg", "trans_mm"}: (P,) float64 each.
+        {"add_mm" (ADI if ``obj.symmetric``), "proj_px", "rot_deg", "trans_mm"}: (P,) float64 each;
+        "apart": (P,) float64, 1 where the two bounding spheres do not overlap (``|t - t_gt| >=
+        diameter``), where the BOP toolkit's eval_calc_errors sets ADD(-S) to +inf: such an
+        estimate is never ADD(-S)-correct (the value itself is kept, for means and plots).
     """
     from pymeshpose import metrics
 
     if len(R) == 0:
         empty = np.zeros(0)
-        return {"add_mm": empty, "proj_px": empty, "rot_deg": empty, "trans_mm": empty}
+        return {"add_mm": empty, "proj_px": empty, "rot_deg": empty, "trans_mm": empty, "apart": empty}
     R, t, R_gt, t_gt, K = (np.ascontiguousarray(a, dtype=np.float64) for a in (R, t, R_gt, t_gt, K))
     index = obj.index
     rot = np.min([metrics.rotation_error_deg(R_gt @ S, R) for S in obj.symmetries], axis=0)
     return {
         "add_mm": np.asarray(metrics.add_s(index, R_gt, t_gt, R, t, symmetric=bool(obj.symmetric)), np.float64),
+        "apart": (np.linalg.norm(t - t_gt, axis=1) >= obj.diameter).astype(np.float64),
         "proj_px": np.asarray(metrics.proj2d(index, K, R_gt, t_gt, R, t), np.float64),
         "rot_deg": np.asarray(rot, np.float64),
         "trans_mm": np.asarray(metrics.translation_error_mm(t_gt, t), np.float64),
@@ -262,7 +267,8 @@ def _summarise(rows: list[dict], obj: EvalObject, auc_max: float) -> dict:
 
     n = len(rows)
     found = [r for r in rows if r["found"]]
-    add = np.array([r["add_mm"] for r in rows], dtype=np.float64)
+    # the AUC's curve counts as the toolkit does: ADD(-S) +inf where the bounding spheres are apart
+    add = np.array([math.inf if r["apart"] else r["add_mm"] for r in rows], dtype=np.float64)
 
     def mean(key: str, f=np.mean) -> float:
         return float(f([r[key] for r in found])) if found else math.nan
@@ -378,6 +384,7 @@ def evaluate_poses(
             else:
                 row.update(
                     found=False,
+                    apart=1.0,
                     add_mm=math.inf,
                     proj_px=math.inf,
                     rot_deg=math.inf,
@@ -385,7 +392,7 @@ def evaluate_poses(
                     score=math.nan,
                     residual=math.nan,
                 )
-            row["add_correct"] = bool(row["add_mm"] < add_threshold * obj.diameter)
+            row["add_correct"] = bool(row["add_mm"] < add_threshold * obj.diameter and not row["apart"])
             row["proj_correct"] = bool(row["proj_px"] < proj_threshold)
             rows.append(row)
 

@@ -111,3 +111,25 @@ def test_bad_input_exits_2(tiny_dataset, tiny_checkpoint, tmp_path, capfd, chang
 def test_priors_need_gt_boxes(tiny_dataset, tiny_checkpoint, tmp_path, capfd):
     assert eval_cli.main(_args(tiny_dataset, tiny_checkpoint, tmp_path / "x", "--gt-mask", "--boxes", "detector")) == 2
     assert "--gt-mask/--gt-centroid" in capfd.readouterr().err
+
+
+def test_eval_reports_bop19_scores_from_the_same_code(tiny_dataset, tiny_checkpoint, tmp_path, capfd):
+    from pymeshpose.data.bop import BopDataset, save_targets
+    from pymeshpose.eval.bop19 import score_estimates
+
+    ds = BopDataset(tiny_dataset, "demo", "test_synth")
+    targets = tmp_path / "targets.json"
+    save_targets(targets, [{"scene_id": i.scene_id, "im_id": i.im_id, "obj_id": i.obj_id, "inst_count": 1} for i in ds])
+    out = tmp_path / "ev"
+    assert eval_cli.main(_args(tiny_dataset, tiny_checkpoint, out, "--targets", str(targets))) == 0
+    assert "AR_MSSD" in capfd.readouterr().out
+    scores = json.loads((out / "scores_bop19.json").read_text())
+    rows = load_bop_results(out / "pymeshpose_demo-test_synth.csv")
+    direct = score_estimates(rows, tiny_dataset, "demo", "test_synth", targets)
+    for key in ("ar_mssd", "ar_mspd", "add_s_recall", "proj_recall"):
+        assert scores[key] == direct[key]
+    assert scores["targets"] == 4 and scores["ar_vsd"] is None
+    # one estimate per target (ground-truth boxes): the eval's own recalls are BOP's
+    results = json.loads((out / "results.json").read_text())
+    assert scores["add_s_recall"] == pytest.approx(results["per_object"]["1"]["add_recall"])
+    assert scores["proj_recall"] == pytest.approx(results["per_object"]["1"]["proj_recall"])
