@@ -277,9 +277,9 @@ void pose_error_mssd(const Array<T>& points, const Array<T>& sym_R, const Array<
     // (R_e x + t_e) - (R_s x + t_s) = (R_e - R_s) x + (t_e - t_s)
     const Mat3<T> dR = mat3(ps.R_est + 9 * p) - Rs;
     const Vec3<T> dt = vec3(ps.t_est + 3 * p) - ts;
-    double worst = 0.0;
-    for (std::int64_t i = 0; i < n; ++i) worst = std::max(worst, static_cast<double>((dR * vec3(x + 3 * i) + dt).norm()));
-    return worst;
+    T worst2 = T(0);
+    for (std::int64_t i = 0; i < n; ++i) worst2 = std::max(worst2, (dR * vec3(x + 3 * i) + dt).squaredNorm());
+    return std::sqrt(static_cast<double>(worst2));
   });
 }
 
@@ -297,20 +297,21 @@ void pose_error_mspd(const Array<T>& points, const Array<T>& K, const Array<T>& 
     Mat3<T> Rs;
     Vec3<T> ts;
     symmetric_pose(ps, sy, p, s, Rs, ts);
+    // K (R x + t) = (K R) x + K t: one product per pose and point
     const auto Kp = mat3(k + 9 * p);
-    const auto Re = mat3(ps.R_est + 9 * p);
-    const auto te = vec3(ps.t_est + 3 * p);
-    double worst = 0.0;
+    const Mat3<T> A = Kp * Rs, B = Kp * mat3(ps.R_est + 9 * p);
+    const Vec3<T> a0 = Kp * ts, b0 = Kp * vec3(ps.t_est + 3 * p);
+    T worst2 = T(0);
     for (std::int64_t i = 0; i < n; ++i) {
       const auto xi = vec3(x + 3 * i);
-      const Vec3<T> a = Kp * (Rs * xi + ts);
-      const Vec3<T> b = Kp * (Re * xi + te);
+      const Vec3<T> a = A * xi + a0;
+      const Vec3<T> b = B * xi + b0;
       if (a.z() == T(0) || b.z() == T(0)) return std::numeric_limits<double>::infinity();
-      const double du = static_cast<double>(a.x() / a.z() - b.x() / b.z());
-      const double dv = static_cast<double>(a.y() / a.z() - b.y() / b.z());
-      worst = std::max(worst, std::sqrt(du * du + dv * dv));
+      const T du = a.x() / a.z() - b.x() / b.z();
+      const T dv = a.y() / a.z() - b.y() / b.z();
+      worst2 = std::max(worst2, du * du + dv * dv);
     }
-    return worst;
+    return std::sqrt(static_cast<double>(worst2));
   });
 }
 
