@@ -17,6 +17,7 @@
 #include "metrics/kdtree.hpp"
 #include "models/centroid.hpp"
 #include "metrics/pose_error.hpp"
+#include "metrics/vsd.hpp"
 #include "render/rasterizer.hpp"
 #include "geometry/lifting.hpp"
 #include "geometry/rotations.hpp"
@@ -128,6 +129,9 @@ PYBIND11_MODULE(_core, m) {
   m.def("pose_error_mspd", &pose_error_mspd<float>, "points"_a.noconvert(), "K"_a.noconvert(), "sym_R"_a.noconvert(),
         "sym_t"_a.noconvert(), "R_gt"_a.noconvert(), "t_gt"_a.noconvert(), "R_est"_a.noconvert(),
         "t_est"_a.noconvert(), "out"_a.noconvert(), py::call_guard<py::gil_scoped_release>());
+  m.def("vsd_errors", &vsd_errors, "depth_test"_a.noconvert(), "depth_est"_a.noconvert(), "depth_gt"_a.noconvert(),
+        "K"_a.noconvert(), "delta"_a, "diameter"_a, "taus"_a.noconvert(), "out"_a.noconvert(),
+        py::call_guard<py::gil_scoped_release>());
   // -- render --
   m.def("rasterize", &rasterize<float>, "vertices"_a.noconvert(), "faces"_a.noconvert(), "vertex_offsets"_a.noconvert(),
         "face_offsets"_a.noconvert(), "rotations"_a.noconvert(), "translations"_a.noconvert(), "colors"_a.noconvert(),

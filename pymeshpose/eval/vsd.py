@@ -3,8 +3,8 @@
 For an estimated and a ground-truth pose of one object in an image with a measured depth map D
 (mm, 0 = no measurement), following the BOP toolkit's ``pose_error.vsd`` and ``visibility.py``:
 
-1. the object's depth is rendered in both poses (:func:`pymeshpose.render.render`), and the three
-   depth maps become distance maps (distance from the camera centre, pixel (u, v) at integer
+1. the object's depth is rendered in both poses (:func:`pymeshpose.render.render`); the rest runs
+   in one pass of the C++ core (``cpp/metrics/vsd.cpp``): the three depth maps become distance maps (distance from the camera centre, pixel (u, v) at integer
    coordinates);
 2. visibility (``visib_mode = "bop19"``): a pixel of a rendering is visible where the rendering
    has the object and it is at most ``delta`` behind the measurement, or nothing was measured;
@@ -82,6 +82,7 @@ def vsd(
     Returns:
         (T,) float64 errors in [0, 1].
     """
+    from pymeshpose import _core
     from pymeshpose.render import RenderObject, render
 
     depth = np.asarray(depth)
@@ -105,23 +106,9 @@ def vsd(
 
     def rendered(R, t):
         r = render(RenderObject(v, f, np.asarray(R, np.float64), t), K_render, h, w, outputs=("depth",))
-        return distance_image(r.depth, K)
+        return np.ascontiguousarray(r.depth, dtype=np.float32)
 
-    dist_est, dist_gt = rendered(R_est, t_est), rendered(R_gt, t_gt)
-    dist_test = distance_image(depth, K)
-
-    def visible(d_model):
-        # the toolkit takes the difference in float32
-        diff = d_model.astype(np.float32) - dist_test.astype(np.float32)
-        return ((diff <= np.float32(delta)) | (dist_test == 0)) & (d_model > 0)
-
-    visib_gt = visible(dist_gt)
-    visib_est = visible(dist_est) | (visib_gt & (dist_est > 0))
-    inter = visib_gt & visib_est
-    union = visib_gt | visib_est
-    n_union = int(union.sum())
-    if n_union == 0:
-        return np.ones(len(taus))
-    n_comp = n_union - int(inter.sum())
-    dists = np.abs(dist_gt[inter] - dist_est[inter]) / float(diameter)
-    return np.array([(np.count_nonzero(dists >= tau) + n_comp) / n_union for tau in taus], dtype=np.float64)
+    out = np.empty(len(taus), np.float64)
+    _core.vsd_errors(np.ascontiguousarray(depth, dtype=np.float32), rendered(R_est, t_est), rendered(R_gt, t_gt),
+                     np.ascontiguousarray(K), float(delta), float(diameter), np.ascontiguousarray(taus), out)
+    return out

@@ -177,6 +177,30 @@ def _ref_vsd(d_est, d_gt, d_test, K, delta, taus, diameter):
     return np.array([((diffs >= tau).sum() + union.sum() - inter.sum()) / union.sum() for tau in taus])
 
 
+def test_vsd_kernel_against_the_formula():
+    from pymeshpose import _core
+
+    rng = np.random.default_rng(0)
+    h, w = 37, 53
+    K = np.array([[90.0, 0, 26.0], [0, 95.0, 18.0], [0, 0, 1]])
+    d_test = rng.uniform(400, 500, (h, w)).astype(np.float32)
+    d_test[rng.random((h, w)) < 0.1] = 0  # missing measurements count as visible
+    d_gt = np.where(rng.random((h, w)) < 0.6, rng.uniform(380, 520, (h, w)), 0).astype(np.float32)
+    d_est = np.where(rng.random((h, w)) < 0.6, rng.uniform(380, 520, (h, w)), 0).astype(np.float32)
+    taus = np.array([0.05, 0.1, 0.2, 0.5])
+    out = np.empty(4)
+    _core.vsd_errors(d_test, d_est, d_gt, K, 15.0, 120.0, taus, out)
+    np.testing.assert_allclose(out, _ref_vsd(d_est, d_gt, d_test, K, 15.0, taus, 120.0), rtol=0, atol=1e-12)
+    assert 0 < out[0] < 1 and (np.diff(out) <= 0).all()  # a larger tolerance forgives more
+    empty = np.zeros((h, w), np.float32)
+    _core.vsd_errors(d_test, empty, empty, K, 15.0, 120.0, taus, out)
+    assert out.tolist() == [1.0] * 4  # nothing visible: the worst error
+    with pytest.raises(ValueError, match="diameter"):
+        _core.vsd_errors(d_test, d_est, d_gt, K, 15.0, 0.0, taus, out)
+    with pytest.raises(ValueError, match="depth_est"):
+        _core.vsd_errors(d_test, d_est[:5], d_gt, K, 15.0, 1.0, taus, out)
+
+
 def test_vsd_against_a_ray_cast_reference():
     mesh = trimesh.creation.box((60.0, 40.0, 30.0)).subdivide()
     v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
