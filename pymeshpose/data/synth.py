@@ -437,6 +437,10 @@ class Occlusion:
 class Lighting:
     """Lighting jitter at render time (the renderer's ``shade = ambient + diffuse * |n . l|``).
 
+    The defaults keep the models' colours nearly as they are (a surface facing the light gets 0.7 to
+    1.4 of its colour, one at grazing light 0.5 to 0.9): scanned models such as LINEMOD's carry the
+    light of the scan in their vertex colours already (docs/usage.md has the measurement).
+
     Per image: ambient and diffuse uniform in their ranges; the direction towards the light makes an
     angle ``theta ~ U[0, cone_deg]`` with the direction back to the camera (0, 0, -1), at a uniform
     azimuth about it.
@@ -447,8 +451,8 @@ class Lighting:
         cone_deg: largest angle between the light and the camera direction, in [0, 90] degrees.
     """
 
-    ambient: tuple[float, float] = (0.2, 0.5)
-    diffuse: tuple[float, float] = (0.5, 0.9)
+    ambient: tuple[float, float] = (0.5, 0.9)
+    diffuse: tuple[float, float] = (0.2, 0.5)
     cone_deg: float = 60.0
 
     def __post_init__(self):
