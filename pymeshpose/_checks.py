@@ -122,3 +122,18 @@ def check_memory(nbytes: int, name: str, what: str) -> None:
     if total is not None and nbytes > total:
         raise ValueError(f"{name}: {what} would need {nbytes / 2**30:.1f} GiB, more than this machine's "
                          f"{total / 2**30:.1f} GiB of memory")
+
+
+def check_pair(value, name: str, low: float = -np.inf, high: float = np.inf) -> tuple[float, float]:
+    """A (low, high) range of numbers with ``low <= low_value <= high_value <= high``, as floats.
+
+    Raises:
+        TypeError: not a pair of numbers. ValueError: out of order or out of bounds (names ``name``).
+    """
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name}: expected a (low, high) pair of numbers, got {value!r}") from None
+    if not (low <= lo <= hi <= high):
+        raise ValueError(f"{name}: expected {low} <= low <= high <= {high}, got ({lo}, {hi})")
+    return lo, hi

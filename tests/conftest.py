@@ -79,3 +79,26 @@ def fresh_checkpoint():
     """``fresh_checkpoint(path, bop_root, dataset, obj_id, roi_size=32, mesh_vertices=100) -> path``:
     writes a checkpoint as ``pymeshpose train`` does, of a freshly initialised network."""
     return _write_fresh_checkpoint
+
+
+def _write_small_demo(root: Path, width: int, height: int) -> tuple[Path, dict]:
+    """The demo object as a BOP dataset under ``root`` whose camera is scaled to width x height
+    (principal point at the centre). Returns the dataset folder and its camera.json content."""
+    import json
+
+    from pymeshpose.data.demo_object import write_demo_dataset
+
+    dataset_dir = write_demo_dataset(root)
+    cam = json.loads((dataset_dir / "camera.json").read_text())
+    scale = width / cam["width"]
+    cam.update(width=width, height=height, fx=cam["fx"] * scale, fy=cam["fy"] * scale,
+               cx=(width - 1) / 2, cy=(height - 1) / 2)
+    (dataset_dir / "camera.json").write_text(json.dumps(cam))
+    return dataset_dir, cam
+
+
+@pytest.fixture(scope="session")
+def small_demo():
+    """``small_demo(root, width, height)``: writes the demo dataset with a camera of that size
+    under ``root``; returns (dataset folder, camera.json content)."""
+    return _write_small_demo

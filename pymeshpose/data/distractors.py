@@ -23,21 +23,13 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
+from pymeshpose._checks import check_pair as _pair
+
 #: The shapes :func:`distractor_mesh` draws from (uniformly).
 KINDS = ("box", "cylinder", "cone", "capsule", "ellipsoid", "torus")
 
 # Shapes with flat faces are shaded flat (face normals); the others smoothly.
 _FLAT = {"box"}
-
-
-def _pair(value, name: str, low: float, high: float = np.inf) -> tuple[float, float]:
-    try:
-        lo, hi = (float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected a (min, max) pair of numbers, got {value!r}") from None
-    if not (low <= lo <= hi <= high):
-        raise ValueError(f"{name}: expected {low} <= min <= max <= {high}, got {value!r}")
-    return lo, hi
 
 
 @dataclass(frozen=True)

@@ -41,6 +41,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from pymeshpose._checks import check_pair as _check_pair
 from pymeshpose._io import atomic_write_bytes
 from pymeshpose.data.bop import (
     gt_info_from_masks,
@@ -260,16 +261,6 @@ def random_shape_mask(
     # fillPoly with 8 fractional bits: vertices at sub-pixel precision, pixel centres on integers.
     cv2.fillPoly(mask, [np.round(pts * 256).astype(np.int32)], 1, lineType=cv2.LINE_8, shift=8)
     return mask.astype(bool)
-
-
-def _check_pair(value, name: str, low: float = -np.inf, high: float = np.inf) -> tuple[float, float]:
-    try:
-        lo, hi = (float(v) for v in value)
-    except (TypeError, ValueError):
-        raise TypeError(f"{name}: expected a (low, high) pair of numbers, got {value!r}") from None
-    if not (low <= lo <= hi <= high):
-        raise ValueError(f"{name}: expected {low} <= low <= high <= {high}, got ({lo}, {hi})")
-    return lo, hi
 
 
 @dataclass(frozen=True)

@@ -80,4 +80,4 @@ def test_distractors_flags(shared_data, tmp_path, capsys):
     assert config["distractors"]["count"] == [2, 3] and config["distractors"]["diameter"] == [50.0, 60.0]
     assert len(BopDataset(tmp_path, "lmo", "train_synth")) == 1  # the distractors are not annotated
     assert main(base + ["--out", str(tmp_path / "b"), "--distractors", "3", "2"]) == 2
-    assert "count: expected 0 <= min <= max" in capsys.readouterr().err
+    assert "count: expected 0 <= low <= high" in capsys.readouterr().err

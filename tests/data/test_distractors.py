@@ -98,7 +98,6 @@ class TestDistractorsConfig:
             ({"count": (2, 1)}, "count"),
             ({"count": (-1, 2)}, "count"),
             ({"count": (0.5, 2)}, "count"),
-            ({"count": 3}, "count"),
             ({"diameter": (0.0, 10.0)}, "diameter"),
             ({"near": 1.5}, "near"),
             ({"distance": (0.0, 1.0)}, "distance"),
@@ -108,6 +107,10 @@ class TestDistractorsConfig:
     def test_bad_values_name_the_field(self, kw, name):
         with pytest.raises(ValueError, match=name):
             Distractors(**kw)
+
+    def test_not_a_pair(self):
+        with pytest.raises(TypeError, match="count: expected a"):
+            Distractors(count=3)
 
 
 def _scenes(objects, distractors, seed=4):

@@ -1,8 +1,6 @@
 """BOP19 scoring: hand-computed matching cases, recalls against an independent computation on the
 shared LM-O images, VSD against a ray-cast reference, the CSV round trip and ``pymeshpose score``."""
 
-import json
-
 import numpy as np
 import pytest
 import trimesh
@@ -227,18 +225,13 @@ def test_vsd_against_a_ray_cast_reference():
 
 
 @pytest.fixture(scope="module")
-def depth_split(tmp_path_factory):
+def depth_split(tmp_path_factory, small_demo):
     """A tiny BOP dataset with depth: the demo object in 3 images, rendered depth as the measurement."""
     from pymeshpose.data.bop import BopWriter, gt_info_from_masks, save_targets
-    from pymeshpose.data.demo_object import write_demo_dataset
     from pymeshpose.render import RenderObject, render
 
     root = tmp_path_factory.mktemp("vsd")
-    dataset_dir = write_demo_dataset(root)
-    cam = json.loads((dataset_dir / "camera.json").read_text())
-    scale = 160 / cam["width"]
-    cam.update(width=160, height=120, fx=cam["fx"] * scale, fy=cam["fy"] * scale, cx=79.5, cy=59.5)
-    (dataset_dir / "camera.json").write_text(json.dumps(cam))
+    dataset_dir, cam = small_demo(root, 160, 120)
     K = np.array([[cam["fx"], 0, cam["cx"]], [0, cam["fy"], cam["cy"]], [0, 0, 1]])
     objs = load_score_objects(dataset_dir, [1])
     o = objs[1]

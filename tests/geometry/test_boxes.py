@@ -1,7 +1,5 @@
 """Boxes: the BOP and COCO conventions, and one instance's box through data, training and inference."""
 
-import json
-
 import numpy as np
 import pytest
 
@@ -86,17 +84,12 @@ def test_bad_input(call, match):
 
 
 @pytest.fixture(scope="module")
-def one_image_split(tmp_path_factory):
+def one_image_split(tmp_path_factory, small_demo):
     """A BOP root with the demo object and a 2-image synthetic split (instances with scene_gt_info)."""
-    from pymeshpose.data.demo_object import write_demo_dataset
     from pymeshpose.data.synth import Occlusion, PoseRanges, synthesize
 
     root = tmp_path_factory.mktemp("boxes")
-    dataset_dir = write_demo_dataset(root)
-    cam = json.loads((dataset_dir / "camera.json").read_text())
-    scale = 160 / cam["width"]
-    cam.update(width=160, height=120, fx=cam["fx"] * scale, fy=cam["fy"] * scale, cx=79.5, cy=59.5)
-    (dataset_dir / "camera.json").write_text(json.dumps(cam))
+    small_demo(root, 160, 120)
     synthesize(root, "demo", [1], root, 2, split="train_synth", workers=1, progress=False,
                poses=PoseRanges(distance=(450.0, 600.0), inside=1.0), occlusion=Occlusion(objects=(0, 0), shapes=(0, 0)))
     return root

@@ -22,17 +22,12 @@ from pymeshpose.train.detector import (
 
 
 @pytest.fixture(scope="module")
-def detection_data(tmp_path_factory):
+def detection_data(tmp_path_factory, small_demo):
     """A BOP root with the demo object (id 1) and a 10-image synthetic split; 128x96 images."""
-    from pymeshpose.data.demo_object import write_demo_dataset
     from pymeshpose.data.synth import PoseRanges, synthesize
 
     root = tmp_path_factory.mktemp("det")
-    dataset_dir = write_demo_dataset(root)
-    cam = json.loads((dataset_dir / "camera.json").read_text())
-    scale = 128 / cam["width"]
-    cam.update(width=128, height=96, fx=cam["fx"] * scale, fy=cam["fy"] * scale, cx=63.5, cy=47.5)
-    (dataset_dir / "camera.json").write_text(json.dumps(cam))
+    small_demo(root, 128, 96)
     synthesize(root, "demo", [1], root, 10, split="train_synth", workers=1, poses=PoseRanges(distance=(450.0, 700.0)),
                progress=False)
     return root
