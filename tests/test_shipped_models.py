@@ -16,8 +16,8 @@ from pymeshpose.train.detector import evaluate_detector
 
 #: Correct detections per object of the shipped LM-O detector (IoU >= 0.5, score >= 0.3, BOP19
 #: targets of the 50 images), as its model card gives them.
-LMO_DETECTOR_CORRECT = {1: 20, 5: 0, 6: 5, 8: 4, 9: 31, 10: 4, 11: 0, 12: 35}
-LMO_DETECTOR_DETECTIONS = 403
+LMO_DETECTOR_CORRECT = {1: 22, 5: 0, 6: 7, 8: 7, 9: 43, 10: 3, 11: 3, 12: 41}
+LMO_DETECTOR_DETECTIONS = 495
 
 
 def test_lmo_is_shipped():
