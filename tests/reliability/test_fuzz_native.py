@@ -815,8 +815,8 @@ def fuzz_lift_network_outputs(data, rec):
     mask, h2 = float_tensor(data, "mask", m, dtype=like(data, "mask", uv.dtype))
     pts = rng.normal(size=(size(data, 0, 12, "N points"), 3)) * 20
     points, h3 = float_tensor(data, "points", pts, dtype=like(data, "points", F64))
-    if isinstance(K, torch.Tensor) and not flaw(data, "K of uv's dtype", 10):
-        K = K.to(F64)  # the kernel's K is float64 whatever the network's dtype
+    if isinstance(K, torch.Tensor) and not huge and not flaw(data, "K of uv's dtype", 10):
+        K = K.to(F64)  # the kernel's K is float64 whatever the network's dtype (a huge view stays one)
     threshold = defect(data, "threshold", (0.5, 0.0, -1.0, float("nan")))
     min_fraction = choose(data, "min_fraction", (0.0, 0.2, 1.0))
     if flaw(data, "min_fraction out of range", 20):
@@ -997,9 +997,10 @@ def _metric_case(data, rec, which: str):
             p = y @ K.T
             return p[..., :2] / p[..., 2:]
 
-        behind = (yg[..., 2] <= 0).any(-1) | (ye[..., 2] <= 0).any(-1)
+        # points behind the camera are projected as the BOP toolkit does; the camera plane has no image
+        on_plane = (yg[..., 2] == 0).any(-1) | (ye[..., 2] == 0).any(-1)
         with np.errstate(all="ignore"):
-            ref = np.where(behind, np.inf, np.linalg.norm(pix(ye) - pix(yg), axis=-1).mean(-1))
+            ref = np.where(on_plane, np.inf, np.linalg.norm(pix(ye) - pix(yg), axis=-1).mean(-1))
     ref = np.broadcast_to(ref, np.shape(out)) if np.ndim(out) else float(np.ravel(ref)[0])
     tol = 1e-7 if dtype == np.float64 else 1e-2
     np.testing.assert_allclose(out, ref, rtol=tol, atol=tol * np.abs(ref).max(initial=1), err_msg=which)
