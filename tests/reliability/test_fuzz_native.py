@@ -1194,6 +1194,14 @@ def _core_calls(rng, dt) -> dict[str, tuple]:
                                                   e(P, dtype=np.float64)]),
         "pose_error_proj": (_core.pose_error_proj, [pts, np.repeat(Kb, P, 0), Rs, ts, Rs[::-1].copy(), ts[::-1].copy(),
                                                     e(P, dtype=np.float64)]),
+        "pose_error_mssd": (_core.pose_error_mssd, [pts, rotations(rng, 2).astype(dt), f(2, 3), Rs, ts,
+                                                    Rs[::-1].copy(), ts[::-1].copy(), e(P, dtype=np.float64)]),
+        "pose_error_mspd": (_core.pose_error_mspd, [pts, np.repeat(Kb, P, 0), rotations(rng, 2).astype(dt), f(2, 3),
+                                                    Rs, ts, Rs[::-1].copy(), ts[::-1].copy(), e(P, dtype=np.float64)]),
+        "vsd_errors": (_core.vsd_errors, [
+            (rng.random((10, 12)) * 500).astype(np.float32), (rng.random((10, 12)) * 500).astype(np.float32),
+            (rng.random((10, 12)) * 500).astype(np.float32), intrinsics(rng, None).astype(np.float64), 15.0, 100.0,
+            np.array([0.05, 0.1, 0.5]), e(3, dtype=np.float64)]),
         "rasterize": (_core.rasterize, [
             f(nv_r, 3), rng.integers(0, nv_r, (nf_r, 3)).astype(np.int64), np.array([0, nv_r], np.int64),
             np.array([0, nf_r], np.int64), rotations(rng, 1), np.array([[0.0, 0.0, 40.0]]), f(nv_r, 3) * 0 + 0.5,
@@ -1216,7 +1224,8 @@ CORE_ENTRIES = ("mesh_edges", "laplacian_csr", "csr_largest_eigenvalue", "sparse
                 "cheb_conv_forward", "cheb_conv_backward", "cheb_conv_forward_output_space",
                 "cheb_conv_backward_output_space", "procrustes_forward", "procrustes_backward",
                 "ray_rotation_forward", "ray_rotation_backward", "project_points", "KDTree", "CellLists", "kdtree_nearest",
-                "pose_error_add", "pose_error_adi", "pose_error_proj", "rasterize", "set_num_threads",
+                "pose_error_add", "pose_error_adi", "pose_error_proj", "pose_error_mssd", "pose_error_mspd",
+                "vsd_errors", "rasterize", "set_num_threads",
                 "special_polar_forward", "mask_box_diagonal", "lift_mask_box", "lift_network_outputs")
 # Loop counts, not sizes: a huge value would only make the call take that long.
 NO_HUGE = {("lift_mask_box", 6), ("lift_network_outputs", 7)}
