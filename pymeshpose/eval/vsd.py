@@ -25,23 +25,7 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["distance_image", "vsd"]
-
-
-def distance_image(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """Distance from the camera centre of each pixel's point, (H, W) float64 mm (0 where depth is 0).
-
-    The toolkit's ``depth_im_to_dist_im_fast``: pixel (column x, row y) at (x, y), so
-    ``X = d (x - cx) / fx``, ``Y = d (y - cy) / fy``, distance ``sqrt(X^2 + Y^2 + d^2)``.
-    """
-    depth = np.asarray(depth, dtype=np.float64)
-    if depth.ndim != 2:
-        raise ValueError(f"depth: expected an (H, W) depth image, got shape {depth.shape}")
-    K = np.asarray(K, dtype=np.float64)
-    h, w = depth.shape
-    xs = (np.arange(w, dtype=np.float64) - K[0, 2]) / K[0, 0]
-    ys = (np.arange(h, dtype=np.float64) - K[1, 2]) / K[1, 1]
-    return depth * np.sqrt(xs[None, :] ** 2 + ys[:, None] ** 2 + 1.0)
+__all__ = ["vsd"]
 
 
 def _spheres_project_apart(radius: float, t_a: np.ndarray, t_b: np.ndarray) -> bool:

@@ -17,7 +17,7 @@ from pymeshpose.eval.bop19 import (
     score_estimates,
     scores_table,
 )
-from pymeshpose.eval.vsd import distance_image, vsd
+from pymeshpose.eval.vsd import vsd
 
 
 class _Inst:
@@ -161,8 +161,16 @@ def _ray_depth(mesh, R, t, K, h, w):
     return depth.reshape(h, w)
 
 
+def _distance_image(depth, K):
+    """The toolkit's depth_im_to_dist_im_fast: pixel (x, y) at integer coordinates."""
+    h, w = depth.shape
+    xs = (np.arange(w) - K[0, 2]) / K[0, 0]
+    ys = (np.arange(h) - K[1, 2]) / K[1, 1]
+    return np.asarray(depth, np.float64) * np.sqrt(xs[None, :] ** 2 + ys[:, None] ** 2 + 1.0)
+
+
 def _ref_vsd(d_est, d_gt, d_test, K, delta, taus, diameter):
-    dist = [distance_image(x, K) for x in (d_est, d_gt, d_test)]
+    dist = [_distance_image(x, K) for x in (d_est, d_gt, d_test)]
     de, dg, dt = dist
 
     def vis(dm):
