@@ -621,6 +621,49 @@ class PoseEstimator:
             _core.set_num_threads(threads)
         return changed, self._estimate(image, K, obj_id, boxes, detection_scores=scores)
 
+    def track(
+        self,
+        frames,
+        K,
+        *,
+        obj_ids: Sequence[int] | None = None,
+        min_score: float = 0.2,
+        max_scale_change: float = 1.5,
+        redetect_every: int = 0,
+        initial_poses: Mapping[int, tuple] | None = None,
+    ):
+        """Tracks the objects through a sequence of frames of one camera (:mod:`pymeshpose.tracking`).
+
+        The detector runs on the first frame and on every frame where a track is lost (its pose
+        fails the self-validation: a reconstruction score below ``min_score``, a jump of the
+        projected size by more than ``max_scale_change``, or the object leaving the image); on the
+        other frames each object's ROI comes from its pose in the previous frame.
+
+        Args:
+            frames: an iterable of (H, W, 3) uint8 RGB frames (read lazily, one at a time).
+            K: (3, 3) intrinsics of the frames.
+            obj_ids: the objects to track (default: all the estimator's).
+            min_score, max_scale_change, redetect_every: see :class:`pymeshpose.tracking.PoseTracker`.
+            initial_poses: optional {obj_id: (R, t)}, poses known just before the first frame: those
+                objects start tracked (the first frame's ROI comes from that pose, no detection).
+
+        Returns:
+            An iterator of :class:`pymeshpose.tracking.TrackedFrame`, one per frame, as the frames come.
+
+        Raises:
+            ValueError: bad K, obj_ids or settings (at once); a frame of another size than the first,
+                or no detector where one is needed (when that frame is reached).
+        """
+        from pymeshpose.tracking import PoseTracker
+
+        tracker = PoseTracker(self, K, obj_ids=obj_ids, min_score=min_score, max_scale_change=max_scale_change,
+                              redetect_every=redetect_every)
+        for obj_id, (R, t) in (initial_poses or {}).items():
+            if int(obj_id) not in tracker.obj_ids:
+                raise ValueError(f"initial_poses: expected obj_ids among {list(tracker.obj_ids)}, got {obj_id}")
+            tracker.start(obj_id, R, t)
+        return _frames_of_one_size(tracker, frames)
+
     @torch.inference_mode()
     def detect(self, image: np.ndarray):
         """Runs the detector on one image: a :class:`pymeshpose.models.detector.Detections` (image pixels),
@@ -801,3 +844,11 @@ def _build_detector(path, entry: Mapping, device: str, fuse: bool):
 
     det = build_detector(entry, path).to(device).eval()
     return det.fuse_batchnorm() if fuse else det
+
+
+def _frames_of_one_size(tracker, frames):
+    """``tracker.run(frames)``, with every frame required to have the first one's size."""
+    for image in frames:
+        if tracker.image_size is None:
+            tracker.image_size = tuple(_check_image(image).shape[:2])
+        yield tracker.step(image)

@@ -1,0 +1,232 @@
+"""PoseTracker and PoseEstimator.track: the control flow against a scripted estimator, the checks,
+and (tests/test_shipped_models.py) real tracking of a rendered sequence with a trained network."""
+
+import numpy as np
+import pytest
+import torch
+
+from pymeshpose.data.demo_object import DEMO_CAMERA, make_demo_object
+from pymeshpose.data.sequence import orbit_poses, render_sequence
+from pymeshpose.inference import Pose, PoseEstimator
+from pymeshpose.tracking import PoseTracker, TrackedFrame, projected_box
+
+K = DEMO_CAMERA["K"]
+H, W = DEMO_CAMERA["height"], DEMO_CAMERA["width"]
+
+
+def _box_iou(a, b):
+    iw = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    ih = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = iw * ih
+    return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
+
+
+class _Net:
+    def __init__(self, hull):
+        self.hull = torch.from_numpy(np.array(hull))
+
+
+class ScriptedEstimator:
+    """The part of PoseEstimator a tracker uses, answering from a sequence's ground truth.
+
+    Frame k is recognised by its first pixel's value (k). A box that overlaps the object's true box
+    (IoU >= 0.3) in a frame where it is visible gives the true pose with reconstruction score 0.9;
+    any other box a far pose of score 0.01. The detector finds the true box where the object is
+    visible. Every call is recorded.
+    """
+
+    def __init__(self, obj, poses, hidden=(), overrides=None):
+        self.obj = obj
+        self.poses = poses
+        self.hidden = set(hidden)
+        self.overrides = overrides or {}  # frame -> (R, t, reconstruction score) the tracked ROI gives
+        self.hull = np.asarray(obj.vertices, np.float64)
+        self.detector = object()
+        self.detect_calls, self.boxes = [], []
+
+    obj_ids = (1,)
+
+    def _net(self, obj_id):
+        return _Net(self.hull)
+
+    def object(self, obj_id):
+        return self.obj
+
+    def _frame(self, image):
+        return int(image[0, 0, 0])
+
+    def _true_box(self, k):
+        return projected_box(self.hull, *self.poses[k], K)
+
+    def detect(self, image):
+        k = self._frame(image)
+        self.detect_calls.append(k)
+        return [] if k in self.hidden else [{"obj_id": 1, "box": self._true_box(k), "score": 0.8}]
+
+    def _estimate_groups(self, image, K_, groups):
+        k = self._frame(image)
+        out = []
+        for obj_id, _, boxes, scores in groups:
+            box = boxes[0]
+            self.boxes.append((k, box.copy()))
+            good = k not in self.hidden and _box_iou(box, self._true_box(k)) >= 0.3
+            R, t = self.poses[k] if good else (np.eye(3), np.array([0.0, 0.0, 1e5]))
+            rec = 0.9 if good else 0.01
+            if k in self.overrides and scores[0] is None:
+                R, t, rec = self.overrides[k]
+            det = 1.0 if scores[0] is None else scores[0]
+            pose = Pose(obj_id=obj_id, R=R, t=t, score=rec * det, box=box, roi=box, centroid=np.zeros(2),
+                        mask=np.zeros((4, 4), np.float32), heatmap=np.zeros((4, 4), np.float32),
+                        mesh=np.zeros((1, 3), np.float32), R_allo=R, residual=1.0, reconstruction_score=rec,
+                        detection_score=det, roi_image=np.zeros((4, 4, 3), np.uint8))
+            out.append(([pose], {}))
+        return out
+
+
+@pytest.fixture(scope="module")
+def sequence():
+    obj = make_demo_object(subdivisions=2)
+    poses = orbit_poses(40, K, W, H, distance=(500.0, 600.0))
+    frames = []
+    for k in range(len(poses)):
+        f = np.zeros((H, W, 3), np.uint8)
+        f[0, 0, 0] = k
+        frames.append(f)
+    return obj, poses, frames
+
+
+def test_detects_once_then_follows_the_last_pose(sequence):
+    obj, poses, frames = sequence
+    est = ScriptedEstimator(obj, poses)
+    results = list(PoseTracker(est, K).run(frames))
+    assert est.detect_calls == [0]
+    assert [r.detected for r in results] == [True] + [False] * 39
+    assert [r.sources for r in results] == [["detector"]] + [["track"]] * 39
+    for r, (R, t) in zip(results, poses):
+        np.testing.assert_allclose(r.pose(1).t, t)
+    # the ROI of frame k is the box of the hull projected in frame k-1's pose
+    for k, box in est.boxes[1:]:
+        np.testing.assert_allclose(box, projected_box(est.hull, *poses[k - 1], K))
+
+
+def test_a_hidden_frame_loses_the_track_and_the_detector_recovers_it(sequence):
+    obj, poses, frames = sequence
+    est = ScriptedEstimator(obj, poses, hidden=[5])
+    results = list(PoseTracker(est, K).run(frames))
+    assert est.detect_calls == [0, 5, 6]
+    assert results[5].lost == (1,) and results[5].detected and results[5].poses == []
+    assert results[5].pose(1) is None
+    assert results[6].sources == ["detector"] and results[7].sources == ["track"]
+    for k in (6, 7, 39):
+        np.testing.assert_allclose(results[k].pose(1).R, poses[k][0])
+
+
+def test_redetect_every_runs_the_detector_periodically(sequence):
+    obj, poses, frames = sequence
+    est = ScriptedEstimator(obj, poses)
+    list(PoseTracker(est, K, redetect_every=4).run(frames))
+    assert est.detect_calls == list(range(0, 40, 4))
+
+
+@pytest.mark.parametrize(
+    "override, lost",
+    [
+        (lambda R, t: (R, t * 2.0, 0.9), True),  # the distance doubles: the size halves (> 1.5x)
+        (lambda R, t: (R, t * 1.2, 0.9), False),  # 1.2x: kept
+        (lambda R, t: (R, t + np.array([1e4, 0.0, 0.0]), 0.9), True),  # the centre leaves the image
+        (lambda R, t: (R, t, 0.1), True),  # reconstruction score below min_score
+        (lambda R, t: (R, np.array([0.0, 0.0, np.nan]), 0.9), True),
+    ],
+)
+def test_self_validation_of_a_tracked_pose(sequence, override, lost):
+    obj, poses, frames = sequence
+    est = ScriptedEstimator(obj, poses, overrides={3: override(*poses[2])})
+    tracker = PoseTracker(est, K)
+    tracker.start(1, *poses[2])
+    r = tracker.step(frames[3])
+    assert r.lost == ((1,) if lost else ())
+    assert r.detected == lost and est.detect_calls == ([3] if lost else [])
+    # after a loss the detector's pose of the same frame is reported
+    assert r.sources == (["detector"] if lost else ["track"])
+
+
+def test_start_and_reset(sequence):
+    obj, poses, frames = sequence
+    est = ScriptedEstimator(obj, poses)
+    tracker = PoseTracker(est, K)
+    tracker.start(1, *poses[2])
+    assert tracker.tracked == (1,)
+    r = tracker.step(frames[3])
+    assert not r.detected and r.index == 0
+    tracker.reset()
+    assert tracker.tracked == ()
+    assert tracker.step(frames[4]).detected
+
+
+def test_to_dict_is_json():
+    import json
+
+    frame = TrackedFrame(index=3, detected=True, lost=(2,), seconds=0.01)
+    d = json.loads(json.dumps(frame.to_dict()))
+    assert d == {"frame": 3, "detected": True, "lost": [2], "time_s": 0.01, "poses": []}
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"obj_ids": [7]}, "obj_ids"),
+        ({"obj_ids": []}, "obj_ids"),
+        ({"min_score": 0.0}, "min_score"),
+        ({"min_score": 1.5}, "min_score"),
+        ({"max_scale_change": 1.0}, "max_scale_change"),
+        ({"redetect_every": -1}, "redetect_every"),
+        ({"redetect_every": True}, "redetect_every"),
+        ({"image_size": (0, 5)}, "image_size"),
+    ],
+)
+def test_bad_settings(sequence, kwargs, match):
+    obj, poses, _ = sequence
+    with pytest.raises(ValueError, match=match):
+        PoseTracker(ScriptedEstimator(obj, poses), K, **kwargs)
+
+
+def test_bad_inputs(sequence):
+    obj, poses, frames = sequence
+    est = ScriptedEstimator(obj, poses)
+    with pytest.raises(ValueError, match="K"):
+        PoseTracker(est, np.eye(2))
+    tracker = PoseTracker(est, K, image_size=(H, W))
+    with pytest.raises(ValueError, match="expected 640x480|expected"):
+        tracker.step(np.zeros((10, 10, 3), np.uint8))
+    with pytest.raises(TypeError, match="uint8"):
+        tracker.step(frames[0].astype(np.float32))
+    with pytest.raises(ValueError, match="in front of the camera"):
+        tracker.start(1, np.eye(3), [0.0, 0.0, -100.0])
+    with pytest.raises(ValueError, match="obj_id"):
+        tracker.start(3, *poses[0])
+
+
+def test_estimator_track_checks_frame_sizes_and_k(small_demo, fresh_checkpoint, tmp_path):
+    dataset_dir, cam = small_demo(tmp_path / "data", 160, 120)
+    ckpt = fresh_checkpoint(tmp_path / "fresh.pt", tmp_path / "data", dataset_dir.name, 1)
+    est = PoseEstimator.load(ckpt)
+    with pytest.raises(ValueError, match="K"):
+        est.track([], np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="min_score"):
+        est.track([], K, min_score=2.0)
+    Kc = np.array([[cam["fx"], 0, cam["cx"]], [0, cam["fy"], cam["cy"]], [0, 0, 1.0]])
+    poses = orbit_poses(3, Kc, 160, 120, distance=(400.0, 400.0))
+    frames = render_sequence(est.object(1), Kc, 160, 120, poses)
+    # the first frame needs the detector, which these checkpoints do not hold
+    with pytest.raises(ValueError, match="no detector"):
+        next(est.track(frames, Kc))
+    # started from a known pose, a fresh network tracks under permissive checks; a frame of
+    # another size than the first is an error naming it
+    it = est.track(frames[:1] + [np.zeros((60, 80, 3), np.uint8)], Kc, initial_poses={1: poses[0]},
+                   min_score=1e-300, max_scale_change=1e300)
+    first = next(it)
+    assert first.sources == ["track"] and not first.detected
+    with pytest.raises(ValueError, match="frame 1 is 80x60, expected 160x120"):
+        next(it)
+    with pytest.raises(ValueError, match="initial_poses"):
+        est.track(frames, Kc, initial_poses={5: poses[0]})
