@@ -12,6 +12,7 @@ COMMANDS = {
     "eval": "evaluate a checkpoint on a BOP dataset split",
     "score": "BOP19 scores (AR of VSD, MSSD, MSPD) of any method's results CSV",
     "predict": "estimate poses in one image",
+    "track": "track poses through a video or a folder of frames",
     "export": "write the compact release file of a trained network",
     "bench": "run the benchmarks",
 }
