@@ -1,7 +1,7 @@
 """End-to-end speed of PoseEstimator.predict on 640x480 images, stage by stage, beside the paper's GPU.
 
 Usage: python bench/fps.py [--checkpoint CKPT ...] [--frames 200] [--warmup 20] [--threads 1,2]
-                           [--leak-frames 1000] [--data ../shared/data/lmo] [--json PATH]
+                           [--leak-frames 1000] [--peer-frames 10] [--data ../shared/data/lmo] [--json PATH]
 
 What is timed is ``PoseEstimator.predict`` as a user calls it (detector -> ROI crop -> localizer
 -> GraphCNN -> Procrustes -> lifting -> Pose objects), with the default model configuration: the
@@ -25,6 +25,19 @@ Cases, each at every thread count of ``--threads`` (pymeshpose.set_num_threads):
 * all objects, sequentially: the same with ``object_workers=1`` (one object after another, each
   on every thread), the reference of the parallel case: its speed, and the largest difference
   of the poses between the two (float rounding of other thread counts), are printed.
+
+* track: :meth:`PoseEstimator.track` on a rendered sequence of the first object (an orbit of
+  ``--frames`` frames, :mod:`pymeshpose.data.sequence`, over the first image as background): the
+  detector on the first frame, then the ROI from the last pose. With trained checkpoints the
+  tracker runs as a user runs it (the share of frames that needed the detector is printed); with
+  fresh weights, whose poses are meaningless, each frame's track is started from the previous
+  frame's true pose, so that what is timed is the tracked frame's work.
+
+The peer: PVNet's network without its RANSAC voting, i.e. a ResNet-18 trunk with PVNet's output
+stride 8 (layers 3 and 4 dilated instead of strided) on the full 640 x 480 frame, random weights,
+NCHW float32, plain PyTorch; timed at every thread count in the same run. Every case is printed
+as a ratio to it (``peer_ratio``: the case's median over the peer's at the same thread count), so
+that a figure from one CPU says something about another.
 
 Per-stage times come from the predict call itself: ``PoseEstimator.last_timings`` (detect, crop,
 network, centroid, lift, total) and forward hooks on each network's localizer and GraphCNN, which
@@ -248,6 +261,96 @@ def run_case(estimator: PoseEstimator, scenes: list[dict], case: str, frames: in
     }
 
 
+# -- the peer network ---------------------------------------------------------------------------
+
+
+class _BasicBlock(torch.nn.Module):
+    def __init__(self, cin: int, cout: int, stride: int = 1, dilation: int = 1):
+        super().__init__()
+        nn = torch.nn
+        self.conv1 = nn.Conv2d(cin, cout, 3, stride, padding=dilation, dilation=dilation, bias=False)
+        self.bn1 = nn.BatchNorm2d(cout)
+        self.conv2 = nn.Conv2d(cout, cout, 3, 1, padding=dilation, dilation=dilation, bias=False)
+        self.bn2 = nn.BatchNorm2d(cout)
+        self.down = None
+        if stride != 1 or cin != cout:
+            self.down = nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), nn.BatchNorm2d(cout))
+
+    def forward(self, x):
+        y = torch.relu(self.bn1(self.conv1(x)))
+        y = self.bn2(self.conv2(y))
+        return torch.relu(y + (x if self.down is None else self.down(x)))
+
+
+def peer_network() -> torch.nn.Module:
+    """PVNet's ResNet-18 trunk: ResNet-18 without its pooling and classifier, output stride 8
+    (layers 3 and 4 keep the resolution and dilate by 2 and 4), random weights, eval mode."""
+    nn = torch.nn
+    layers = [nn.Conv2d(3, 64, 7, 2, 3, bias=False), nn.BatchNorm2d(64), nn.ReLU(), nn.MaxPool2d(3, 2, 1)]
+    for cin, cout, stride, dilation in ((64, 64, 1, 1), (64, 128, 2, 1), (128, 256, 1, 2), (256, 512, 1, 4)):
+        layers += [_BasicBlock(cin, cout, stride, dilation), _BasicBlock(cout, cout, 1, dilation)]
+    torch.manual_seed(0)
+    return nn.Sequential(*layers).eval()
+
+
+def time_peer(height: int, width: int, frames: int, warmup: int = 2) -> dict:
+    """Median wall time of the peer network on one (1, 3, height, width) frame at the current thread count."""
+    net = peer_network()
+    x = torch.rand(1, 3, height, width)
+    with torch.inference_mode():
+        for _ in range(warmup):
+            net(x)
+        walls = []
+        for _ in range(frames):
+            t0 = time.perf_counter()
+            net(x)
+            walls.append((time.perf_counter() - t0) * 1e3)
+    return {"threads": pymeshpose.get_num_threads(), "frames": frames, "median_ms": statistics.median(walls),
+            "input": [1, 3, height, width]}
+
+
+# -- tracking -----------------------------------------------------------------------------------
+
+
+def tracking_sequence(estimator: PoseEstimator, scenes: list[dict], count: int) -> dict:
+    """A rendered orbit of the estimator's first object over the first scene's image: frames, K, poses."""
+    from pymeshpose.data.sequence import orbit_poses, render_sequence
+
+    obj_id = estimator.obj_ids[0]
+    K = np.asarray(scenes[0]["K"], np.float64)
+    h, w = scenes[0]["image"].shape[:2]
+    poses = orbit_poses(count, K, w, h)
+    frames = render_sequence(estimator.object(obj_id), K, w, h, poses, scenes[0]["image"])
+    return {"obj_id": obj_id, "K": K, "poses": poses, "frames": frames}
+
+
+def run_track(estimator: PoseEstimator, sequence: dict, trained: bool, warmup: int) -> dict:
+    """Times ``PoseTracker.step`` on every frame of the sequence (module docstring: trained or fresh weights)."""
+    from pymeshpose.tracking import PoseTracker
+
+    obj_id, K, poses, frames = sequence["obj_id"], sequence["K"], sequence["poses"], sequence["frames"]
+    settings = {} if trained else {"min_score": 1e-300, "max_scale_change": 1e300}
+    tracker = PoseTracker(estimator, K, obj_ids=[obj_id], **settings)
+    for k in range(min(warmup, len(frames))):
+        tracker.step(frames[k])
+    tracker.reset()
+    walls, cpus, detected = [], [], 0
+    for k, image in enumerate(frames):
+        if not trained and k > 0:
+            tracker.start(obj_id, *poses[k - 1])
+        c0, t0 = time.process_time(), time.perf_counter()
+        result = tracker.step(image)
+        walls.append((time.perf_counter() - t0) * 1e3)
+        cpus.append((time.process_time() - c0) * 1e3)
+        detected += int(result.detected)
+    tracked = walls[1:] if len(walls) > 1 else walls
+    median = statistics.median(tracked)
+    return {"case": "track", "threads": pymeshpose.get_num_threads(), "frames": len(frames),
+            "objects_per_frame": 1.0, "median_ms": median, "p90_ms": float(np.percentile(tracked, 90)),
+            "fps": 1e3 / median, "cpu_ms": statistics.median(cpus[1:] if len(cpus) > 1 else cpus),
+            "detected_frames": detected, "weights": "trained" if trained else "fresh (track restarted from GT)"}
+
+
 # -- agreement with the reference paths ---------------------------------------------------------
 
 
@@ -344,6 +447,20 @@ def network_agreement(estimator: PoseEstimator, scenes: list[dict], count: int =
 # -- memory ------------------------------------------------------------------------------------
 
 
+def cpu_model() -> str:
+    """The CPU's model name (lscpu's "Model name", from /proc/cpuinfo), or the platform's processor string."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            for line in f:
+                if line.lower().startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    import platform
+
+    return platform.processor() or platform.machine()
+
+
 def rss_mb() -> float:
     """Current resident set size, MiB (Linux /proc; elsewhere the peak, ru_maxrss)."""
     try:
@@ -389,17 +506,32 @@ def targets(cases: list[dict], threads: int) -> list[dict]:
             {"target": "GraphCNN stage <= 5 ms", "value": f"{one['stages_ms']['graphcnn']:.2f} ms",
              "met": one["stages_ms"]["graphcnn"] <= 5.0},
         ]
+    if one is not None and "peer_ratio" in one:
+        rows.append({"target": "one object <= 0.08x of the peer network's time (30 FPS where it takes 370 ms)",
+                     "value": f"{one['peer_ratio']:.3f}x", "met": one["peer_ratio"] <= 0.08})
     if many is not None:
         rows.append({"target": f">= 10 FPS with all objects ({many['objects_per_frame']:.1f} per image)",
                      "value": f"{many['fps']:.1f} FPS ({many['median_ms']:.1f} ms)", "met": many["fps"] >= 10.0})
+    track = next((c for c in cases if c["case"] == "track" and c["threads"] == threads), None)
+    if track is not None:
+        rows.append({"target": ">= 60 FPS tracking one object", "value": f"{track['fps']:.1f} FPS "
+                     f"({track['median_ms']:.1f} ms, {track['detected_frames']} of {track['frames']} frames detected)",
+                     "met": track["fps"] >= 60.0})
     return rows
 
 
-def print_report(cases: list[dict], target_rows: list[dict], memory: dict, agreement: dict, info: dict) -> None:
-    print(f"\n{info['weights']}; images: {info['images']}; load average {info['load_average']}")
+def print_report(cases: list[dict], peers: dict, target_rows: list[dict], memory: dict, agreement: dict,
+                 info: dict) -> None:
+    print(f"\n{info['weights']}; images: {info['images']}; CPU: {info['cpu']}; load average {info['load_average']}")
+    print("peer: PVNet's network without RANSAC (ResNet-18 trunk, output stride 8, full frame, random weights): "
+          + ", ".join(f"{p['median_ms']:.1f} ms at {n} thread{'s' * (n > 1)}" for n, p in peers.items()))
     print_table([{"threads": c["threads"], "case": c["case"], "objects": c["objects_per_frame"],
-                  "median_ms": c["median_ms"], "p90_ms": c["p90_ms"], "fps": c["fps"], "cpu_ms": c["cpu_ms"]}
-                 for c in cases], ["threads", "case", "objects", "median_ms", "p90_ms", "fps", "cpu_ms"])
+                  "median_ms": c["median_ms"], "p90_ms": c["p90_ms"], "fps": c["fps"],
+                  "peer_ratio": f"{c['peer_ratio']:.3f}x", "cpu_ms": c["cpu_ms"],
+                  "detected": c.get("detected_frames", "")}
+                 for c in cases], ["threads", "case", "objects", "median_ms", "p90_ms", "fps", "peer_ratio", "cpu_ms",
+                                   "detected"])
+    cases = [c for c in cases if "stages_ms" in c]
     print("\nstages (median ms per frame) beside the paper (GTX 1080 Ti)")
     rows = []
     for stage in STAGES:
@@ -453,10 +585,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--leak-frames", type=int, default=1000, help="frames of the memory-growth check (0: skip)")
     parser.add_argument("--agreement-images", type=int, default=10,
                         help="images of the comparisons with the reference paths")
+    parser.add_argument("--peer-frames", type=int, default=10, help="timed frames of the peer network per thread count")
     parser.add_argument("--json", type=Path, default=None, help="also write the results there")
     args = parser.parse_args(argv)
-    if args.frames < 1 or args.warmup < 0 or args.leak_frames < 0 or args.agreement_images < 1:
-        parser.error("--frames and --agreement-images must be >= 1, --warmup and --leak-frames >= 0")
+    if args.frames < 1 or args.warmup < 0 or args.leak_frames < 0 or args.agreement_images < 1 or args.peer_frames < 1:
+        parser.error("--frames, --agreement-images and --peer-frames must be >= 1, --warmup and --leak-frames >= 0")
     try:
         threads = [int(t) for t in args.threads.split(",")]
     except ValueError:
@@ -487,12 +620,19 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"no image shows an object of the checkpoints ({list(estimator.obj_ids)})")
     estimator.max_detections, estimator.detector_threshold = 1, 0.0
 
-    cases = []
+    sequence = tracking_sequence(estimator, scenes, max(args.frames, 2))
+    cases, peers = [], {}
     for n in threads:
         pymeshpose.set_num_threads(n)
+        peers[n] = time_peer(h, w, args.peer_frames)
+        print(f"{n} thread(s), peer network: median {peers[n]['median_ms']:.1f} ms", file=sys.stderr)
         for case in ("one", "all", "all_sequential"):
             cases.append(run_case(estimator, scenes, case, args.frames, args.warmup))
             print(f"{n} thread(s), {case}: median {cases[-1]['median_ms']:.1f} ms", file=sys.stderr)
+        cases.append(run_track(estimator, sequence, bool(args.checkpoint), args.warmup))
+        print(f"{n} thread(s), track: median {cases[-1]['median_ms']:.1f} ms", file=sys.stderr)
+    for c in cases:
+        c["peer_ratio"] = c["median_ms"] / peers[c["threads"]]["median_ms"]
     leak = None
     if args.leak_frames:
         pymeshpose.set_num_threads(max(threads))
@@ -501,15 +641,16 @@ def main(argv: list[str] | None = None) -> int:
     agreement = {"postprocess": postprocess_agreement(estimator, scenes, args.agreement_images),
                  "objects_in_parallel": parallel_agreement(estimator, scenes, args.agreement_images),
                  "network": network_agreement(estimator, scenes, args.agreement_images)}
-    info = {"weights": weights, "images": f"{images}, {w}x{h}",
+    info = {"weights": weights, "images": f"{images}, {w}x{h}", "cpu": cpu_model(),
             "load_average": [round(x, 2) for x in os.getloadavg()]}
     ref_threads = 2 if 2 in threads else max(threads)
     target_rows = targets(cases, ref_threads)
-    print_report(cases, target_rows, memory, agreement, info)
+    print_report(cases, peers, target_rows, memory, agreement, info)
     if args.json is not None:
         ref = next(c for c in cases if c["case"] == "one" and c["threads"] == ref_threads)
         write_json(args.json, {"fps": ref["fps"], "median_ms": ref["median_ms"], "p90_ms": ref["p90_ms"],
                                "stages_ms": ref["stages_ms"], "parts_ms": ref["parts_ms"], "threads": ref_threads,
+                               "peer_ratio": ref["peer_ratio"], "peer": list(peers.values()),
                                "paper_ms": PAPER_MS, "cases": cases, "targets": target_rows, "memory": memory, "agreement": agreement,
                                **info, "machine": machine()})
         print(f"\nwrote {args.json}")

@@ -15,7 +15,7 @@ PARTS = {"detect", "crop", "localizer", "centroid", "graphcnn", "procrustes", "l
 def _run(tmp_path, *args):
     out = tmp_path / "fps.json"
     proc = subprocess.run([sys.executable, str(BENCH), "--frames", "3", "--warmup", "1", "--leak-frames", "4",
-                           "--threads", "1", "--agreement-images", "2", "--json", str(out), *args],
+                           "--threads", "1", "--agreement-images", "2", "--peer-frames", "1", "--json", str(out), *args],
                           capture_output=True, text=True, timeout=300, check=False)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads(out.read_text()), proc.stdout
@@ -28,11 +28,20 @@ def _check_result(result, stdout):
     assert all(v >= 0 for v in result["stages_ms"].values())
     assert result["paper_ms"]["total"] == 59.0
     cases = {c["case"]: c for c in result["cases"]}
-    assert set(cases) == {"one", "all", "all_sequential"}
+    assert set(cases) == {"one", "all", "all_sequential", "track"}
     assert cases["one"]["objects_per_frame"] == 1.0 and cases["all"]["objects_per_frame"] > 1.0
     assert cases["all_sequential"]["objects_per_frame"] == cases["all"]["objects_per_frame"]
     assert all(c["frames"] == 3 and c["cpu_ms"] > 0 for c in cases.values())
-    assert len(result["targets"]) == 4 and all(isinstance(t["met"], bool) for t in result["targets"])
+    # fresh weights: each tracked frame restarts from the true pose, so only the first one detects
+    assert cases["track"]["detected_frames"] == 1
+    # every case as a ratio to the peer network timed in the same run at the same thread count
+    peer = {p["threads"]: p["median_ms"] for p in result["peer"]}
+    assert set(peer) == {1} and peer[1] > 0
+    for c in cases.values():
+        assert c["peer_ratio"] == pytest.approx(c["median_ms"] / peer[c["threads"]])
+    assert result["peer_ratio"] == cases["one"]["peer_ratio"]
+    assert result["cpu"] and "CPU: " in stdout and "peer: PVNet" in stdout
+    assert len(result["targets"]) == 6 and all(isinstance(t["met"], bool) for t in result["targets"])
     memory = result["memory"]
     assert memory["peak_rss_mb"] > 0 and memory["leak"]["frames"] == 4
     assert memory["leak"]["rss_after_mb"] > 0
@@ -68,4 +77,24 @@ def test_real_lmo_images(shared_data, tmp_path):
 def test_bad_arguments(tmp_path):
     proc = subprocess.run([sys.executable, str(BENCH), "--frames", "0"], capture_output=True, text=True, timeout=120,
                           check=False)
-    assert proc.returncode == 2 and "--frames and --agreement-images must be >= 1" in proc.stderr
+    assert proc.returncode == 2 and "--frames, --agreement-images and --peer-frames must be >= 1" in proc.stderr
+
+
+def test_peer_is_pvnets_resnet18_trunk():
+    import importlib.util
+
+    import torch
+
+    sys.path.insert(0, str(BENCH.parent))
+    try:
+        spec = importlib.util.spec_from_file_location("fps_bench", BENCH)
+        fps = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(fps)
+    finally:
+        sys.path.remove(str(BENCH.parent))
+    net = fps.peer_network()
+    # torchvision's resnet18 holds 11,689,512 parameters, of which the classifier (512 x 1000 + 1000) 513,000
+    assert sum(p.numel() for p in net.parameters()) == 11_689_512 - 513_000
+    with torch.inference_mode():
+        out = net(torch.rand(1, 3, 96, 128))
+    assert out.shape == (1, 512, 12, 16)  # output stride 8, as PVNet's
