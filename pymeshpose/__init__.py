@@ -21,40 +21,31 @@ except ImportError as error:  # a source checkout without a built core shadows t
         ) from error
     raise
 
-__version__ = "0.1.0"
+from pymeshpose._runtime import __version__, empty_cache, get_num_threads, set_num_threads  # noqa: E402
 
-from pymeshpose.inference import Pose, PoseEstimator  # noqa: E402  (needs _core loaded first)
+#: The API the root gives, loaded when first used (so that ``import pymeshpose`` stays light).
+_LAZY = {"Pose": "pymeshpose.inference", "PoseEstimator": "pymeshpose.inference",
+         "PoseTracker": "pymeshpose.tracking", "TrackedFrame": "pymeshpose.tracking"}
 
+#: The subpackages, imported when first used as ``pymeshpose.<name>``.
+_SUBMODULES = ("cli", "data", "eval", "geometry", "graph", "inference", "metrics", "models", "nn", "ops", "render",
+               "tracking", "train")
 
-def set_num_threads(n: int) -> None:
-    """Sets the number of threads of both torch and the native core.
-
-    Args:
-        n: number of threads, >= 1.
-    """
-    if not isinstance(n, int) or isinstance(n, bool) or n < 1:
-        raise ValueError(f"n: expected an integer >= 1, got {n!r}")
-    torch.set_num_threads(n)
-    _core.set_num_threads(n)
+__all__ = ["set_num_threads", "get_num_threads", "empty_cache", "__version__", *_LAZY]
 
 
-def get_num_threads() -> int:
-    """Returns the number of threads the native core uses."""
-    return _core.get_num_threads()
+def __getattr__(name: str):
+    import importlib
+
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+    elif name in _SUBMODULES:
+        value = importlib.import_module(f"pymeshpose.{name}")
+    else:
+        raise AttributeError(f"module 'pymeshpose' has no attribute {name!r}")
+    globals()[name] = value
+    return value
 
 
-def empty_cache() -> None:
-    """Frees the work buffers that the native core keeps between calls.
-
-    Kernels such as :func:`pymeshpose.ops.cheb_conv` need scratch memory of a few MB during a call; the
-    core keeps up to 64 MB of it for the next call, because a fresh buffer costs a page fault for each
-    of its 4 KB pages every call (a 64 -> 3 ``cheb_conv`` forward at B=8, V=2562: 3.7-3.9 ms with fresh
-    buffers, 2.7 ms with cached ones). This returns that memory to the system, like
-    ``torch.cuda.empty_cache()``; the next call allocates afresh.
-    Buffers in use by a running call are not affected.
-    """
-    _core.empty_scratch_cache()
-
-
-__all__ = ["set_num_threads", "get_num_threads", "empty_cache", "__version__"]
-__all__ += ["Pose", "PoseEstimator"]
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY) | set(_SUBMODULES))

@@ -137,3 +137,29 @@ def check_pair(value, name: str, low: float = -np.inf, high: float = np.inf) -> 
     if not (low <= lo <= hi <= high):
         raise ValueError(f"{name}: expected {low} <= low <= high <= {high}, got ({lo}, {hi})")
     return lo, hi
+
+
+def check_rgb_image(image) -> np.ndarray:
+    """An (H, W, 3) uint8 RGB numpy array, as it is; TypeError or ValueError naming ``image`` otherwise."""
+    if isinstance(image, torch.Tensor) or not isinstance(image, np.ndarray):
+        raise TypeError(f"image: expected an (H, W, 3) uint8 RGB numpy array, got {type(image).__name__}")
+    if image.ndim != 3 or image.shape[2] != 3 or image.shape[0] < 1 or image.shape[1] < 1:
+        raise ValueError(f"image: expected shape (H, W, 3) (RGB), got {image.shape}")
+    if image.dtype != np.uint8:
+        raise TypeError(f"image: expected dtype uint8 (RGB in [0, 255]), got {image.dtype}")
+    return image
+
+
+def check_pinhole(K) -> np.ndarray:
+    """(3, 3) float64 pinhole intrinsics from a numpy array or tensor: finite, last row (0, 0, 1),
+    invertible; ValueError naming ``K`` otherwise."""
+    k = np.asarray(K.detach().cpu() if isinstance(K, torch.Tensor) else K, dtype=np.float64)
+    if k.shape != (3, 3):
+        raise ValueError(f"K: expected a (3, 3) intrinsic matrix, got shape {k.shape}")
+    if not np.isfinite(k).all():
+        raise ValueError("K: expected finite values, got NaN or inf")
+    if not np.allclose(k[2], [0.0, 0.0, 1.0], rtol=0, atol=1e-6):
+        raise ValueError(f"K: expected a pinhole matrix with last row (0, 0, 1), got {k[2].tolist()}")
+    if abs(np.linalg.det(k)) <= 1e-12 * max(abs(k[0, 0]), abs(k[1, 1]), 1e-300) ** 2:
+        raise ValueError(f"K: expected an invertible matrix (fx, fy != 0), got det(K) = {np.linalg.det(k):g}")
+    return k

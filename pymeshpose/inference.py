@@ -61,8 +61,10 @@ import numpy as np
 import torch
 
 from pymeshpose import _core
+from pymeshpose._checks import check_pinhole, check_rgb_image
 from pymeshpose.data.crops import crop_roi, roi_matrix
 from pymeshpose.data.objects import ObjectModel
+from pymeshpose.models.detections import parse_detections
 from pymeshpose.models.localizer import decode_centroid, gaussian_heatmap
 from pymeshpose.geometry.boxes import ROI_PAD
 from pymeshpose.geometry.boxes import coco_to_corners as coco_to_box
@@ -154,94 +156,6 @@ class Pose:
 #: Drops speckle from predicted masks: :func:`pymeshpose.geometry.lifting.drop_speckle` (predict
 #: measures the mask box the same way inside the C++ lifting kernel, ``min_fraction=MASK_MIN_FRACTION``).
 clean_masks = drop_speckle
-
-
-def parse_detections(detections) -> list[tuple[int, np.ndarray, float | None]]:
-    """Detections in any accepted form (module docstring) -> [(obj_id, box (4,) x0 y0 x1 y1, score or None)].
-
-    Raises:
-        TypeError: an unsupported container. ValueError: a malformed entry (named by its index).
-    """
-    from pymeshpose.models.detector import Detections
-
-    out: list[tuple[int, np.ndarray, float | None]] = []
-    if isinstance(detections, Detections):
-        boxes = detections.boxes.detach().cpu().double().numpy()
-        for k in range(len(boxes)):
-            out.append((int(detections.obj_ids[k]), boxes[k], float(detections.scores[k])))
-        return out
-    if isinstance(detections, (np.ndarray, torch.Tensor)):
-        arr = np.asarray(
-            detections.detach().cpu() if isinstance(detections, torch.Tensor) else detections, dtype=np.float64
-        )
-        if arr.size == 0:
-            return out
-        if arr.ndim != 2 or arr.shape[1] not in (5, 6):
-            raise ValueError(
-                f"detections: expected an array (N, 5) [obj_id, x0, y0, x1, y1] or (N, 6) [..., score], "
-                f"got shape {arr.shape}"
-            )
-        for k, row in enumerate(arr):
-            if row[0] != round(row[0]):
-                raise ValueError(f"detections[{k}]: expected an integer obj_id, got {row[0]}")
-            out.append((int(row[0]), _check_box(row[1:5], k), None if arr.shape[1] == 5 else float(row[5])))
-        return out
-    if not isinstance(detections, (list, tuple)):
-        raise TypeError(
-            f"detections: expected None, a list of dicts, an (N, 5|6) array or Detections, "
-            f"got {type(detections).__name__}"
-        )
-    for k, d in enumerate(detections):
-        if not isinstance(d, Mapping):
-            raise TypeError(f"detections[{k}]: expected a dict, got {type(d).__name__}")
-        obj_id = d.get("obj_id", d.get("category_id"))
-        if obj_id is None:
-            raise ValueError(f"detections[{k}]: expected an 'obj_id' (or 'category_id') entry, got keys {sorted(d)}")
-        if "box" in d:
-            box = _check_box(d["box"], k)
-        elif "bbox" in d:
-            box = coco_to_box(_check_box(d["bbox"], k, xywh=True))
-        else:
-            raise ValueError(
-                f"detections[{k}]: expected a 'box' (x0, y0, x1, y1) or a 'bbox' [x, y, w, h], got keys {sorted(d)}"
-            )
-        score = d.get("score")
-        out.append((int(obj_id), box, None if score is None else float(score)))
-    return out
-
-
-def _check_box(box, k: int, xywh: bool = False) -> np.ndarray:
-    b = np.asarray(box, dtype=np.float64).reshape(-1)
-    name = "bbox" if xywh else "box"
-    if b.shape != (4,) or not np.isfinite(b).all():
-        raise ValueError(f"detections[{k}]: {name}: expected 4 finite numbers, got {list(np.ravel(box))}")
-    if (xywh and (b[2] <= 0 or b[3] <= 0)) or (not xywh and (b[2] <= b[0] or b[3] <= b[1])):
-        what = "w, h > 0" if xywh else "x1 > x0 and y1 > y0"
-        raise ValueError(f"detections[{k}]: {name}: expected {what}, got {b.tolist()}")
-    return b
-
-
-def _check_image(image) -> np.ndarray:
-    if isinstance(image, torch.Tensor) or not isinstance(image, np.ndarray):
-        raise TypeError(f"image: expected an (H, W, 3) uint8 RGB numpy array, got {type(image).__name__}")
-    if image.ndim != 3 or image.shape[2] != 3 or image.shape[0] < 1 or image.shape[1] < 1:
-        raise ValueError(f"image: expected shape (H, W, 3) (RGB), got {image.shape}")
-    if image.dtype != np.uint8:
-        raise TypeError(f"image: expected dtype uint8 (RGB in [0, 255]), got {image.dtype}")
-    return image
-
-
-def _check_K(K) -> np.ndarray:
-    k = np.asarray(K.detach().cpu() if isinstance(K, torch.Tensor) else K, dtype=np.float64)
-    if k.shape != (3, 3):
-        raise ValueError(f"K: expected a (3, 3) intrinsic matrix, got shape {k.shape}")
-    if not np.isfinite(k).all():
-        raise ValueError("K: expected finite values, got NaN or inf")
-    if not np.allclose(k[2], [0.0, 0.0, 1.0], rtol=0, atol=1e-6):
-        raise ValueError(f"K: expected a pinhole matrix with last row (0, 0, 1), got {k[2].tolist()}")
-    if abs(np.linalg.det(k)) <= 1e-12 * max(abs(k[0, 0]), abs(k[1, 1]), 1e-300) ** 2:
-        raise ValueError(f"K: expected an invertible matrix (fx, fy != 0), got det(K) = {np.linalg.det(k):g}")
-    return k
 
 
 class _ObjectNet:
@@ -401,8 +315,8 @@ class PoseEstimator:
                 files for one object.
         """
         from pymeshpose.models import release as rel
-        from pymeshpose.train.checkpoint import CheckpointError, check_checkpoint
-        from pymeshpose.train.config import TrainConfig
+        from pymeshpose.models.checkpoint import CheckpointError, check_checkpoint
+        from pymeshpose.models.factory import build_network
 
         paths, shipped_detector = rel.resolve_checkpoints(checkpoints)
         if not paths and shipped_detector is None and detector is None:
@@ -428,17 +342,18 @@ class PoseEstimator:
                 own_detector = release.detector
             else:
                 state = check_checkpoint(state, path)
-                try:
-                    config = TrainConfig.from_dict(state["config"])
-                except (TypeError, ValueError) as e:
-                    raise CheckpointError(f"{path}: unreadable training config ({e})") from None
+                config = _training_config(state["config"], path)
                 obj_id = int(state["obj_id"])
                 if obj_id in networks:
                     raise ValueError(f"checkpoints: two checkpoints for object {obj_id} ({path})")
                 model = _given_model(obj_id, objects, models_dir, path)
                 if model is None:
-                    model = _dataset_model(obj_id, Path(config.bop_root) / config.dataset / "models", path)
-                net, hierarchy = _build_network(model, config)
+                    folder = Path(str(config.get("bop_root", "."))) / str(config.get("dataset", "")) / "models"
+                    model = _dataset_model(obj_id, folder, path)
+                try:
+                    net, hierarchy = build_network(model, config)
+                except (TypeError, ValueError) as e:
+                    raise CheckpointError(f"{path}: the training config gives no network ({e})") from None
                 if state["fingerprint"] and hierarchy.key != state["fingerprint"]:
                     raise CheckpointError(f"{path}: trained on mesh hierarchy {state['fingerprint'][:12]}..., the "
                                           f"model of object {obj_id} gives {hierarchy.key[:12]}... (another mesh or "
@@ -498,6 +413,7 @@ class PoseEstimator:
             device, fuse, **options: as for :meth:`load`.
         """
         from pymeshpose.models.detector import CenterNetDetector
+        from pymeshpose.models.factory import build_network
 
         if not objects:
             raise ValueError("objects: expected at least one ObjectModel, got none")
@@ -505,7 +421,7 @@ class PoseEstimator:
         with torch.random.fork_rng(devices=[]):
             for obj_id, model in objects.items():
                 torch.manual_seed(config.seed)
-                net, hierarchy = _build_network(model, config)
+                net, hierarchy = build_network(model, config)
                 net = net.to(device).eval()
                 networks[int(obj_id)] = net.fuse_batchnorm() if fuse else net
                 faces[int(obj_id)] = _level0_faces(hierarchy)
@@ -557,8 +473,8 @@ class PoseEstimator:
                 detections, or detections=None without a detector.
         """
         start = time.perf_counter()
-        image = _check_image(image)
-        K = _check_K(K)
+        image = check_rgb_image(image)
+        K = check_pinhole(K)
         t_detect = 0.0
         if detections is None:
             if self.detector is None:
@@ -670,7 +586,7 @@ class PoseEstimator:
         of the objects the estimator has a network for (all the detector's when it shares none)."""
         if self.detector is None:
             raise ValueError("detector: this estimator has none")
-        image = _check_image(image)
+        image = check_rgb_image(image)
         device = next(self.detector.parameters()).device
         x = torch.from_numpy(np.ascontiguousarray(image)).to(device).permute(2, 0, 1)[None].float() / 255.0
         # only the objects this estimator has a network for (a detector may know more)
@@ -721,8 +637,8 @@ class PoseEstimator:
     def _estimate(self, image, K, obj_id, boxes=None, *, rois=None, detection_scores=None, gt_masks=None,
                   gt_centroids=None) -> tuple[list[Pose], dict[str, float]]:
         t_start = time.perf_counter()
-        image = _check_image(image)
-        K = _check_K(K)
+        image = check_rgb_image(image)
+        K = check_pinhole(K)
         net = self._net(obj_id)
         if (boxes is None) == (rois is None):
             raise ValueError("boxes, rois: expected exactly one of them")
@@ -823,15 +739,18 @@ def _dataset_model(obj_id: int, folder: Path, path) -> ObjectModel:
     return ObjectModel.from_bop(folder, obj_id)
 
 
-def _build_network(model: ObjectModel, config):
-    """The object's MeshPoseNet as training builds it from ``config`` (weights from the current torch
-    random state), and its mesh hierarchy."""
-    from pymeshpose.geometry.hierarchy import build_mesh_hierarchy
-    from pymeshpose.models.posenet import MeshPoseNet
+def _training_config(d, path) -> Mapping:
+    """A checkpoint's training config dict, checked for the fields the network is built from
+    (CheckpointError naming the file otherwise)."""
+    from pymeshpose.models.checkpoint import CheckpointError
+    from pymeshpose.models.factory import NETWORK_FIELDS
 
-    hierarchy = build_mesh_hierarchy(model.vertices, model.faces, config.mesh_vertices, config.mesh_levels,
-                                     config.mesh_factor)
-    return MeshPoseNet.from_hierarchy(hierarchy, model.diameter, roi_size=config.roi_size), hierarchy
+    if not isinstance(d, Mapping):
+        raise CheckpointError(f"{path}: unreadable training config (a {type(d).__name__}, not a mapping)")
+    lacking = [k for k in NETWORK_FIELDS if not isinstance(d.get(k), int) or isinstance(d.get(k), bool)]
+    if lacking:
+        raise CheckpointError(f"{path}: the training config lacks integer {', '.join(lacking)}")
+    return d
 
 
 def _level0_faces(hierarchy) -> np.ndarray:
@@ -850,5 +769,5 @@ def _frames_of_one_size(tracker, frames):
     """``tracker.run(frames)``, with every frame required to have the first one's size."""
     for image in frames:
         if tracker.image_size is None:
-            tracker.image_size = tuple(_check_image(image).shape[:2])
+            tracker.image_size = tuple(check_rgb_image(image).shape[:2])
         yield tracker.step(image)

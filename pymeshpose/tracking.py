@@ -31,6 +31,9 @@ from typing import Iterable, Iterator, Sequence
 
 import numpy as np
 
+from pymeshpose._checks import check_pinhole, check_rgb_image
+from pymeshpose.models.detections import parse_detections
+
 __all__ = ["PoseTracker", "TrackedFrame", "projected_box"]
 
 #: Where a tracked frame's pose came from.
@@ -116,10 +119,8 @@ class PoseTracker:
         redetect_every: int = 0,
         image_size: tuple[int, int] | None = None,
     ):
-        from pymeshpose.inference import _check_K
-
         self.estimator = estimator
-        self.K = _check_K(K)
+        self.K = check_pinhole(K)
         known = set(estimator.obj_ids)
         ids = sorted(known) if obj_ids is None else [int(i) for i in obj_ids]
         unknown = sorted(set(ids) - known)
@@ -174,10 +175,8 @@ class PoseTracker:
 
     def step(self, image: np.ndarray) -> TrackedFrame:
         """Poses of the tracked objects in the next frame ((H, W, 3) uint8 RGB)."""
-        from pymeshpose.inference import _check_image
-
         start = time.perf_counter()
-        image = _check_image(image)
+        image = check_rgb_image(image)
         if self.image_size is not None and image.shape[:2] != self.image_size:
             raise ValueError(
                 f"image: frame {self._index} is {image.shape[1]}x{image.shape[0]}, expected "
@@ -241,8 +240,6 @@ class PoseTracker:
 
     def _detect(self, image: np.ndarray, obj_ids: Sequence[int]) -> dict:
         """{obj_id: Pose} from each wanted object's best-scoring detection."""
-        from pymeshpose.inference import parse_detections
-
         best: dict[int, tuple[np.ndarray, float | None]] = {}
         for obj_id, box, score in parse_detections(self.estimator.detect(image)):
             if obj_id in obj_ids and (obj_id not in best or (score or 0.0) > (best[obj_id][1] or 0.0)):

@@ -37,23 +37,20 @@ def pytest_collection_modifyitems(config, items):
 
 
 def _write_fresh_checkpoint(
-    path: Path, bop_root: Path, dataset: str, obj_id: int, roi_size: int = 32, mesh_vertices: int = 100
+    path: Path, bop_root: Path, dataset: str, obj_id: int, roi_size: int = 32, mesh_vertices: int = 100, **config
 ) -> Path:
     """A checkpoint as ``pymeshpose train`` writes it, of a freshly initialised network (no training)."""
     from pymeshpose.data.objects import ObjectModel
-    from pymeshpose.geometry.hierarchy import build_mesh_hierarchy
-    from pymeshpose.models.posenet import MeshPoseNet
+    from pymeshpose.models.factory import build_network
     from pymeshpose.train import TrainConfig, save_checkpoint
 
     config = TrainConfig(
-        bop_root=str(bop_root), dataset=dataset, obj_id=obj_id, roi_size=roi_size, mesh_vertices=mesh_vertices
+        bop_root=str(bop_root), dataset=dataset, obj_id=obj_id, roi_size=roi_size, mesh_vertices=mesh_vertices,
+        **config,
     )
     model = ObjectModel.from_bop(Path(bop_root) / dataset / "models", obj_id)
-    hierarchy = build_mesh_hierarchy(
-        model.vertices, model.faces, config.mesh_vertices, config.mesh_levels, config.mesh_factor
-    )
     torch.manual_seed(0)
-    net = MeshPoseNet.from_hierarchy(hierarchy, model.diameter, roi_size=roi_size)
+    net, hierarchy = build_network(model, config)
     save_checkpoint(
         path,
         {
@@ -76,8 +73,9 @@ def _write_fresh_checkpoint(
 
 @pytest.fixture(scope="session")
 def fresh_checkpoint():
-    """``fresh_checkpoint(path, bop_root, dataset, obj_id, roi_size=32, mesh_vertices=100) -> path``:
-    writes a checkpoint as ``pymeshpose train`` does, of a freshly initialised network."""
+    """``fresh_checkpoint(path, bop_root, dataset, obj_id, roi_size=32, mesh_vertices=100, **config) -> path``:
+    writes a checkpoint as ``pymeshpose train`` does, of a freshly initialised network (``config``:
+    more TrainConfig fields)."""
     return _write_fresh_checkpoint
 
 

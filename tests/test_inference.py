@@ -352,3 +352,14 @@ def test_clean_masks_drops_speckle_and_keeps_split_objects():
     np.testing.assert_array_equal(out[1], m[1])
     assert m[0, 0, 31] == 0.7, "the input is not modified"
     np.testing.assert_array_equal(clean_masks(np.zeros((1, 4, 4))), np.zeros((1, 4, 4)))
+
+
+def test_import_pymeshpose_is_light():
+    import subprocess
+    import sys
+
+    code = ("import sys, pymeshpose; heavy = sorted(m for m in sys.modules if m in ('cv2', 'trimesh') or "
+            "m.startswith(('pymeshpose.inference', 'pymeshpose.data', 'pymeshpose.models', 'pymeshpose.render'))); "
+            "print(heavy); pymeshpose.PoseEstimator; pymeshpose.ops.cheb_conv; print('pymeshpose.inference' in sys.modules)")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert run.stdout.split("\n")[:2] == ["[]", "True"]

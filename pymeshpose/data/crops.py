@@ -27,10 +27,10 @@ import torch
 from pymeshpose.data.augment import Augment
 from pymeshpose.data.bop import BopDataset
 from pymeshpose.data.objects import ObjectModel
+from pymeshpose.data.targets import localizer_targets
 from pymeshpose.geometry import ego_to_allo
 from pymeshpose.geometry.boxes import ROI_PAD, bop_to_corners
 from pymeshpose.geometry.boxes import square_roi as _square_roi
-from pymeshpose.models.localizer import localizer_targets
 from pymeshpose.render import RenderObject, render_masks
 
 __all__ = ["RoiDataset", "crop_roi", "jitter_roi", "roi_matrix", "square_roi"]
@@ -160,7 +160,7 @@ class RoiDataset(torch.utils.data.Dataset):
     4. Centroid: the paper's centroid is the centre of the object in model space; BOP models are
        centred near the model-frame origin, so its projection is that of t: ``uv = A (K t / t_z)``
        in ROI pixels (A: :func:`roi_matrix`). Masks and heatmaps at ``scales`` scales come from
-       :func:`pymeshpose.models.localizer.localizer_targets` (sigma ``sigma`` px at scale 0).
+       :func:`pymeshpose.data.targets.localizer_targets` (sigma ``sigma`` px at scale 0).
     5. Rotations: R_c the rotation onto the centroid's ray in the original image (K, t), the
        allocentric GT ``R_allo = R_c^T R`` (:func:`pymeshpose.geometry.ego_to_allo`), so
        ``R = R_c R_allo``.

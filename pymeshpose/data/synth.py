@@ -978,11 +978,11 @@ def _finished(split_dir: Path) -> dict[int, dict]:
 
 
 def _init_worker(generator, split_dir, image_ext, jpg_quality, threads) -> None:
-    import pymeshpose
+    from pymeshpose._runtime import set_num_threads
 
     # One thread per worker process: the pool already keeps every core busy.
     if threads is not None:
-        pymeshpose.set_num_threads(threads)
+        set_num_threads(threads)
         cv2.setNumThreads(threads)
     _WORKER.update(generator=generator, split_dir=Path(split_dir), image_ext=image_ext, jpg_quality=jpg_quality)
 
@@ -1207,7 +1207,7 @@ def synthesize(
     Returns:
         The split folder ``out/dataset/split``.
     """
-    import pymeshpose
+    from pymeshpose._runtime import __version__
     from pymeshpose.data.bop import BopDataset
     from pymeshpose.data.objects import ObjectModel
 
@@ -1285,7 +1285,7 @@ def synthesize(
                 if f.is_file():
                     _copy_if_changed(f, out_dir / folder / f.name)
     config = {
-        "pymeshpose": pymeshpose.__version__,
+        "pymeshpose": __version__,
         "mode": mode,
         "source": str(src.resolve()),
         "obj_ids": targets,

@@ -74,8 +74,9 @@ from torch import nn
 
 from pymeshpose._io import atomic_write
 from pymeshpose.data.objects import ObjectModel
-from pymeshpose.geometry.hierarchy import MeshHierarchy, build_mesh_hierarchy
+from pymeshpose.geometry.hierarchy import MeshHierarchy
 from pymeshpose.models.detector import CenterNetDetector
+from pymeshpose.models.factory import NETWORK_FIELDS, build_hierarchy, network_from_hierarchy
 from pymeshpose.models.posenet import MeshPoseNet
 
 __all__ = [
@@ -106,8 +107,6 @@ _POSE_FILE = re.compile(r"obj_(\d{6})\.pt")
 _DETECTOR_FILE = "detector.pt"
 _FLOAT16_MAX = float(torch.finfo(torch.float16).max)
 _BATCHNORMS = (nn.BatchNorm1d, nn.BatchNorm2d, nn.BatchNorm3d, nn.SyncBatchNorm)
-# the config fields the network and its hierarchy are built from
-_NETWORK_FIELDS = ("roi_size", "mesh_vertices", "mesh_levels", "mesh_factor")
 _DETECTOR_OPTIONS = ("widths", "head_channels", "epoch")
 
 
@@ -326,7 +325,7 @@ def export_pose_release(
     if not isinstance(config, Mapping) or config.get("kind") == "detector":
         raise CheckpointError(f"{path}: a detector's training checkpoint; export it with export_detector_release "
                               "('pymeshpose export --detector')")
-    lacking = [k for k in _NETWORK_FIELDS if k not in config]
+    lacking = [k for k in NETWORK_FIELDS if k not in config]
     if lacking:
         raise CheckpointError(f"{path}: the training config lacks {', '.join(lacking)}")
     obj_id = int(state["obj_id"])
@@ -337,8 +336,7 @@ def export_pose_release(
         raise FileNotFoundError(f"{path}: the model of object {obj_id} is not at {ply} (the training dataset's "
                                 "models folder); pass models_dir")
     model = ObjectModel.from_bop(folder, obj_id)
-    hierarchy = build_mesh_hierarchy(model.vertices, model.faces, int(config["mesh_vertices"]),
-                                     int(config["mesh_levels"]), int(config["mesh_factor"]))
+    hierarchy = build_hierarchy(model, config)
     if state["fingerprint"] and hierarchy.key != state["fingerprint"]:
         raise CheckpointError(f"{path}: trained on mesh hierarchy {str(state['fingerprint'])[:12]}..., the model "
                               f"of object {obj_id} at {ply} gives {hierarchy.key[:12]}... (another mesh or settings)")
@@ -467,8 +465,8 @@ def _header(kind: str, half: bool) -> dict[str, Any]:
 def _network(hierarchy: MeshHierarchy, diameter: float, config: Mapping[str, Any], weights, path) -> MeshPoseNet:
     """The MeshPoseNet of ``hierarchy`` with ``weights`` loaded (what training built, float32, CPU, eval)."""
     try:
-        net = MeshPoseNet.from_hierarchy(hierarchy, diameter, roi_size=int(config["roi_size"]))
-    except (TypeError, ValueError) as e:
+        net = network_from_hierarchy(hierarchy, diameter, config)
+    except (KeyError, TypeError, ValueError) as e:
         raise CheckpointError(f"{path}: the training config gives no network ({_first_line(e)})") from None
     try:
         net.load_state_dict(_float32(weights))

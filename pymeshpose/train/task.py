@@ -196,15 +196,13 @@ def build_task(config: TrainConfig) -> TrainTask:
     from pymeshpose.data.bop import BopDataset
     from pymeshpose.data.crops import RoiDataset
     from pymeshpose.data.objects import ObjectModel
-    from pymeshpose.geometry.hierarchy import build_mesh_hierarchy
     from pymeshpose.graph import mesh_edges
+    from pymeshpose.models.factory import build_hierarchy, build_network
     from pymeshpose.models.losses import MeshPoseLoss
-    from pymeshpose.models.posenet import MeshPoseNet
 
     root = Path(config.bop_root) / config.dataset
     obj = ObjectModel.from_bop(root / "models", config.obj_id)
-    hierarchy = build_mesh_hierarchy(obj.vertices, obj.faces, config.mesh_vertices, config.mesh_levels,
-                                     config.mesh_factor)
+    hierarchy = build_hierarchy(obj, config)
     if config.val_split is None:
         keys = BopDataset(config.bop_root, config.dataset, config.split, obj_ids=[config.obj_id]).image_keys
         held = split_by_image(keys, config.val_fraction, config.seed)
@@ -231,7 +229,7 @@ def build_task(config: TrainConfig) -> TrainTask:
         raise DatasetError(f"{root / config.split}: no training sample of object {config.obj_id}")
 
     torch.manual_seed(config.seed)
-    model = MeshPoseNet.from_hierarchy(hierarchy, obj.diameter, roi_size=config.roi_size)
+    model, _ = build_network(obj, config, hierarchy)
     # the loss adds the identity itself; obj.symmetries lists it first
     symmetries = torch.from_numpy(np.array(obj.symmetries[1:])).float() if obj.is_symmetric else None
     criterion = MeshPoseLoss(

@@ -1,0 +1,24 @@
+import pytest
+import torch
+
+from pymeshpose.data.demo_object import make_demo_object
+from pymeshpose.models.factory import NETWORK_FIELDS, build_hierarchy, build_network
+from pymeshpose.train import TrainConfig
+
+
+def test_a_config_and_its_dict_build_the_same_network():
+    obj = make_demo_object(subdivisions=2)
+    config = TrainConfig(roi_size=32, mesh_vertices=100)
+    torch.manual_seed(3)
+    a, ha = build_network(obj, config)
+    torch.manual_seed(3)
+    b, hb = build_network(obj, config.to_dict())
+    assert ha.key == hb.key == build_hierarchy(obj, config).key
+    assert a.roi_size == 32 and abs(hb.num_vertices[0] - 100) <= 5
+    for (na, ta), (nb, tb) in zip(a.state_dict().items(), b.state_dict().items()):
+        assert na == nb and torch.equal(ta, tb)
+
+
+def test_missing_fields():
+    with pytest.raises(KeyError):
+        build_network(make_demo_object(subdivisions=1), {k: 1 for k in NETWORK_FIELDS if k != "mesh_levels"})
