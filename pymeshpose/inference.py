@@ -162,10 +162,11 @@ class _ObjectNet:
     """A pose network with the object data inference needs (its diameter, convex-hull points, the
     output mesh's faces)."""
 
-    def __init__(self, network: torch.nn.Module, model: ObjectModel, faces=None):
+    def __init__(self, network: torch.nn.Module, model: ObjectModel, faces=None, pad: float = ROI_PAD):
         import trimesh
 
         self.network = network
+        self.pad = float(pad)
         self.model = model
         self.faces = None if faces is None else np.asarray(faces, dtype=np.int64)
         self.diameter = float(model.diameter)
@@ -191,7 +192,9 @@ class PoseEstimator:
         objects: {obj_id: ObjectModel} the models the networks were trained on (mm).
         detector: optional CenterNet-style detector (:class:`pymeshpose.models.detector.CenterNetDetector`)
             used when ``predict`` gets no detections.
-        pad: ROI padding factor (must match training: 1.5).
+        pad: ROI padding factor: one for every network, {obj_id: factor}, or None for
+            :data:`pymeshpose.geometry.boxes.ROI_PAD` (1.5); it must be what each network was trained
+            with, which :meth:`load` reads from the checkpoints (:meth:`roi_pad`).
         score_alpha: alpha of the score (module docstring), > 0.
         lift_iterations: fixed-point steps of the distance (1: the paper's single ratio).
         reference_distance: mm, where the model is first placed to measure its projected box.
@@ -214,7 +217,7 @@ class PoseEstimator:
         objects: Mapping[int, ObjectModel],
         detector=None,
         *,
-        pad: float = ROI_PAD,
+        pad: float | Mapping[int, float] | None = None,
         score_alpha: float = SCORE_ALPHA,
         lift_iterations: int = 3,
         reference_distance: float = 1000.0,
@@ -229,15 +232,17 @@ class PoseEstimator:
             raise ValueError(f"objects: expected an ObjectModel for every network, missing obj_id {missing}")
         if not (score_alpha > 0 and math.isfinite(score_alpha)):
             raise ValueError(f"score_alpha: expected a finite value > 0, got {score_alpha!r}")
-        if not (pad > 0 and math.isfinite(pad)):
-            raise ValueError(f"pad: expected a finite factor > 0, got {pad!r}")
+        pads = dict(pad) if isinstance(pad, Mapping) else dict.fromkeys(networks, ROI_PAD if pad is None else pad)
+        for k in networks:
+            p = pads.setdefault(k, ROI_PAD)
+            if isinstance(p, bool) or not isinstance(p, (int, float)) or not (p > 0 and math.isfinite(p)):
+                raise ValueError(f"pad: expected a finite factor > 0 for object {k}, got {p!r}")
         if object_workers is not None and not (
                 isinstance(object_workers, int) and not isinstance(object_workers, bool) and object_workers >= 1):
             raise ValueError(f"object_workers: expected None or an integer >= 1, got {object_workers!r}")
         faces = mesh_faces or {}
-        self._nets = {int(k): _ObjectNet(net.eval(), objects[k], faces.get(k)) for k, net in networks.items()}
+        self._nets = {int(k): _ObjectNet(net.eval(), objects[k], faces.get(k), pads[k]) for k, net in networks.items()}
         self.detector = None if detector is None else detector.eval()
-        self.pad = float(pad)
         self.score_alpha = float(score_alpha)
         self.lift_iterations = int(lift_iterations)
         self.reference_distance = float(reference_distance)
@@ -316,12 +321,12 @@ class PoseEstimator:
         """
         from pymeshpose.models import release as rel
         from pymeshpose.models.checkpoint import CheckpointError, check_checkpoint
-        from pymeshpose.models.factory import build_network
+        from pymeshpose.models.factory import build_network, roi_pad
 
         paths, shipped_detector = rel.resolve_checkpoints(checkpoints)
         if not paths and shipped_detector is None and detector is None:
             raise ValueError("checkpoints: expected at least one checkpoint file (or a detector), got none")
-        networks, models, faces, detector_state = {}, {}, {}, None
+        networks, models, faces, pads, detector_state = {}, {}, {}, {}, None
         for path in paths:
             state = rel.read_weights_file(path)
             if rel.is_release(state):
@@ -340,6 +345,7 @@ class PoseEstimator:
                     raise CheckpointError(f"{path}: exported with another mesh of object {obj_id} than "
                                           f"{model.source} (the network would not fit its model)")
                 own_detector = release.detector
+                pads[obj_id] = roi_pad(release.config)
             else:
                 state = check_checkpoint(state, path)
                 config = _training_config(state["config"], path)
@@ -365,6 +371,7 @@ class PoseEstimator:
                         f"{path}: the weights do not fit the network ({str(e).splitlines()[0]})"
                     ) from None
                 own_detector = state.get("detector")
+                pads[obj_id] = roi_pad(config)
             net = net.to(device).eval()
             if fuse:
                 net.fuse_batchnorm()
@@ -392,6 +399,7 @@ class PoseEstimator:
                 raise CheckpointError(f"{detector}: no 'detector' entry")
         if detector_state is not None:
             detector = _build_detector(*detector_state, device=device, fuse=fuse)
+        options.setdefault("pad", pads)
         return cls(networks, models, detector, mesh_faces=faces, **options)
 
     @classmethod
@@ -413,8 +421,9 @@ class PoseEstimator:
             device, fuse, **options: as for :meth:`load`.
         """
         from pymeshpose.models.detector import CenterNetDetector
-        from pymeshpose.models.factory import build_network
+        from pymeshpose.models.factory import build_network, roi_pad
 
+        options.setdefault("pad", roi_pad(config))
         if not objects:
             raise ValueError("objects: expected at least one ObjectModel, got none")
         networks, faces = {}, {}
@@ -440,6 +449,10 @@ class PoseEstimator:
     def object(self, obj_id: int) -> ObjectModel:
         """The object model of ``obj_id``."""
         return self._net(obj_id).model
+
+    def roi_pad(self, obj_id: int) -> float:
+        """The ROI padding factor of the network of ``obj_id`` (the one it was trained with)."""
+        return self._net(obj_id).pad
 
     def mesh_vertices(self, obj_id: int) -> np.ndarray:
         """(V, 3) float64, mm, model frame: the canonical mesh the network of ``obj_id`` reconstructs."""
@@ -644,7 +657,7 @@ class PoseEstimator:
             raise ValueError("boxes, rois: expected exactly one of them")
         if rois is None:
             b = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
-            rois = np.stack([roi_from_box(x, self.pad) for x in b]) if len(b) else np.zeros((0, 4))
+            rois = np.stack([roi_from_box(x, net.pad) for x in b]) if len(b) else np.zeros((0, 4))
         else:
             rois = np.asarray(rois, dtype=np.float64).reshape(-1, 4)
             b = rois

@@ -354,6 +354,32 @@ def test_clean_masks_drops_speckle_and_keeps_split_objects():
     np.testing.assert_array_equal(clean_masks(np.zeros((1, 4, 4))), np.zeros((1, 4, 4)))
 
 
+def test_the_roi_pad_comes_from_each_checkpoint(small_demo, fresh_checkpoint, tmp_path):
+    """The pad a network was trained with is recorded in its config and used by inference; a
+    config from before it was recorded means the pad of that time, ROI_PAD."""
+    from pymeshpose.geometry.boxes import ROI_PAD
+
+    dataset_dir, cam = small_demo(tmp_path / "data", 160, 120)
+    wide = fresh_checkpoint(tmp_path / "wide.pt", tmp_path / "data", dataset_dir.name, 1, roi_pad=2.0)
+    est = PoseEstimator.load(wide)
+    assert est.roi_pad(1) == 2.0
+    Kc = np.array([[cam["fx"], 0, cam["cx"]], [0, cam["fy"], cam["cy"]], [0, 0, 1.0]])
+    image = np.zeros((120, 160, 3), np.uint8)
+    box = (60.0, 40.0, 80.0, 60.0)
+    (pose,) = est.predict(image, Kc, [{"obj_id": 1, "box": box}])
+    np.testing.assert_allclose(pose.roi, roi_from_box(box, 2.0))
+    # an explicit pad overrides the checkpoint's
+    assert PoseEstimator.load(wide, pad=1.5).roi_pad(1) == 1.5
+    # a checkpoint whose config has no roi_pad (written before it was recorded)
+    state = torch.load(wide, weights_only=True)
+    del state["config"]["roi_pad"]
+    old = tmp_path / "old.pt"
+    torch.save(state, old)
+    assert PoseEstimator.load(old).roi_pad(1) == ROI_PAD
+    with pytest.raises(ValueError, match="pad: expected a finite factor > 0 for object 1"):
+        PoseEstimator.load(wide, pad=float("nan"))
+
+
 def test_import_pymeshpose_is_light():
     import subprocess
     import sys

@@ -187,7 +187,7 @@ def run_evaluation(
                 masks = _visible_masks(img, {i.obj_id: models(i.obj_id) for i in img.instances}, h, w)
             for obj_id in sorted({i.obj_id for i in chosen}):
                 insts = [i for i in chosen if i.obj_id == obj_id]
-                rois = np.stack([square_roi(_visible_box(i, img, models), estimator.pad) for i in insts])
+                rois = np.stack([square_roi(_visible_box(i, img, models), estimator.roi_pad(obj_id)) for i in insts])
                 kw = {}
                 if gt_mask:
                     kw["gt_masks"] = np.stack([masks[i.inst_id] if masks is not None else i.mask_visib for i in insts])

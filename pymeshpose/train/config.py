@@ -20,6 +20,8 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Mapping
 
+from pymeshpose.geometry.boxes import ROI_PAD
+
 # Fields that describe where and how a run executes rather than what it trains: a resumed run may
 # change them (a longer schedule, another machine, a moved dataset) without changing the model.
 RUNTIME_FIELDS = frozenset({"bop_root", "epochs", "device", "workers", "checkpoint_every", "val_every", "progress"})
@@ -59,6 +61,8 @@ class TrainConfig:
             reconstructs (:func:`pymeshpose.geometry.hierarchy.build_mesh_hierarchy`).
         mesh_levels: number of hierarchy levels (the GraphCNN upsamples from the coarsest).
         mesh_factor: vertex ratio between consecutive levels.
+        roi_pad: the ROI's side as a multiple of the box's longer side
+            (:func:`pymeshpose.geometry.boxes.square_roi`); inference reads it from the checkpoint.
         augment: photometric augmentation of the training crops.
         augment_recipe: which one (:func:`pymeshpose.data.augment.make_augment`): ``"basic"``
             (the paper's HSV jitter, blur and noise; default) or ``"strong"`` (the GDR-Net /
@@ -99,6 +103,7 @@ class TrainConfig:
     mesh_vertices: int = 1000
     mesh_levels: int = 3
     mesh_factor: int = 4
+    roi_pad: float = ROI_PAD
     augment: bool = True
     augment_recipe: str = "basic"
     add_threshold: float = 0.1
@@ -112,7 +117,7 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         check_field_types(self, _TYPES)
-        check_signs(self, positive=("epochs", "batch_size", "roi_size", "lr", "mesh_levels", "val_every"),
+        check_signs(self, positive=("epochs", "batch_size", "roi_size", "lr", "mesh_levels", "val_every", "roi_pad"),
                     non_negative=("weight_decay", "lr_step", "lr_gamma", "grad_clip", "checkpoint_every", "workers",
                                   "obj_id", "lambda_s", "lambda_g", "lambda_p", "lambda_m", "lambda_c", "lambda_v",
                                   "lambda_e", "lambda_l", "pose_warmup", "add_threshold", "proj_threshold", "seed"))
@@ -122,6 +127,8 @@ class TrainConfig:
         if self.mesh_vertices / self.mesh_factor ** (self.mesh_levels - 1) < 4:
             raise ValueError(f"mesh_levels: the coarsest of {self.mesh_levels} levels would have "
                              f"{self.mesh_vertices} / {self.mesh_factor}^{self.mesh_levels - 1} < 4 vertices")
+        if not math.isfinite(self.roi_pad):
+            raise ValueError(f"roi_pad: expected a finite factor > 0, got {self.roi_pad!r}")
         check_runtime(self)
         check_augment_recipe(self)
 

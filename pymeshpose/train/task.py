@@ -212,7 +212,7 @@ def build_task(config: TrainConfig) -> TrainTask:
     else:
         train_images = val_images = None
         val_split = config.val_split
-    common = dict(size=config.roi_size, hierarchy=hierarchy, seed=config.seed)
+    common = dict(size=config.roi_size, pad=config.roi_pad, hierarchy=hierarchy, seed=config.seed)
     train_set = RoiDataset(config.bop_root, config.dataset, config.split, config.obj_id, train=True,
                            augment=make_augment(config.augment_recipe) if config.augment else None,
                            images=train_images, **common)

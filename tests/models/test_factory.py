@@ -2,7 +2,8 @@ import pytest
 import torch
 
 from pymeshpose.data.demo_object import make_demo_object
-from pymeshpose.models.factory import NETWORK_FIELDS, build_hierarchy, build_network
+from pymeshpose.geometry.boxes import ROI_PAD
+from pymeshpose.models.factory import NETWORK_FIELDS, build_hierarchy, build_network, roi_pad
 from pymeshpose.train import TrainConfig
 
 
@@ -19,6 +20,12 @@ def test_a_config_and_its_dict_build_the_same_network():
         assert na == nb and torch.equal(ta, tb)
 
 
-def test_missing_fields():
+def test_roi_pad_and_missing_fields():
+    assert roi_pad(TrainConfig(roi_pad=1.8)) == 1.8
+    assert roi_pad({"roi_size": 64}) == ROI_PAD  # a config from before the pad was recorded
     with pytest.raises(KeyError):
         build_network(make_demo_object(subdivisions=1), {k: 1 for k in NETWORK_FIELDS if k != "mesh_levels"})
+    with pytest.raises(ValueError, match="roi_pad"):
+        TrainConfig(roi_pad=float("inf"))
+    with pytest.raises(ValueError, match="roi_pad"):
+        TrainConfig(roi_pad=0.0)
