@@ -84,5 +84,13 @@ def row(kernel: str, case: str, ours_ms: float, ref: str, ref_ms: float | None, 
     """One comparison row; ``target`` is the minimum speedup asked for (None: reported only)."""
     speedup = None if ref_ms is None else ref_ms / ours_ms
     ok = None if target is None or speedup is None else bool(speedup >= target)
-    return {"kernel": kernel, "case": case, "ours_ms": ours_ms, "ref": ref, "ref_ms": ref_ms,
-            "speedup": speedup, "target": target, "ok": ok}
+    return {
+        "kernel": kernel,
+        "case": case,
+        "ours_ms": ours_ms,
+        "ref": ref,
+        "ref_ms": ref_ms,
+        "speedup": speedup,
+        "target": target,
+        "ok": ok,
+    }

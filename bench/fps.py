@@ -78,8 +78,13 @@ from pymeshpose.train.config import TrainConfig
 #: The paper's timings on a GTX 1080 Ti, ms (17 FPS).
 PAPER_MS = {"detection": 28.0, "mask_centroid": 8.0, "graphcnn": 14.0, "procrustes_lifting": 9.0, "total": 59.0}
 STAGES = ("detection", "mask_centroid", "graphcnn", "procrustes_lifting", "other")
-STAGE_NAMES = {"detection": "detection", "mask_centroid": "mask + centroid", "graphcnn": "GraphCNN",
-               "procrustes_lifting": "Procrustes + lifting", "other": "other (checks, outputs)"}
+STAGE_NAMES = {
+    "detection": "detection",
+    "mask_centroid": "mask + centroid",
+    "graphcnn": "GraphCNN",
+    "procrustes_lifting": "Procrustes + lifting",
+    "other": "other (checks, outputs)",
+}
 #: Finer stages, ms: the parts the paper's stages are made of.
 PARTS = ("detect", "crop", "localizer", "centroid", "graphcnn", "procrustes", "lift", "other")
 DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "lmo"
@@ -125,17 +130,26 @@ def synthetic_scenes(count: int = 16, seed: int = 0) -> tuple[list[dict], dict]:
     scenes = []
     for _ in range(count):
         Rs = random_rotations(8, dtype=torch.float64).numpy()
-        ts = [np.array([(c - 1.5) * 150.0, (r - 0.5) * 170.0, 800.0]) + rng.normal(0, 10, 3)
-              for r in range(2) for c in range(4)]
-        out = render([RenderObject(obj.vertices, obj.faces, R, t, colors=obj.colors) for R, t in zip(Rs, ts)],
-                     K, 480, 640, outputs=("rgb", "ids"))
+        ts = [
+            np.array([(c - 1.5) * 150.0, (r - 0.5) * 170.0, 800.0]) + rng.normal(0, 10, 3)
+            for r in range(2)
+            for c in range(4)
+        ]
+        out = render(
+            [RenderObject(obj.vertices, obj.faces, R, t, colors=obj.colors) for R, t in zip(Rs, ts)],
+            K,
+            480,
+            640,
+            outputs=("rgb", "ids"),
+        )
         image = np.where(out.ids[..., None] >= 0, out.rgb, procedural_texture(rng, 640, 480))
         boxes = []
         for k in range(8):
             rows, cols = np.nonzero(out.ids == k)
             if len(rows):
-                boxes.append({"obj_id": k + 1, "box": [cols.min() - 0.5, rows.min() - 0.5, cols.max() + 0.5,
-                                                        rows.max() + 0.5]})
+                boxes.append(
+                    {"obj_id": k + 1, "box": [cols.min() - 0.5, rows.min() - 0.5, cols.max() + 0.5, rows.max() + 0.5]}
+                )
         scenes.append({"image": np.ascontiguousarray(image, dtype=np.uint8), "K": K, "boxes": boxes})
     return scenes, {k: obj for k in range(1, 9)}
 
@@ -252,9 +266,13 @@ def run_case(estimator: PoseEstimator, scenes: list[dict], case: str, frames: in
     median_parts = {k: statistics.median(p[k] for p in parts) for k in PARTS}
     median = statistics.median(walls)
     return {
-        "case": case, "threads": pymeshpose.get_num_threads(), "frames": frames,
+        "case": case,
+        "threads": pymeshpose.get_num_threads(),
+        "frames": frames,
         "objects_per_frame": float(np.mean(objects)),
-        "median_ms": median, "p90_ms": float(np.percentile(walls, 90)), "fps": 1e3 / median,
+        "median_ms": median,
+        "p90_ms": float(np.percentile(walls, 90)),
+        "fps": 1e3 / median,
         "cpu_ms": statistics.median(cpus),
         "parts_ms": median_parts,
         "stages_ms": paper_stages(median_parts),
@@ -305,8 +323,12 @@ def time_peer(height: int, width: int, frames: int, warmup: int = 2) -> dict:
             t0 = time.perf_counter()
             net(x)
             walls.append((time.perf_counter() - t0) * 1e3)
-    return {"threads": pymeshpose.get_num_threads(), "frames": frames, "median_ms": statistics.median(walls),
-            "input": [1, 3, height, width]}
+    return {
+        "threads": pymeshpose.get_num_threads(),
+        "frames": frames,
+        "median_ms": statistics.median(walls),
+        "input": [1, 3, height, width],
+    }
 
 
 # -- tracking -----------------------------------------------------------------------------------
@@ -345,10 +367,18 @@ def run_track(estimator: PoseEstimator, sequence: dict, trained: bool, warmup: i
         detected += int(result.detected)
     tracked = walls[1:] if len(walls) > 1 else walls
     median = statistics.median(tracked)
-    return {"case": "track", "threads": pymeshpose.get_num_threads(), "frames": len(frames),
-            "objects_per_frame": 1.0, "median_ms": median, "p90_ms": float(np.percentile(tracked, 90)),
-            "fps": 1e3 / median, "cpu_ms": statistics.median(cpus[1:] if len(cpus) > 1 else cpus),
-            "detected_frames": detected, "weights": "trained" if trained else "fresh (track restarted from GT)"}
+    return {
+        "case": "track",
+        "threads": pymeshpose.get_num_threads(),
+        "frames": len(frames),
+        "objects_per_frame": 1.0,
+        "median_ms": median,
+        "p90_ms": float(np.percentile(tracked, 90)),
+        "fps": 1e3 / median,
+        "cpu_ms": statistics.median(cpus[1:] if len(cpus) > 1 else cpus),
+        "detected_frames": detected,
+        "weights": "trained" if trained else "fresh (track restarted from GT)",
+    }
 
 
 # -- agreement with the reference paths ---------------------------------------------------------
@@ -363,9 +393,9 @@ def postprocess_agreement(estimator: PoseEstimator, scenes: list[dict], count: i
     returned.
     """
     from pymeshpose.data.crops import roi_matrix
+    from pymeshpose.geometry.lifting import _lift_from_mask_box_torch, _mask_box_diagonal_torch
     from pymeshpose.inference import clean_masks
     from pymeshpose.models.localizer import _decode_centroid_torch
-    from pymeshpose.geometry.lifting import _lift_from_mask_box_torch, _mask_box_diagonal_torch
 
     f64 = torch.float64
     duv = dR = dt = 0.0
@@ -380,9 +410,15 @@ def postprocess_agreement(estimator: PoseEstimator, scenes: list[dict], count: i
             # predict measures the box without the mask's speckle (C++ labelling); the reference: OpenCV's
             mask = clean_masks(pose.mask[None].astype(np.float64), estimator.mask_threshold)
             diag = _mask_box_diagonal_torch(torch.from_numpy(mask), estimator.mask_threshold)
-            R, t = _lift_from_mask_box_torch(torch.from_numpy(pose.R_allo)[None], uv.to(f64), diag,
-                                             torch.from_numpy(A @ s["K"])[None], net.hull,
-                                             estimator.reference_distance, estimator.lift_iterations)
+            R, t = _lift_from_mask_box_torch(
+                torch.from_numpy(pose.R_allo)[None],
+                uv.to(f64),
+                diag,
+                torch.from_numpy(A @ s["K"])[None],
+                net.hull,
+                estimator.reference_distance,
+                estimator.lift_iterations,
+            )
             dR = max(dR, float(np.abs(R[0].numpy() - pose.R).max()))
             dt = max(dt, float(np.abs(t[0].numpy() - pose.t).max()))
             n += 1
@@ -414,8 +450,13 @@ def parallel_agreement(estimator: PoseEstimator, scenes: list[dict], count: int 
 
 def _network_outputs(net, x: torch.Tensor) -> dict:
     out = net(x)
-    return {"mask": torch.sigmoid(out["masks"][0]), "heatmap": out["heatmaps"][0], "mesh_mm": out["mesh"],
-            "R_a": out["R_a"], "residual_mm": out["residual"]}
+    return {
+        "mask": torch.sigmoid(out["masks"][0]),
+        "heatmap": out["heatmaps"][0],
+        "mesh_mm": out["mesh"],
+        "R_a": out["R_a"],
+        "residual_mm": out["residual"],
+    }
 
 
 @torch.inference_mode()
@@ -499,38 +540,77 @@ def targets(cases: list[dict], threads: int) -> list[dict]:
     rows = []
     if one is not None:
         rows += [
-            {"target": f"end to end >= 30 FPS (median <= 33.3 ms), {threads} thread{'s' * (threads > 1)}, one object",
-             "value": f"{one['fps']:.1f} FPS ({one['median_ms']:.1f} ms)", "met": one["median_ms"] <= 1e3 / 30},
-            {"target": "lifting (after Procrustes) <= 0.2 ms", "value": f"{one['parts_ms']['lift']:.3f} ms",
-             "met": one["parts_ms"]["lift"] <= 0.2},
-            {"target": "GraphCNN stage <= 5 ms", "value": f"{one['stages_ms']['graphcnn']:.2f} ms",
-             "met": one["stages_ms"]["graphcnn"] <= 5.0},
+            {
+                "target": f"end to end >= 30 FPS (median <= 33.3 ms), {threads} thread{'s' * (threads > 1)}, "
+                "one object",
+                "value": f"{one['fps']:.1f} FPS ({one['median_ms']:.1f} ms)",
+                "met": one["median_ms"] <= 1e3 / 30,
+            },
+            {
+                "target": "lifting (after Procrustes) <= 0.2 ms",
+                "value": f"{one['parts_ms']['lift']:.3f} ms",
+                "met": one["parts_ms"]["lift"] <= 0.2,
+            },
+            {
+                "target": "GraphCNN stage <= 5 ms",
+                "value": f"{one['stages_ms']['graphcnn']:.2f} ms",
+                "met": one["stages_ms"]["graphcnn"] <= 5.0,
+            },
         ]
     if one is not None and "peer_ratio" in one:
-        rows.append({"target": "one object <= 0.08x of the peer network's time (30 FPS where it takes 370 ms)",
-                     "value": f"{one['peer_ratio']:.3f}x", "met": one["peer_ratio"] <= 0.08})
+        rows.append(
+            {
+                "target": "one object <= 0.08x of the peer network's time (30 FPS where it takes 370 ms)",
+                "value": f"{one['peer_ratio']:.3f}x",
+                "met": one["peer_ratio"] <= 0.08,
+            }
+        )
     if many is not None:
-        rows.append({"target": f">= 10 FPS with all objects ({many['objects_per_frame']:.1f} per image)",
-                     "value": f"{many['fps']:.1f} FPS ({many['median_ms']:.1f} ms)", "met": many["fps"] >= 10.0})
+        rows.append(
+            {
+                "target": f">= 10 FPS with all objects ({many['objects_per_frame']:.1f} per image)",
+                "value": f"{many['fps']:.1f} FPS ({many['median_ms']:.1f} ms)",
+                "met": many["fps"] >= 10.0,
+            }
+        )
     track = next((c for c in cases if c["case"] == "track" and c["threads"] == threads), None)
     if track is not None:
-        rows.append({"target": ">= 60 FPS tracking one object", "value": f"{track['fps']:.1f} FPS "
-                     f"({track['median_ms']:.1f} ms, {track['detected_frames']} of {track['frames']} frames detected)",
-                     "met": track["fps"] >= 60.0})
+        rows.append(
+            {
+                "target": ">= 60 FPS tracking one object",
+                "value": f"{track['fps']:.1f} FPS "
+                f"({track['median_ms']:.1f} ms, {track['detected_frames']} of {track['frames']} frames detected)",
+                "met": track["fps"] >= 60.0,
+            }
+        )
     return rows
 
 
-def print_report(cases: list[dict], peers: dict, target_rows: list[dict], memory: dict, agreement: dict,
-                 info: dict) -> None:
+def print_report(
+    cases: list[dict], peers: dict, target_rows: list[dict], memory: dict, agreement: dict, info: dict
+) -> None:
     print(f"\n{info['weights']}; images: {info['images']}; CPU: {info['cpu']}; load average {info['load_average']}")
-    print("peer: PVNet's network without RANSAC (ResNet-18 trunk, output stride 8, full frame, random weights): "
-          + ", ".join(f"{p['median_ms']:.1f} ms at {n} thread{'s' * (n > 1)}" for n, p in peers.items()))
-    print_table([{"threads": c["threads"], "case": c["case"], "objects": c["objects_per_frame"],
-                  "median_ms": c["median_ms"], "p90_ms": c["p90_ms"], "fps": c["fps"],
-                  "peer_ratio": f"{c['peer_ratio']:.3f}x", "cpu_ms": c["cpu_ms"],
-                  "detected": c.get("detected_frames", "")}
-                 for c in cases], ["threads", "case", "objects", "median_ms", "p90_ms", "fps", "peer_ratio", "cpu_ms",
-                                   "detected"])
+    print(
+        "peer: PVNet's network without RANSAC (ResNet-18 trunk, output stride 8, full frame, random weights): "
+        + ", ".join(f"{p['median_ms']:.1f} ms at {n} thread{'s' * (n > 1)}" for n, p in peers.items())
+    )
+    print_table(
+        [
+            {
+                "threads": c["threads"],
+                "case": c["case"],
+                "objects": c["objects_per_frame"],
+                "median_ms": c["median_ms"],
+                "p90_ms": c["p90_ms"],
+                "fps": c["fps"],
+                "peer_ratio": f"{c['peer_ratio']:.3f}x",
+                "cpu_ms": c["cpu_ms"],
+                "detected": c.get("detected_frames", ""),
+            }
+            for c in cases
+        ],
+        ["threads", "case", "objects", "median_ms", "p90_ms", "fps", "peer_ratio", "cpu_ms", "detected"],
+    )
     cases = [c for c in cases if "stages_ms" in c]
     print("\nstages (median ms per frame) beside the paper (GTX 1080 Ti)")
     rows = []
@@ -545,46 +625,74 @@ def print_report(cases: list[dict], peers: dict, target_rows: list[dict], memory
     rows.append(total)
     print_table(rows, ["stage", "paper"] + [f"{c['case']}@{c['threads']}" for c in cases])
     print("\nparts (median ms per frame)")
-    print_table([{"part": p, **{f"{c['case']}@{c['threads']}": c["parts_ms"][p] for c in cases}} for p in PARTS],
-                ["part"] + [f"{c['case']}@{c['threads']}" for c in cases])
+    print_table(
+        [{"part": p, **{f"{c['case']}@{c['threads']}": c["parts_ms"][p] for c in cases}} for p in PARTS],
+        ["part"] + [f"{c['case']}@{c['threads']}" for c in cases],
+    )
     print(f"\nmemory: peak RSS {memory['peak_rss_mb']:.0f} MiB", end="")
     leak = memory.get("leak")
     if leak:
-        print(f"; RSS {leak['rss_before_mb']:.1f} -> {leak['rss_after_mb']:.1f} MiB over {leak['frames']} frames "
-              f"({leak['growth_mb']:+.1f} MiB)")
+        print(
+            f"; RSS {leak['rss_before_mb']:.1f} -> {leak['rss_after_mb']:.1f} MiB over {leak['frames']} frames "
+            f"({leak['growth_mb']:+.1f} MiB)"
+        )
     else:
         print()
     post = agreement["postprocess"]
-    print(f"\nagreement: C++ centroid + lifting vs the PyTorch paths on the same network outputs ({post['poses']} "
-          f"poses): max |d centroid| {post['max_abs_duv_px']:.1e} px, max |dR| {post['max_abs_dR']:.1e}, "
-          f"max |dt| {post['max_abs_dt_mm']:.1e} mm")
+    print(
+        f"\nagreement: C++ centroid + lifting vs the PyTorch paths on the same network outputs ({post['poses']} "
+        f"poses): max |d centroid| {post['max_abs_duv_px']:.1e} px, max |dR| {post['max_abs_dR']:.1e}, "
+        f"max |dt| {post['max_abs_dt_mm']:.1e} mm"
+    )
     par = agreement["objects_in_parallel"]
-    print(f"agreement: all objects in parallel vs one after another, 2 threads ({par['poses']} poses): max |dR| "
-          f"{par['max_abs_dR']:.1e}, max |dt| {par['max_abs_dt_mm']:.1e} mm, max |d mesh| {par['max_abs_dmesh_mm']:.1e} mm")
+    print(
+        f"agreement: all objects in parallel vs one after another, 2 threads ({par['poses']} poses): max |dR| "
+        f"{par['max_abs_dR']:.1e}, max |dt| {par['max_abs_dt_mm']:.1e} mm, "
+        f"max |d mesh| {par['max_abs_dmesh_mm']:.1e} mm"
+    )
     net = agreement["network"]
     print(f"agreement: MeshPoseNet on predict's crops ({net['poses']} ROIs), max |difference| of each output")
-    print_table([{"variant": name, **{k: f"{v:.1e}" for k, v in net[key].items()}}
-                 for name, key in (("channels-last vs NCHW (1 thread)", "channels_last_vs_nchw"),
-                                   ("NCHW: 2 threads vs 1", "two_vs_one_thread"))],
-                ["variant", "mask", "heatmap", "mesh_mm", "R_a", "residual_mm"])
+    print_table(
+        [
+            {"variant": name, **{k: f"{v:.1e}" for k, v in net[key].items()}}
+            for name, key in (
+                ("channels-last vs NCHW (1 thread)", "channels_last_vs_nchw"),
+                ("NCHW: 2 threads vs 1", "two_vs_one_thread"),
+            )
+        ],
+        ["variant", "mask", "heatmap", "mesh_mm", "R_a", "residual_mm"],
+    )
     print("\ntargets")
     print_table([{**r, "met": "met" if r["met"] else "NOT MET"} for r in target_rows], ["target", "value", "met"])
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--detector", metavar="FILE",
-                        help="with --checkpoint: a trained detector (pymeshpose train --detector's detector.pt)")
-    parser.add_argument("--checkpoint", action="append", default=[], metavar="CKPT",
-                        help="a trained checkpoint (repeat for several objects); default: fresh weights")
-    parser.add_argument("--data", type=Path, default=DEFAULT_DATA,
-                        help="BOP LM-O folder (test/000002, models); synthetic images when missing")
+    parser.add_argument(
+        "--detector",
+        metavar="FILE",
+        help="with --checkpoint: a trained detector (pymeshpose train --detector's detector.pt)",
+    )
+    parser.add_argument(
+        "--checkpoint",
+        action="append",
+        default=[],
+        metavar="CKPT",
+        help="a trained checkpoint (repeat for several objects); default: fresh weights",
+    )
+    parser.add_argument(
+        "--data",
+        type=Path,
+        default=DEFAULT_DATA,
+        help="BOP LM-O folder (test/000002, models); synthetic images when missing",
+    )
     parser.add_argument("--frames", type=int, default=200, help="timed frames per case")
     parser.add_argument("--warmup", type=int, default=20, help="untimed frames before each case")
     parser.add_argument("--threads", default="1,2", help="comma-separated thread counts")
     parser.add_argument("--leak-frames", type=int, default=1000, help="frames of the memory-growth check (0: skip)")
-    parser.add_argument("--agreement-images", type=int, default=10,
-                        help="images of the comparisons with the reference paths")
+    parser.add_argument(
+        "--agreement-images", type=int, default=10, help="images of the comparisons with the reference paths"
+    )
     parser.add_argument("--peer-frames", type=int, default=10, help="timed frames of the peer network per thread count")
     parser.add_argument("--json", type=Path, default=None, help="also write the results there")
     args = parser.parse_args(argv)
@@ -638,21 +746,42 @@ def main(argv: list[str] | None = None) -> int:
         pymeshpose.set_num_threads(max(threads))
         leak = leak_check(estimator, scenes, args.leak_frames)
     memory = {"peak_rss_mb": peak_rss_mb(), "leak": leak}
-    agreement = {"postprocess": postprocess_agreement(estimator, scenes, args.agreement_images),
-                 "objects_in_parallel": parallel_agreement(estimator, scenes, args.agreement_images),
-                 "network": network_agreement(estimator, scenes, args.agreement_images)}
-    info = {"weights": weights, "images": f"{images}, {w}x{h}", "cpu": cpu_model(),
-            "load_average": [round(x, 2) for x in os.getloadavg()]}
+    agreement = {
+        "postprocess": postprocess_agreement(estimator, scenes, args.agreement_images),
+        "objects_in_parallel": parallel_agreement(estimator, scenes, args.agreement_images),
+        "network": network_agreement(estimator, scenes, args.agreement_images),
+    }
+    info = {
+        "weights": weights,
+        "images": f"{images}, {w}x{h}",
+        "cpu": cpu_model(),
+        "load_average": [round(x, 2) for x in os.getloadavg()],
+    }
     ref_threads = 2 if 2 in threads else max(threads)
     target_rows = targets(cases, ref_threads)
     print_report(cases, peers, target_rows, memory, agreement, info)
     if args.json is not None:
         ref = next(c for c in cases if c["case"] == "one" and c["threads"] == ref_threads)
-        write_json(args.json, {"fps": ref["fps"], "median_ms": ref["median_ms"], "p90_ms": ref["p90_ms"],
-                               "stages_ms": ref["stages_ms"], "parts_ms": ref["parts_ms"], "threads": ref_threads,
-                               "peer_ratio": ref["peer_ratio"], "peer": list(peers.values()),
-                               "paper_ms": PAPER_MS, "cases": cases, "targets": target_rows, "memory": memory, "agreement": agreement,
-                               **info, "machine": machine()})
+        write_json(
+            args.json,
+            {
+                "fps": ref["fps"],
+                "median_ms": ref["median_ms"],
+                "p90_ms": ref["p90_ms"],
+                "stages_ms": ref["stages_ms"],
+                "parts_ms": ref["parts_ms"],
+                "threads": ref_threads,
+                "peer_ratio": ref["peer_ratio"],
+                "peer": list(peers.values()),
+                "paper_ms": PAPER_MS,
+                "cases": cases,
+                "targets": target_rows,
+                "memory": memory,
+                "agreement": agreement,
+                **info,
+                "machine": machine(),
+            },
+        )
         print(f"\nwrote {args.json}")
     return 0
 

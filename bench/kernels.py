@@ -14,8 +14,9 @@ from __future__ import annotations
 import argparse
 import importlib
 
-import pymeshpose
 from _timing import machine, print_table, write_json
+
+import pymeshpose
 
 SECTIONS = ("cheb", "procrustes", "adi")
 COLUMNS = ["threads", "kernel", "case", "ours_ms", "ref", "ref_ms", "speedup", "target", "ok", "bound", "dense_bound"]

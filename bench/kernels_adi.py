@@ -52,7 +52,9 @@ def _model_points(n: int) -> tuple[np.ndarray, str]:
 def _poses(count: int, seed: int = 0):
     rng = np.random.default_rng(seed)
     R_gt = Rotation.random(count, random_state=seed).as_matrix()
-    t_gt = np.column_stack([rng.uniform(-150, 150, count), rng.uniform(-100, 100, count), rng.uniform(500, 1500, count)])
+    t_gt = np.column_stack(
+        [rng.uniform(-150, 150, count), rng.uniform(-100, 100, count), rng.uniform(500, 1500, count)]
+    )
     axis = rng.normal(size=(count, 3))
     axis /= np.linalg.norm(axis, axis=1, keepdims=True)
     delta = Rotation.from_rotvec(axis * np.radians(rng.uniform(0, 15, (count, 1))))
@@ -68,10 +70,12 @@ def _transform(points, R, t):
 
 
 def bop_adi(points, R_gt, t_gt, R_est, t_est) -> np.ndarray:
-    return np.array([
-        cKDTree(_transform(points, R_est[i], t_est[i])).query(_transform(points, R_gt[i], t_gt[i]), k=1)[0].mean()
-        for i in range(len(R_gt))
-    ])
+    return np.array(
+        [
+            cKDTree(_transform(points, R_est[i], t_est[i])).query(_transform(points, R_gt[i], t_gt[i]), k=1)[0].mean()
+            for i in range(len(R_gt))
+        ]
+    )
 
 
 def brute_adi(points, R_gt, t_gt, R_est, t_est, chunk: int = 512) -> np.ndarray:
@@ -79,7 +83,9 @@ def brute_adi(points, R_gt, t_gt, R_est, t_est, chunk: int = 512) -> np.ndarray:
     for i in range(len(R_gt)):
         est = torch.from_numpy(_transform(points, R_est[i], t_est[i]))
         gt = torch.from_numpy(_transform(points, R_gt[i], t_gt[i]))
-        total = sum(float(torch.cdist(gt[s:s + chunk], est).min(dim=1).values.sum()) for s in range(0, len(gt), chunk))
+        total = sum(
+            float(torch.cdist(gt[s : s + chunk], est).min(dim=1).values.sum()) for s in range(0, len(gt), chunk)
+        )
         out.append(total / len(gt))
     return np.array(out)
 
@@ -87,8 +93,8 @@ def brute_adi(points, R_gt, t_gt, R_est, t_est, chunk: int = 512) -> np.ndarray:
 def numpy_add(points, R_gt, t_gt, R_est, t_est, chunk: int = 50) -> np.ndarray:
     out = []
     for s in range(0, len(R_gt), chunk):
-        e = np.einsum("pij,nj->pni", R_est[s:s + chunk], points) + t_est[s:s + chunk, None]
-        g = np.einsum("pij,nj->pni", R_gt[s:s + chunk], points) + t_gt[s:s + chunk, None]
+        e = np.einsum("pij,nj->pni", R_est[s : s + chunk], points) + t_est[s : s + chunk, None]
+        g = np.einsum("pij,nj->pni", R_gt[s : s + chunk], points) + t_gt[s : s + chunk, None]
         out.append(np.linalg.norm(e - g, axis=-1).mean(axis=-1))
     return np.concatenate(out)
 
@@ -111,10 +117,18 @@ def _model_cases(n: int, poses, threads: int, quick: bool) -> list[dict]:
     subset = min(count, (20 if quick else 200) if n <= 5000 else (10 if quick else 50))
     bop_value, bop_ms = _timed(lambda: bop_adi(points, *(p[:subset] for p in poses)))
     rel = float(np.max(np.abs(ours_value[:subset] - bop_value) / bop_value))
-    print(f"adi N={n}, threads={threads}: max relative difference to the BOP toolkit "
-          f"{rel:.1e} over {subset} poses (required <= {MAX_REL_DIFF:g})")
-    r = row("adi", case, ours_ms, f"bop_toolkit cKDTree/pose ({subset} poses, scaled)", bop_ms * count / subset,
-            TARGET_SPEEDUP)
+    print(
+        f"adi N={n}, threads={threads}: max relative difference to the BOP toolkit "
+        f"{rel:.1e} over {subset} poses (required <= {MAX_REL_DIFF:g})"
+    )
+    r = row(
+        "adi",
+        case,
+        ours_ms,
+        f"bop_toolkit cKDTree/pose ({subset} poses, scaled)",
+        bop_ms * count / subset,
+        TARGET_SPEEDUP,
+    )
     r["max_rel_diff"] = rel
     r["ok"] = bool(r["ok"] and rel <= MAX_REL_DIFF)
     rows.append(r)
@@ -122,17 +136,28 @@ def _model_cases(n: int, poses, threads: int, quick: bool) -> list[dict]:
     warm = ModelIndex(points)
     adi(warm, *poses)
     warm_ms = median_ms(lambda: adi(warm, *poses), repeat=3 if quick else 5, warmup=1)
-    r = row("adi", case + ", lists built", warm_ms, f"bop_toolkit cKDTree/pose ({subset} poses, scaled)",
-            bop_ms * count / subset, None)
+    r = row(
+        "adi",
+        case + ", lists built",
+        warm_ms,
+        f"bop_toolkit cKDTree/pose ({subset} poses, scaled)",
+        bop_ms * count / subset,
+        None,
+    )
     r["max_rel_diff"] = float(np.max(np.abs(adi(warm, *poses)[:subset] - bop_value) / bop_value))
-    r["grid"] = {"cells": warm._cells.num_cells, "cell_mm": warm._cells.cell_size, "lists": warm._cells.built,
-                 "list_MiB": warm._cells.entries * 4 / 2**20}
+    r["grid"] = {
+        "cells": warm._cells.num_cells,
+        "cell_mm": warm._cells.cell_size,
+        "lists": warm._cells.built,
+        "list_MiB": warm._cells.entries * 4 / 2**20,
+    }
     rows.append(r)
 
     brute_count = min(count, (4 if quick else 20) if n <= 5000 else (1 if quick else 3))
     brute_value, brute_ms = _timed(lambda: brute_adi(points, *(p[:brute_count] for p in poses)))
-    r = row("adi", case, ours_ms, f"torch.cdist chunks ({brute_count} poses, scaled)", brute_ms * count / brute_count,
-            None)
+    r = row(
+        "adi", case, ours_ms, f"torch.cdist chunks ({brute_count} poses, scaled)", brute_ms * count / brute_count, None
+    )
     r["max_rel_diff"] = float(np.max(np.abs(ours_value[:brute_count] - brute_value) / brute_value))
     rows.append(r)
 

@@ -36,8 +36,8 @@ from __future__ import annotations
 
 import torch
 import trimesh
-
 from _timing import medians_ms, row
+
 from pymeshpose import _core
 from pymeshpose.graph import laplacian, largest_eigenvalue, scaled_laplacian
 from pymeshpose.ops import cheb_conv
@@ -61,8 +61,10 @@ def _pyg_runners(faces, num_vertices: int, lam: float, weight: torch.Tensor):
             lin.weight.copy_(w.T)
         conv.bias.zero_()
     # torch.tensor copies: trimesh's cached edge array is read-only, which torch.as_tensor warns about
-    e = torch.tensor(trimesh.Trimesh(vertices=torch.zeros(num_vertices, 3).numpy(), faces=faces,
-                                     process=False).edges_unique.T, dtype=torch.int64)
+    e = torch.tensor(
+        trimesh.Trimesh(vertices=torch.zeros(num_vertices, 3).numpy(), faces=faces, process=False).edges_unique.T,
+        dtype=torch.int64,
+    )
     edge_index = torch.cat([e, e.flip(0)], dim=1)
     offsets = torch.arange(BATCH).repeat_interleave(edge_index.shape[1]) * num_vertices
     union = edge_index.repeat(1, BATCH) + offsets
@@ -81,6 +83,7 @@ def _fwd(fn, x):
     def run():
         with torch.no_grad():
             fn(x)
+
     return run
 
 
@@ -89,14 +92,19 @@ def _fwd_bwd(fn, x, params, grad):
         for p in params:
             p.grad = None
         fn(x).backward(grad)
+
     return run
 
 
 def _with_bound(r: dict, dense_gflop: float, peak_gflops: float) -> dict:
     """Row r with the dense work, the peak and ``bound`` = ref_ms over the dense products' time at the peak."""
     dense_ms = dense_gflop / peak_gflops * 1e3
-    return {**r, "dense_gflop": dense_gflop, "fma_peak_gflops": peak_gflops,
-            "bound": None if r["ref_ms"] is None else r["ref_ms"] / dense_ms}
+    return {
+        **r,
+        "dense_gflop": dense_gflop,
+        "fma_peak_gflops": peak_gflops,
+        "bound": None if r["ref_ms"] is None else r["ref_ms"] / dense_ms,
+    }
 
 
 def _dense_only(x: torch.Tensor, lap: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, grad: torch.Tensor):
@@ -111,10 +119,14 @@ def _dense_only(x: torch.Tensor, lap: torch.Tensor, weight: torch.Tensor, bias: 
     x2 = xw.detach().reshape(-1, k * fin).clone().requires_grad_()
     w2 = ww.detach()[0].clone().requires_grad_()
     grad2 = grad.reshape(-1, fout)
-    ours = {"fwd": _fwd(lambda t: cheb_conv(t, lap, ww, bw), xw),
-            "fwd+bwd": _fwd_bwd(lambda t: cheb_conv(t, lap, ww, bw), xw, (xw, ww, bw), grad)}
-    addmm = {"fwd": _fwd(lambda t: torch.addmm(bw, t, w2), x2),
-             "fwd+bwd": _fwd_bwd(lambda t: torch.addmm(bw, t, w2), x2, (x2, w2, bw), grad2)}
+    ours = {
+        "fwd": _fwd(lambda t: cheb_conv(t, lap, ww, bw), xw),
+        "fwd+bwd": _fwd_bwd(lambda t: cheb_conv(t, lap, ww, bw), xw, (xw, ww, bw), grad),
+    }
+    addmm = {
+        "fwd": _fwd(lambda t: torch.addmm(bw, t, w2), x2),
+        "fwd+bwd": _fwd_bwd(lambda t: torch.addmm(bw, t, w2), x2, (x2, w2, bw), grad2),
+    }
     return ours, addmm
 
 
@@ -153,24 +165,34 @@ def cases(threads: int, quick: bool) -> list[dict]:
             dense_ours, dense_addmm = _dense_only(x, lap, weight, bias, grad)
             for mode, make, target_pyg, target_torch in (
                 ("fwd", lambda fn: _fwd(fn, x), None, None),
-                ("fwd+bwd", lambda fn: _fwd_bwd(fn, x, params, grad), TARGET_VS_PYG if targeted else None,
-                 TARGET_VS_TORCH if targeted else None),
+                (
+                    "fwd+bwd",
+                    lambda fn: _fwd_bwd(fn, x, params, grad),
+                    TARGET_VS_PYG if targeted else None,
+                    TARGET_VS_TORCH if targeted else None,
+                ),
             ):
                 # In turn (ours, torch, PyG, [the dense products alone,] ours, ...): the machine's drift
                 # affects all sides alike.
                 fns = [make(ours), make(torch_path), *map(make, pyg.values())]
                 dense_fns = [dense_ours[mode], dense_addmm[mode]] if targeted else []
                 times = medians_ms(fns + dense_fns, repeat, warmup)
-                ours_ms, torch_ms, *pyg_ms = times[:len(fns)]
-                dense_ms = times[len(fns):]
+                ours_ms, torch_ms, *pyg_ms = times[: len(fns)]
+                dense_ms = times[len(fns) :]
                 dense = (1 if mode == "fwd" else 3) * 2 * BATCH * nv * k * fin * fout / 1e9
                 # PyG's row: the faster of its two batchings, each timed in the same turns
                 fastest_pyg = sorted(zip(pyg, pyg_ms), key=lambda t: t[1])[:1]
-                for name, ms, target in (("torch sparse.mm+matmul", torch_ms, target_torch),
-                                         *((name, ms, target_pyg) for name, ms in fastest_pyg)):
+                for name, ms, target in (
+                    ("torch sparse.mm+matmul", torch_ms, target_torch),
+                    *((name, ms, target_pyg) for name, ms in fastest_pyg),
+                ):
                     r = _with_bound(row(f"cheb_conv {mode}", case, ours_ms, name, ms, target), dense, peak)
                     if dense_ms:
-                        r = {**r, "ours_dense_ms": dense_ms[0], "addmm_dense_ms": dense_ms[1],
-                             "dense_bound": ms / min(dense_ms)}
+                        r = {
+                            **r,
+                            "ours_dense_ms": dense_ms[0],
+                            "addmm_dense_ms": dense_ms[1],
+                            "dense_bound": ms / min(dense_ms),
+                        }
                     rows.append(r)
     return rows

@@ -60,8 +60,10 @@ def cases(threads: int, quick: bool) -> list[dict]:
         repeat = 5 if quick else (500 if b <= 64 else 20)
         for label, step, goal in (("fwd+bwd", _step, target), ("fwd+bwd in a loss", _step_in_loss, None)):
             # In turn (ours, reference, ours, ...): the machine's drift affects both sides alike.
-            ours, ref = medians_ms([step(procrustes, src, dst, grad), step(torch_kabsch, src, dst, grad)],
-                                   repeat=repeat, warmup=5)
-            rows.append(row("procrustes", f"{label} B={b} N={N_POINTS} f32", ours, "torch.linalg.svd Kabsch", ref,
-                            goal))
+            ours, ref = medians_ms(
+                [step(procrustes, src, dst, grad), step(torch_kabsch, src, dst, grad)], repeat=repeat, warmup=5
+            )
+            rows.append(
+                row("procrustes", f"{label} B={b} N={N_POINTS} f32", ours, "torch.linalg.svd Kabsch", ref, goal)
+            )
     return rows

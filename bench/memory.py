@@ -17,8 +17,9 @@ import os
 import time
 from pathlib import Path
 
-import pymeshpose
 from _timing import machine, print_table, write_json
+
+import pymeshpose
 
 WORKLOAD = Path(__file__).resolve().parents[1] / "tests" / "reliability" / "_workload.py"
 COLUMNS = ["kernel", "calls", "ms_per_call", "rss_before_mb", "growth_kb", "bytes_per_call"]
@@ -56,9 +57,16 @@ def main(argv: list[str] | None = None) -> int:
         seconds = time.perf_counter() - start
         gc.collect()
         growth = rss_bytes() - before
-        rows.append({"kernel": name, "calls": args.calls, "ms_per_call": 1e3 * seconds / args.calls,
-                     "rss_before_mb": before / 2**20, "growth_kb": growth / 1024,
-                     "bytes_per_call": growth / args.calls})
+        rows.append(
+            {
+                "kernel": name,
+                "calls": args.calls,
+                "ms_per_call": 1e3 * seconds / args.calls,
+                "rss_before_mb": before / 2**20,
+                "growth_kb": growth / 1024,
+                "bytes_per_call": growth / args.calls,
+            }
+        )
     print_table(rows, COLUMNS)
     write_json(args.json, {"machine": machine(), "threads": args.threads, "rows": rows})
     return 0

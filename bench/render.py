@@ -61,8 +61,10 @@ def load_scene() -> tuple[dict[int, RenderObject], np.ndarray]:
     for gt in gts:
         mesh = trimesh.load(DATA / "models" / f"obj_{gt['obj_id']:06d}.ply", process=False)
         objects[gt["obj_id"]] = RenderObject(
-            np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.int64),
-            np.reshape(gt["cam_R_m2c"], (3, 3)), np.asarray(gt["cam_t_m2c"], float),
+            np.asarray(mesh.vertices, np.float32),
+            np.asarray(mesh.faces, np.int64),
+            np.reshape(gt["cam_R_m2c"], (3, 3)),
+            np.asarray(gt["cam_t_m2c"], float),
             colors=mesh.visual.vertex_colors,
         )
     return objects, K
@@ -83,9 +85,13 @@ def ray_cast_ms(objects: list[RenderObject], K: np.ndarray) -> float:
 
 def cases(objects: dict[int, RenderObject], K: np.ndarray) -> list[tuple[str, list[RenderObject]]]:
     ape = objects[1]
-    close = RenderObject(ape.vertices, ape.faces, ape.R,
-                         np.array([0.0, 0.0, 150.0]) - np.asarray(ape.R) @ np.asarray(ape.vertices).mean(axis=0),
-                         colors=ape.colors)
+    close = RenderObject(
+        ape.vertices,
+        ape.faces,
+        ape.R,
+        np.array([0.0, 0.0, 150.0]) - np.asarray(ape.R) @ np.asarray(ape.vertices).mean(axis=0),
+        colors=ape.colors,
+    )
     return [("ape", [ape]), ("driller", [objects[8]]), ("close-up", [close]), ("scene", list(objects.values()))]
 
 
@@ -119,15 +125,25 @@ def main(argv: list[str] | None = None) -> int:
                 cpu = cpu_median_ms(frame, repeat) if threads == 1 else None
                 ref = ref_ms.get(name) if mode.startswith("depth") else None
                 target = TARGET_MS if name == "ape" and mode != "masks" else None
-                rows.append({
-                    "threads": threads, "case": name, "faces": faces, "mode": mode, "ours_ms": ours, "cpu_ms": cpu,
-                    "target_ms": target, "ok": None if target is None else bool(ours <= target),
-                    "ref": "trimesh ray cast" if ref is not None else None, "ref_ms": ref,
-                    "speedup": None if ref is None else ref / ours,
-                })
+                rows.append(
+                    {
+                        "threads": threads,
+                        "case": name,
+                        "faces": faces,
+                        "mode": mode,
+                        "ours_ms": ours,
+                        "cpu_ms": cpu,
+                        "target_ms": target,
+                        "ok": None if target is None else bool(ours <= target),
+                        "ref": "trimesh ray cast" if ref is not None else None,
+                        "ref_ms": ref,
+                        "speedup": None if ref is None else ref / ours,
+                    }
+                )
     print_table(rows, COLUMNS)
-    write_json(args.json, {"machine": machine(), "image": [H, W], "target_ms": TARGET_MS,
-                           "ref_stride": STRIDE, "rows": rows})
+    write_json(
+        args.json, {"machine": machine(), "image": [H, W], "target_ms": TARGET_MS, "ref_stride": STRIDE, "rows": rows}
+    )
     print(f"\nwrote {args.json}")
     return 0
 

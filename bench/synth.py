@@ -1,6 +1,7 @@
 """Benchmark of synthetic data generation: images per second for LM-O object 1 on photographs with occluders.
 
-Usage: python bench/synth.py [--bop-root ../shared/data] [--num-images 120] [--workers 1,2] [--json bench/results/synth.json]
+Usage: python bench/synth.py [--bop-root ../shared/data] [--num-images 120] [--workers 1,2]
+                             [--json bench/results/synth.json]
 
 Rows: the median time to make one image in this process (scene only, and scene + writing its files),
 then the throughput of a whole run (``run_generator``: pool start-up, generation, writing, the
@@ -67,9 +68,7 @@ def main(argv: list[str] | None = None) -> int:
             repeat=15,
             warmup=2,
         )
-    rows.append(
-        {"case": "scene + write jpg", "workers": 1, "images": 15, "ms_per_image": ms, "images_per_s": 1e3 / ms}
-    )
+    rows.append({"case": "scene + write jpg", "workers": 1, "images": 15, "ms_per_image": ms, "images_per_s": 1e3 / ms})
     for workers in (int(w) for w in args.workers.split(",")):
         with tempfile.TemporaryDirectory() as tmp:
             run_generator(
@@ -95,9 +94,7 @@ def main(argv: list[str] | None = None) -> int:
             "objects": "lmo obj 1 + 1-2 occluding objects, 0-2 shapes, photographs",
             "image_size": [gen.width, gen.height],
             "rows": rows,
-            "median_visib_fract": float(
-                np.median([gen(i).instances[0].gt_info["visib_fract"] for i in range(20)])
-            ),
+            "median_visib_fract": float(np.median([gen(i).instances[0].gt_info["visib_fract"] for i in range(20)])),
         },
     )
     print(f"\nwrote {args.json}")

@@ -60,13 +60,21 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         _synth(root, args.images, Path(args.source))
         print(f"synthetic set: {root / 'lmo' / 'train_synth'} ({time.perf_counter() - t0:.1f} s)")
-        config = TrainConfig(bop_root=str(root), dataset="lmo", obj_id=1, batch_size=args.batch,
-                             roi_size=args.roi_size, val_fraction=0.2, progress=False)
+        config = TrainConfig(
+            bop_root=str(root),
+            dataset="lmo",
+            obj_id=1,
+            batch_size=args.batch,
+            roi_size=args.roi_size,
+            val_fraction=0.2,
+            progress=False,
+        )
         task = build_task(config)
         model, losses = task.model, task.losses
         optimizer = make_optimizer(model, config)
-        loader = torch.utils.data.DataLoader(task.train_set, batch_size=args.batch, shuffle=True,
-                                             generator=torch.Generator().manual_seed(0))
+        loader = torch.utils.data.DataLoader(
+            task.train_set, batch_size=args.batch, shuffle=True, generator=torch.Generator().manual_seed(0)
+        )
         val_loader = torch.utils.data.DataLoader(task.val_set, batch_size=args.batch)
         vertices = model.canonical.shape[0]
         rows = []
@@ -101,12 +109,25 @@ def main(argv: list[str] | None = None) -> int:
                 with torch.no_grad():
                     task.evaluate(model, val_batch)
 
-            cases = [("data", next_batch, args.batch), ("step", step, args.batch),
-                     ("end-to-end", end_to_end, args.batch), ("val", val, len(val_batch["image"]))]
+            cases = [
+                ("data", next_batch, args.batch),
+                ("step", step, args.batch),
+                ("end-to-end", end_to_end, args.batch),
+                ("val", val, len(val_batch["image"])),
+            ]
             for name, fn, n in cases:
                 ms = median_ms(fn, repeat=repeat, warmup=2)
-                rows.append({"case": name, "threads": threads, "batch": n, "roi": args.roi_size,
-                             "vertices": vertices, "ms_per_batch": ms, "samples_per_s": n / ms * 1e3})
+                rows.append(
+                    {
+                        "case": name,
+                        "threads": threads,
+                        "batch": n,
+                        "roi": args.roi_size,
+                        "vertices": vertices,
+                        "ms_per_batch": ms,
+                        "samples_per_s": n / ms * 1e3,
+                    }
+                )
     print_table(rows, COLUMNS)
     write_json(args.json, {"machine": machine(), "config": config.to_dict(), "rows": rows})
     print(f"\nwrote {args.json}")

@@ -8,7 +8,7 @@ the pixel in row i, column j has its centre at (u, v) = (j, i); K is the 3x3 pin
 import torch  # noqa: F401  (loads torch's libgomp first, so the core shares its OpenMP runtime)
 
 try:
-    from pymeshpose import _core
+    from pymeshpose import _core  # noqa: F401  (the core loads here, or the error below says why)
 except ImportError as error:  # a source checkout without a built core shadows the installed package
     from pathlib import Path as _Path
 
@@ -24,12 +24,29 @@ except ImportError as error:  # a source checkout without a built core shadows t
 from pymeshpose._runtime import __version__, empty_cache, get_num_threads, set_num_threads  # noqa: E402
 
 #: The API the root gives, loaded when first used (so that ``import pymeshpose`` stays light).
-_LAZY = {"Pose": "pymeshpose.inference", "PoseEstimator": "pymeshpose.inference",
-         "PoseTracker": "pymeshpose.tracking", "TrackedFrame": "pymeshpose.tracking"}
+_LAZY = {
+    "Pose": "pymeshpose.inference",
+    "PoseEstimator": "pymeshpose.inference",
+    "PoseTracker": "pymeshpose.tracking",
+    "TrackedFrame": "pymeshpose.tracking",
+}
 
 #: The subpackages, imported when first used as ``pymeshpose.<name>``.
-_SUBMODULES = ("cli", "data", "eval", "geometry", "graph", "inference", "metrics", "models", "nn", "ops", "render",
-               "tracking", "train")
+_SUBMODULES = (
+    "cli",
+    "data",
+    "eval",
+    "geometry",
+    "graph",
+    "inference",
+    "metrics",
+    "models",
+    "nn",
+    "ops",
+    "render",
+    "tracking",
+    "train",
+)
 
 __all__ = ["set_num_threads", "get_num_threads", "empty_cache", "__version__", *_LAZY]
 

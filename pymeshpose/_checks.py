@@ -44,9 +44,7 @@ def check_tensor(
         allowed = " or ".join(str(d).replace("torch.", "") for d in dtypes)
         raise TypeError(f"{name}: expected dtype {allowed}, got {str(x.dtype).replace('torch.', '')}")
     if shape is not None:
-        ok = x.dim() == len(shape) and all(
-            not isinstance(s, int) or x.shape[i] == s for i, s in enumerate(shape)
-        )
+        ok = x.dim() == len(shape) and all(not isinstance(s, int) or x.shape[i] == s for i, s in enumerate(shape))
         if not ok:
             expected = _fmt_shape(["*" if s is None else s for s in shape])
             raise ValueError(f"{name}: expected shape {expected}, got {_fmt_shape(tuple(x.shape))}")
@@ -120,8 +118,10 @@ def check_memory(nbytes: int, name: str, what: str) -> None:
     """
     total = physical_memory()
     if total is not None and nbytes > total:
-        raise ValueError(f"{name}: {what} would need {nbytes / 2**30:.1f} GiB, more than this machine's "
-                         f"{total / 2**30:.1f} GiB of memory")
+        raise ValueError(
+            f"{name}: {what} would need {nbytes / 2**30:.1f} GiB, more than this machine's "
+            f"{total / 2**30:.1f} GiB of memory"
+        )
 
 
 def check_pair(value, name: str, low: float = -np.inf, high: float = np.inf) -> tuple[float, float]:

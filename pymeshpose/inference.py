@@ -64,12 +64,12 @@ from pymeshpose import _core
 from pymeshpose._checks import check_pinhole, check_rgb_image
 from pymeshpose.data.crops import crop_roi, roi_matrix
 from pymeshpose.data.objects import ObjectModel
-from pymeshpose.models.detections import parse_detections
-from pymeshpose.models.localizer import decode_centroid, gaussian_heatmap
 from pymeshpose.geometry.boxes import ROI_PAD
 from pymeshpose.geometry.boxes import coco_to_corners as coco_to_box
 from pymeshpose.geometry.boxes import square_roi as roi_from_box
 from pymeshpose.geometry.lifting import MASK_MIN_FRACTION, drop_speckle, lift_network_outputs
+from pymeshpose.models.detections import parse_detections
+from pymeshpose.models.localizer import decode_centroid, gaussian_heatmap
 
 __all__ = ["Pose", "PoseEstimator", "clean_masks", "coco_to_box", "parse_detections", "roi_from_box"]
 
@@ -238,7 +238,8 @@ class PoseEstimator:
             if isinstance(p, bool) or not isinstance(p, (int, float)) or not (p > 0 and math.isfinite(p)):
                 raise ValueError(f"pad: expected a finite factor > 0 for object {k}, got {p!r}")
         if object_workers is not None and not (
-                isinstance(object_workers, int) and not isinstance(object_workers, bool) and object_workers >= 1):
+            isinstance(object_workers, int) and not isinstance(object_workers, bool) and object_workers >= 1
+        ):
             raise ValueError(f"object_workers: expected None or an integer >= 1, got {object_workers!r}")
         faces = mesh_faces or {}
         self._nets = {int(k): _ObjectNet(net.eval(), objects[k], faces.get(k), pads[k]) for k, net in networks.items()}
@@ -342,8 +343,10 @@ class PoseEstimator:
                 if model is None:
                     model = release.object
                 elif model.content_hash() != release.mesh_hash:
-                    raise CheckpointError(f"{path}: exported with another mesh of object {obj_id} than "
-                                          f"{model.source} (the network would not fit its model)")
+                    raise CheckpointError(
+                        f"{path}: exported with another mesh of object {obj_id} than "
+                        f"{model.source} (the network would not fit its model)"
+                    )
                 own_detector = release.detector
                 pads[obj_id] = roi_pad(release.config)
             else:
@@ -361,9 +364,11 @@ class PoseEstimator:
                 except (TypeError, ValueError) as e:
                     raise CheckpointError(f"{path}: the training config gives no network ({e})") from None
                 if state["fingerprint"] and hierarchy.key != state["fingerprint"]:
-                    raise CheckpointError(f"{path}: trained on mesh hierarchy {state['fingerprint'][:12]}..., the "
-                                          f"model of object {obj_id} gives {hierarchy.key[:12]}... (another mesh or "
-                                          "settings)")
+                    raise CheckpointError(
+                        f"{path}: trained on mesh hierarchy {state['fingerprint'][:12]}..., the "
+                        f"model of object {obj_id} gives {hierarchy.key[:12]}... (another mesh or "
+                        "settings)"
+                    )
                 try:
                     net.load_state_dict(state["model"])
                 except RuntimeError as e:
@@ -403,8 +408,16 @@ class PoseEstimator:
         return cls(networks, models, detector, mesh_faces=faces, **options)
 
     @classmethod
-    def from_config(cls, config, objects: Mapping[int, ObjectModel], *, detector: bool = True, device: str = "cpu",
-                    fuse: bool = True, **options) -> PoseEstimator:
+    def from_config(
+        cls,
+        config,
+        objects: Mapping[int, ObjectModel],
+        *,
+        detector: bool = True,
+        device: str = "cpu",
+        fuse: bool = True,
+        **options,
+    ) -> PoseEstimator:
         """An estimator of the architecture ``pymeshpose train`` builds, with freshly initialised weights.
 
         Each object's network is what training starts from: the mesh hierarchy and ROI size of
@@ -520,12 +533,15 @@ class PoseEstimator:
         threads = torch.get_num_threads()
         workers = min(len(groups), threads if self.object_workers is None else self.object_workers)
         if workers <= 1:
-            return [self._estimate(image, K, obj_id, boxes, detection_scores=scores)
-                    for obj_id, _, boxes, scores in groups]
+            return [
+                self._estimate(image, K, obj_id, boxes, detection_scores=scores) for obj_id, _, boxes, scores in groups
+            ]
         per_worker = max(1, threads // workers)
         pool = self._thread_pool(workers)
-        futures = [pool.submit(self._estimate_on_threads, per_worker, image, K, obj_id, boxes, scores)
-                   for obj_id, _, boxes, scores in groups]
+        futures = [
+            pool.submit(self._estimate_on_threads, per_worker, image, K, obj_id, boxes, scores)
+            for obj_id, _, boxes, scores in groups
+        ]
         results = [f.result() for f in futures]
         if any(changed for changed, _ in results):
             # torch.set_num_threads in a worker also set the default that new threads start from
@@ -585,8 +601,14 @@ class PoseEstimator:
         """
         from pymeshpose.tracking import PoseTracker
 
-        tracker = PoseTracker(self, K, obj_ids=obj_ids, min_score=min_score, max_scale_change=max_scale_change,
-                              redetect_every=redetect_every)
+        tracker = PoseTracker(
+            self,
+            K,
+            obj_ids=obj_ids,
+            min_score=min_score,
+            max_scale_change=max_scale_change,
+            redetect_every=redetect_every,
+        )
         for obj_id, (R, t) in (initial_poses or {}).items():
             if int(obj_id) not in tracker.obj_ids:
                 raise ValueError(f"initial_poses: expected obj_ids among {list(tracker.obj_ids)}, got {obj_id}")
@@ -605,8 +627,12 @@ class PoseEstimator:
         # only the objects this estimator has a network for (a detector may know more)
         known = self.detector.object_ids.tolist()
         wanted = [i for i in known if i in self._nets]
-        return self.detector.detect(x, k=self.max_detections, score_threshold=self.detector_threshold,
-                                    obj_ids=wanted if 0 < len(wanted) < len(known) else None)[0]
+        return self.detector.detect(
+            x,
+            k=self.max_detections,
+            score_threshold=self.detector_threshold,
+            obj_ids=wanted if 0 < len(wanted) < len(known) else None,
+        )[0]
 
     @torch.inference_mode()
     def estimate(
@@ -642,13 +668,22 @@ class PoseEstimator:
         Returns:
             N :class:`Pose` objects, in box order.
         """
-        poses, self.last_timings = self._estimate(image, K, obj_id, boxes, rois=rois, detection_scores=detection_scores,
-                                                  gt_masks=gt_masks, gt_centroids=gt_centroids)
+        poses, self.last_timings = self._estimate(
+            image,
+            K,
+            obj_id,
+            boxes,
+            rois=rois,
+            detection_scores=detection_scores,
+            gt_masks=gt_masks,
+            gt_centroids=gt_centroids,
+        )
         return poses
 
     @torch.inference_mode()  # thread-local: the pool's threads enter it here
-    def _estimate(self, image, K, obj_id, boxes=None, *, rois=None, detection_scores=None, gt_masks=None,
-                  gt_centroids=None) -> tuple[list[Pose], dict[str, float]]:
+    def _estimate(
+        self, image, K, obj_id, boxes=None, *, rois=None, detection_scores=None, gt_masks=None, gt_centroids=None
+    ) -> tuple[list[Pose], dict[str, float]]:
         t_start = time.perf_counter()
         image = check_rgb_image(image)
         K = check_pinhole(K)
@@ -703,9 +738,17 @@ class PoseEstimator:
         K_roi = torch.from_numpy(A @ K).to(device=device, dtype=f64)
         # the network's float32 rotation is made exactly orthonormal in float64 (|det - 1| ~ 1e-7 otherwise);
         # the predicted mask's box leaves its speckle out (clean_masks), a ground-truth mask's does not
-        R_a, R, t = lift_network_outputs(out["R_a"], uv, mask[:, 0], K_roi, net.hull.to(device), self.mask_threshold,
-                                         self.reference_distance, self.lift_iterations,
-                                         MASK_MIN_FRACTION if gt_mask is None else 0.0)
+        R_a, R, t = lift_network_outputs(
+            out["R_a"],
+            uv,
+            mask[:, 0],
+            K_roi,
+            net.hull.to(device),
+            self.mask_threshold,
+            self.reference_distance,
+            self.lift_iterations,
+            MASK_MIN_FRACTION if gt_mask is None else 0.0,
+        )
         t_lift = time.perf_counter()
 
         residual = out["residual"].to(f64).cpu().numpy()
@@ -722,13 +765,33 @@ class PoseEstimator:
             det = 1.0 if scores[k] is None else float(scores[k])
             # exp underflows to 0 for absurd residuals; the score stays in (0, 1]
             score = max(float(rec[k]) * det, np.finfo(np.float64).tiny) if det > 0 else np.finfo(np.float64).tiny
-            poses.append(Pose(obj_id=int(obj_id), R=R[k], t=t[k], score=min(score, 1.0), box=b[k].copy(),
-                              roi=rois[k].copy(), centroid=uv_img[k], mask=masks[k], heatmap=heatmaps[k],
-                              mesh=meshes[k], R_allo=R_a[k], residual=float(residual[k]),
-                              reconstruction_score=float(rec[k]), detection_score=det, roi_image=crops[k]))
-        timings = {"crop": t_crop - t_start, "network": t_net - t_crop, "centroid": t_centroid - t_net,
-                   "lift": t_lift - t_centroid, "output": time.perf_counter() - t_lift,
-                   "total": time.perf_counter() - t_start}
+            poses.append(
+                Pose(
+                    obj_id=int(obj_id),
+                    R=R[k],
+                    t=t[k],
+                    score=min(score, 1.0),
+                    box=b[k].copy(),
+                    roi=rois[k].copy(),
+                    centroid=uv_img[k],
+                    mask=masks[k],
+                    heatmap=heatmaps[k],
+                    mesh=meshes[k],
+                    R_allo=R_a[k],
+                    residual=float(residual[k]),
+                    reconstruction_score=float(rec[k]),
+                    detection_score=det,
+                    roi_image=crops[k],
+                )
+            )
+        timings = {
+            "crop": t_crop - t_start,
+            "network": t_net - t_crop,
+            "centroid": t_centroid - t_net,
+            "lift": t_lift - t_centroid,
+            "output": time.perf_counter() - t_lift,
+            "total": time.perf_counter() - t_start,
+        }
         return poses, timings
 
 

@@ -274,4 +274,3 @@ class PoseTracker:
 def _size(box: np.ndarray) -> float:
     """The larger side of a box, pixels."""
     return float(max(box[2] - box[0], box[3] - box[1]))
-

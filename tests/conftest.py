@@ -45,7 +45,11 @@ def _write_fresh_checkpoint(
     from pymeshpose.train import TrainConfig, save_checkpoint
 
     config = TrainConfig(
-        bop_root=str(bop_root), dataset=dataset, obj_id=obj_id, roi_size=roi_size, mesh_vertices=mesh_vertices,
+        bop_root=str(bop_root),
+        dataset=dataset,
+        obj_id=obj_id,
+        roi_size=roi_size,
+        mesh_vertices=mesh_vertices,
         **config,
     )
     model = ObjectModel.from_bop(Path(bop_root) / dataset / "models", obj_id)
@@ -89,8 +93,9 @@ def _write_small_demo(root: Path, width: int, height: int) -> tuple[Path, dict]:
     dataset_dir = write_demo_dataset(root)
     cam = json.loads((dataset_dir / "camera.json").read_text())
     scale = width / cam["width"]
-    cam.update(width=width, height=height, fx=cam["fx"] * scale, fy=cam["fy"] * scale,
-               cx=(width - 1) / 2, cy=(height - 1) / 2)
+    cam.update(
+        width=width, height=height, fx=cam["fx"] * scale, fy=cam["fy"] * scale, cx=(width - 1) / 2, cy=(height - 1) / 2
+    )
     (dataset_dir / "camera.json").write_text(json.dumps(cam))
     return dataset_dir, cam
 

@@ -14,9 +14,31 @@ PARTS = {"detect", "crop", "localizer", "centroid", "graphcnn", "procrustes", "l
 
 def _run(tmp_path, *args):
     out = tmp_path / "fps.json"
-    proc = subprocess.run([sys.executable, str(BENCH), "--frames", "3", "--warmup", "1", "--leak-frames", "4",
-                           "--threads", "1", "--agreement-images", "2", "--peer-frames", "1", "--json", str(out), *args],
-                          capture_output=True, text=True, timeout=300, check=False)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(BENCH),
+            "--frames",
+            "3",
+            "--warmup",
+            "1",
+            "--leak-frames",
+            "4",
+            "--threads",
+            "1",
+            "--agreement-images",
+            "2",
+            "--peer-frames",
+            "1",
+            "--json",
+            str(out),
+            *args,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads(out.read_text()), proc.stdout
 
@@ -75,8 +97,9 @@ def test_real_lmo_images(shared_data, tmp_path):
 
 
 def test_bad_arguments(tmp_path):
-    proc = subprocess.run([sys.executable, str(BENCH), "--frames", "0"], capture_output=True, text=True, timeout=120,
-                          check=False)
+    proc = subprocess.run(
+        [sys.executable, str(BENCH), "--frames", "0"], capture_output=True, text=True, timeout=120, check=False
+    )
     assert proc.returncode == 2 and "--frames, --agreement-images and --peer-frames must be >= 1" in proc.stderr
 
 

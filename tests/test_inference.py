@@ -305,18 +305,26 @@ def test_from_config_builds_the_training_architecture_with_fresh_weights(obj):
     assert len(poses) == 1 and poses[0].mask.shape == (32, 32) and np.isfinite(poses[0].t).all()
     fused = PoseEstimator.from_config(config, {2: obj}, detector=False)
     assert fused.detector is None
-    np.testing.assert_allclose(fused.predict(image, K, [{"obj_id": 2, "box": (100, 80, 180, 150)}])[0].t, poses[0].t,
-                               rtol=1e-4)
+    np.testing.assert_allclose(
+        fused.predict(image, K, [{"obj_id": 2, "box": (100, 80, 180, 150)}])[0].t, poses[0].t, rtol=1e-4
+    )
     with pytest.raises(ValueError, match="objects"):
         PoseEstimator.from_config(config, {})
+
+
 def test_objects_run_by_parallel_workers_give_the_sequential_poses(obj):
     from pymeshpose.train import TrainConfig
 
     config = TrainConfig(roi_size=32, mesh_vertices=100, seed=3)
     objects = {1: obj, 2: obj, 3: obj}
     image, _, boxes = _scene(obj, POSES)
-    dets = [{"obj_id": 3, "box": boxes[0]}, {"obj_id": 1, "box": boxes[1]}, {"obj_id": 2, "box": boxes[0]},
-            {"obj_id": 1, "box": boxes[0]}, {"obj_id": 9, "box": boxes[1]}]
+    dets = [
+        {"obj_id": 3, "box": boxes[0]},
+        {"obj_id": 1, "box": boxes[1]},
+        {"obj_id": 2, "box": boxes[0]},
+        {"obj_id": 1, "box": boxes[0]},
+        {"obj_id": 9, "box": boxes[1]},
+    ]
     threads = torch.get_num_threads()
     seq = PoseEstimator.from_config(config, objects, detector=False, object_workers=1).predict(image, K, dets)
     estimator = PoseEstimator.from_config(config, objects, detector=False, object_workers=3)
@@ -340,6 +348,7 @@ def test_objects_run_by_parallel_workers_give_the_sequential_poses(obj):
 
 def test_clean_masks_drops_speckle_and_keeps_split_objects():
     from pymeshpose.inference import clean_masks
+
     m = np.zeros((2, 32, 32), np.float32)
     m[0, 8:20, 8:20] = 0.9  # the object
     m[0, 0, 31] = 0.7  # speckle, far away
@@ -384,8 +393,10 @@ def test_import_pymeshpose_is_light():
     import subprocess
     import sys
 
-    code = ("import sys, pymeshpose; heavy = sorted(m for m in sys.modules if m in ('cv2', 'trimesh') or "
-            "m.startswith(('pymeshpose.inference', 'pymeshpose.data', 'pymeshpose.models', 'pymeshpose.render'))); "
-            "print(heavy); pymeshpose.PoseEstimator; pymeshpose.ops.cheb_conv; print('pymeshpose.inference' in sys.modules)")
+    code = (
+        "import sys, pymeshpose; heavy = sorted(m for m in sys.modules if m in ('cv2', 'trimesh') or "
+        "m.startswith(('pymeshpose.inference', 'pymeshpose.data', 'pymeshpose.models', 'pymeshpose.render'))); "
+        "print(heavy); pymeshpose.PoseEstimator; pymeshpose.ops.cheb_conv; print('pymeshpose.inference' in sys.modules)"
+    )
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert run.stdout.split("\n")[:2] == ["[]", "True"]

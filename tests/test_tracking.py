@@ -75,10 +75,23 @@ class ScriptedEstimator:
             if k in self.overrides and scores[0] is None:
                 R, t, rec = self.overrides[k]
             det = 1.0 if scores[0] is None else scores[0]
-            pose = Pose(obj_id=obj_id, R=R, t=t, score=rec * det, box=box, roi=box, centroid=np.zeros(2),
-                        mask=np.zeros((4, 4), np.float32), heatmap=np.zeros((4, 4), np.float32),
-                        mesh=np.zeros((1, 3), np.float32), R_allo=R, residual=1.0, reconstruction_score=rec,
-                        detection_score=det, roi_image=np.zeros((4, 4, 3), np.uint8))
+            pose = Pose(
+                obj_id=obj_id,
+                R=R,
+                t=t,
+                score=rec * det,
+                box=box,
+                roi=box,
+                centroid=np.zeros(2),
+                mask=np.zeros((4, 4), np.float32),
+                heatmap=np.zeros((4, 4), np.float32),
+                mesh=np.zeros((1, 3), np.float32),
+                R_allo=R,
+                residual=1.0,
+                reconstruction_score=rec,
+                detection_score=det,
+                roi_image=np.zeros((4, 4, 3), np.uint8),
+            )
             out.append(([pose], {}))
         return out
 
@@ -102,7 +115,7 @@ def test_detects_once_then_follows_the_last_pose(sequence):
     assert est.detect_calls == [0]
     assert [r.detected for r in results] == [True] + [False] * 39
     assert [r.sources for r in results] == [["detector"]] + [["track"]] * 39
-    for r, (R, t) in zip(results, poses):
+    for r, (_, t) in zip(results, poses):
         np.testing.assert_allclose(r.pose(1).t, t)
     # the ROI of frame k is the box of the hull projected in frame k-1's pose
     for k, box in est.boxes[1:]:
@@ -222,8 +235,13 @@ def test_estimator_track_checks_frame_sizes_and_k(small_demo, fresh_checkpoint, 
         next(est.track(frames, Kc))
     # started from a known pose, a fresh network tracks under permissive checks; a frame of
     # another size than the first is an error naming it
-    it = est.track(frames[:1] + [np.zeros((60, 80, 3), np.uint8)], Kc, initial_poses={1: poses[0]},
-                   min_score=1e-300, max_scale_change=1e300)
+    it = est.track(
+        frames[:1] + [np.zeros((60, 80, 3), np.uint8)],
+        Kc,
+        initial_poses={1: poses[0]},
+        min_score=1e-300,
+        max_scale_change=1e300,
+    )
     first = next(it)
     assert first.sources == ["track"] and not first.detected
     with pytest.raises(ValueError, match="frame 1 is 80x60, expected 160x120"):

@@ -30,7 +30,6 @@ import sys
 import time
 from pathlib import Path
 
-
 #: The mask loss weight of the demo's training. L_m is a per-pixel mean of the BCE while L_c is a
 #: per-pixel sum (paper eqs. 2-3); with lambda_m = 1 the mask head gets ~1/S^2 of the heatmap's
 #: gradient and a few minutes of training leave it soft (measured: mean probability 0.5 on the

@@ -29,9 +29,13 @@ def _parser() -> argparse.ArgumentParser:
         description="Evaluate checkpoints on a BOP split: per-object ADD(-S), 2D projection, AUC, rotation and "
         "translation errors, self-validation; tables, BOP results CSV and pictures in --out.",
     )
-    p.add_argument("--checkpoint", nargs="+", metavar="CKPT",
-                   help="checkpoint(s) or release files, one per object, or a shipped model set's name (e.g. lmo); "
-                        "without it, --detector alone is evaluated")
+    p.add_argument(
+        "--checkpoint",
+        nargs="+",
+        metavar="CKPT",
+        help="checkpoint(s) or release files, one per object, or a shipped model set's name (e.g. lmo); "
+        "without it, --detector alone is evaluated",
+    )
     p.add_argument("--bop-root", required=True, metavar="ROOT", help="folder holding BOP datasets")
     p.add_argument("--dataset", required=True, metavar="NAME", help="BOP dataset name, e.g. lmo")
     p.add_argument("--split", default="test", help="split folder (default test)")
@@ -51,18 +55,24 @@ def _parser() -> argparse.ArgumentParser:
         help="ROIs from the ground-truth visible boxes (default), the detector (--detector, or the "
         "checkpoint's), or a BOP detections JSON file",
     )
-    p.add_argument("--detector", metavar="FILE",
-                   help="a trained detector (pymeshpose train --detector's RUN_DIR/detector.pt, a release, or a shipped "
-                        "set's name, e.g. lmo) for --boxes detector, or alone")
+    p.add_argument(
+        "--detector",
+        metavar="FILE",
+        help="a trained detector (pymeshpose train --detector's RUN_DIR/detector.pt, a release, or a shipped "
+        "set's name, e.g. lmo) for --boxes detector, or alone",
+    )
     p.add_argument(
         "--gt-mask",
         action="store_true",
         help="ground-truth mask prior (mask_visib files; rendered from the GT poses when the split has none)",
     )
     p.add_argument("--gt-centroid", action="store_true", help="ground-truth centroid prior (projected model origin)")
-    p.add_argument("--models-dir", metavar="DIR",
-                   help="models folder (default: ROOT/NAME/models; also replaces the models release files hold, "
-                        "which must be the same meshes)")
+    p.add_argument(
+        "--models-dir",
+        metavar="DIR",
+        help="models folder (default: ROOT/NAME/models; also replaces the models release files hold, "
+        "which must be the same meshes)",
+    )
     p.add_argument("--pictures", type=int, default=6, metavar="N", help="pictures to draw (default 6, 0: none)")
     p.add_argument("--max-images", type=int, metavar="N", help="evaluate only the first N images")
     p.add_argument("--threads", type=int, metavar="N", help="torch and native-core threads")
@@ -75,8 +85,17 @@ def _fail(message: str) -> int:
     return 2
 
 
-def evaluate_detector_files(detector, bop_root, dataset: str, out, *, split: str = "test", targets="bop19",
-                            max_images: int | None = None, names: dict | None = None) -> dict:
+def evaluate_detector_files(
+    detector,
+    bop_root,
+    dataset: str,
+    out,
+    *,
+    split: str = "test",
+    targets="bop19",
+    max_images: int | None = None,
+    names: dict | None = None,
+) -> dict:
     """Evaluates a detector on a split's full images and writes ``detector.md`` and ``detector.json``
     into ``out``; the result of :func:`pymeshpose.train.detector.evaluate_detector`."""
     from pymeshpose._io import atomic_write_text
@@ -90,10 +109,13 @@ def evaluate_detector_files(detector, bop_root, dataset: str, out, *, split: str
         names = LMO_NAMES if dataset in ("lm", "lmo") else {}
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    which = {None: "every instance at least 10% visible", "bop19": "the BOP19 targets"}.get(result["targets"],
-                                                                                             result["targets"])
-    text = (f"# Detector: {dataset} {split}\n\n{result['images']} images; targets: {which}; a detection is "
-            "correct at IoU >= 0.5 with a target's visible box (score >= 0.3).\n\n" + detection_table(result, names))
+    which = {None: "every instance at least 10% visible", "bop19": "the BOP19 targets"}.get(
+        result["targets"], result["targets"]
+    )
+    text = (
+        f"# Detector: {dataset} {split}\n\n{result['images']} images; targets: {which}; a detection is "
+        "correct at IoU >= 0.5 with a target's visible box (score >= 0.3).\n\n" + detection_table(result, names)
+    )
     atomic_write_text(out / "detector.md", text)
     atomic_write_text(out / "detector.json", json.dumps(result, indent=1) + "\n")
     return result
@@ -126,7 +148,7 @@ def evaluate_checkpoints(
         {"evaluation": Evaluation, "run": EvalRun, "timing": dict, "files": {name: Path}}.
     """
     from pymeshpose.data.bop import save_bop_results
-    from pymeshpose.eval import EvalObject, LMO_NAMES, PAPER_OCCLUSION_PROJ2D, evaluate_poses, write_report
+    from pymeshpose.eval import LMO_NAMES, PAPER_OCCLUSION_PROJ2D, EvalObject, evaluate_poses, write_report
     from pymeshpose.eval.report import LMO_REFERENCES
     from pymeshpose.eval.run import bop_results_rows, run_evaluation, timing_summary, write_pictures
 
@@ -166,7 +188,11 @@ def evaluate_checkpoints(
     )
     paper = PAPER_OCCLUSION_PROJ2D if dataset == "lmo" else None
     files = write_report(
-        evaluation, out, title=title or f"pymeshpose evaluation: {dataset} {split}", paper=paper, notes=text,
+        evaluation,
+        out,
+        title=title or f"pymeshpose evaluation: {dataset} {split}",
+        paper=paper,
+        notes=text,
         references=LMO_REFERENCES if dataset == "lmo" else None,
     )
     bop_csv = out / f"pymeshpose_{dataset}-{split}.csv"
@@ -235,19 +261,29 @@ def main(argv: list[str] | None = None) -> int:
     if (args.gt_mask or args.gt_centroid) and boxes != "gt":
         return _fail("--gt-mask/--gt-centroid: need --boxes gt (one ROI per ground-truth target)")
     if not args.checkpoint and not args.detector:
-        return _fail("--checkpoint: give the pose networks to evaluate, or --detector FILE alone to evaluate a detector")
+        return _fail(
+            "--checkpoint: give the pose networks to evaluate, or --detector FILE alone to evaluate a detector"
+        )
     try:
         if args.threads is not None:
             pymeshpose.set_num_threads(args.threads)
         if not args.checkpoint:
             detector = pymeshpose.PoseEstimator.load([], detector=args.detector).detector
-            result = evaluate_detector_files(detector, args.bop_root, args.dataset, args.out, split=args.split,
-                                             targets=targets, max_images=args.max_images)
+            result = evaluate_detector_files(
+                detector,
+                args.bop_root,
+                args.dataset,
+                args.out,
+                split=args.split,
+                targets=targets,
+                max_images=args.max_images,
+            )
             print((Path(args.out) / "detector.md").read_text(), end="")
             print(f"results in {args.out}")
             return 0
-        estimator = pymeshpose.PoseEstimator.load(args.checkpoint, models_dir=args.models_dir or root / "models",
-                                                  detector=args.detector)
+        estimator = pymeshpose.PoseEstimator.load(
+            args.checkpoint, models_dir=args.models_dir or root / "models", detector=args.detector
+        )
         if not estimator.obj_ids:
             return _fail(f"--checkpoint: no pose network to evaluate in {' '.join(args.checkpoint)} (a detector only)")
         if boxes == "detector" and estimator.detector is None:
@@ -274,8 +310,15 @@ def main(argv: list[str] | None = None) -> int:
         print((Path(args.out) / "scores_bop19.md").read_text(), end="")
     if boxes == "detector":
         try:
-            evaluate_detector_files(estimator.detector, args.bop_root, args.dataset, args.out, split=args.split,
-                                    targets=targets, max_images=args.max_images)
+            evaluate_detector_files(
+                estimator.detector,
+                args.bop_root,
+                args.dataset,
+                args.out,
+                split=args.split,
+                targets=targets,
+                max_images=args.max_images,
+            )
         except (FileNotFoundError, ValueError) as e:
             return _fail(str(e))
         print((Path(args.out) / "detector.md").read_text(), end="")

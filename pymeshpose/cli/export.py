@@ -28,19 +28,30 @@ def _parser() -> argparse.ArgumentParser:
     )
     source = p.add_mutually_exclusive_group(required=True)
     source.add_argument("--checkpoint", metavar="CKPT", help="a pose network's training checkpoint (best.pt)")
-    source.add_argument("--detector", metavar="FILE",
-                        help="a detector file (pymeshpose train --detector's RUN_DIR/detector.pt) or its training "
-                             "checkpoint")
+    source.add_argument(
+        "--detector",
+        metavar="FILE",
+        help="a detector file (pymeshpose train --detector's RUN_DIR/detector.pt) or its training checkpoint",
+    )
     p.add_argument("--out", required=True, metavar="FILE", help="the release file to write")
-    p.add_argument("--models-dir", metavar="DIR",
-                   help="BOP models folder of the object (default: the training dataset's, from the checkpoint)")
-    p.add_argument("--full-precision", action="store_true",
-                   help="keep the weights in float32 (twice the size; predictions exactly the checkpoint's)")
-    p.add_argument("--no-mesh", action="store_true",
-                   help="store no copy of the object's model (vertices, faces, colours), only its diameter, "
-                        "symmetries and hash, as for release files shipped in the repository; loaded without "
-                        "--models-dir, the network's own output mesh stands in for it (the distance then "
-                        "comes from that mesh's convex hull)")
+    p.add_argument(
+        "--models-dir",
+        metavar="DIR",
+        help="BOP models folder of the object (default: the training dataset's, from the checkpoint)",
+    )
+    p.add_argument(
+        "--full-precision",
+        action="store_true",
+        help="keep the weights in float32 (twice the size; predictions exactly the checkpoint's)",
+    )
+    p.add_argument(
+        "--no-mesh",
+        action="store_true",
+        help="store no copy of the object's model (vertices, faces, colours), only its diameter, "
+        "symmetries and hash, as for release files shipped in the repository; loaded without "
+        "--models-dir, the network's own output mesh stands in for it (the distance then "
+        "comes from that mesh's convex hull)",
+    )
     return p
 
 
@@ -64,8 +75,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.checkpoint is not None:
             source = Path(args.checkpoint)
-            out = export_pose_release(source, args.out, models_dir=args.models_dir, half=half,
-                                      include_mesh=not args.no_mesh)
+            out = export_pose_release(
+                source, args.out, models_dir=args.models_dir, half=half, include_mesh=not args.no_mesh
+            )
         else:
             source = Path(args.detector)
             out = export_detector_release(source, args.out, half=half)
@@ -73,8 +85,10 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(str(e))
     size, before = out.stat().st_size, source.stat().st_size
     mesh = ", no copy of the object's mesh" if args.no_mesh else ""
-    print(f"wrote {out}: {size / 1e6:.2f} MB ({'float16' if half else 'float32'} weights{mesh}; {source} is "
-          f"{before / 1e6:.2f} MB)")
+    print(
+        f"wrote {out}: {size / 1e6:.2f} MB ({'float16' if half else 'float32'} weights{mesh}; {source} is "
+        f"{before / 1e6:.2f} MB)"
+    )
     return 0
 
 

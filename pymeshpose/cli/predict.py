@@ -57,9 +57,12 @@ def _parser() -> argparse.ArgumentParser:
         help="BOP models folder of the objects (default: the training dataset's, from the checkpoint; release "
         "files hold their objects' models)",
     )
-    p.add_argument("--detector", metavar="FILE",
-                   help="a trained detector (pymeshpose train --detector's RUN_DIR/detector.pt), used when no "
-                        "--box / --detections is given")
+    p.add_argument(
+        "--detector",
+        metavar="FILE",
+        help="a trained detector (pymeshpose train --detector's RUN_DIR/detector.pt), used when no "
+        "--box / --detections is given",
+    )
     p.add_argument("--out-image", metavar="PNG", help="also write the image with the estimated contours (blue)")
     p.add_argument("--threads", type=int, metavar="N", help="torch and native-core threads")
     return p

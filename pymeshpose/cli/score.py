@@ -40,8 +40,9 @@ def main(argv: list[str] | None = None) -> int:
         rows = load_bop_results(args.results)
         if not (args.bop_root / args.dataset).is_dir():
             raise FileNotFoundError(f"--bop-root/--dataset: no dataset folder {args.bop_root / args.dataset}")
-        scores = score_estimates(rows, args.bop_root, args.dataset, args.split, args.targets,
-                                 vsd=False if args.no_vsd else None)
+        scores = score_estimates(
+            rows, args.bop_root, args.dataset, args.split, args.targets, vsd=False if args.no_vsd else None
+        )
     except (ValueError, FileNotFoundError) as e:
         print(f"pymeshpose score: error: {e}", file=sys.stderr)
         return 2

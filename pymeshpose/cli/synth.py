@@ -55,9 +55,7 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--out", required=True, type=Path, help="output root (OUT/DATASET/SPLIT is written)")
     g.add_argument("--split", default="train_synth", help="output split name")
     g.add_argument("--num-images", required=True, type=int, help="number of images the split should hold")
-    g.add_argument(
-        "--backgrounds", type=Path, help="folder of background photographs (default: procedural textures)"
-    )
+    g.add_argument("--backgrounds", type=Path, help="folder of background photographs (default: procedural textures)")
     g.add_argument("--seed", type=int, default=0, help="image i is a function of (seed, i)")
     g.add_argument("--workers", type=int, default=_workers_default(), help="worker processes")
     g.add_argument("--image-ext", choices=(".jpg", ".png"), default=".jpg", help="rgb image format")
@@ -87,9 +85,7 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--min-visib", type=float, default=0.1, help="paste: smallest visib_fract of a pasted instance")
     g = p.add_argument_group("poses (render mode)")
     g.add_argument("--distance", nargs=2, type=float, default=pose.distance, metavar=("MIN", "MAX"), help="mm")
-    g.add_argument(
-        "--azimuth", nargs=2, type=float, default=pose.azimuth_deg, metavar=("MIN", "MAX"), help="degrees"
-    )
+    g.add_argument("--azimuth", nargs=2, type=float, default=pose.azimuth_deg, metavar=("MIN", "MAX"), help="degrees")
     g.add_argument(
         "--elevation",
         nargs=2,
@@ -98,9 +94,7 @@ def _parser() -> argparse.ArgumentParser:
         metavar=("MIN", "MAX"),
         help="degrees above the model's xy plane",
     )
-    g.add_argument(
-        "--inplane", nargs=2, type=float, default=pose.inplane_deg, metavar=("MIN", "MAX"), help="degrees"
-    )
+    g.add_argument("--inplane", nargs=2, type=float, default=pose.inplane_deg, metavar=("MIN", "MAX"), help="degrees")
     g.add_argument(
         "--inside",
         type=float,
@@ -171,8 +165,8 @@ def _source_images(args) -> list | None:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    from pymeshpose.data.splits import linemod_split, save_split
     from pymeshpose.data.distractors import Distractors
+    from pymeshpose.data.splits import linemod_split, save_split
     from pymeshpose.data.synth import Lighting, Occlusion, PoseRanges, synthesize
 
     try:

@@ -37,21 +37,43 @@ def _parser() -> argparse.ArgumentParser:
         "runs on the first frame and where a track is lost, otherwise the ROI comes from the last pose.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--checkpoint", nargs="+", required=True, metavar="CKPT",
-                   help="trained checkpoint(s) or release files, one per object, or a shipped model set (lmo)")
+    p.add_argument(
+        "--checkpoint",
+        nargs="+",
+        required=True,
+        metavar="CKPT",
+        help="trained checkpoint(s) or release files, one per object, or a shipped model set (lmo)",
+    )
     p.add_argument("--video", required=True, metavar="PATH", help="video file, or a folder of frame images")
-    p.add_argument("--camera", required=True, metavar="CAMERA.json",
-                   help="BOP camera file (fx, fy, cx, cy, width, height) or a JSON object with 'cam_K'")
+    p.add_argument(
+        "--camera",
+        required=True,
+        metavar="CAMERA.json",
+        help="BOP camera file (fx, fy, cx, cy, width, height) or a JSON object with 'cam_K'",
+    )
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--detector", metavar="FILE", help="a trained detector, if the checkpoints hold none")
     p.add_argument("--models-dir", metavar="DIR", help="BOP models folder of the objects (default: the checkpoints')")
     p.add_argument("--obj", type=int, nargs="+", metavar="ID", help="objects to track (default: all)")
-    p.add_argument("--min-score", type=float, default=0.2,
-                   help="smallest reconstruction score that keeps a track (below it the detector runs)")
-    p.add_argument("--max-scale-change", type=float, default=1.5,
-                   help="largest change of an object's projected size from one frame to the next in a track")
-    p.add_argument("--redetect-every", type=int, default=0, metavar="N",
-                   help="also run the detector every N frames (0: only where a track is lost)")
+    p.add_argument(
+        "--min-score",
+        type=float,
+        default=0.2,
+        help="smallest reconstruction score that keeps a track (below it the detector runs)",
+    )
+    p.add_argument(
+        "--max-scale-change",
+        type=float,
+        default=1.5,
+        help="largest change of an object's projected size from one frame to the next in a track",
+    )
+    p.add_argument(
+        "--redetect-every",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also run the detector every N frames (0: only where a track is lost)",
+    )
     p.add_argument("--max-frames", type=int, metavar="N", help="stop after N frames")
     p.add_argument("--fps", type=float, help="frame rate of overlay.mp4 (default: the video's, else 30)")
     p.add_argument("--no-video", action="store_true", help="do not write overlay.mp4")
@@ -81,9 +103,7 @@ def read_camera_size(path) -> tuple:
 def check_camera_fits(K, size, height: int, width: int, path) -> None:
     """ValueError naming the camera file when it does not describe frames of height x width."""
     if size is not None and tuple(size) != (height, width):
-        raise ValueError(
-            f"--camera: {path} is for {size[1]}x{size[0]} images, the frames are {width}x{height}"
-        )
+        raise ValueError(f"--camera: {path} is for {size[1]}x{size[0]} images, the frames are {width}x{height}")
     cx, cy = float(K[0, 2]), float(K[1, 2])
     if not (0.0 <= cx <= width and 0.0 <= cy <= height):
         raise ValueError(
@@ -143,19 +163,35 @@ def main(argv: list[str] | None = None) -> int:
                 last["image"] = image
                 yield image
 
-        frames = estimator.track(feed(), K, obj_ids=args.obj, min_score=args.min_score,
-                                 max_scale_change=args.max_scale_change, redetect_every=args.redetect_every)
+        frames = estimator.track(
+            feed(),
+            K,
+            obj_ids=args.obj,
+            min_score=args.min_score,
+            max_scale_change=args.max_scale_change,
+            redetect_every=args.redetect_every,
+        )
     except (CheckpointError, FileNotFoundError, ValueError, TypeError) as e:
-        return _fail(str(e).replace("obj_ids:", "--obj:").replace("min_score:", "--min-score:")
-                     .replace("max_scale_change:", "--max-scale-change:").replace("redetect_every:", "--redetect-every:"))
+        return _fail(
+            str(e)
+            .replace("obj_ids:", "--obj:")
+            .replace("min_score:", "--min-score:")
+            .replace("max_scale_change:", "--max-scale-change:")
+            .replace("redetect_every:", "--redetect-every:")
+        )
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     lines = _Lines(out / "poses.jsonl")
     writer = None
     fps_out = args.fps or source.fps or 30.0
-    summary = {"frames": 0, "detected_frames": 0, "lost": 0, "poses": {str(i): 0 for i in estimator.obj_ids},
-               "track_seconds": 0.0}
+    summary = {
+        "frames": 0,
+        "detected_frames": 0,
+        "lost": 0,
+        "poses": {str(i): 0 for i in estimator.obj_ids},
+        "track_seconds": 0.0,
+    }
     started = time.perf_counter()
     try:
         for frame_result in frames:
@@ -174,8 +210,10 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, TypeError) as e:
         return _fail(str(e))
     except KeyboardInterrupt:
-        print(f"pymeshpose track: interrupted after {summary['frames']} frames; {out / 'poses.jsonl'} holds them",
-              file=sys.stderr)
+        print(
+            f"pymeshpose track: interrupted after {summary['frames']} frames; {out / 'poses.jsonl'} holds them",
+            file=sys.stderr,
+        )
         return 130
     finally:
         lines.close()
@@ -204,7 +242,6 @@ def _video_writer(path: Path, fps: float, width: int, height: int):
 def _overlay(image, frame_result, estimator, K):
     """The frame (BGR, for VideoWriter) with each pose's model outline and a status line."""
     import cv2
-    import numpy as np
 
     from pymeshpose.eval import viz
 
@@ -213,7 +250,9 @@ def _overlay(image, frame_result, estimator, K):
         obj = estimator.object(p.obj_id)
         color = viz.BLUE if src == "track" else (255, 140, 0)
         drawn = viz.draw_pose_contours(drawn, obj.vertices, obj.faces, K, [(p.R, p.t, color)])
-    text = f"frame {frame_result.index}  {1000 * frame_result.seconds:.1f} ms" + ("  detector" if frame_result.detected else "")
+    text = f"frame {frame_result.index}  {1000 * frame_result.seconds:.1f} ms" + (
+        "  detector" if frame_result.detected else ""
+    )
     out = cv2.cvtColor(drawn, cv2.COLOR_RGB2BGR)
     cv2.putText(out, text, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
     cv2.putText(out, text, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)

@@ -16,13 +16,32 @@ from pathlib import Path
 
 # flag -> TrainConfig field (the flags every command shares come first)
 _FIELDS = {
-    "bop_root": "bop_root", "dataset": "dataset", "obj": "obj_id", "split": "split", "val_split": "val_split",
-    "val_fraction": "val_fraction", "epochs": "epochs", "batch_size": "batch_size", "lr": "lr",
-    "seed": "seed", "device": "device", "workers": "workers", "roi_size": "roi_size",
-    "checkpoint_every": "checkpoint_every", "val_every": "val_every", "mesh_vertices": "mesh_vertices",
-    "mesh_levels": "mesh_levels", "augment": "augment", "progress": "progress", "lambda_m": "lambda_m",
-    "lambda_p": "lambda_p", "pose_warmup": "pose_warmup", "lr_step": "lr_step", "lr_gamma": "lr_gamma",
-    "grad_clip": "grad_clip", "augment_recipe": "augment_recipe",
+    "bop_root": "bop_root",
+    "dataset": "dataset",
+    "obj": "obj_id",
+    "split": "split",
+    "val_split": "val_split",
+    "val_fraction": "val_fraction",
+    "epochs": "epochs",
+    "batch_size": "batch_size",
+    "lr": "lr",
+    "seed": "seed",
+    "device": "device",
+    "workers": "workers",
+    "roi_size": "roi_size",
+    "checkpoint_every": "checkpoint_every",
+    "val_every": "val_every",
+    "mesh_vertices": "mesh_vertices",
+    "mesh_levels": "mesh_levels",
+    "augment": "augment",
+    "progress": "progress",
+    "lambda_m": "lambda_m",
+    "lambda_p": "lambda_p",
+    "pose_warmup": "pose_warmup",
+    "lr_step": "lr_step",
+    "lr_gamma": "lr_gamma",
+    "grad_clip": "grad_clip",
+    "augment_recipe": "augment_recipe",
 }
 
 
@@ -30,48 +49,87 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="pymeshpose train",
         description="Train the pose network (localizer + GraphCNN mesh reconstruction + Procrustes) for one "
-                    "object of a BOP dataset; writes checkpoints (last.pt, best.pt) and logs to --out.",
-        argument_default=argparse.SUPPRESS)
+        "object of a BOP dataset; writes checkpoints (last.pt, best.pt) and logs to --out.",
+        argument_default=argparse.SUPPRESS,
+    )
     d = p.add_argument_group("data")
     d.add_argument("--bop-root", metavar="ROOT", help="folder holding BOP datasets (ROOT/NAME/...)")
     d.add_argument("--dataset", metavar="NAME", help="BOP dataset name, e.g. lmo (default lmo)")
-    d.add_argument("--obj", type=int, nargs="+", metavar="ID",
-                   help="BOP object id (default 1); with --detector one or several (default: every object of the split)")
+    d.add_argument(
+        "--obj",
+        type=int,
+        nargs="+",
+        metavar="ID",
+        help="BOP object id (default 1); with --detector one or several (default: every object of the split)",
+    )
     d.add_argument("--split", help="training split folder (default train_synth)")
-    d.add_argument("--val-split", metavar="SPLIT",
-                   help="validation split folder (default: hold out --val-fraction of the training images)")
-    d.add_argument("--val-fraction", type=float, metavar="F",
-                   help="fraction of the training images held out when no --val-split (default 0.1)")
+    d.add_argument(
+        "--val-split",
+        metavar="SPLIT",
+        help="validation split folder (default: hold out --val-fraction of the training images)",
+    )
+    d.add_argument(
+        "--val-fraction",
+        type=float,
+        metavar="F",
+        help="fraction of the training images held out when no --val-split (default 0.1)",
+    )
     t = p.add_argument_group("training")
     t.add_argument("--out", required=True, metavar="RUN_DIR", help="run folder for checkpoints and logs")
-    t.add_argument("--detector", action="store_true", default=False,
-                   help="train the 2D detector (full images, all --obj objects) instead of a pose network; "
-                        "RUN_DIR/detector.pt is then what PoseEstimator.load(detector=...) and --detector of "
-                        "eval / predict take")
-    t.add_argument("--resume", action="store_true", default=False,
-                   help="continue the run in RUN_DIR from last.pt (its saved config is used; --epochs may extend it)")
+    t.add_argument(
+        "--detector",
+        action="store_true",
+        default=False,
+        help="train the 2D detector (full images, all --obj objects) instead of a pose network; "
+        "RUN_DIR/detector.pt is then what PoseEstimator.load(detector=...) and --detector of "
+        "eval / predict take",
+    )
+    t.add_argument(
+        "--resume",
+        action="store_true",
+        default=False,
+        help="continue the run in RUN_DIR from last.pt (its saved config is used; --epochs may extend it)",
+    )
     t.add_argument("--epochs", type=int, help="epochs (default 75; detector 30)")
     t.add_argument("--batch-size", type=int, metavar="B", help="batch size over all processes (default 8)")
     t.add_argument("--lr", type=float, help="Adam learning rate (default 1e-3)")
     t.add_argument("--seed", type=int, help="random seed (default 0)")
     t.add_argument("--roi-size", type=int, metavar="S", help="ROI crop side in pixels (default 128)")
-    t.add_argument("--mesh-vertices", type=int, metavar="V",
-                   help="vertices of the reconstructed (finest) mesh level (default 1000)")
+    t.add_argument(
+        "--mesh-vertices",
+        type=int,
+        metavar="V",
+        help="vertices of the reconstructed (finest) mesh level (default 1000)",
+    )
     t.add_argument("--mesh-levels", type=int, metavar="L", help="mesh hierarchy levels (default 3)")
-    t.add_argument("--lr-step", type=int, metavar="E",
-                   help="multiply the learning rate by --lr-gamma every E epochs (default 25; 0: constant)")
+    t.add_argument(
+        "--lr-step",
+        type=int,
+        metavar="E",
+        help="multiply the learning rate by --lr-gamma every E epochs (default 25; 0: constant)",
+    )
     t.add_argument("--lr-gamma", type=float, metavar="G", help="learning-rate factor of --lr-step (default 0.3)")
     t.add_argument("--grad-clip", type=float, metavar="N", help="clip the global gradient norm to N (default 0: off)")
     t.add_argument("--lambda-m", type=float, metavar="W", help="mask loss weight inside L_s (default 1000)")
-    t.add_argument("--lambda-p", type=float, metavar="W", help="rotation loss L_a weight (default 0.5; the paper's is 5)")
-    t.add_argument("--pose-warmup", type=float, metavar="E",
-                   help="epochs over which L_a's weight ramps up from 0 (default 2; 0: none)")
-    t.add_argument("--checkpoint-every", type=int, metavar="N",
-                   help="also write last.pt every N steps (default 0: once per epoch)")
+    t.add_argument(
+        "--lambda-p", type=float, metavar="W", help="rotation loss L_a weight (default 0.5; the paper's is 5)"
+    )
+    t.add_argument(
+        "--pose-warmup",
+        type=float,
+        metavar="E",
+        help="epochs over which L_a's weight ramps up from 0 (default 2; 0: none)",
+    )
+    t.add_argument(
+        "--checkpoint-every", type=int, metavar="N", help="also write last.pt every N steps (default 0: once per epoch)"
+    )
     t.add_argument("--val-every", type=int, metavar="N", help="validate every N epochs and after the last (default 1)")
     t.add_argument("--no-augment", dest="augment", action="store_false", help="no photometric augmentation")
-    t.add_argument("--augment-recipe", choices=("strong", "basic"),
-                   help="photometric augmentation: basic (the paper's HSV jitter, default) or strong (sim-to-real)")
+    t.add_argument(
+        "--augment-recipe",
+        choices=("strong", "basic"),
+        help="photometric augmentation: basic (the paper's HSV jitter, default) or strong (sim-to-real)",
+    )
     r = p.add_argument_group("runtime")
     r.add_argument("--device", choices=("cpu", "cuda"), help="compute device (default cpu)")
     r.add_argument("--workers", type=int, metavar="N", help="data-loading worker processes (default 0)")
@@ -102,8 +160,10 @@ def main(argv: list[str] | None = None) -> int:
         return code
     if "obj_id" in given:
         if len(given["obj_id"]) != 1:
-            return _fail(f"--obj: a pose network is trained for one object, got {len(given['obj_id'])} "
-                         "(--detector trains one detector for several)")
+            return _fail(
+                f"--obj: a pose network is trained for one object, got {len(given['obj_id'])} "
+                "(--detector trains one detector for several)"
+            )
         given["obj_id"] = given["obj_id"][0]
     return _run(args, run_dir, given, TrainConfig, load_config, train, "")
 
@@ -142,8 +202,10 @@ def _run(args, run_dir: Path, given: dict, config_type, load_saved, run, flags: 
         print(f"pymeshpose train: error: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print(f"pymeshpose train: interrupted; continue with: pymeshpose train {flags}--out {run_dir} --resume",
-              file=sys.stderr)
+        print(
+            f"pymeshpose train: interrupted; continue with: pymeshpose train {flags}--out {run_dir} --resume",
+            file=sys.stderr,
+        )
         return 130
     return 0
 

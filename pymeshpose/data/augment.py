@@ -61,9 +61,7 @@ def _check_range(value, name: str, low: float = 0.0) -> tuple[float, float]:
     return lo, hi
 
 
-def jitter_hsv(
-    image: np.ndarray, hue_deg: float = 0.0, saturation: float = 1.0, exposure: float = 1.0
-) -> np.ndarray:
+def jitter_hsv(image: np.ndarray, hue_deg: float = 0.0, saturation: float = 1.0, exposure: float = 1.0) -> np.ndarray:
     """Shifts the hue and scales the saturation and the value (exposure), in one HSV round trip.
 
     ``H' = (H + hue_deg) mod 360``, ``S' = min(S * saturation, 1)``, ``V' = min(V * exposure, 1)``.
@@ -300,8 +298,12 @@ class StrongAugment:
             raise ValueError(f"prob: expected a probability in [0, 1], got {self.prob}")
         A = _albumentations()
         ops = [
-            (0.5, A.CoarseDropout(num_holes_range=(1, 6), hole_height_range=(0.05, 0.15),
-                                  hole_width_range=(0.05, 0.15), fill=0, p=1.0)),
+            (
+                0.5,
+                A.CoarseDropout(
+                    num_holes_range=(1, 6), hole_height_range=(0.05, 0.15), hole_width_range=(0.05, 0.15), fill=0, p=1.0
+                ),
+            ),
             (0.4, A.GaussianBlur(sigma_limit=(0.1, 3.0), p=1.0)),
             (0.3, A.Sharpen(alpha=(0.0, 1.0), lightness=(1.0, 1.0), p=1.0)),
             (0.3, "contrast"),

@@ -118,9 +118,7 @@ def _numbers(value, n: int, path, where: str, name: str, integer: bool = False) 
 
 def _number(value, path, where: str, name: str, integer: bool = False) -> float | int:
     if integer:
-        if not (isinstance(value, int) or (isinstance(value, float) and value.is_integer())) or isinstance(
-            value, bool
-        ):
+        if not (isinstance(value, int) or (isinstance(value, float) and value.is_integer())) or isinstance(value, bool):
             raise _err(path, where, f"'{name}' expected an integer, got {value!r}")
         return int(value)
     if not _is_number(value) or not math.isfinite(value):
@@ -254,9 +252,7 @@ def save_camera(path, camera: dict) -> None:
     """Saves ``camera.json`` from a dict like :func:`load_camera` returns (K's skew must be 0)."""
     K = np.asarray(camera["K"], dtype=np.float64)
     if K.shape != (3, 3) or K[0, 1] != 0 or K[1, 0] != 0 or K[2, 0] != 0 or K[2, 1] != 0 or K[2, 2] != 1:
-        raise ValueError(
-            f"K: expected a (3, 3) pinhole matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got {K.tolist()}"
-        )
+        raise ValueError(f"K: expected a (3, 3) pinhole matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got {K.tolist()}")
     save_json(
         path,
         {
@@ -298,9 +294,9 @@ def load_scene_gt(path) -> dict[int, list[dict]]:
             items.append(
                 {
                     "obj_id": _number(_field(gt, "obj_id", path, where), path, where, "obj_id", integer=True),
-                    "cam_R_m2c": _numbers(
-                        _field(gt, "cam_R_m2c", path, where), 9, path, where, "cam_R_m2c"
-                    ).reshape(3, 3),
+                    "cam_R_m2c": _numbers(_field(gt, "cam_R_m2c", path, where), 9, path, where, "cam_R_m2c").reshape(
+                        3, 3
+                    ),
                     "cam_t_m2c": _numbers(_field(gt, "cam_t_m2c", path, where), 3, path, where, "cam_t_m2c"),
                 }
             )
@@ -447,9 +443,7 @@ def load_models_info(path) -> dict[int, dict]:
                 axis = _numbers(_field(s, "axis", path, w), 3, path, w, "axis")
                 if np.linalg.norm(axis) == 0:
                     raise _err(path, w, "'axis' expected a non-zero vector, got [0, 0, 0]")
-                conts.append(
-                    {"axis": axis, "offset": _numbers(_field(s, "offset", path, w), 3, path, w, "offset")}
-                )
+                conts.append({"axis": axis, "offset": _numbers(_field(s, "offset", path, w), 3, path, w, "offset")})
             item["symmetries_continuous"] = conts
         out[obj_id] = item
     return out
@@ -894,9 +888,7 @@ class BopDataset:
         models: name of the models folder ("models", "models_eval", "models_cad", ...).
     """
 
-    def __init__(
-        self, root, dataset: str, split: str = "test", targets=None, obj_ids=None, models: str = "models"
-    ):
+    def __init__(self, root, dataset: str, split: str = "test", targets=None, obj_ids=None, models: str = "models"):
         self.dataset_dir = Path(root) / dataset
         self.split_dir = self.dataset_dir / split
         self.models_dir = self.dataset_dir / models
@@ -912,8 +904,7 @@ class BopDataset:
         # per image: (scene_id, im_id) -> (K, depth_scale, first global instance index, instance count)
         self._images: dict[tuple[int, int], tuple[np.ndarray, float, int, int]] = {}
         cols: dict[str, list] = {
-            k: []
-            for k in ("scene", "im", "inst", "obj", "R", "t", "bbox_obj", "bbox_visib", "px", "visib", "has_info")
+            k: [] for k in ("scene", "im", "inst", "obj", "R", "t", "bbox_obj", "bbox_visib", "px", "visib", "has_info")
         }
         for scene_dir in sorted(p for p in self.split_dir.iterdir() if p.is_dir() and p.name.isdigit()):
             self._add_scene(int(scene_dir.name), scene_dir, cols)
@@ -1187,9 +1178,7 @@ class BopWriter:
             R = np.asarray(gt["cam_R_m2c"], dtype=np.float64)
             t = np.asarray(gt["cam_t_m2c"], dtype=np.float64).reshape(-1)
             if R.shape != (3, 3) or t.shape != (3,):
-                raise ValueError(
-                    f"gts[{k}]: expected cam_R_m2c (3, 3) and cam_t_m2c (3,), got {R.shape}, {t.shape}"
-                )
+                raise ValueError(f"gts[{k}]: expected cam_R_m2c (3, 3) and cam_t_m2c (3,), got {R.shape}, {t.shape}")
             entries.append({"obj_id": int(gt["obj_id"]), "cam_R_m2c": R, "cam_t_m2c": t})
         d = self.scene_dir(scene_id)
         if image is not None:

@@ -258,7 +258,8 @@ class RoiDataset(torch.utils.data.Dataset):
             if mask_source == "file" and (inst.mask_visib_path if mask == "visib" else inst.mask_path) is None:
                 raise FileNotFoundError(
                     f"{self.bop.split_dir}: scene {inst.scene_id}, image {inst.im_id}, instance {inst.inst_id}: no "
-                    f"{'mask_visib' if mask == 'visib' else 'mask'} file; use mask_source='render' for splits without masks"
+                    f"{'mask_visib' if mask == 'visib' else 'mask'} file; use mask_source='render' for splits "
+                    "without masks"
                 )
             if self.boxes is None and inst.bbox_visib is None:
                 raise ValueError(f"{self.bop.split_dir}: no scene_gt_info.json (bbox_visib, bbox_obj); give boxes")

@@ -113,8 +113,9 @@ def _base_shape(rng: np.random.Generator, kind: str) -> trimesh.Trimesh:
         m.apply_scale((1.0, max(a, 0.3), max(b, 0.3)))
         return m
     if kind == "torus":
-        return trimesh.creation.torus(major_radius=0.5, minor_radius=0.5 * max(0.2, 0.6 * a),
-                                      major_sections=32, minor_sections=16)
+        return trimesh.creation.torus(
+            major_radius=0.5, minor_radius=0.5 * max(0.2, 0.6 * a), major_sections=32, minor_sections=16
+        )
     raise ValueError(f"kind: expected one of {KINDS}, got {kind!r}")
 
 

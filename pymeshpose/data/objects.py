@@ -64,9 +64,7 @@ def compute_diameter(points: np.ndarray) -> float:
         return 0.0
     P = P - 0.5 * (P.min(axis=0) + P.max(axis=0))
     proj = P @ _fibonacci_directions(64).T
-    anchors = np.vstack(
-        [P[np.unique(np.concatenate([proj.argmin(axis=0), proj.argmax(axis=0)]))], np.zeros((1, 3))]
-    )
+    anchors = np.vstack([P[np.unique(np.concatenate([proj.argmin(axis=0), proj.argmax(axis=0)]))], np.zeros((1, 3))])
     D = np.sqrt(((P[None, :, :] - anchors[:, None, :]) ** 2).sum(axis=2))  # (A, N)
     best = float(D.max())
     upper = (D + D.max(axis=1, keepdims=True)).min(axis=0)
@@ -214,9 +212,7 @@ class ObjectModel:
         if v.ndim != 2 or v.shape[1] != 3:
             raise ValueError(f"{src}: vertices: expected shape (V, 3), got {v.shape}")
         if f.size == 0:
-            raise ValueError(
-                f"{src}: the mesh has no faces (a point cloud?); an object model needs a triangle mesh"
-            )
+            raise ValueError(f"{src}: the mesh has no faces (a point cloud?); an object model needs a triangle mesh")
         if f.ndim != 2 or f.shape[1] != 3:
             raise ValueError(f"{src}: faces: expected shape (F, 3) (triangles), got {f.shape}")
         if not np.issubdtype(f.dtype, np.integer):
@@ -255,9 +251,7 @@ class ObjectModel:
         self.bbox_min = v.min(axis=0)
         self.bbox_size = v.max(axis=0) - self.bbox_min
         self.diameter = float(diameter) if diameter is not None else compute_diameter(v)
-        sd = (
-            np.zeros((0, 4, 4)) if symmetries_discrete is None else np.array(symmetries_discrete, dtype=np.float64)
-        )
+        sd = np.zeros((0, 4, 4)) if symmetries_discrete is None else np.array(symmetries_discrete, dtype=np.float64)
         if sd.size and sd.shape[-2:] != (4, 4) and sd.shape[-1] != 16:
             raise ValueError(f"{src}: symmetries_discrete: expected shape (S, 4, 4), got {sd.shape}")
         if not np.isfinite(sd).all():
@@ -271,9 +265,7 @@ class ObjectModel:
             for s in (symmetries_continuous or ())
         )
         for k, s in enumerate(self.symmetries_continuous):
-            if not (
-                np.isfinite(s["axis"]).all() and np.isfinite(s["offset"]).all() and np.linalg.norm(s["axis"]) > 0
-            ):
+            if not (np.isfinite(s["axis"]).all() and np.isfinite(s["offset"]).all() and np.linalg.norm(s["axis"]) > 0):
                 raise ValueError(
                     f"{src}: symmetries_continuous[{k}]: expected a finite non-zero axis and a finite offset, "
                     f"got axis {s['axis'].tolist()}, offset {s['offset'].tolist()}"
@@ -352,9 +344,7 @@ class ObjectModel:
     def _from_trimesh(cls, mesh, obj_id, scale, source, repair, **kwargs) -> "ObjectModel":
         faces = getattr(mesh, "faces", None)
         if faces is None or len(faces) == 0:
-            raise ValueError(
-                f"{source}: the mesh has no faces (a point cloud?); an object model needs a triangle mesh"
-            )
+            raise ValueError(f"{source}: the mesh has no faces (a point cloud?); an object model needs a triangle mesh")
         colors = None
         visual = getattr(mesh, "visual", None)
         try:
@@ -416,9 +406,7 @@ class ObjectModel:
         if len(self.symmetries_discrete):
             info["symmetries_discrete"] = self.symmetries_discrete.copy()
         if self.symmetries_continuous:
-            info["symmetries_continuous"] = [
-                {k: a.copy() for k, a in s.items()} for s in self.symmetries_continuous
-            ]
+            info["symmetries_continuous"] = [{k: a.copy() for k, a in s.items()} for s in self.symmetries_continuous]
         return info
 
     def content_hash(self) -> str:

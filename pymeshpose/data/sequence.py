@@ -65,8 +65,10 @@ def orbit_poses(
         e = np.radians(elevation_deg[0] + (elevation_deg[1] - elevation_deg[0]) * swing)
         roll = np.radians(inplane_deg * np.sin(2 * np.pi * s))
         d = distance[0] + (distance[1] - distance[0]) * swing
-        uv = [0.5 * (width - 1) + drift * width * np.cos(2 * np.pi * s),
-              0.5 * (height - 1) + drift * height * np.sin(2 * np.pi * s)]
+        uv = [
+            0.5 * (width - 1) + drift * width * np.cos(2 * np.pi * s),
+            0.5 * (height - 1) + drift * height * np.sin(2 * np.pi * s),
+        ]
         R, t = lift_pose(
             torch.from_numpy(look_at_rotation(a, e, roll)),
             torch.tensor(uv, dtype=torch.float64),
@@ -118,8 +120,15 @@ def render_sequence(
     for k, (R, t) in enumerate(poses):
         frame = background.copy()
         if k not in skip:
-            out = render(RenderObject(vertices, faces, R, t, colors=model.colors, normals=model.normals), K,
-                         int(height), int(width), outputs=("rgb", "ids"), ambient=ambient, diffuse=diffuse)
+            out = render(
+                RenderObject(vertices, faces, R, t, colors=model.colors, normals=model.normals),
+                K,
+                int(height),
+                int(width),
+                outputs=("rgb", "ids"),
+                ambient=ambient,
+                diffuse=diffuse,
+            )
             drawn = out.ids >= 0
             frame[drawn] = out.rgb[drawn]
         frames.append(frame)

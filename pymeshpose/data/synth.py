@@ -173,7 +173,8 @@ class Backgrounds:
     (width, height); mirrored left-right with probability 1/2. Files are decoded with
     ``cv2.imread`` (colour, EXIF orientation applied; grayscale becomes 3 equal channels) and kept
     in a per-process cache, reduced (INTER_AREA) to twice the size that just covers the output
-    (when larger), so huge photographs cost one decode and little memory. Without photographs, :func:`procedural_texture`.
+    (when larger), so huge photographs cost one decode and little memory. Without photographs,
+    :func:`procedural_texture`.
 
     Args:
         width, height: output size in pixels.
@@ -417,9 +418,7 @@ class Occlusion:
     def __post_init__(self):
         object.__setattr__(self, "objects", _check_count(self.objects, "objects"))
         object.__setattr__(self, "shapes", _check_count(self.shapes, "shapes"))
-        object.__setattr__(
-            self, "object_distance", _check_pair(self.object_distance, "object_distance", 0.05, 1.0)
-        )
+        object.__setattr__(self, "object_distance", _check_pair(self.object_distance, "object_distance", 0.05, 1.0))
         for name in ("object_offset", "shape_size", "shape_offset"):
             object.__setattr__(self, name, _check_pair(getattr(self, name), name, 0.0))
 
@@ -659,8 +658,7 @@ class RenderedScenes:
         self.width, self.height = int(width), int(height)
         if (backgrounds.width, backgrounds.height) != (self.width, self.height):
             raise ValueError(
-                f"backgrounds: expected size {self.width}x{self.height}, got "
-                f"{backgrounds.width}x{backgrounds.height}"
+                f"backgrounds: expected size {self.width}x{self.height}, got {backgrounds.width}x{backgrounds.height}"
             )
         self.backgrounds = backgrounds
         self.poses, self.occlusion, self.lighting = poses, occlusion, lighting
@@ -695,9 +693,7 @@ class RenderedScenes:
                 meshes.append(self.meshes[obj_id])
                 poses.append(sample_pose(rng, self.K, self.width, self.height, meshes[-1].radius, self.poses))
         targets = list(range(len(meshes)))
-        n_occ = min(
-            len(self.occluders), int(rng.integers(self.occlusion.objects[0], self.occlusion.objects[1] + 1))
-        )
+        n_occ = min(len(self.occluders), int(rng.integers(self.occlusion.objects[0], self.occlusion.objects[1] + 1)))
         for obj_id in rng.choice(self.occluders, size=n_occ, replace=False) if n_occ else ():
             k = targets[int(rng.integers(len(targets)))]
             occ = self.meshes[int(obj_id)]
@@ -708,9 +704,7 @@ class RenderedScenes:
             uv = _project(self.K, poses[k][1]) + rng.uniform(*self.occlusion.object_offset) * reach * np.array(
                 [np.cos(phi), np.sin(phi)]
             )
-            R_a = look_at_rotation(
-                rng.uniform(0, 2 * np.pi), np.arcsin(rng.uniform(-1, 1)), rng.uniform(0, 2 * np.pi)
-            )
+            R_a = look_at_rotation(rng.uniform(0, 2 * np.pi), np.arcsin(rng.uniform(-1, 1)), rng.uniform(0, 2 * np.pi))
             R, t = lift_pose(
                 torch.from_numpy(R_a),
                 torch.from_numpy(uv),
@@ -736,9 +730,7 @@ class RenderedScenes:
         if extra:
             # distractors are background for every instance; keep their own layers for the edge blur
             ids = np.where(ids >= len(meshes), ids + _DISTRACTOR_LAYERS, ids)
-        return _finish(
-            image, self.K, meshes, poses, ids, visible, targets, self.occlusion, self.backgrounds, rng
-        )
+        return _finish(image, self.K, meshes, poses, ids, visible, targets, self.occlusion, self.backgrounds, rng)
 
     def _distractors(self, rng: np.random.Generator, meshes, poses, targets) -> list:
         """Random shapes placed as :class:`pymeshpose.data.distractors.Distractors` says: (mesh, R, t)."""
@@ -759,12 +751,12 @@ class RenderedScenes:
             else:
                 d = max(rng.uniform(*self.poses.distance), mesh.radius + 50.0)
                 uv = rng.uniform((0.0, 0.0), (self.width - 1.0, self.height - 1.0))
-            R_a = look_at_rotation(
-                rng.uniform(0, 2 * np.pi), np.arcsin(rng.uniform(-1, 1)), rng.uniform(0, 2 * np.pi)
-            )
+            R_a = look_at_rotation(rng.uniform(0, 2 * np.pi), np.arcsin(rng.uniform(-1, 1)), rng.uniform(0, 2 * np.pi))
             R, t = lift_pose(
-                torch.from_numpy(R_a), torch.from_numpy(np.asarray(uv, np.float64)),
-                torch.tensor(d, dtype=torch.float64), torch.from_numpy(self.K),
+                torch.from_numpy(R_a),
+                torch.from_numpy(np.asarray(uv, np.float64)),
+                torch.tensor(d, dtype=torch.float64),
+                torch.from_numpy(self.K),
             )
             out.append((mesh, R.numpy(), t.numpy()))
         return out
@@ -884,9 +876,7 @@ class PastedScenes:
                 R_d = (R_new @ R_old.mT).numpy()
                 H = K @ R_d @ np.linalg.inv(K)
                 pixels = cv2.warpPerspective(rgb, H, (width, height), flags=cv2.INTER_LINEAR)
-                mask = (
-                    cv2.warpPerspective(mask.astype(np.float32), H, (width, height), flags=cv2.INTER_LINEAR) >= 0.5
-                )
+                mask = cv2.warpPerspective(mask.astype(np.float32), H, (width, height), flags=cv2.INTER_LINEAR) >= 0.5
                 R, t = R_d @ R, R_d @ t
             image[mask] = pixels[mask]
             for v in visible:
@@ -959,11 +949,7 @@ def _load_shard(path: Path) -> dict | None:
         shard = load_json(path)
     except (FileNotFoundError, ValueError):
         return None
-    return (
-        shard
-        if isinstance(shard, dict) and {"scene_id", "im_id", "cam_K", "gts", "gt_info"} <= set(shard)
-        else None
-    )
+    return shard if isinstance(shard, dict) and {"scene_id", "im_id", "cam_K", "gts", "gt_info"} <= set(shard) else None
 
 
 def _finished(split_dir: Path) -> dict[int, dict]:
@@ -1010,8 +996,7 @@ def _merge_shards(split_dir: Path, shards: dict[int, dict]) -> None:
         ]
         scene["camera"][im_id] = {"cam_K": np.asarray(s["cam_K"], np.float64).reshape(3, 3), "depth_scale": 1.0}
         scene["info"][im_id] = [
-            {k: (np.asarray(v, np.int64) if k.startswith("bbox") else v) for k, v in i.items()}
-            for i in s["gt_info"]
+            {k: (np.asarray(v, np.int64) if k.startswith("bbox") else v) for k, v in i.items()} for i in s["gt_info"]
         ]
     for scene_id, scene in scenes.items():
         d = split_dir / f"{scene_id:06d}"
@@ -1243,12 +1228,8 @@ def synthesize(
         source_poses = None
         if source_split is not None:
             ds = BopDataset(bop_root, dataset, source_split, obj_ids=targets)
-            keys = (
-                ds.image_keys if source_images is None else [k for k in ds.image_keys if k in set(source_images)]
-            )
-            source_poses = [
-                [(i.obj_id, i.R, i.t) for i in ds.image(*k).instances if i.obj_id in targets] for k in keys
-            ]
+            keys = ds.image_keys if source_images is None else [k for k in ds.image_keys if k in set(source_images)]
+            source_poses = [[(i.obj_id, i.R, i.t) for i in ds.image(*k).instances if i.obj_id in targets] for k in keys]
         generator = RenderedScenes(
             objects,
             targets,

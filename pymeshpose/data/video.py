@@ -85,8 +85,9 @@ def open_frames(path) -> FrameSource:
         raise ValueError(f"{path}: no frame could be decoded (an empty or damaged video)")
     fps = capture.get(cv2.CAP_PROP_FPS)
     count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
-    return FrameSource(path, _rgb(frame), _video_frames(capture), fps if fps > 0 else None,
-                       count if count > 0 else None)
+    return FrameSource(
+        path, _rgb(frame), _video_frames(capture), fps if fps > 0 else None, count if count > 0 else None
+    )
 
 
 def _video_frames(capture) -> Iterator[np.ndarray]:

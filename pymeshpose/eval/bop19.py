@@ -39,8 +39,16 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["MSPD_THRESHOLDS_PX", "MSSD_THRESHOLDS", "VSD_TAUS", "VSD_THRESHOLDS", "ScoreObject", "load_score_objects",
-           "score_estimates", "scores_table"]
+__all__ = [
+    "MSPD_THRESHOLDS_PX",
+    "MSSD_THRESHOLDS",
+    "VSD_TAUS",
+    "VSD_THRESHOLDS",
+    "ScoreObject",
+    "load_score_objects",
+    "score_estimates",
+    "scores_table",
+]
 
 #: MSSD thresholds, as fractions of the object's diameter.
 MSSD_THRESHOLDS = tuple(float(x) for x in np.arange(0.05, 0.51, 0.05))
@@ -89,8 +97,14 @@ def load_score_objects(dataset_dir, obj_ids: Sequence[int]) -> dict[int, ScoreOb
     out = {}
     for o in sorted({int(o) for o in obj_ids}):
         m = ObjectModel.from_bop(folder, o, repair=False)
-        out[o] = ScoreObject(o, np.ascontiguousarray(m.vertices, np.float64), np.ascontiguousarray(m.faces, np.int64),
-                             float(m.diameter), np.ascontiguousarray(m.symmetries, np.float64), bool(m.is_symmetric))
+        out[o] = ScoreObject(
+            o,
+            np.ascontiguousarray(m.vertices, np.float64),
+            np.ascontiguousarray(m.faces, np.int64),
+            float(m.diameter),
+            np.ascontiguousarray(m.symmetries, np.float64),
+            bool(m.is_symmetric),
+        )
     return out
 
 
@@ -183,8 +197,10 @@ def score_estimates(
         chosen = {(int(a), int(b)) for a, b in images}
         target_list = [t for t in target_list if (t["scene_id"], t["im_id"]) in chosen]
     if not target_list:
-        raise ValueError(f"targets: no target of {targets_path} left to score (obj_ids {obj_ids}, images given: "
-                         f"{images is not None})")
+        raise ValueError(
+            f"targets: no target of {targets_path} left to score (obj_ids {obj_ids}, images given: "
+            f"{images is not None})"
+        )
     by_image: dict[tuple[int, int], dict[int, int]] = {}
     for t in target_list:
         by_image.setdefault((t["scene_id"], t["im_id"]), {})[t["obj_id"]] = t["inst_count"]
@@ -192,11 +208,16 @@ def score_estimates(
     known = set(ds.image_keys)
     missing = [k for k in by_image if k not in known]
     if missing:
-        raise ValueError(f"targets: {targets_path} names images that {ds.split_dir} does not hold, e.g. "
-                         f"scene {missing[0][0]}, image {missing[0][1]}")
+        raise ValueError(
+            f"targets: {targets_path} names images that {ds.split_dir} does not hold, e.g. "
+            f"scene {missing[0][0]}, image {missing[0][1]}"
+        )
     width = int(load_camera(dataset_dir / "camera.json")["width"])
-    objs = dict(objects) if objects is not None else load_score_objects(
-        dataset_dir, sorted({o for v in by_image.values() for o in v}))
+    objs = (
+        dict(objects)
+        if objects is not None
+        else load_score_objects(dataset_dir, sorted({o for v in by_image.values() for o in v}))
+    )
 
     grouped: dict[tuple[int, int, int], list[int]] = {}
     for k, e in enumerate(estimates):
@@ -210,7 +231,9 @@ def score_estimates(
         if use_vsd:
             lacking = [k for k, img in images.items() if img.depth_path is None]
             if lacking:
-                raise ValueError(f"vsd: {ds.split_dir} has no depth image for scene {lacking[0][0]}, image {lacking[0][1]}")
+                raise ValueError(
+                    f"vsd: {ds.split_dir} has no depth image for scene {lacking[0][0]}, image {lacking[0][1]}"
+                )
     delta = VSD_DELTAS.get(dataset, 15.0)
 
     groups: list[_Group] = []
@@ -228,13 +251,17 @@ def score_estimates(
     # every (estimate, instance) pair of an object in one call per error: the core threads over them
     for obj_id in sorted({g.obj_id for g in groups}):
         mine = [k for k, g in enumerate(groups) if g.obj_id == obj_id]
-        pairs = [(estimates[e], images[(groups[k].scene_id, groups[k].im_id)], int(gt))
-                 for k in mine for e in kept[k] for gt in groups[k].gt_ids]
+        pairs = [
+            (estimates[e], images[(groups[k].scene_id, groups[k].im_id)], int(gt))
+            for k in mine
+            for e in kept[k]
+            for gt in groups[k].gt_ids
+        ]
         errors = _pair_errors(objs[obj_id], pairs)
         start = 0
         for k in mine:
             n_e, n_g = len(kept[k]), len(groups[k].gt_ids)
-            groups[k].errors = {n: a[start:start + n_e * n_g].reshape(n_e, n_g) for n, a in errors.items()}
+            groups[k].errors = {n: a[start : start + n_e * n_g].reshape(n_e, n_g) for n, a in errors.items()}
             start += n_e * n_g
     if use_vsd:
         from pymeshpose.eval.vsd import vsd as vsd_error
@@ -243,10 +270,27 @@ def score_estimates(
             img, obj = images[(g.scene_id, g.im_id)], objs[g.obj_id]
             depth = img.depth
             g.errors["vsd"] = np.array(
-                [[vsd_error(np.asarray(estimates[k]["R"], np.float64), np.asarray(estimates[k]["t"], np.float64),
-                            img.instances[gt].R, img.instances[gt].t, depth, img.K, obj.points, obj.faces,
-                            obj.diameter, delta=delta, taus=VSD_TAUS) for gt in g.gt_ids] for k in rows],
-                np.float64).reshape(len(rows), len(g.gt_ids), len(VSD_TAUS))
+                [
+                    [
+                        vsd_error(
+                            np.asarray(estimates[k]["R"], np.float64),
+                            np.asarray(estimates[k]["t"], np.float64),
+                            img.instances[gt].R,
+                            img.instances[gt].t,
+                            depth,
+                            img.K,
+                            obj.points,
+                            obj.faces,
+                            obj.diameter,
+                            delta=delta,
+                            taus=VSD_TAUS,
+                        )
+                        for gt in g.gt_ids
+                    ]
+                    for k in rows
+                ],
+                np.float64,
+            ).reshape(len(rows), len(g.gt_ids), len(VSD_TAUS))
 
     scale = 640.0 / width
     setups = {
@@ -271,12 +315,17 @@ def score_estimates(
         tp = {o: np.zeros(len(setup), np.int64) for o in obj_ids}
         for g in groups:
             if name == "vsd":  # one tau after another, each with every threshold
-                counts = [_matched_counts(g.errors["vsd"][:, :, k], g.valid, VSD_THRESHOLDS) for k in range(len(VSD_TAUS))]
+                counts = [
+                    _matched_counts(g.errors["vsd"][:, :, k], g.valid, VSD_THRESHOLDS) for k in range(len(VSD_TAUS))
+                ]
                 tp[g.obj_id] += np.concatenate(counts)
             else:
                 tp[g.obj_id] += _matched_counts(g.errors[setup[0][0]], g.valid, [th for _, th in setup])
         pooled = sum(tp.values()) / total if total else np.zeros(len(setup))
-        recalls[name] = {"all": pooled, **{o: tp[o] / n_valid[o] if n_valid[o] else np.zeros(len(setup)) for o in obj_ids}}
+        recalls[name] = {
+            "all": pooled,
+            **{o: tp[o] / n_valid[o] if n_valid[o] else np.zeros(len(setup)) for o in obj_ids},
+        }
 
     def summary(which) -> dict[str, Any]:
         ar = {n: float(np.mean(recalls[n][which])) for n in ("mssd", "mspd")}
@@ -360,9 +409,13 @@ def scores_table(scores: Mapping[str, Any], names: Mapping[int, str] | None = No
     rows.append(("**all**", {**scores, "targets": scores["targets"]}))
     for name, s in rows:
         ar = s["ar"] if s["ar"] is not None else s["ar_mssd_mspd"]
-        lines.append(f"| {name} | {s['targets']} | {pct(ar)} | {pct(s['ar_vsd'])} | {pct(s['ar_mssd'])} | "
-                     f"{pct(s['ar_mspd'])} | {pct(s['add_s_recall'])} | {pct(s['proj_recall'])} |")
+        lines.append(
+            f"| {name} | {s['targets']} | {pct(ar)} | {pct(s['ar_vsd'])} | {pct(s['ar_mssd'])} | "
+            f"{pct(s['ar_mspd'])} | {pct(s['add_s_recall'])} | {pct(s['proj_recall'])} |"
+        )
     lines.append("")
-    lines.append("Recalls in %, over the valid ground-truth instances (a missed target is a failure); the "
-                 "thresholds and the matching are the BOP toolkit's (eval_bop19_pose.py).")
+    lines.append(
+        "Recalls in %, over the valid ground-truth instances (a missed target is a failure); the "
+        "thresholds and the matching are the BOP toolkit's (eval_bop19_pose.py)."
+    )
     return "\n".join(lines) + "\n"

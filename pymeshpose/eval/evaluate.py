@@ -96,8 +96,9 @@ class Evaluation:
         instances: one dict per ground-truth instance: scene_id, im_id, obj_id, inst_id, found (bool),
             add_mm (ADD, or ADI for symmetric objects), proj_px, rot_deg, trans_mm (+inf when not
             found), apart (1.0 where the bounding spheres do not overlap, or not found: never
-            ADD(-S)-correct, as the BOP toolkit scores it), score and residual (NaN when not found or not given), residual_z (the
-            standardised residual, NaN when unknown), add_correct, proj_correct.
+            ADD(-S)-correct, as the BOP toolkit scores it), score and residual (NaN when not found or
+            not given), residual_z (the standardised residual, NaN when unknown), add_correct,
+            proj_correct.
         per_object: {obj_id: metrics} (see :func:`_summarise`).
         mean: the metrics averaged over objects (the paper's "Average" row).
         self_validation: {"spearman_score_rot", "spearman_residual_rot", "bands": [...]}.

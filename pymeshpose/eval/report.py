@@ -270,11 +270,14 @@ def detection_table(result: Mapping, names: Mapping[int, str] | None = None) -> 
     result): per object and over all, the targets, the detections counted, the correct ones (IoU >=
     the threshold), recall and precision in percent."""
     names = names or {}
-    rows = ["| object | targets | detections | correct | recall [%] | precision [%] |",
-            "|---|---:|---:|---:|---:|---:|"]
+    rows = [
+        "| object | targets | detections | correct | recall [%] | precision [%] |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
 
     def line(label: str, c: Mapping) -> str:
-        return f"| {label} | {c['gt']} | {c['det']} | {c['tp']} | {_cell(c['recall'], 'pct')} | {_cell(c['precision'], 'pct')} |"
+        recall, precision = _cell(c["recall"], "pct"), _cell(c["precision"], "pct")
+        return f"| {label} | {c['gt']} | {c['det']} | {c['tp']} | {recall} | {precision} |"
 
     for obj_id in sorted(result["objects"], key=int):
         label = f"{int(obj_id)} {names.get(int(obj_id), '')}".strip()

@@ -159,8 +159,7 @@ def run_evaluation(
             cache[obj_id] = ObjectModel.from_bop(ds.models_dir, obj_id)
         return cache[obj_id]
 
-    run = EvalRun(predictions=[], ground_truth=[], dataset=ds,
-                  stage_times=dict.fromkeys(_STAGES, 0.0))
+    run = EvalRun(predictions=[], ground_truth=[], dataset=ds, stage_times=dict.fromkeys(_STAGES, 0.0))
     keys = ds.image_keys if max_images is None else ds.image_keys[:max_images]
     for scene_id, im_id in tqdm(keys, desc="evaluating", unit="image", disable=not progress):
         img = ds.image(scene_id, im_id)
@@ -282,9 +281,9 @@ def write_pictures(run: EvalRun, evaluation: Evaluation, estimator, folder, coun
     Returns:
         The files written (``folder/pose_XX_<scene>_<im>_obj<id>.png``).
     """
-    from pymeshpose.geometry import ego_to_allo
-
     import torch
+
+    from pymeshpose.geometry import ego_to_allo
 
     folder = Path(folder)
     paths = []

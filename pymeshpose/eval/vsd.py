@@ -4,8 +4,8 @@ For an estimated and a ground-truth pose of one object in an image with a measur
 (mm, 0 = no measurement), following the BOP toolkit's ``pose_error.vsd`` and ``visibility.py``:
 
 1. the object's depth is rendered in both poses (:func:`pymeshpose.render.render`); the rest runs
-   in one pass of the C++ core (``cpp/metrics/vsd.cpp``): the three depth maps become distance maps (distance from the camera centre, pixel (u, v) at integer
-   coordinates);
+   in one pass of the C++ core (``cpp/metrics/vsd.cpp``): the three depth maps become distance
+   maps (distance from the camera centre, pixel (u, v) at integer coordinates);
 2. visibility (``visib_mode = "bop19"``): a pixel of a rendering is visible where the rendering
    has the object and it is at most ``delta`` behind the measurement, or nothing was measured;
    the estimate's mask also takes the ground truth's visible pixels the estimate covers;
@@ -93,6 +93,14 @@ def vsd(
         return np.ascontiguousarray(r.depth, dtype=np.float32)
 
     out = np.empty(len(taus), np.float64)
-    _core.vsd_errors(np.ascontiguousarray(depth, dtype=np.float32), rendered(R_est, t_est), rendered(R_gt, t_gt),
-                     np.ascontiguousarray(K), float(delta), float(diameter), np.ascontiguousarray(taus), out)
+    _core.vsd_errors(
+        np.ascontiguousarray(depth, dtype=np.float32),
+        rendered(R_est, t_est),
+        rendered(R_gt, t_gt),
+        np.ascontiguousarray(K),
+        float(delta),
+        float(diameter),
+        np.ascontiguousarray(taus),
+        out,
+    )
     return out

@@ -24,8 +24,15 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["ROI_PAD", "bop_to_corners", "coco_to_corners", "corners_to_bop", "corners_to_coco", "mask_to_bop",
-           "square_roi"]
+__all__ = [
+    "ROI_PAD",
+    "bop_to_corners",
+    "coco_to_corners",
+    "corners_to_bop",
+    "corners_to_coco",
+    "mask_to_bop",
+    "square_roi",
+]
 
 #: The ROI's side over the box's longer extent (the paper's 1.5).
 ROI_PAD = 1.5

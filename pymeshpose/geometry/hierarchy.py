@@ -492,9 +492,7 @@ def build_mesh_hierarchy(
             f"= {targets[-1]} < 4 vertices; use fewer levels or more vertices"
         )
     settings = {"num_vertices": int(num_vertices), "num_levels": int(num_levels), "factor": int(factor)}
-    key = hashlib.sha256(
-        f"{_FORMAT}|{json.dumps(settings, sort_keys=True)}|{mesh_hash(v, f)}".encode()
-    ).hexdigest()
+    key = hashlib.sha256(f"{_FORMAT}|{json.dumps(settings, sort_keys=True)}|{mesh_hash(v, f)}".encode()).hexdigest()
     path = Path(cache_dir if cache_dir is not None else default_cache_dir()) / "hierarchy" / f"{key}.npz"
     if use_cache and path.is_file():
         try:

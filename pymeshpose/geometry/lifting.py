@@ -179,8 +179,13 @@ def lift_from_mask_box(
         b = R_allo.shape[0]
         R, t = torch.empty(b, 3, 3, dtype=R_allo.dtype), torch.empty(b, 3, dtype=R_allo.dtype)
         k = K.reshape(-1, 3, 3)
-        _core.lift_mask_box(*(x.detach().contiguous().numpy() for x in (R_allo, uv, box_diagonal, k, points)),
-                            float(reference_distance), iterations, R.numpy(), t.numpy())
+        _core.lift_mask_box(
+            *(x.detach().contiguous().numpy() for x in (R_allo, uv, box_diagonal, k, points)),
+            float(reference_distance),
+            iterations,
+            R.numpy(),
+            t.numpy(),
+        )
         return R, t
     return _lift_from_mask_box_torch(R_allo, uv, box_diagonal, K, points, reference_distance, iterations)
 
@@ -195,8 +200,14 @@ def _core_lift_applies(R_allo, uv, box_diagonal, K, points) -> bool:
     if R_allo.dtype not in FLOAT_DTYPES or (torch.is_grad_enabled() and any(x.requires_grad for x in args)):
         return False
     b = R_allo.shape[0] if R_allo.dim() == 3 else -1
-    return (R_allo.shape[1:] == (3, 3) and uv.shape == (b, 2) and K.shape in ((3, 3), (b, 3, 3))
-            and points.dim() == 2 and points.shape[0] >= 1 and points.shape[1] == 3)
+    return (
+        R_allo.shape[1:] == (3, 3)
+        and uv.shape == (b, 2)
+        and K.shape in ((3, 3), (b, 3, 3))
+        and points.dim() == 2
+        and points.shape[0] >= 1
+        and points.shape[1] == 3
+    )
 
 
 def _lift_from_mask_box_torch(R_allo, uv, box_diagonal, K, points, reference_distance: float, iterations: int):
@@ -251,9 +262,20 @@ def lift_network_outputs(
         b = R_allo.shape[0]
         R_a, R, t = np.empty((b, 3, 3)), np.empty((b, 3, 3)), np.empty((b, 3))
         # numpy views, no copies: this Python side (~45 us at batch 1) still costs more than the kernel (~26 us)
-        _core.lift_network_outputs(_array(R_allo), _array(uv), _array(mask), _array(K if K.dim() == 3 else K[None]),
-                                   _array(points), float(threshold), float(reference_distance), iterations,
-                                   _check_fraction(min_fraction), R_a, R, t)
+        _core.lift_network_outputs(
+            _array(R_allo),
+            _array(uv),
+            _array(mask),
+            _array(K if K.dim() == 3 else K[None]),
+            _array(points),
+            float(threshold),
+            float(reference_distance),
+            iterations,
+            _check_fraction(min_fraction),
+            R_a,
+            R,
+            t,
+        )
         return torch.from_numpy(R_a), torch.from_numpy(R), torch.from_numpy(t)
     f64 = torch.float64
     for name, x in (("R_allo", R_allo), ("uv", uv), ("mask", mask), ("K", K), ("points", points)):
@@ -279,8 +301,11 @@ def _lift_kernels_apply(R_allo, uv, mask, K, points) -> bool:
     for x in args:
         if type(x) is not torch.Tensor or not x.is_cpu:
             return False
-    if not (R_allo.dtype == uv.dtype == mask.dtype and R_allo.dtype in (torch.float32, torch.float64)
-            and K.dtype == points.dtype == torch.float64):
+    if not (
+        R_allo.dtype == uv.dtype == mask.dtype
+        and R_allo.dtype in (torch.float32, torch.float64)
+        and K.dtype == points.dtype == torch.float64
+    ):
         return False
     if K.dim() == 3 and not (R_allo.dim() == 3 and K.shape[0] == R_allo.shape[0]):
         return False  # the kernel would take a (1, 3, 3) K for any batch; the documented forms are (3, 3), (B, 3, 3)

@@ -93,8 +93,11 @@ def _laplacian_csr(edges: torch.Tensor, num_vertices: int, scale: float, shift: 
     nnz = 2 * edges.shape[0] + num_vertices
     # the CSR arrays, and the core's five per-vertex work arrays
     itemsize = torch.empty(0, dtype=dtype).element_size()
-    check_memory((num_vertices + 1) * 8 + nnz * (8 + itemsize) + 40 * num_vertices, "num_vertices",
-                 f"a Laplacian of {num_vertices} vertices")
+    check_memory(
+        (num_vertices + 1) * 8 + nnz * (8 + itemsize) + 40 * num_vertices,
+        "num_vertices",
+        f"a Laplacian of {num_vertices} vertices",
+    )
     indptr = torch.empty(num_vertices + 1, dtype=torch.int64)
     indices = torch.empty(nnz, dtype=torch.int64)
     values = torch.empty(nnz, dtype=dtype)
@@ -136,15 +139,23 @@ def adjacency(faces, num_vertices: int, dtype: torch.dtype = torch.float32) -> t
     edges = edges.numpy()
     nnz = 2 * edges.shape[0]
     itemsize = torch.empty(0, dtype=dtype).element_size()
-    check_memory((num_vertices + 1) * 8 + nnz * (8 + 8 + itemsize), "num_vertices",
-                 f"an adjacency matrix of {num_vertices} vertices")
+    check_memory(
+        (num_vertices + 1) * 8 + nnz * (8 + 8 + itemsize),
+        "num_vertices",
+        f"an adjacency matrix of {num_vertices} vertices",
+    )
     rows = np.concatenate([edges[:, 0], edges[:, 1]])
     cols = np.concatenate([edges[:, 1], edges[:, 0]])
     order = np.lexsort((cols, rows))
     indptr = np.zeros(num_vertices + 1, dtype=np.int64)
     np.cumsum(np.bincount(rows, minlength=num_vertices), out=indptr[1:])
-    return _csr(torch.from_numpy(indptr), torch.from_numpy(np.ascontiguousarray(cols[order])),
-                torch.ones(nnz, dtype=dtype), (num_vertices, num_vertices), faces.device)
+    return _csr(
+        torch.from_numpy(indptr),
+        torch.from_numpy(np.ascontiguousarray(cols[order])),
+        torch.ones(nnz, dtype=dtype),
+        (num_vertices, num_vertices),
+        faces.device,
+    )
 
 
 def laplacian(faces, num_vertices: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
@@ -206,7 +217,8 @@ def scaled_laplacian(
         # would fill a float32 matrix with inf)
         if 2.0 / float(lambda_max) > torch.finfo(dtype).max:
             raise ValueError(
-                f"lambda_max: expected a number for which 2 / lambda_max is finite in {str(dtype).replace('torch.', '')} "
+                "lambda_max: expected a number for which 2 / lambda_max is finite in "
+                f"{str(dtype).replace('torch.', '')} "
                 f"(>= {2.0 / torch.finfo(dtype).max:.3g}), got {lambda_max!r}"
             )
     faces = _faces_tensor(faces)

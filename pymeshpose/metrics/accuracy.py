@@ -86,7 +86,9 @@ def recall_at_diameter(errors, diameter, fraction: float = ADD_DIAMETER_FRACTION
     e = _errors(errors)
     d = _values(diameter, "diameter")
     if d.ndim > 1 or (d.ndim == 1 and d.shape != e.shape):
-        raise ValueError(f"diameter: expected a number or shape {tuple(e.shape)} (that of errors), got {tuple(d.shape)}")
+        raise ValueError(
+            f"diameter: expected a number or shape {tuple(e.shape)} (that of errors), got {tuple(d.shape)}"
+        )
     if not (np.isfinite(d).all() and (d > 0).all()):
         raise ValueError("diameter: expected finite values > 0")
     if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not 0 < fraction < np.inf:

@@ -8,7 +8,8 @@ x_i, i = 1..N (mm, model frame):
     proj2d        = mean_i || pi(K, R_est x_i + t_est) - pi(K, R_gt x_i + t_gt) ||              [px]
     mssd          = min_s max_i || (R_est x_i + t_est) - (R_gt S x_i + t_gt) ||                 [mm]
     mspd          = min_s max_i || pi(K, R_est x_i + t_est) - pi(K, R_gt S x_i + t_gt) ||       [px]
-    pi(K, X)      = (fx X_x / X_z + s X_y / X_z + cx,  fy X_y / X_z + cy)   for K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]]
+    pi(K, X)      = (fx X_x / X_z + s X_y / X_z + cx,  fy X_y / X_z + cy)
+                    for K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]]
 
 (ADD and ADI of Hinterstoisser et al., ACCV'12; the 2D projection error of Brachmann et al.,
 CVPR'16; MSSD and MSPD, over the object's symmetry transforms S, of the BOP challenge, Hodan et
@@ -177,7 +178,9 @@ def _points_of(points) -> np.ndarray:
     return points.points if isinstance(points, ModelIndex) else _points_array(points)
 
 
-def _batch(x: np.ndarray, name: str, tail: tuple[int, ...], alt_tail: tuple[int, ...] | None) -> tuple[np.ndarray | None, int | None]:
+def _batch(
+    x: np.ndarray, name: str, tail: tuple[int, ...], alt_tail: tuple[int, ...] | None
+) -> tuple[np.ndarray | None, int | None]:
     """Returns (array with a batch dimension, P) or (single item, None)."""
     if x.shape == tail or (alt_tail is not None and x.shape == alt_tail):
         return x.reshape(tail), None
@@ -186,11 +189,15 @@ def _batch(x: np.ndarray, name: str, tail: tuple[int, ...], alt_tail: tuple[int,
     if alt_tail is None:
         expected = f"{_fmt(tail)} or (P, {', '.join(map(str, tail))})"
     else:
-        expected = f"{_fmt(tail)}, {_fmt(alt_tail)}, (P, {', '.join(map(str, tail))}) or (P, {', '.join(map(str, alt_tail))})"
+        expected = (
+            f"{_fmt(tail)}, {_fmt(alt_tail)}, (P, {', '.join(map(str, tail))}) or (P, {', '.join(map(str, alt_tail))})"
+        )
     raise ValueError(f"{name}: expected shape {expected}, got {_fmt(x.shape)}")
 
 
-def _broadcast(named: dict[str, tuple[np.ndarray, tuple[int, ...], tuple[int, ...] | None]]) -> tuple[list[np.ndarray], bool]:
+def _broadcast(
+    named: dict[str, tuple[np.ndarray, tuple[int, ...], tuple[int, ...] | None]],
+) -> tuple[list[np.ndarray], bool]:
     """Brings every argument to a common batch (P, ...); returns the arrays and whether all were single."""
     items, count, first = [], None, None
     for name, (a, tail, alt) in named.items():
@@ -421,16 +428,21 @@ def rotation_error_deg(R_gt: ArrayLike, R_est: ArrayLike):
         float for one pair, else (P,) float64 numpy array; degrees.
     """
     (Rg, Re), single = _broadcast(
-        {"R_gt": (_float_array(R_gt, "R_gt").astype(np.float64), (3, 3), None),
-         "R_est": (_float_array(R_est, "R_est").astype(np.float64), (3, 3), None)}
+        {
+            "R_gt": (_float_array(R_gt, "R_gt").astype(np.float64), (3, 3), None),
+            "R_est": (_float_array(R_est, "R_est").astype(np.float64), (3, 3), None),
+        }
     )
     _check_finite(Rg, "R_gt")
     _check_finite(Re, "R_est")
     D = Re @ np.swapaxes(Rg, 1, 2)
     cos = (np.trace(D, axis1=1, axis2=2) - 1.0) / 2.0
-    sin = np.linalg.norm(
-        np.stack([D[:, 2, 1] - D[:, 1, 2], D[:, 0, 2] - D[:, 2, 0], D[:, 1, 0] - D[:, 0, 1]], axis=1), axis=1
-    ) / 2.0
+    sin = (
+        np.linalg.norm(
+            np.stack([D[:, 2, 1] - D[:, 1, 2], D[:, 0, 2] - D[:, 2, 0], D[:, 1, 0] - D[:, 0, 1]], axis=1), axis=1
+        )
+        / 2.0
+    )
     return _result(np.degrees(np.arctan2(sin, cos)), single)
 
 
@@ -445,8 +457,10 @@ def translation_error_mm(t_gt: ArrayLike, t_est: ArrayLike):
         float for one pair, else (P,) float64 numpy array; mm.
     """
     (tg, te), single = _broadcast(
-        {"t_gt": (_float_array(t_gt, "t_gt").astype(np.float64), (3,), (3, 1)),
-         "t_est": (_float_array(t_est, "t_est").astype(np.float64), (3,), (3, 1))}
+        {
+            "t_gt": (_float_array(t_gt, "t_gt").astype(np.float64), (3,), (3, 1)),
+            "t_est": (_float_array(t_est, "t_est").astype(np.float64), (3,), (3, 1)),
+        }
     )
     _check_finite(tg, "t_gt")
     _check_finite(te, "t_est")

@@ -31,12 +31,32 @@ import torch
 from pymeshpose._io import atomic_write
 from pymeshpose.models.release import CheckpointError, is_release, read_weights_file
 
-__all__ = ["FORMAT_VERSION", "REQUIRED_KEYS", "CheckpointError", "check_checkpoint", "load_checkpoint",
-           "read_weights_file", "save_checkpoint"]
+__all__ = [
+    "FORMAT_VERSION",
+    "REQUIRED_KEYS",
+    "CheckpointError",
+    "check_checkpoint",
+    "load_checkpoint",
+    "read_weights_file",
+    "save_checkpoint",
+]
 
 FORMAT_VERSION = 1
-REQUIRED_KEYS = ("format_version", "obj_id", "fingerprint", "config", "epoch", "epoch_step", "step",
-                 "model", "optimizer", "rng", "history", "best", "epoch_sums")
+REQUIRED_KEYS = (
+    "format_version",
+    "obj_id",
+    "fingerprint",
+    "config",
+    "epoch",
+    "epoch_step",
+    "step",
+    "model",
+    "optimizer",
+    "rng",
+    "history",
+    "best",
+    "epoch_sums",
+)
 
 
 def save_checkpoint(path: str | os.PathLike, state: Mapping[str, Any]) -> None:
@@ -87,22 +107,24 @@ def check_checkpoint(
     """:func:`load_checkpoint`'s checks of a file already read (``read_weights_file``): ``state``, or
     CheckpointError naming ``path``."""
     if is_release(state):
-        raise CheckpointError(f"{path}: a release file (for inference, PoseEstimator.load), not a training "
-                              "checkpoint")
+        raise CheckpointError(f"{path}: a release file (for inference, PoseEstimator.load), not a training checkpoint")
     if not isinstance(state, dict) or "format_version" not in state:
         raise CheckpointError(f"{path}: not a pymeshpose checkpoint (no format_version)")
     version = state["format_version"]
     if version != FORMAT_VERSION:
-        raise CheckpointError(f"{path}: checkpoint format version {version!r}, this pymeshpose reads "
-                              f"version {FORMAT_VERSION}")
+        raise CheckpointError(
+            f"{path}: checkpoint format version {version!r}, this pymeshpose reads version {FORMAT_VERSION}"
+        )
     missing = [k for k in REQUIRED_KEYS if k not in state]
     if missing:
         raise CheckpointError(f"{path}: checkpoint lacks {', '.join(missing)}")
     if obj_id is not None and state["obj_id"] != obj_id:
         raise CheckpointError(f"{path}: checkpoint is for object {state['obj_id']}, expected object {obj_id}")
     if fingerprint is not None and state["fingerprint"] != fingerprint:
-        raise CheckpointError(f"{path}: checkpoint was trained on mesh hierarchy {state['fingerprint']!r}, "
-                              f"the object's hierarchy now is {fingerprint!r}")
+        raise CheckpointError(
+            f"{path}: checkpoint was trained on mesh hierarchy {state['fingerprint']!r}, "
+            f"the object's hierarchy now is {fingerprint!r}"
+        )
     return state
 
 
@@ -122,5 +144,6 @@ def _check_plain(value: Any, where: str) -> None:
         for i, v in enumerate(value):
             _check_plain(v, f"{where}[{i}]")
         return
-    raise TypeError(f"{where}: expected tensors, containers, numbers or strings (weights-only), "
-                    f"got {type(value).__name__}")
+    raise TypeError(
+        f"{where}: expected tensors, containers, numbers or strings (weights-only), got {type(value).__name__}"
+    )

@@ -145,8 +145,9 @@ class CenterNetDetector(nn.Module):
         return {"heatmap": self.heatmap(y), "size": self.size(y), "offset": self.offset(y)}
 
     @torch.no_grad()
-    def detect(self, images: torch.Tensor, k: int = 20, score_threshold: float = 0.3,
-               obj_ids: Sequence[int] | None = None) -> list[Detections]:
+    def detect(
+        self, images: torch.Tensor, k: int = 20, score_threshold: float = 0.3, obj_ids: Sequence[int] | None = None
+    ) -> list[Detections]:
         """Detects objects in full images of any size.
 
         Args:

@@ -39,8 +39,13 @@ def roi_pad(config: Any) -> float:
 
 def build_hierarchy(model: ObjectModel, config: Any) -> MeshHierarchy:
     """The object's mesh hierarchy of ``config`` (mesh_vertices, mesh_levels, mesh_factor)."""
-    return build_mesh_hierarchy(model.vertices, model.faces, int(_field(config, "mesh_vertices")),
-                                int(_field(config, "mesh_levels")), int(_field(config, "mesh_factor")))
+    return build_mesh_hierarchy(
+        model.vertices,
+        model.faces,
+        int(_field(config, "mesh_vertices")),
+        int(_field(config, "mesh_levels")),
+        int(_field(config, "mesh_factor")),
+    )
 
 
 def network_from_hierarchy(hierarchy: MeshHierarchy, diameter: float, config: Any) -> MeshPoseNet:
@@ -49,8 +54,9 @@ def network_from_hierarchy(hierarchy: MeshHierarchy, diameter: float, config: An
     return MeshPoseNet.from_hierarchy(hierarchy, float(diameter), roi_size=int(_field(config, "roi_size")))
 
 
-def build_network(model: ObjectModel, config: Any, hierarchy: MeshHierarchy | None = None
-                  ) -> tuple[MeshPoseNet, MeshHierarchy]:
+def build_network(
+    model: ObjectModel, config: Any, hierarchy: MeshHierarchy | None = None
+) -> tuple[MeshPoseNet, MeshHierarchy]:
     """The object's :class:`MeshPoseNet` as training builds it (weights from the current torch random
     state), and its mesh hierarchy (built from ``config`` unless given)."""
     if hierarchy is None:

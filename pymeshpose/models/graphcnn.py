@@ -71,7 +71,11 @@ class MeshEncoder(nn.Module):
     """
 
     def __init__(
-        self, in_channels: int = 5, in_size: int = 128, widths: Sequence[int] = (16, 32, 64, 128, 256), latent: int = 256
+        self,
+        in_channels: int = 5,
+        in_size: int = 128,
+        widths: Sequence[int] = (16, 32, 64, 128, 256),
+        latent: int = 256,
     ):
         super().__init__()
         n = len(widths)

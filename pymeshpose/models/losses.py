@@ -137,7 +137,9 @@ def _check_meshes(pred: torch.Tensor, gt: torch.Tensor) -> None:
 def _check_edges(edges: torch.Tensor, num_vertices: int) -> None:
     check_tensor(edges, "edges", shape=("E", 2), dtypes=(torch.int64,))
     if edges.numel() and (int(edges.min()) < 0 or int(edges.max()) >= num_vertices):
-        raise ValueError(f"edges: expected vertex indices in [0, {num_vertices}), got [{int(edges.min())}, {int(edges.max())}]")
+        raise ValueError(
+            f"edges: expected vertex indices in [0, {num_vertices}), got [{int(edges.min())}, {int(edges.max())}]"
+        )
 
 
 def vertex_loss(pred: torch.Tensor, gt: torch.Tensor, diameter) -> torch.Tensor:
@@ -353,8 +355,14 @@ class MeshPoseLoss(nn.Module):
         self.register_buffer("symmetries", symmetries)
         self.diameter = float(diameter)
         self.weights = {
-            "lambda_s": lambda_s, "lambda_g": lambda_g, "lambda_p": lambda_p, "lambda_v": lambda_v,
-            "lambda_e": lambda_e, "lambda_l": lambda_l, "lambda_m": lambda_m, "lambda_c": lambda_c,
+            "lambda_s": lambda_s,
+            "lambda_g": lambda_g,
+            "lambda_p": lambda_p,
+            "lambda_v": lambda_v,
+            "lambda_e": lambda_e,
+            "lambda_l": lambda_l,
+            "lambda_m": lambda_m,
+            "lambda_c": lambda_c,
         }
         self.heatmap_reduction = heatmap_reduction
 

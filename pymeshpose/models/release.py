@@ -178,7 +178,8 @@ def read_weights_file(path: str | os.PathLike, map_location: str | torch.device 
     except pickle.UnpicklingError as e:
         raise CheckpointError(
             f"{path}: refused, the file holds pickled objects that weights-only loading does not allow "
-            f"(not a pymeshpose checkpoint, or an unsafe one): {_first_line(e)}") from None
+            f"(not a pymeshpose checkpoint, or an unsafe one): {_first_line(e)}"
+        ) from None
     except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as e:
         raise CheckpointError(f"{path}: truncated or corrupt checkpoint ({_first_line(e)})") from None
 
@@ -215,11 +216,13 @@ def release_from_state(state: Any, path: str | os.PathLike) -> PoseRelease | Det
     if not is_release(state):
         raise CheckpointError(
             f"{path}: not a pymeshpose release file (no format {RELEASE_FORMAT!r}; a training checkpoint "
-            "becomes one with 'pymeshpose export')")
+            "becomes one with 'pymeshpose export')"
+        )
     version = state.get("release_version")
     if version != RELEASE_VERSION:
         raise CheckpointError(
-            f"{path}: release format version {version!r}, this pymeshpose reads version {RELEASE_VERSION}")
+            f"{path}: release format version {version!r}, this pymeshpose reads version {RELEASE_VERSION}"
+        )
     kind = state.get("kind")
     if kind not in ("pose", "detector"):
         raise CheckpointError(f"{path}: release kind: expected 'pose' or 'detector', got {kind!r}")
@@ -239,20 +242,35 @@ def release_from_state(state: Any, path: str | os.PathLike) -> PoseRelease | Det
         weights = _float32(state["model"])
         detector = None if state.get("detector") is None else _float32_entry(state["detector"])
         if hierarchy.key != fingerprint:
-            raise CheckpointError(f"{path}: the stored mesh hierarchy {hierarchy.key[:12]}... is not the one the "
-                                  f"network was trained on ({fingerprint[:12]}...)")
+            raise CheckpointError(
+                f"{path}: the stored mesh hierarchy {hierarchy.key[:12]}... is not the one the "
+                f"network was trained on ({fingerprint[:12]}...)"
+            )
         if mesh_included and model.content_hash() != mesh_hash:
-            raise CheckpointError(f"{path}: the stored mesh of object {obj_id} is corrupt (its hash differs from "
-                                  "the one recorded at export)")
+            raise CheckpointError(
+                f"{path}: the stored mesh of object {obj_id} is corrupt (its hash differs from "
+                "the one recorded at export)"
+            )
         network = _network(hierarchy, model.diameter, config, weights, path)
     except CheckpointError:
         raise
     except (KeyError, TypeError, ValueError, IndexError, RuntimeError, AttributeError) as e:
-        raise CheckpointError(f"{path}: incomplete or corrupt release file ({type(e).__name__}: "
-                              f"{_first_line(e)})") from None
-    return PoseRelease(path=path, obj_id=obj_id, config=config, fingerprint=fingerprint, network=network,
-                       hierarchy=hierarchy, object=model, mesh_hash=mesh_hash, detector=detector,
-                       precision=precision, mesh_included=mesh_included)
+        raise CheckpointError(
+            f"{path}: incomplete or corrupt release file ({type(e).__name__}: {_first_line(e)})"
+        ) from None
+    return PoseRelease(
+        path=path,
+        obj_id=obj_id,
+        config=config,
+        fingerprint=fingerprint,
+        network=network,
+        hierarchy=hierarchy,
+        object=model,
+        mesh_hash=mesh_hash,
+        detector=detector,
+        precision=precision,
+        mesh_included=mesh_included,
+    )
 
 
 def build_detector(entry: Mapping[str, Any], path: str | os.PathLike) -> CenterNetDetector:
@@ -323,23 +341,32 @@ def export_pose_release(
         raise CheckpointError(f"{path}: not a pose network's training checkpoint (lacks {', '.join(missing)})")
     config = state["config"]
     if not isinstance(config, Mapping) or config.get("kind") == "detector":
-        raise CheckpointError(f"{path}: a detector's training checkpoint; export it with export_detector_release "
-                              "('pymeshpose export --detector')")
+        raise CheckpointError(
+            f"{path}: a detector's training checkpoint; export it with export_detector_release "
+            "('pymeshpose export --detector')"
+        )
     lacking = [k for k in NETWORK_FIELDS if k not in config]
     if lacking:
         raise CheckpointError(f"{path}: the training config lacks {', '.join(lacking)}")
     obj_id = int(state["obj_id"])
-    folder = (Path(models_dir) if models_dir is not None
-              else Path(str(config.get("bop_root", "."))) / str(config.get("dataset", "")) / "models")
+    folder = (
+        Path(models_dir)
+        if models_dir is not None
+        else Path(str(config.get("bop_root", "."))) / str(config.get("dataset", "")) / "models"
+    )
     ply = folder / f"obj_{obj_id:06d}.ply"
     if not ply.is_file():
-        raise FileNotFoundError(f"{path}: the model of object {obj_id} is not at {ply} (the training dataset's "
-                                "models folder); pass models_dir")
+        raise FileNotFoundError(
+            f"{path}: the model of object {obj_id} is not at {ply} (the training dataset's "
+            "models folder); pass models_dir"
+        )
     model = ObjectModel.from_bop(folder, obj_id)
     hierarchy = build_hierarchy(model, config)
     if state["fingerprint"] and hierarchy.key != state["fingerprint"]:
-        raise CheckpointError(f"{path}: trained on mesh hierarchy {str(state['fingerprint'])[:12]}..., the model "
-                              f"of object {obj_id} at {ply} gives {hierarchy.key[:12]}... (another mesh or settings)")
+        raise CheckpointError(
+            f"{path}: trained on mesh hierarchy {str(state['fingerprint'])[:12]}..., the model "
+            f"of object {obj_id} at {ply} gives {hierarchy.key[:12]}... (another mesh or settings)"
+        )
     network = _network(hierarchy, model.diameter, config, state["model"], path)
     payload = {
         **_header("pose", half),
@@ -385,13 +412,17 @@ def export_detector_release(path: str | os.PathLike, out_path: str | os.PathLike
         lacking = [k for k in ("obj_ids", "input_width", "input_height") if k not in config]
         if lacking:
             raise CheckpointError(f"{path}: the detector's training config lacks {', '.join(lacking)}")
-        entry = {"object_ids": list(config["obj_ids"]), "input_size": [config["input_width"], config["input_height"]],
-                 "state_dict": state["model"]}
+        entry = {
+            "object_ids": list(config["obj_ids"]),
+            "input_size": [config["input_width"], config["input_height"]],
+            "state_dict": state["model"],
+        }
         if "epoch" in state:
             entry["epoch"] = state["epoch"]
     else:
-        raise CheckpointError(f"{path}: neither a detector file (no 'detector' entry) nor a detector's training "
-                              "checkpoint")
+        raise CheckpointError(
+            f"{path}: neither a detector file (no 'detector' entry) nor a detector's training checkpoint"
+        )
     payload = {**_header("detector", half), "detector": _detector_entry(entry, path, half)}
     atomic_write(out_path, lambda f: torch.save(payload, f), durable=True)
     return Path(out_path)
@@ -433,14 +464,18 @@ def resolve_checkpoints(checkpoints) -> tuple[list[Path], Path | None]:
             continue
         available = shipped_sets()
         if item not in available:
-            raise ValueError(f"checkpoints: {item!r} is neither a file nor a shipped model set; shipped sets: "
-                             f"{', '.join(available) if available else 'none'} (in {WEIGHTS_ROOT})")
+            raise ValueError(
+                f"checkpoints: {item!r} is neither a file nor a shipped model set; shipped sets: "
+                f"{', '.join(available) if available else 'none'} (in {WEIGHTS_ROOT})"
+            )
         folder = WEIGHTS_ROOT / item
         poses = sorted(p for p in folder.iterdir() if _POSE_FILE.fullmatch(p.name) and p.is_file())
         det = folder / _DETECTOR_FILE
         if not poses and not det.is_file():
-            raise ValueError(f"checkpoints: the shipped model set {item!r} ({folder}) holds no release file "
-                             f"(obj_XXXXXX.pt or {_DETECTOR_FILE})")
+            raise ValueError(
+                f"checkpoints: the shipped model set {item!r} ({folder}) holds no release file "
+                f"(obj_XXXXXX.pt or {_DETECTOR_FILE})"
+            )
         paths.extend(poses)
         if detector is None and det.is_file():
             detector = det
@@ -458,8 +493,12 @@ def is_set_name(item) -> bool:
 
 
 def _header(kind: str, half: bool) -> dict[str, Any]:
-    return {"format": RELEASE_FORMAT, "release_version": RELEASE_VERSION, "kind": kind,
-            "precision": "float16" if half else "float32"}
+    return {
+        "format": RELEASE_FORMAT,
+        "release_version": RELEASE_VERSION,
+        "kind": kind,
+        "precision": "float16" if half else "float32",
+    }
 
 
 def _network(hierarchy: MeshHierarchy, diameter: float, config: Mapping[str, Any], weights, path) -> MeshPoseNet:
@@ -507,8 +546,11 @@ def _float32_entry(entry: Mapping[str, Any]) -> dict[str, Any]:
 
 def _detector_entry(entry: Mapping[str, Any], path, half: bool) -> dict[str, Any]:
     det = build_detector(entry, path)
-    out = {"object_ids": [int(i) for i in entry["object_ids"]], "input_size": [int(s) for s in entry["input_size"]],
-           "state_dict": _compact_weights(entry["state_dict"], det, half)}
+    out = {
+        "object_ids": [int(i) for i in entry["object_ids"]],
+        "input_size": [int(s) for s in entry["input_size"]],
+        "state_dict": _compact_weights(entry["state_dict"], det, half),
+    }
     for key in _DETECTOR_OPTIONS:
         if key in entry:
             out[key] = [int(w) for w in entry[key]] if key == "widths" else int(entry[key])
@@ -520,8 +562,10 @@ def _object_entry(model: ObjectModel, include_mesh: bool) -> dict[str, Any]:
         "mesh_included": bool(include_mesh),
         "diameter": float(model.diameter),
         "symmetries_discrete": torch.from_numpy(np.array(model.symmetries_discrete, dtype=np.float64)),
-        "symmetries_continuous": [{k: torch.from_numpy(np.array(a, dtype=np.float64)) for k, a in s.items()}
-                                  for s in model.symmetries_continuous],
+        "symmetries_continuous": [
+            {k: torch.from_numpy(np.array(a, dtype=np.float64)) for k, a in s.items()}
+            for s in model.symmetries_continuous
+        ],
         "mesh_hash": model.content_hash(),
     }
     if include_mesh:
@@ -562,8 +606,12 @@ def _object_from_entry(entry: Mapping[str, Any], obj_id: int, hierarchy: MeshHie
 
 def _small_ints(a: np.ndarray) -> np.ndarray:
     """An integer array as int32 when its values fit (indices), else as it is."""
-    if a.size and np.issubdtype(a.dtype, np.integer) and np.iinfo(np.int32).min <= a.min() and \
-            a.max() <= np.iinfo(np.int32).max:
+    if (
+        a.size
+        and np.issubdtype(a.dtype, np.integer)
+        and np.iinfo(np.int32).min <= a.min()
+        and a.max() <= np.iinfo(np.int32).max
+    ):
         return a.astype(np.int32)
     return np.ascontiguousarray(a)
 

@@ -35,9 +35,7 @@ def _forward_cpu(indptr, indices, values, x, weight, bias):
     z = x.new_empty(0) if output_space else torch.empty((b, v, k - 1, fin), dtype=x.dtype)
     y = torch.empty((b, v, fout), dtype=x.dtype)
     bias_arr = bias if bias is not None else x.new_empty(0)
-    _core.cheb_conv_forward(
-        _np(indptr), _np(indices), _np(values), _np(x), _np(weight), _np(bias_arr), _np(z), _np(y)
-    )
+    _core.cheb_conv_forward(_np(indptr), _np(indices), _np(values), _np(x), _np(weight), _np(bias_arr), _np(z), _np(y))
     return None if output_space else z, y
 
 
@@ -63,9 +61,16 @@ class _ChebConv(torch.autograd.Function):
         grad_w = torch.empty_like(weight) if need_w else empty
         grad_b = grad_y.new_empty(weight.shape[2]) if need_b else empty
         _core.cheb_conv_backward(
-            _np(indptr), _np(indices), _np(values), _np(x if x is not None else empty),
-            _np(z if z is not None else empty), _np(weight),
-            _np(grad_y.contiguous()), _np(grad_x), _np(grad_w), _np(grad_b),
+            _np(indptr),
+            _np(indices),
+            _np(values),
+            _np(x if x is not None else empty),
+            _np(z if z is not None else empty),
+            _np(weight),
+            _np(grad_y.contiguous()),
+            _np(grad_x),
+            _np(grad_w),
+            _np(grad_b),
         )
         return None, None, None, grad_x if need_x else None, grad_w if need_w else None, grad_b if need_b else None
 

@@ -102,9 +102,20 @@ def procrustes(src: torch.Tensor, dst: torch.Tensor, weights: torch.Tensor | Non
 def _plain_cpu_batch(src, dst) -> bool:
     """Contiguous (B, N >= 3, 3) CPU tensors of one float dtype: nothing for :func:`_prepare` to do
     or refuse but the values, which the C++ kernel checks (ValueError naming src or dst)."""
-    return (type(src) is torch.Tensor and type(dst) is torch.Tensor and src.is_cpu and dst.is_cpu
-            and src.dtype in FLOAT_DTYPES and dst.dtype == src.dtype and src.dim() == 3 and src.shape == dst.shape
-            and src.shape[1] >= 3 and src.shape[2] == 3 and src.is_contiguous() and dst.is_contiguous())
+    return (
+        type(src) is torch.Tensor
+        and type(dst) is torch.Tensor
+        and src.is_cpu
+        and dst.is_cpu
+        and src.dtype in FLOAT_DTYPES
+        and dst.dtype == src.dtype
+        and src.dim() == 3
+        and src.shape == dst.shape
+        and src.shape[1] >= 3
+        and src.shape[2] == 3
+        and src.is_contiguous()
+        and dst.is_contiguous()
+    )
 
 
 def _procrustes_torch(src: torch.Tensor, dst: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:

@@ -297,7 +297,8 @@ def _pack(objects: list[RenderObject]) -> _Packed:
             return np.zeros((0, 3), dt)
         # concatenate keeps the inputs' memory order: Fortran-ordered parts would give a Fortran result
         return np.ascontiguousarray(
-            np.concatenate([p if p is not None else np.full((m, 3), fill, dt) for p, m in zip(parts, nv)]))
+            np.concatenate([p if p is not None else np.full((m, 3), fill, dt) for p, m in zip(parts, nv)])
+        )
 
     any_normals = any(n is not None for n in normals)
     return _Packed(
@@ -421,8 +422,28 @@ def render(
     depth = _output(out, "depth", (height, width), np.float32) if "depth" in wanted else None
     ids = _output(out, "ids", (height, width), np.int32) if "ids" in wanted else None
     _core.rasterize(
-        p.vertices, p.faces, p.vertex_offsets, p.face_offsets, p.rotations, p.translations, p.colors,
-        p.normals, p.smooth, k, height, width, ox, oy, near, light, ambient, diffuse, bg, rgb, depth, ids,
+        p.vertices,
+        p.faces,
+        p.vertex_offsets,
+        p.face_offsets,
+        p.rotations,
+        p.translations,
+        p.colors,
+        p.normals,
+        p.smooth,
+        k,
+        height,
+        width,
+        ox,
+        oy,
+        near,
+        light,
+        ambient,
+        diffuse,
+        bg,
+        rgb,
+        depth,
+        ids,
     )
     return Rendering(rgb=rgb, depth=depth, ids=ids)
 
@@ -488,6 +509,11 @@ def render_masks(
     fract = np.divide(px_visib, px_all, out=np.zeros(n, np.float64), where=px_all > 0)
     bbox_visib = np.stack([mask_to_bop(m) for m in visible]) if n else np.zeros((0, 4), np.int64)
     return Masks(
-        full=full, visible=visible, px_count_all=px_all, px_count_visib=px_visib, visib_fract=fract,
-        bbox_obj=bbox_obj, bbox_visib=bbox_visib,
+        full=full,
+        visible=visible,
+        px_count_all=px_all,
+        px_count_visib=px_visib,
+        visib_fract=fract,
+        bbox_obj=bbox_obj,
+        bbox_visib=bbox_visib,
     )

@@ -10,9 +10,20 @@ from pymeshpose.train.loop import FitResult, TrainTask, fit
 from pymeshpose.train.task import DatasetError, build_task, train
 
 __all__ = [
-    "TrainConfig", "load_config", "save_config",
-    "save_checkpoint", "load_checkpoint", "CheckpointError", "FORMAT_VERSION",
-    "DistContext", "init_distributed", "shutdown",
-    "TrainTask", "FitResult", "fit",
-    "train", "build_task", "DatasetError",
+    "TrainConfig",
+    "load_config",
+    "save_config",
+    "save_checkpoint",
+    "load_checkpoint",
+    "CheckpointError",
+    "FORMAT_VERSION",
+    "DistContext",
+    "init_distributed",
+    "shutdown",
+    "TrainTask",
+    "FitResult",
+    "fit",
+    "train",
+    "build_task",
+    "DatasetError",
 ]

@@ -117,16 +117,40 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         check_field_types(self, _TYPES)
-        check_signs(self, positive=("epochs", "batch_size", "roi_size", "lr", "mesh_levels", "val_every", "roi_pad"),
-                    non_negative=("weight_decay", "lr_step", "lr_gamma", "grad_clip", "checkpoint_every", "workers",
-                                  "obj_id", "lambda_s", "lambda_g", "lambda_p", "lambda_m", "lambda_c", "lambda_v",
-                                  "lambda_e", "lambda_l", "pose_warmup", "add_threshold", "proj_threshold", "seed"))
+        check_signs(
+            self,
+            positive=("epochs", "batch_size", "roi_size", "lr", "mesh_levels", "val_every", "roi_pad"),
+            non_negative=(
+                "weight_decay",
+                "lr_step",
+                "lr_gamma",
+                "grad_clip",
+                "checkpoint_every",
+                "workers",
+                "obj_id",
+                "lambda_s",
+                "lambda_g",
+                "lambda_p",
+                "lambda_m",
+                "lambda_c",
+                "lambda_v",
+                "lambda_e",
+                "lambda_l",
+                "pose_warmup",
+                "add_threshold",
+                "proj_threshold",
+                "seed",
+            ),
+        )
         if self.mesh_vertices < 4 or self.mesh_factor < 2:
-            raise ValueError(f"mesh_vertices, mesh_factor: expected >= 4 and >= 2, got {self.mesh_vertices}, "
-                             f"{self.mesh_factor}")
+            raise ValueError(
+                f"mesh_vertices, mesh_factor: expected >= 4 and >= 2, got {self.mesh_vertices}, {self.mesh_factor}"
+            )
         if self.mesh_vertices / self.mesh_factor ** (self.mesh_levels - 1) < 4:
-            raise ValueError(f"mesh_levels: the coarsest of {self.mesh_levels} levels would have "
-                             f"{self.mesh_vertices} / {self.mesh_factor}^{self.mesh_levels - 1} < 4 vertices")
+            raise ValueError(
+                f"mesh_levels: the coarsest of {self.mesh_levels} levels would have "
+                f"{self.mesh_vertices} / {self.mesh_factor}^{self.mesh_levels - 1} < 4 vertices"
+            )
         if not math.isfinite(self.roi_pad):
             raise ValueError(f"roi_pad: expected a finite factor > 0, got {self.roi_pad!r}")
         check_runtime(self)
@@ -235,8 +259,11 @@ def check_augment_recipe(config) -> None:
 
 def training_differences(config, other) -> list[str]:
     """Names of the fields, other than :data:`RUNTIME_FIELDS`, whose values differ between two configs."""
-    return [f.name for f in fields(config)
-            if f.name not in RUNTIME_FIELDS and getattr(config, f.name) != getattr(other, f.name)]
+    return [
+        f.name
+        for f in fields(config)
+        if f.name not in RUNTIME_FIELDS and getattr(config, f.name) != getattr(other, f.name)
+    ]
 
 
 def _is_int(v: Any) -> bool:

@@ -35,8 +35,15 @@ from torch import nn
 
 from pymeshpose.geometry.boxes import bop_to_corners
 from pymeshpose.train import distributed as D
-from pymeshpose.train.config import (check_augment_recipe, check_field_types, check_runtime, check_signs, field_types,
-                                     read_config_json, training_differences)
+from pymeshpose.train.config import (
+    check_augment_recipe,
+    check_field_types,
+    check_runtime,
+    check_signs,
+    field_types,
+    read_config_json,
+    training_differences,
+)
 from pymeshpose.train.loop import FitResult, TrainTask, fit
 
 #: Ground-truth boxes per image kept for validation (padded to this many, so batches stack).
@@ -98,9 +105,11 @@ class DetectorConfig:
         if len(set(self.obj_ids)) != len(self.obj_ids) or any(i < 0 for i in self.obj_ids):
             raise ValueError(f"obj_ids: expected distinct ids >= 0, got {list(self.obj_ids)}")
         check_field_types(self, _TYPES)
-        check_signs(self, positive=("epochs", "batch_size", "lr", "val_every"),
-                    non_negative=("weight_decay", "lr_step", "lr_gamma", "grad_clip", "checkpoint_every", "workers",
-                                  "seed"))
+        check_signs(
+            self,
+            positive=("epochs", "batch_size", "lr", "val_every"),
+            non_negative=("weight_decay", "lr_step", "lr_gamma", "grad_clip", "checkpoint_every", "workers", "seed"),
+        )
         for name in ("input_width", "input_height"):
             if getattr(self, name) <= 0 or getattr(self, name) % 8:
                 raise ValueError(f"{name}: expected a positive multiple of 8, got {getattr(self, name)!r}")
@@ -178,8 +187,17 @@ class DetectionImages(torch.utils.data.Dataset):
         min_visib_fract: less visible instances are not targets.
     """
 
-    def __init__(self, bop_root, dataset: str, split: str, obj_ids: Sequence[int], input_size: tuple[int, int],
-                 images: Sequence[tuple[int, int]] | None = None, augment=None, min_visib_fract: float = 0.1):
+    def __init__(
+        self,
+        bop_root,
+        dataset: str,
+        split: str,
+        obj_ids: Sequence[int],
+        input_size: tuple[int, int],
+        images: Sequence[tuple[int, int]] | None = None,
+        augment=None,
+        min_visib_fract: float = 0.1,
+    ):
         from pymeshpose.data.bop import BopDataset
 
         self.obj_ids = tuple(int(i) for i in obj_ids)
@@ -224,14 +242,20 @@ class DetectionImages(torch.utils.data.Dataset):
         boxes, ids = self._boxes_of(img)
         feature = (self.input_size[1] // 8, self.input_size[0] // 8)
         stride = (width / feature[1], height / feature[0])
-        targets = detector_targets(torch.from_numpy(boxes).float(), torch.from_numpy(ids), self.obj_ids, feature,
-                                   stride)
+        targets = detector_targets(
+            torch.from_numpy(boxes).float(), torch.from_numpy(ids), self.obj_ids, feature, stride
+        )
         gt_boxes = np.zeros((MAX_BOXES, 4))
         gt_labels = np.full(MAX_BOXES, -1, dtype=np.int64)
         n = min(len(ids), MAX_BOXES)
         gt_boxes[:n], gt_labels[:n] = boxes[:n], ids[:n]
-        return {"image": x.float(), **targets, "gt_boxes": torch.from_numpy(gt_boxes),
-                "gt_labels": torch.from_numpy(gt_labels), "stride": torch.tensor(stride, dtype=torch.float64)}
+        return {
+            "image": x.float(),
+            **targets,
+            "gt_boxes": torch.from_numpy(gt_boxes),
+            "gt_labels": torch.from_numpy(gt_labels),
+            "stride": torch.tensor(stride, dtype=torch.float64),
+        }
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         return self.sample(index, None)
@@ -244,8 +268,7 @@ class DetectorLosses(nn.Module):
         from pymeshpose.models.detector import detector_loss
 
         parts = detector_loss(model(batch["image"]), batch)
-        return {"total": parts["loss"], "heatmap": parts["heatmap"], "size": parts["size"],
-                "offset": parts["offset"]}
+        return {"total": parts["loss"], "heatmap": parts["heatmap"], "size": parts["size"], "offset": parts["offset"]}
 
 
 def box_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -259,8 +282,14 @@ def box_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.where(union > 0, inter / union.clamp(min=1e-12), torch.zeros_like(inter))
 
 
-def match_detections(boxes: torch.Tensor, scores: torch.Tensor, labels: torch.Tensor, gt_boxes: torch.Tensor,
-                     gt_labels: torch.Tensor, iou_threshold: float = 0.5) -> torch.Tensor:
+def match_detections(
+    boxes: torch.Tensor,
+    scores: torch.Tensor,
+    labels: torch.Tensor,
+    gt_boxes: torch.Tensor,
+    gt_labels: torch.Tensor,
+    iou_threshold: float = 0.5,
+) -> torch.Tensor:
     """Greedy matching: (N,) bool, which detections match a ground-truth box.
 
     By decreasing score, each detection takes the unmatched ground-truth box of its object with the
@@ -298,17 +327,29 @@ class DetectorEvaluation:
         tp, gt, det = [], [], []
         for i in range(batch["image"].shape[0]):
             stride = tuple(float(s) for s in batch["stride"][i])
-            found = decode_detections(out["heatmap"][i:i + 1], out["size"][i:i + 1], out["offset"][i:i + 1],
-                                      model.object_ids, stride, self.k, self.score_threshold)[0]
+            found = decode_detections(
+                out["heatmap"][i : i + 1],
+                out["size"][i : i + 1],
+                out["offset"][i : i + 1],
+                model.object_ids,
+                stride,
+                self.k,
+                self.score_threshold,
+            )[0]
             keep = batch["gt_labels"][i] >= 0
             gt_boxes, gt_labels = batch["gt_boxes"][i][keep].cpu(), batch["gt_labels"][i][keep].cpu()
-            hit = match_detections(found.boxes.cpu(), found.scores.cpu(), found.obj_ids.cpu(), gt_boxes, gt_labels,
-                                   self.iou_threshold)
+            hit = match_detections(
+                found.boxes.cpu(), found.scores.cpu(), found.obj_ids.cpu(), gt_boxes, gt_labels, self.iou_threshold
+            )
             tp.append(float(hit.sum()))
             gt.append(float(len(gt_labels)))
             det.append(float(len(hit)))
         f64 = torch.float64
-        return {"tp": torch.tensor(tp, dtype=f64), "gt": torch.tensor(gt, dtype=f64), "det": torch.tensor(det, dtype=f64)}
+        return {
+            "tp": torch.tensor(tp, dtype=f64),
+            "gt": torch.tensor(gt, dtype=f64),
+            "det": torch.tensor(det, dtype=f64),
+        }
 
 
 def detection_summary(row: Mapping[str, Any]) -> dict[str, float]:
@@ -349,9 +390,14 @@ def build_detector_task(config: DetectorConfig) -> TrainTask:
     else:
         train_keys, val_keys, val_split = None, None, config.val_split
     common = dict(obj_ids=config.obj_ids, input_size=config.input_size, min_visib_fract=config.min_visib_fract)
-    train_set = DetectionImages(config.bop_root, config.dataset, config.split, images=train_keys,
-                                augment=make_augment(config.augment_recipe) if config.augment else None,
-                                **common)
+    train_set = DetectionImages(
+        config.bop_root,
+        config.dataset,
+        config.split,
+        images=train_keys,
+        augment=make_augment(config.augment_recipe) if config.augment else None,
+        **common,
+    )
     val_set = None
     if val_keys is None or val_keys:
         val_set = DetectionImages(config.bop_root, config.dataset, val_split, images=val_keys, **common)
@@ -359,10 +405,19 @@ def build_detector_task(config: DetectorConfig) -> TrainTask:
     model = CenterNetDetector(config.obj_ids, input_size=config.input_size)
     # the config check of a resume names any other difference (objects, input size)
     fingerprint = "detector"
-    return TrainTask(model=model, train_set=train_set, losses=DetectorLosses(), val_set=val_set,
-                     evaluate=DetectorEvaluation(config.score_threshold, config.iou_threshold),
-                     obj_id=config.obj_ids[0], fingerprint=fingerprint, best_metric="val_f1", best_higher=True,
-                     best_tiebreak=(("val_recall", True),), summarize=detection_summary)
+    return TrainTask(
+        model=model,
+        train_set=train_set,
+        losses=DetectorLosses(),
+        val_set=val_set,
+        evaluate=DetectorEvaluation(config.score_threshold, config.iou_threshold),
+        obj_id=config.obj_ids[0],
+        fingerprint=fingerprint,
+        best_metric="val_f1",
+        best_higher=True,
+        best_tiebreak=(("val_recall", True),),
+        summarize=detection_summary,
+    )
 
 
 def train_detector(config: DetectorConfig, run_dir: str | Path, *, resume: bool = False) -> FitResult:
@@ -406,15 +461,29 @@ def export_detector(checkpoint: str | Path, out: str | Path) -> None:
         config = DetectorConfig.from_dict(state["config"])
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"{checkpoint}: not a detector run ({e})") from None
-    entry = {"object_ids": list(config.obj_ids), "input_size": list(config.input_size), "state_dict": state["model"],
-             "epoch": int(state["epoch"])}
+    entry = {
+        "object_ids": list(config.obj_ids),
+        "input_size": list(config.input_size),
+        "state_dict": state["model"],
+        "epoch": int(state["epoch"]),
+    }
     atomic_write(out, lambda f: torch.save({"detector": entry}, f), durable=True)
 
 
 @torch.no_grad()
-def evaluate_detector(detector, bop_root, dataset: str, split: str = "test", *, targets=None,
-                      score_threshold: float = 0.3, iou_threshold: float = 0.5, k: int = 20,
-                      min_visib_fract: float = 0.1, max_images: int | None = None) -> dict[str, Any]:
+def evaluate_detector(
+    detector,
+    bop_root,
+    dataset: str,
+    split: str = "test",
+    *,
+    targets=None,
+    score_threshold: float = 0.3,
+    iou_threshold: float = 0.5,
+    k: int = 20,
+    min_visib_fract: float = 0.1,
+    max_images: int | None = None,
+) -> dict[str, Any]:
     """Recall and precision of a detector on the full images of a BOP split, per object.
 
     Each image goes through :meth:`CenterNetDetector.detect` (what ``PoseEstimator.predict`` runs).
@@ -432,8 +501,14 @@ def evaluate_detector(detector, bop_root, dataset: str, split: str = "test", *, 
     from pymeshpose.data.bop import BopDataset
 
     ids = [int(i) for i in detector.object_ids.tolist()]
-    ds = DetectionImages(bop_root, dataset, split, ids, detector.input_size,
-                         min_visib_fract=0.0 if targets is not None else min_visib_fract)
+    ds = DetectionImages(
+        bop_root,
+        dataset,
+        split,
+        ids,
+        detector.input_size,
+        min_visib_fract=0.0 if targets is not None else min_visib_fract,
+    )
     if targets is not None:
         chosen = BopDataset(bop_root, dataset, split, targets=targets, obj_ids=ids)
         wanted = {(i.scene_id, i.im_id, i.inst_id) for i in chosen}
@@ -452,14 +527,25 @@ def evaluate_detector(detector, bop_root, dataset: str, split: str = "test", *, 
         else:
             is_target = np.array([(img.scene_id, img.im_id, int(j)) in wanted for j in inst], dtype=bool)
         found_boxes, found_scores, found_ids = found.boxes.cpu(), found.scores.cpu(), found.obj_ids.cpu()
-        hit = match_detections(found_boxes, found_scores, found_ids, torch.from_numpy(boxes[is_target]),
-                               torch.from_numpy(labels[is_target]), iou_threshold)
+        hit = match_detections(
+            found_boxes,
+            found_scores,
+            found_ids,
+            torch.from_numpy(boxes[is_target]),
+            torch.from_numpy(labels[is_target]),
+            iou_threshold,
+        )
         ignored = torch.zeros_like(hit)
         if (~is_target).any() and (~hit).any():
             rest = ~hit
-            ignored[rest] = match_detections(found_boxes[rest], found_scores[rest], found_ids[rest],
-                                             torch.from_numpy(boxes[~is_target]),
-                                             torch.from_numpy(labels[~is_target]), iou_threshold)
+            ignored[rest] = match_detections(
+                found_boxes[rest],
+                found_scores[rest],
+                found_ids[rest],
+                torch.from_numpy(boxes[~is_target]),
+                torch.from_numpy(labels[~is_target]),
+                iou_threshold,
+            )
         for o in labels[is_target].tolist():
             counts[o]["gt"] += 1
         for o, h, skip in zip(found_ids.tolist(), hit.tolist(), ignored.tolist()):
@@ -468,9 +554,16 @@ def evaluate_detector(detector, bop_root, dataset: str, split: str = "test", *, 
                 counts[o]["tp"] += int(h)
 
     def rates(c: dict) -> dict:
-        return {**c, "recall": c["tp"] / c["gt"] if c["gt"] else float("nan"),
-                "precision": c["tp"] / c["det"] if c["det"] else float("nan")}
+        return {
+            **c,
+            "recall": c["tp"] / c["gt"] if c["gt"] else float("nan"),
+            "precision": c["tp"] / c["det"] if c["det"] else float("nan"),
+        }
 
     total = {key: sum(c[key] for c in counts.values()) for key in ("gt", "det", "tp")}
-    return {"objects": {o: rates(c) for o, c in counts.items()}, "all": rates(total), "images": n,
-            "targets": None if targets is None else str(targets)}
+    return {
+        "objects": {o: rates(c) for o, c in counts.items()},
+        "all": rates(total),
+        "images": n,
+        "targets": None if targets is None else str(targets),
+    }

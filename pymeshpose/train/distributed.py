@@ -83,8 +83,9 @@ def init_distributed(
         dev = torch.device("cpu")
     owns = False
     if world_size > 1 and not dist.is_initialized():
-        dist.init_process_group("nccl" if kind == "cuda" else "gloo", init_method=init_method or "env://",
-                                rank=rank, world_size=world_size)
+        dist.init_process_group(
+            "nccl" if kind == "cuda" else "gloo", init_method=init_method or "env://", rank=rank, world_size=world_size
+        )
         owns = True
     return DistContext(rank=rank, world_size=world_size, local_rank=local_rank, device=dev, owns_group=owns)
 

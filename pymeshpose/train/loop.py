@@ -232,8 +232,7 @@ def fit(
     run_dir = Path(run_dir)
     last_path, best_path = run_dir / "last.pt", run_dir / "best.pt"
     if config.batch_size % ctx.world_size:
-        raise ValueError(f"batch_size: expected a multiple of the {ctx.world_size} processes, "
-                         f"got {config.batch_size}")
+        raise ValueError(f"batch_size: expected a multiple of the {ctx.world_size} processes, got {config.batch_size}")
     if len(task.train_set) == 0:
         raise ValueError("train_set: expected at least one sample, got an empty dataset")
     per_rank = config.batch_size // ctx.world_size
@@ -277,10 +276,20 @@ def fit(
 
     def checkpoint_state(epoch: int) -> dict[str, Any]:
         rngs = D.gather_objects(rng_state(), ctx)
-        return {"obj_id": task.obj_id, "fingerprint": task.fingerprint, "config": config.to_dict(),
-                "epoch": epoch, "epoch_step": epoch_step, "step": step, "model": model.state_dict(),
-                "optimizer": optimizer.state_dict(), "rng": rngs, "history": history, "best": best,
-                "epoch_sums": dict(epoch_sums)}
+        return {
+            "obj_id": task.obj_id,
+            "fingerprint": task.fingerprint,
+            "config": config.to_dict(),
+            "epoch": epoch,
+            "epoch_step": epoch_step,
+            "step": step,
+            "model": model.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "rng": rngs,
+            "history": history,
+            "best": best,
+            "epoch_sums": dict(epoch_sums),
+        }
 
     for epoch in range(start_epoch, config.epochs):
         t0 = time.perf_counter()
@@ -291,12 +300,23 @@ def fit(
         steps_per_epoch = math.ceil(len(indices) / per_rank)
         train_set.set_epoch(epoch)
         loader = DataLoader(
-            train_set, batch_size=per_rank, sampler=_ListSampler(indices[epoch_step * per_rank:]),
-            num_workers=config.workers, collate_fn=task.collate, pin_memory=ctx.device.type == "cuda",
-            generator=torch.Generator().manual_seed(config.seed * 7919 + epoch))
+            train_set,
+            batch_size=per_rank,
+            sampler=_ListSampler(indices[epoch_step * per_rank :]),
+            num_workers=config.workers,
+            collate_fn=task.collate,
+            pin_memory=ctx.device.type == "cuda",
+            generator=torch.Generator().manual_seed(config.seed * 7919 + epoch),
+        )
         model.train()
-        bar = tqdm(total=steps_per_epoch, initial=epoch_step, desc=f"epoch {epoch + 1}/{config.epochs}",
-                   disable=not (config.progress and ctx.is_main), dynamic_ncols=True, leave=True)
+        bar = tqdm(
+            total=steps_per_epoch,
+            initial=epoch_step,
+            desc=f"epoch {epoch + 1}/{config.epochs}",
+            disable=not (config.progress and ctx.is_main),
+            dynamic_ncols=True,
+            leave=True,
+        )
         if epoch_step == 0:
             epoch_sums = {}
         for batch in loader:
@@ -310,7 +330,8 @@ def fit(
                 bad = sorted(k for k, v in losses.items() if not bool(torch.isfinite(v.detach()).all()))
                 raise FloatingPointError(
                     f"step {step + 1}: the training loss is not finite (on this process: {', '.join(bad) or 'none'}); "
-                    f"{last_path} holds the last checkpoint before it (try a lower lr or check the data)")
+                    f"{last_path} holds the last checkpoint before it (try a lower lr or check the data)"
+                )
             optimizer.zero_grad(set_to_none=True)
             losses["total"].backward()
             if config.grad_clip > 0:
@@ -322,8 +343,9 @@ def fit(
                 epoch_sums[name] = epoch_sums.get(name, 0.0) + float(value.detach())
             epoch_sums["_steps"] = epoch_sums.get("_steps", 0.0) + 1.0
             bar.update(1)
-            bar.set_postfix({k: f"{v / epoch_sums['_steps']:.4g}" for k, v in epoch_sums.items() if k != "_steps"},
-                            refresh=False)
+            bar.set_postfix(
+                {k: f"{v / epoch_sums['_steps']:.4g}" for k, v in epoch_sums.items() if k != "_steps"}, refresh=False
+            )
             if config.checkpoint_every and step % config.checkpoint_every == 0 and epoch_step < steps_per_epoch:
                 state = checkpoint_state(epoch)
                 if ctx.is_main:
@@ -359,8 +381,9 @@ def fit(
 
 
 @torch.no_grad()
-def validate(task: TrainTask, model: nn.Module, ctx: D.DistContext, batch_size: int,
-             workers: int = 0) -> dict[str, float]:
+def validate(
+    task: TrainTask, model: nn.Module, ctx: D.DistContext, batch_size: int, workers: int = 0
+) -> dict[str, float]:
     """Means of ``task.evaluate``'s per-sample values over ``task.val_set``, as ``val_<name>``.
 
     Each process evaluates the samples rank, rank + W, ... (no padding, so no sample counts twice);
@@ -371,23 +394,26 @@ def validate(task: TrainTask, model: nn.Module, ctx: D.DistContext, batch_size: 
     was_training = model.training
     model.eval()
     indices = list(range(ctx.rank, len(task.val_set), ctx.world_size))
-    loader = DataLoader(task.val_set, batch_size=batch_size, sampler=_ListSampler(indices),
-                        num_workers=workers, collate_fn=task.collate)
+    loader = DataLoader(
+        task.val_set, batch_size=batch_size, sampler=_ListSampler(indices), num_workers=workers, collate_fn=task.collate
+    )
     sums: dict[str, float] = {}
     for batch in loader:
         values = task.evaluate(model, _to_device(batch, ctx.device))
         for name, v in values.items():
             sums[name] = sums.get(name, 0.0) + float(v.detach().double().sum())
     names = sorted(D.gather_objects(sorted(sums), ctx)[0])
-    totals = D.all_reduce_sum(torch.tensor([sums.get(k, 0.0) for k in names] + [float(len(indices))],
-                                           dtype=torch.float64), ctx)
+    totals = D.all_reduce_sum(
+        torch.tensor([sums.get(k, 0.0) for k in names] + [float(len(indices))], dtype=torch.float64), ctx
+    )
     model.train(was_training)
     count = float(totals[-1])
     return {f"val_{k}": float(totals[i]) / count for i, k in enumerate(names)}
 
 
-def write_logs(run_dir: str | Path, config: TrainConfig, history: list[dict[str, Any]],
-               best: dict[str, Any] | None) -> None:
+def write_logs(
+    run_dir: str | Path, config: TrainConfig, history: list[dict[str, Any]], best: dict[str, Any] | None
+) -> None:
     """Rewrites RUN_DIR/log.csv and RUN_DIR/log.json from the full history (atomically each)."""
     run_dir = Path(run_dir)
     columns: list[str] = []
@@ -398,8 +424,9 @@ def write_logs(run_dir: str | Path, config: TrainConfig, history: list[dict[str,
     writer.writeheader()
     writer.writerows(history)
     atomic_write_text(run_dir / "log.csv", buf.getvalue())
-    atomic_write_text(run_dir / "log.json",
-                      json.dumps({"config": config.to_dict(), "epochs": history, "best": best}, indent=1) + "\n")
+    atomic_write_text(
+        run_dir / "log.json", json.dumps({"config": config.to_dict(), "epochs": history, "best": best}, indent=1) + "\n"
+    )
 
 
 def _load_for_resume(path: Path, task: TrainTask, config: TrainConfig, ctx: D.DistContext) -> dict[str, Any]:
@@ -407,8 +434,7 @@ def _load_for_resume(path: Path, task: TrainTask, config: TrainConfig, ctx: D.Di
     state, error = None, None
     if ctx.is_main:
         try:
-            state = load_checkpoint(path, obj_id=task.obj_id, fingerprint=task.fingerprint,
-                                    map_location="cpu")
+            state = load_checkpoint(path, obj_id=task.obj_id, fingerprint=task.fingerprint, map_location="cpu")
             try:
                 saved = type(config).from_dict(state["config"])
             except (TypeError, ValueError) as e:
@@ -427,8 +453,9 @@ def _load_for_resume(path: Path, task: TrainTask, config: TrainConfig, ctx: D.Di
 
 def _mean_losses(sums: dict[str, float], ctx: D.DistContext) -> dict[str, float]:
     names = sorted(k for k in sums if k != "_steps")
-    totals = D.all_reduce_sum(torch.tensor([sums[k] for k in names] + [sums.get("_steps", 0.0)],
-                                           dtype=torch.float64), ctx)
+    totals = D.all_reduce_sum(
+        torch.tensor([sums[k] for k in names] + [sums.get("_steps", 0.0)], dtype=torch.float64), ctx
+    )
     steps = max(float(totals[-1]), 1.0)
     return {f"train_{k}": float(totals[i]) / steps for i, k in enumerate(names)}
 

@@ -23,9 +23,9 @@ import numpy as np
 import torch
 from torch import nn
 
+from pymeshpose.geometry.lifting import MASK_MIN_FRACTION, lift_from_mask_box, mask_box_diagonal
 from pymeshpose.train import distributed as D
 from pymeshpose.train.config import TrainConfig
-from pymeshpose.geometry.lifting import MASK_MIN_FRACTION, lift_from_mask_box, mask_box_diagonal
 from pymeshpose.train.loop import FitResult, TrainTask, fit
 
 LOSS_NAMES = ("L_s", "L_m", "L_c", "L_g", "L_v", "L_e", "L_l", "L_a")
@@ -39,12 +39,15 @@ def check_dataset(config: TrainConfig) -> None:
     """Raises :class:`DatasetError` unless the config's dataset, splits and object model exist."""
     root = Path(config.bop_root) / config.dataset
     if not root.is_dir():
-        raise DatasetError(f"dataset not found: {root} (check --bop-root and --dataset; "
-                           f"'pymeshpose synth' writes a synthetic one)")
+        raise DatasetError(
+            f"dataset not found: {root} (check --bop-root and --dataset; 'pymeshpose synth' writes a synthetic one)"
+        )
     for split in (config.split, config.val_split):
         if split is not None and not (root / split).is_dir():
-            raise DatasetError(f"split not found: {root / split} (folders in {root}: "
-                               f"{', '.join(sorted(p.name for p in root.iterdir() if p.is_dir())) or 'none'})")
+            raise DatasetError(
+                f"split not found: {root / split} (folders in {root}: "
+                f"{', '.join(sorted(p.name for p in root.iterdir() if p.is_dir())) or 'none'})"
+            )
     model = root / "models" / f"obj_{config.obj_id:06d}.ply"
     if not model.is_file():
         raise DatasetError(f"object model not found: {model} (check --obj)")
@@ -151,8 +154,9 @@ class PoseEvaluation:
         diameter: mm.
     """
 
-    def __init__(self, points: torch.Tensor, symmetric: bool, add_threshold: float, proj_threshold: float,
-                 diameter: float) -> None:
+    def __init__(
+        self, points: torch.Tensor, symmetric: bool, add_threshold: float, proj_threshold: float, diameter: float
+    ) -> None:
         from pymeshpose.metrics import ModelIndex
 
         self.points = points
@@ -179,10 +183,12 @@ class PoseEvaluation:
         proj = torch.from_numpy(np.atleast_1d(metrics.proj2d(self.index, K, R_gt, t_gt, R, t)))
         sym = batch["symmetries"].detach().cpu().to(f64)  # (B, S, 3, 3), identity first
         rot = rotation_angle(R.unsqueeze(1), R_gt.unsqueeze(1) @ sym).amin(1)
-        return {"add_recall": (err < self.add_threshold * self.diameter).to(f64),
-                "proj_recall": (proj < self.proj_threshold).to(f64),
-                "rot_err_deg": rot * (180.0 / math.pi),
-                "add_mm": err}
+        return {
+            "add_recall": (err < self.add_threshold * self.diameter).to(f64),
+            "proj_recall": (proj < self.proj_threshold).to(f64),
+            "rot_err_deg": rot * (180.0 / math.pi),
+            "add_mm": err,
+        }
 
 
 def build_task(config: TrainConfig) -> TrainTask:
@@ -213,18 +219,34 @@ def build_task(config: TrainConfig) -> TrainTask:
         train_images = val_images = None
         val_split = config.val_split
     common = dict(size=config.roi_size, pad=config.roi_pad, hierarchy=hierarchy, seed=config.seed)
-    train_set = RoiDataset(config.bop_root, config.dataset, config.split, config.obj_id, train=True,
-                           augment=make_augment(config.augment_recipe) if config.augment else None,
-                           images=train_images, **common)
+    train_set = RoiDataset(
+        config.bop_root,
+        config.dataset,
+        config.split,
+        config.obj_id,
+        train=True,
+        augment=make_augment(config.augment_recipe) if config.augment else None,
+        images=train_images,
+        **common,
+    )
     val_set = None
     if val_images is None or val_images:
         try:
-            val_set = RoiDataset(config.bop_root, config.dataset, val_split, config.obj_id, train=False,
-                                 images=val_images, **common)
+            val_set = RoiDataset(
+                config.bop_root, config.dataset, val_split, config.obj_id, train=False, images=val_images, **common
+            )
         except FileNotFoundError:
             # a split without mask files (e.g. LM-O's real test images): render the GT masks
-            val_set = RoiDataset(config.bop_root, config.dataset, val_split, config.obj_id, train=False,
-                                 images=val_images, mask_source="render", **common)
+            val_set = RoiDataset(
+                config.bop_root,
+                config.dataset,
+                val_split,
+                config.obj_id,
+                train=False,
+                images=val_images,
+                mask_source="render",
+                **common,
+            )
     if len(train_set) == 0:
         raise DatasetError(f"{root / config.split}: no training sample of object {config.obj_id}")
 
@@ -233,13 +255,35 @@ def build_task(config: TrainConfig) -> TrainTask:
     # the loss adds the identity itself; obj.symmetries lists it first
     symmetries = torch.from_numpy(np.array(obj.symmetries[1:])).float() if obj.is_symmetric else None
     criterion = MeshPoseLoss(
-        hierarchy.vertices[0].float(), mesh_edges(hierarchy.faces[0], hierarchy.num_vertices[0]), obj.diameter,
+        hierarchy.vertices[0].float(),
+        mesh_edges(hierarchy.faces[0], hierarchy.num_vertices[0]),
+        obj.diameter,
         symmetries=symmetries,
-        lambda_s=config.lambda_s, lambda_g=config.lambda_g, lambda_p=config.lambda_p, lambda_v=config.lambda_v,
-        lambda_e=config.lambda_e, lambda_l=config.lambda_l, lambda_m=config.lambda_m, lambda_c=config.lambda_c)
-    evaluation = PoseEvaluation(torch.from_numpy(np.array(obj.vertices)), obj.is_symmetric,
-                                config.add_threshold, config.proj_threshold, obj.diameter)
-    return TrainTask(model=model, train_set=train_set, losses=PoseLosses(criterion, config.pose_warmup), val_set=val_set,
-                     evaluate=evaluation, obj_id=config.obj_id, fingerprint=hierarchy.key,
-                     best_metric="val_add_recall", best_higher=True,
-                     best_tiebreak=(("val_proj_recall", True), ("val_rot_err_deg", False)))
+        lambda_s=config.lambda_s,
+        lambda_g=config.lambda_g,
+        lambda_p=config.lambda_p,
+        lambda_v=config.lambda_v,
+        lambda_e=config.lambda_e,
+        lambda_l=config.lambda_l,
+        lambda_m=config.lambda_m,
+        lambda_c=config.lambda_c,
+    )
+    evaluation = PoseEvaluation(
+        torch.from_numpy(np.array(obj.vertices)),
+        obj.is_symmetric,
+        config.add_threshold,
+        config.proj_threshold,
+        obj.diameter,
+    )
+    return TrainTask(
+        model=model,
+        train_set=train_set,
+        losses=PoseLosses(criterion, config.pose_warmup),
+        val_set=val_set,
+        evaluate=evaluation,
+        obj_id=config.obj_id,
+        fingerprint=hierarchy.key,
+        best_metric="val_add_recall",
+        best_higher=True,
+        best_tiebreak=(("val_proj_recall", True), ("val_rot_err_deg", False)),
+    )

@@ -39,8 +39,20 @@ def test_export_a_pose_network(tiny_dataset, tiny_checkpoint, tmp_path, capfd):
     loaded = release.load_release(out)
     assert loaded.obj_id == 1 and loaded.precision == "float16"
     full = tmp_path / "full.pt"
-    assert export.main(["--checkpoint", str(tiny_checkpoint), "--out", str(full), "--full-precision",
-                        "--models-dir", str(tiny_dataset / "demo" / "models")]) == 0
+    assert (
+        export.main(
+            [
+                "--checkpoint",
+                str(tiny_checkpoint),
+                "--out",
+                str(full),
+                "--full-precision",
+                "--models-dir",
+                str(tiny_dataset / "demo" / "models"),
+            ]
+        )
+        == 0
+    )
     assert "float32 weights" in capfd.readouterr().out
     assert release.load_release(full).precision == "float32"
     assert out.stat().st_size < full.stat().st_size
@@ -92,8 +104,12 @@ def test_errors_exit_2_with_one_line(tmp_path, monkeypatch, capfd, args, match):
 
 
 def test_a_models_folder_without_the_object(tiny_checkpoint, tmp_path, capfd):
-    assert export.main(["--checkpoint", str(tiny_checkpoint), "--out", str(tmp_path / "x.pt"),
-                        "--models-dir", str(tmp_path)]) == 2
+    assert (
+        export.main(
+            ["--checkpoint", str(tiny_checkpoint), "--out", str(tmp_path / "x.pt"), "--models-dir", str(tmp_path)]
+        )
+        == 2
+    )
     assert "obj_000001.ply" in capfd.readouterr().err
 
 
@@ -131,7 +147,22 @@ def test_predict_and_eval_take_a_shipped_set(tiny_dataset, shipped, tmp_path, ca
     assert rc == 2 and "shipped sets: detector_only, lmo" in err and len(err.strip().splitlines()) == 1
 
     out = tmp_path / "ev"
-    rc = eval_cli.main(["--checkpoint", "lmo", "--bop-root", str(tiny_dataset), "--dataset", "demo", "--split",
-                        "test_synth", "--out", str(out), "--no-progress", "--pictures", "0"])
+    rc = eval_cli.main(
+        [
+            "--checkpoint",
+            "lmo",
+            "--bop-root",
+            str(tiny_dataset),
+            "--dataset",
+            "demo",
+            "--split",
+            "test_synth",
+            "--out",
+            str(out),
+            "--no-progress",
+            "--pictures",
+            "0",
+        ]
+    )
     assert rc == 0, capfd.readouterr().err
     assert json.loads((out / "results.json").read_text())["per_object"]["1"]["count"] == 4

@@ -65,16 +65,48 @@ def test_bad_arguments(shared_data, tmp_path, capsys):
 
 
 def test_several_objects_after_one_obj_flag(shared_data, tmp_path):
-    args = ["--bop-root", str(shared_data), "--dataset", "lmo", "--obj", "1", "5", "--obj", "6", "--out", str(tmp_path),
-            "--workers", "1", "--num-images", "1", "--occluders", "0", "0", "--no-progress"]
+    args = [
+        "--bop-root",
+        str(shared_data),
+        "--dataset",
+        "lmo",
+        "--obj",
+        "1",
+        "5",
+        "--obj",
+        "6",
+        "--out",
+        str(tmp_path),
+        "--workers",
+        "1",
+        "--num-images",
+        "1",
+        "--occluders",
+        "0",
+        "0",
+        "--no-progress",
+    ]
     assert main(args) == 0
     assert load_json(tmp_path / "lmo" / "train_synth" / "synth_config.json")["obj_ids"] == [1, 5, 6]
     assert sorted(inst.obj_id for inst in BopDataset(tmp_path, "lmo", "train_synth")) == [1, 5, 6]
 
 
 def test_distractors_flags(shared_data, tmp_path, capsys):
-    base = ["--bop-root", str(shared_data), "--dataset", "lmo", "--obj", "1", "--out", str(tmp_path),
-            "--workers", "1", "--no-progress", "--num-images", "1"]
+    base = [
+        "--bop-root",
+        str(shared_data),
+        "--dataset",
+        "lmo",
+        "--obj",
+        "1",
+        "--out",
+        str(tmp_path),
+        "--workers",
+        "1",
+        "--no-progress",
+        "--num-images",
+        "1",
+    ]
     assert main(base + ["--occluders", "0", "0", "--distractors", "2", "3", "--distractor-size", "50", "60"]) == 0
     config = load_json(tmp_path / "lmo" / "train_synth" / "synth_config.json")
     assert config["distractors"]["count"] == [2, 3] and config["distractors"]["diameter"] == [50.0, 60.0]

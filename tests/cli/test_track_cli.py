@@ -1,7 +1,6 @@
 import json
 
 import cv2
-import numpy as np
 import pytest
 
 from pymeshpose.cli import track
@@ -18,8 +17,13 @@ def clip(tiny_dataset, tmp_path_factory):
     camera = tiny_dataset / "demo" / "camera.json"
     cam = load_camera(camera)
     obj = ObjectModel.from_bop(tiny_dataset / "demo" / "models", 1)
-    frames = render_sequence(obj, cam["K"], cam["width"], cam["height"],
-                             orbit_poses(8, cam["K"], cam["width"], cam["height"], distance=(400.0, 450.0)))
+    frames = render_sequence(
+        obj,
+        cam["K"],
+        cam["width"],
+        cam["height"],
+        orbit_poses(8, cam["K"], cam["width"], cam["height"], distance=(400.0, 450.0)),
+    )
     folder = root / "frames"
     for k, f in enumerate(frames):
         save_image(folder / f"{k:04d}.png", f)
@@ -32,8 +36,21 @@ def clip(tiny_dataset, tmp_path_factory):
 
 
 def _args(ckpt, video, camera, out, *extra):
-    return ["--checkpoint", str(ckpt), "--detector", "lmo", "--video", str(video), "--camera", str(camera),
-            "--out", str(out), "--threads", "1", *extra]
+    return [
+        "--checkpoint",
+        str(ckpt),
+        "--detector",
+        "lmo",
+        "--video",
+        str(video),
+        "--camera",
+        str(camera),
+        "--out",
+        str(out),
+        "--threads",
+        "1",
+        *extra,
+    ]
 
 
 def _lines(path):
@@ -109,7 +126,10 @@ def test_bad_sources_and_cameras_exit_2_with_one_line(clip, tiny_checkpoint, tmp
         (_args(tiny_checkpoint, garbage, camera, tmp_path / "o"), "--video: .*cannot open it as a video"),
         (_args(tiny_checkpoint, empty, camera, tmp_path / "o"), "--video: .*expected image files"),
         (_args(tiny_checkpoint, folder, tmp_path / "nope.json", tmp_path / "o"), "--camera: .*no such file"),
-        (_args(tiny_checkpoint, folder, small, tmp_path / "o"), "--camera: .*is for 160x120 images, the frames are 320x240"),
+        (
+            _args(tiny_checkpoint, folder, small, tmp_path / "o"),
+            "--camera: .*is for 160x120 images, the frames are 320x240",
+        ),
         (_args(tiny_checkpoint, folder, far, tmp_path / "o"), "--camera: .*principal point"),
         (_args(tiny_checkpoint, folder, camera, tmp_path / "o", "--min-score", "0"), "--min-score"),
         (_args(tiny_checkpoint, folder, camera, tmp_path / "o", "--obj", "7"), "--obj"),

@@ -8,10 +8,10 @@ from pymeshpose.data.augment import (
     AUGMENT_RECIPES,
     Augment,
     StrongAugment,
-    make_augment,
     add_gaussian_noise,
     gaussian_blur,
     jitter_hsv,
+    make_augment,
     random_scale,
     scale_exposure,
     scale_saturation,
@@ -252,15 +252,21 @@ class TestStrongAugment:
         f = np.random.default_rng(3).uniform(0.3, 2.0)
         np.testing.assert_allclose(_POINT_OPS["brightness"](img, r), img * f, rtol=1e-6)
         a = np.random.default_rng(4).uniform(0.0, 3.0)
-        np.testing.assert_allclose(_POINT_OPS["colour"](img, np.random.default_rng(4)),
-                                   grey[..., None] + a * (img - grey[..., None]), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(
+            _POINT_OPS["colour"](img, np.random.default_rng(4)),
+            grey[..., None] + a * (img - grey[..., None]),
+            rtol=1e-5,
+            atol=1e-6,
+        )
         c = np.random.default_rng(5).uniform(0.5, 2.2)
         mean = img.reshape(-1, 3).mean(0)
-        np.testing.assert_allclose(_POINT_OPS["linear_contrast"](img, np.random.default_rng(5)),
-                                   mean + c * (img - mean), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(
+            _POINT_OPS["linear_contrast"](img, np.random.default_rng(5)), mean + c * (img - mean), rtol=1e-5, atol=1e-6
+        )
         flip = np.random.default_rng(6).random(3) < 0.2
-        np.testing.assert_allclose(_POINT_OPS["invert"](img, np.random.default_rng(6)),
-                                   np.where(flip, 1 - img, img), atol=1e-7)
+        np.testing.assert_allclose(
+            _POINT_OPS["invert"](img, np.random.default_rng(6)), np.where(flip, 1 - img, img), atol=1e-7
+        )
 
     def test_empty_image(self):
         out = StrongAugment(prob=1.0)(np.zeros((0, 0, 3), np.float32), np.random.default_rng(0))

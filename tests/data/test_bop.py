@@ -216,9 +216,7 @@ class TestMalformed:
     def test_bad_targets(self, lmo_copy):
         path = lmo_copy / "test_targets_bop19.json"
         self._edit(path, lambda c: c.append({"scene_id": 2, "im_id": 99999, "obj_id": 1, "inst_count": 1}))
-        with pytest.raises(
-            ValueError, match=r"test_targets_bop19.json: target 365: scene 2, image 99999 is not in"
-        ):
+        with pytest.raises(ValueError, match=r"test_targets_bop19.json: target 365: scene 2, image 99999 is not in"):
             BopDataset(lmo_copy.parent, "lmo", targets="bop19")
         self._edit(path, lambda c: c[-1].update(im_id=3, inst_count=2))
         with pytest.raises(ValueError, match=r"target 365: 'inst_count' 2 exceeds the 1 instances of object 1"):
@@ -356,8 +354,7 @@ class TestWriterRoundTrip:
     def test_json_round_trips(self, tmp_path):
         rng = np.random.default_rng(3)
         scene_gt = {
-            i: [{"obj_id": 2, "cam_R_m2c": _random_rotation(rng), "cam_t_m2c": rng.normal(size=3)}]
-            for i in (0, 3, 10)
+            i: [{"obj_id": 2, "cam_R_m2c": _random_rotation(rng), "cam_t_m2c": rng.normal(size=3)}] for i in (0, 3, 10)
         }
         save_scene_gt(tmp_path / "gt.json", scene_gt)
         back = load_scene_gt(tmp_path / "gt.json")

@@ -213,9 +213,7 @@ def test_real_lmo_with_rendered_masks(shared_data, synth_lmo):
     )
     assert len(ds) == 2
     for it in (ds[0], ds[1]):
-        uv = project(
-            hierarchy.vertices[0].double(), it["K_roi"].double(), it["R"].double(), it["t"].double()
-        ).numpy()
+        uv = project(hierarchy.vertices[0].double(), it["K_roi"].double(), it["R"].double(), it["t"].double()).numpy()
         cols, rows = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
         mask = F.max_pool2d(it["masks"][0][None], 3, 1, 1)[0, 0].numpy() > 0.5  # decimated vertices: 1 px slack
         assert mask[rows.clip(0, 63), cols.clip(0, 63)].mean() > 0.97

@@ -114,15 +114,27 @@ class TestDistractorsConfig:
 
 
 def _scenes(objects, distractors, seed=4):
-    return RenderedScenes(objects, [1], K, WIDTH, HEIGHT, Backgrounds(WIDTH, HEIGHT), poses=POSES,
-                          occlusion=BARE, lighting=Lighting(), distractors=distractors, seed=seed)
+    return RenderedScenes(
+        objects,
+        [1],
+        K,
+        WIDTH,
+        HEIGHT,
+        Backgrounds(WIDTH, HEIGHT),
+        poses=POSES,
+        occlusion=BARE,
+        lighting=Lighting(),
+        distractors=distractors,
+        seed=seed,
+    )
 
 
 class TestDistractorsInScenes:
     def test_none_leaves_images_unchanged(self, tiny_root):
         objects = {1: ObjectModel.from_bop(tiny_root / "tiny" / "models", 1)}
-        plain = RenderedScenes(objects, [1], K, WIDTH, HEIGHT, Backgrounds(WIDTH, HEIGHT), poses=POSES,
-                               occlusion=BARE, seed=4)
+        plain = RenderedScenes(
+            objects, [1], K, WIDTH, HEIGHT, Backgrounds(WIDTH, HEIGHT), poses=POSES, occlusion=BARE, seed=4
+        )
         off = _scenes(objects, Distractors())
         for index in range(3):
             np.testing.assert_array_equal(plain(index).rgb, off(index).rgb)
@@ -146,8 +158,9 @@ class TestDistractorsInScenes:
     def test_in_front_hides_the_target(self, tiny_root):
         objects = {1: ObjectModel.from_bop(tiny_root / "tiny" / "models", 1)}
         none = _scenes(objects, Distractors())
-        front = _scenes(objects, Distractors(count=(1, 1), near=1.0, distance=(0.4, 0.4), offset=(0.0, 0.0),
-                                             diameter=(150, 150)))
+        front = _scenes(
+            objects, Distractors(count=(1, 1), near=1.0, distance=(0.4, 0.4), offset=(0.0, 0.0), diameter=(150, 150))
+        )
         hidden = 0
         for index in range(6):
             ia, ib = none(index).instances[0], front(index).instances[0]
@@ -175,5 +188,14 @@ class TestSynthesize:
 
     def test_paste_mode_refuses_distractors(self, tiny_root, tmp_path):
         with pytest.raises(ValueError, match="distractors"):
-            synthesize(tiny_root, "tiny", [1], tmp_path, 1, mode="paste", source_split="train",
-                       distractors=Distractors(count=(1, 1)), progress=False)
+            synthesize(
+                tiny_root,
+                "tiny",
+                [1],
+                tmp_path,
+                1,
+                mode="paste",
+                source_split="train",
+                distractors=Distractors(count=(1, 1)),
+                progress=False,
+            )

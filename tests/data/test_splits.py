@@ -37,9 +37,7 @@ def _reference_greedy(R, min_angle, seed):
 class TestRotationAngles:
     def test_matches_scipy(self):
         a, b = _random_rotations(5, 1), _random_rotations(7, 2)
-        ref = np.array(
-            [[(Rotation.from_matrix(x).inv() * Rotation.from_matrix(y)).magnitude() for y in b] for x in a]
-        )
+        ref = np.array([[(Rotation.from_matrix(x).inv() * Rotation.from_matrix(y)).magnitude() for y in b] for x in a])
         np.testing.assert_allclose(rotation_angles(a, b), ref, atol=1e-6)
 
     def test_slightly_non_orthonormal_is_finite(self):

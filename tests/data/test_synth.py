@@ -368,9 +368,7 @@ class TestSynthesize:
     def test_layout_and_consistency(self, tiny_root, tmp_path):
         split = _synth(tiny_root, tmp_path, 4, workers=1, image_ext=".png")
         assert split == tmp_path / "tiny" / "train_synth"
-        assert (tmp_path / "tiny" / "camera.json").read_bytes() == (
-            tiny_root / "tiny" / "camera.json"
-        ).read_bytes()
+        assert (tmp_path / "tiny" / "camera.json").read_bytes() == (tiny_root / "tiny" / "camera.json").read_bytes()
         assert (tmp_path / "tiny" / "models" / "models_info.json").is_file()
         ds = BopDataset(tmp_path, "tiny", "train_synth")
         assert len(ds.image_keys) == 4 and ds.models_info is not None
@@ -510,9 +508,7 @@ class TestPaste:
         for index in range(4):
             (inst,) = gen(index).instances
             np.testing.assert_allclose(inst.R @ inst.R.T, np.eye(3), atol=1e-9)
-            src = min(
-                (i for i in ds if i.obj_id == 1), key=lambda i: abs(np.linalg.norm(i.t) - np.linalg.norm(inst.t))
-            )
+            src = min((i for i in ds if i.obj_id == 1), key=lambda i: abs(np.linalg.norm(i.t) - np.linalg.norm(inst.t)))
             assert np.linalg.norm(inst.t) == pytest.approx(np.linalg.norm(src.t))
             moved += np.linalg.norm(inst.t - src.t) > 5
             # the warped real mask agrees with the model rendered in the new pose

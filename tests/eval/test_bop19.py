@@ -72,18 +72,28 @@ def lmo_perturbed(shared_data):
         R_e, t_e = inst.R, inst.t + shift
         rows.append(dict(scene_id=inst.scene_id, im_id=inst.im_id, obj_id=inst.obj_id, score=0.9, R=R_e, t=t_e))
         if rng.random() < 0.3:  # a worse guess of lower score: n_top = inst_count keeps only the first
-            rows.append(dict(scene_id=inst.scene_id, im_id=inst.im_id, obj_id=inst.obj_id, score=0.1,
-                             R=inst.R, t=inst.t))
+            rows.append(
+                dict(scene_id=inst.scene_id, im_id=inst.im_id, obj_id=inst.obj_id, score=0.1, R=inst.R, t=inst.t)
+            )
         # independent errors: every symmetry brute force, numpy, models_eval vertices
         X = obj.points
         est = X @ R_e.T + t_e
-        mssd = min(np.linalg.norm(est - ((X @ S[:3, :3].T + S[:3, 3]) @ inst.R.T + inst.t), axis=1).max()
-                   for S in obj.symmetries)
-        mspd = min(np.linalg.norm(_project(inst.K, est) - _project(inst.K, (X @ S[:3, :3].T + S[:3, 3]) @ inst.R.T
-                                                                   + inst.t), axis=1).max() for S in obj.symmetries)
+        mssd = min(
+            np.linalg.norm(est - ((X @ S[:3, :3].T + S[:3, 3]) @ inst.R.T + inst.t), axis=1).max()
+            for S in obj.symmetries
+        )
+        mspd = min(
+            np.linalg.norm(
+                _project(inst.K, est) - _project(inst.K, (X @ S[:3, :3].T + S[:3, 3]) @ inst.R.T + inst.t), axis=1
+            ).max()
+            for S in obj.symmetries
+        )
         gt = X @ inst.R.T + inst.t
-        add_s = (cKDTree(est).query(gt, k=1)[0].mean() if obj.symmetric  # the toolkit's ADI
-                 else np.linalg.norm(est - gt, axis=1).mean())
+        add_s = (
+            cKDTree(est).query(gt, k=1)[0].mean()
+            if obj.symmetric  # the toolkit's ADI
+            else np.linalg.norm(est - gt, axis=1).mean()
+        )
         proj = np.linalg.norm(_project(inst.K, est) - _project(inst.K, gt), axis=1).mean()
         if np.linalg.norm(shift) >= obj.diameter:
             mssd = add_s = np.inf
@@ -220,8 +230,11 @@ def test_vsd_against_a_ray_cast_reference():
     d_test = np.where(d_gt > 0, d_gt, 460.0)
     taus = [0.05, 0.1, 0.3]
     assert vsd(R_g, t_g, R_g, t_g, d_test, K, v, f, diameter, taus=taus).tolist() == [0.0, 0.0, 0.0]
-    for R_e, t_e in [(R_g, t_g + [0, 0, 8.0]), (Rotation.from_euler("z", 25, degrees=True).as_matrix() @ R_g, t_g),
-                     (R_g, t_g + [12.0, 4.0, 0.0])]:
+    for R_e, t_e in [
+        (R_g, t_g + [0, 0, 8.0]),
+        (Rotation.from_euler("z", 25, degrees=True).as_matrix() @ R_g, t_g),
+        (R_g, t_g + [12.0, 4.0, 0.0]),
+    ]:
         ours = vsd(R_e, t_e, R_g, t_g, d_test, K, v, f, diameter, taus=taus)
         ref = _ref_vsd(_ray_depth(mesh, R_e, t_e, K, h, w), d_gt, d_test, K, 15.0, taus, diameter)
         assert 0 < ref[0] <= 1
@@ -251,11 +264,21 @@ def depth_split(tmp_path_factory, small_demo):
             r = render(RenderObject(o.points.astype(np.float32), o.faces, R, t), K, 120, 160, outputs=("depth", "ids"))
             mask = r.ids == 0
             depth = np.where(mask, r.depth, 900.0)
-            w.add_image(0, k, np.zeros((120, 160, 3), np.uint8), K, [{"obj_id": 1, "cam_R_m2c": R, "cam_t_m2c": t}],
-                        gt_info=[gt_info_from_masks(mask, mask)], depth=depth, depth_scale=0.1)
+            w.add_image(
+                0,
+                k,
+                np.zeros((120, 160, 3), np.uint8),
+                K,
+                [{"obj_id": 1, "cam_R_m2c": R, "cam_t_m2c": t}],
+                gt_info=[gt_info_from_masks(mask, mask)],
+                depth=depth,
+                depth_scale=0.1,
+            )
             poses.append((R, t))
-    save_targets(dataset_dir / "test_targets_bop19.json",
-                 [{"scene_id": 0, "im_id": k, "obj_id": 1, "inst_count": 1} for k in range(3)])
+    save_targets(
+        dataset_dir / "test_targets_bop19.json",
+        [{"scene_id": 0, "im_id": k, "obj_id": 1, "inst_count": 1} for k in range(3)],
+    )
     return root, poses
 
 
@@ -296,7 +319,9 @@ def test_score_command_names_a_bad_line(shared_data, tmp_path, capsys):
     from pymeshpose.cli.main import main
 
     csv = tmp_path / "bad.csv"
-    csv.write_text("scene_id,im_id,obj_id,score,R,t,time\n2,3,1,0.5,1 0 0 0 1 0 0 0 1,0 0 900,-1\n2,3,1,0.5,1 0 0,0 0 900,-1\n")
+    csv.write_text(
+        "scene_id,im_id,obj_id,score,R,t,time\n2,3,1,0.5,1 0 0 0 1 0 0 0 1,0 0 900,-1\n2,3,1,0.5,1 0 0,0 0 900,-1\n"
+    )
     args = ["score", str(csv), "--bop-root", str(shared_data), "--dataset", "lmo", "--out", str(tmp_path / "o")]
     assert main(args) == 2
     assert "line 3" in capsys.readouterr().err

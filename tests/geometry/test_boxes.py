@@ -90,8 +90,18 @@ def one_image_split(tmp_path_factory, small_demo):
 
     root = tmp_path_factory.mktemp("boxes")
     small_demo(root, 160, 120)
-    synthesize(root, "demo", [1], root, 2, split="train_synth", workers=1, progress=False,
-               poses=PoseRanges(distance=(450.0, 600.0), inside=1.0), occlusion=Occlusion(objects=(0, 0), shapes=(0, 0)))
+    synthesize(
+        root,
+        "demo",
+        [1],
+        root,
+        2,
+        split="train_synth",
+        workers=1,
+        progress=False,
+        poses=PoseRanges(distance=(450.0, 600.0), inside=1.0),
+        occlusion=Occlusion(objects=(0, 0), shapes=(0, 0)),
+    )
     return root
 
 

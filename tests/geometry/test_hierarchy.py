@@ -267,9 +267,7 @@ class TestClosestPoints:
         closest, face, bary = closest_points_on_mesh(pts, mesh.vertices, mesh.faces)
         _, dist, _ = trimesh.proximity.closest_point(mesh, pts)
         np.testing.assert_allclose(np.linalg.norm(closest - pts, axis=1), dist, atol=1e-9)
-        np.testing.assert_allclose(
-            np.einsum("nk,nkd->nd", bary, mesh.vertices[mesh.faces[face]]), closest, atol=1e-12
-        )
+        np.testing.assert_allclose(np.einsum("nk,nkd->nd", bary, mesh.vertices[mesh.faces[face]]), closest, atol=1e-12)
         assert (bary >= 0).all()
         np.testing.assert_allclose(bary.sum(axis=1), 1.0)
 

@@ -10,10 +10,18 @@ K = torch.tensor([[572.4, 0.0, 325.3], [0.0, 573.6, 242.0], [0.0, 0.0, 1.0]], dt
 
 def _scene(b=5, seed=0):
     g = torch.Generator().manual_seed(seed)
-    points = torch.randn(300, 3, generator=g, dtype=torch.float64) * torch.tensor([50.0, 30.0, 20.0], dtype=torch.float64)
+    points = torch.randn(300, 3, generator=g, dtype=torch.float64) * torch.tensor(
+        [50.0, 30.0, 20.0], dtype=torch.float64
+    )
     R = random_rotations(b, generator=g, dtype=torch.float64)
-    t = torch.stack([torch.empty(b).uniform_(-150, 150, generator=g), torch.empty(b).uniform_(-100, 100, generator=g),
-                     torch.empty(b).uniform_(400, 1500, generator=g)], 1).double()
+    t = torch.stack(
+        [
+            torch.empty(b).uniform_(-150, 150, generator=g),
+            torch.empty(b).uniform_(-100, 100, generator=g),
+            torch.empty(b).uniform_(400, 1500, generator=g),
+        ],
+        1,
+    ).double()
     return points, R, t
 
 
@@ -34,19 +42,18 @@ def test_mask_box_diagonal_matches_numpy():
     assert torch.equal(mask_box_diagonal(torch.from_numpy(masks)[:, None]), got)
 
 
-
 def _speckled_masks(rng, b, h, w):
     """An object blob (sometimes cut in two), plus a few small specks, as probabilities."""
     masks = np.zeros((b, h, w))
     for k in range(b):
         i0, j0 = rng.integers(2, h // 3), rng.integers(2, w // 3)
-        masks[k, i0:i0 + rng.integers(6, h // 2), j0:j0 + rng.integers(6, w // 2)] = rng.uniform(0.6, 1.0)
+        masks[k, i0 : i0 + rng.integers(6, h // 2), j0 : j0 + rng.integers(6, w // 2)] = rng.uniform(0.6, 1.0)
         if rng.random() < 0.4:  # an occluder's stripe through the object
             c = j0 + 3
-            masks[k, :, c:c + 2] = 0.0
+            masks[k, :, c : c + 2] = 0.0
         for _ in range(rng.integers(0, 5)):
             i, j = rng.integers(0, h - 2), rng.integers(0, w - 2)
-            masks[k, i:i + rng.integers(1, 3), j:j + rng.integers(1, 3)] = 0.9
+            masks[k, i : i + rng.integers(1, 3), j : j + rng.integers(1, 3)] = 0.9
     return masks
 
 
@@ -96,8 +103,15 @@ def test_projected_box_diagonal_matches_numpy():
 def test_recovers_the_pose_from_exact_cues(reference_distance):
     points, R, t = _scene()
     uv = project(torch.zeros(1, 3, dtype=torch.float64), K, R, t)[:, 0]
-    R2, t2 = lift_from_mask_box(ego_to_allo(R, t), uv, projected_box_diagonal(points, R, t, K), K, points,
-                                reference_distance=reference_distance, iterations=6)
+    R2, t2 = lift_from_mask_box(
+        ego_to_allo(R, t),
+        uv,
+        projected_box_diagonal(points, R, t, K),
+        K,
+        points,
+        reference_distance=reference_distance,
+        iterations=6,
+    )
     torch.testing.assert_close(R2, R, atol=1e-9, rtol=0)
     torch.testing.assert_close(t2, t, atol=0.05, rtol=0)
 
@@ -121,8 +135,9 @@ def test_scaled_box_scales_the_distance():
     box = projected_box_diagonal(points, R, t, K)
     _, t_far = lift_from_mask_box(ego_to_allo(R, t), uv, box, K, points)
     _, t_near = lift_from_mask_box(ego_to_allo(R, t), uv, 2 * box, K, points)
-    torch.testing.assert_close(t_near.norm(dim=1) / t_far.norm(dim=1), torch.full((5,), 0.5, dtype=torch.float64),
-                               atol=1e-3, rtol=0)
+    torch.testing.assert_close(
+        t_near.norm(dim=1) / t_far.norm(dim=1), torch.full((5,), 0.5, dtype=torch.float64), atol=1e-3, rtol=0
+    )
 
 
 def test_gradcheck():

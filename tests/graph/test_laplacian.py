@@ -6,7 +6,7 @@ import torch
 import trimesh
 
 from pymeshpose import _core
-from pymeshpose.graph import adjacency, largest_eigenvalue, laplacian, mesh_edges, scaled_laplacian
+from pymeshpose.graph import adjacency, laplacian, largest_eigenvalue, mesh_edges, scaled_laplacian
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +84,7 @@ class TestAdjacency:
         np.testing.assert_array_equal(w.to_dense().double().numpy(), ref)
         cols = w.col_indices().numpy()
         for i in range(nv):  # sorted columns in every row
-            row = cols[w.crow_indices()[i]:w.crow_indices()[i + 1]]
+            row = cols[w.crow_indices()[i] : w.crow_indices()[i + 1]]
             assert (np.diff(row) > 0).all()
         # L = I - D^-1/2 W D^-1/2
         d = ref.sum(1)
@@ -170,9 +170,13 @@ class TestLargestEigenvalue:
         assert largest_eigenvalue(lap.double().to_sparse_csr()) == pytest.approx(2.0, abs=1e-12)
 
     def test_bad_input(self):
-        with pytest.raises(TypeError, match=r"lap: expected layout torch.sparse_csr \(or sparse_coo\), got torch.strided"):
+        with pytest.raises(
+            TypeError, match=r"lap: expected layout torch.sparse_csr \(or sparse_coo\), got torch.strided"
+        ):
             largest_eigenvalue(torch.eye(3))
-        with pytest.raises(ValueError, match=r"lap: expected a square matrix of shape \(V, V\) with V >= 1, got \(2, 3\)"):
+        with pytest.raises(
+            ValueError, match=r"lap: expected a square matrix of shape \(V, V\) with V >= 1, got \(2, 3\)"
+        ):
             largest_eigenvalue(torch.ones(2, 3).to_sparse_csr())
         with pytest.raises(ValueError, match=r"tol: expected a finite number > 0, got 0"):
             largest_eigenvalue(torch.eye(3).to_sparse_csr(), tol=0)
@@ -232,12 +236,17 @@ class TestScaledLaplacian:
         with pytest.raises(error, match=match):
             scaled_laplacian(faces, nv, lambda_max=lambda_max)
 
-    @pytest.mark.parametrize("dtype, tiny, smallest_ok", [(torch.float32, 1e-39, 1e-38), (torch.float64, 1e-308, 1e-307)])
+    @pytest.mark.parametrize(
+        "dtype, tiny, smallest_ok", [(torch.float32, 1e-39, 1e-38), (torch.float64, 1e-308, 1e-307)]
+    )
     def test_lambda_max_whose_scale_overflows_the_dtype(self, sphere, dtype, tiny, smallest_ok):
         # 2 / lambda_max beyond the dtype's range would fill L~ with inf
         faces, nv = sphere
-        with pytest.raises(ValueError, match=r"lambda_max: expected a number for which 2 / lambda_max is finite in "
-                                             + str(dtype).replace("torch.", "")):
+        with pytest.raises(
+            ValueError,
+            match=r"lambda_max: expected a number for which 2 / lambda_max is finite in "
+            + str(dtype).replace("torch.", ""),
+        ):
             scaled_laplacian(faces, nv, lambda_max=tiny, dtype=dtype)
         assert torch.isfinite(scaled_laplacian(faces, nv, lambda_max=smallest_ok, dtype=dtype).values()).all()
 
@@ -258,8 +267,9 @@ class TestCoreEntryPoints:
 
     def test_laplacian_csr_no_float_cast(self):
         with pytest.raises(TypeError):
-            _core.laplacian_csr(np.array([[0, 1]]), 2, 1.0, 0.0, np.empty(3, np.int64), np.empty(4, np.int64),
-                                np.empty(4, np.float16))
+            _core.laplacian_csr(
+                np.array([[0, 1]]), 2, 1.0, 0.0, np.empty(3, np.int64), np.empty(4, np.int64), np.empty(4, np.float16)
+            )
 
     @pytest.mark.parametrize(
         "indptr, indices, match",

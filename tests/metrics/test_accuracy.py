@@ -95,8 +95,16 @@ def test_auc_other_threshold_and_monotonicity():
         (lambda: recall(np.ones(2), -1.0), ValueError, "threshold: expected values >= 0"),
         (lambda: recall(np.ones(2), np.ones((2, 2))), ValueError, r"threshold: expected a number or shape \(T,\)"),
         (lambda: recall_at_diameter(np.ones(2), 0.0), ValueError, "diameter: expected finite values > 0"),
-        (lambda: recall_at_diameter(np.ones(2), np.ones(3)), ValueError, r"diameter: expected a number or shape \(2,\)"),
-        (lambda: recall_at_diameter(np.ones(2), 10.0, fraction=0), ValueError, "fraction: expected a number > 0, got 0"),
+        (
+            lambda: recall_at_diameter(np.ones(2), np.ones(3)),
+            ValueError,
+            r"diameter: expected a number or shape \(2,\)",
+        ),
+        (
+            lambda: recall_at_diameter(np.ones(2), 10.0, fraction=0),
+            ValueError,
+            "fraction: expected a number > 0, got 0",
+        ),
         (lambda: auc(np.ones(2), max_threshold=0.0), ValueError, "max_threshold: expected a finite number > 0"),
         (lambda: auc(np.ones(2), max_threshold=np.inf), ValueError, "max_threshold: expected a finite number > 0"),
         (lambda: auc(np.array([np.nan])), ValueError, "errors: expected no NaN"),

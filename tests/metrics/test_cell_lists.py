@@ -33,7 +33,9 @@ def poses(rng, count, angle_deg=15.0, shift=10.0, lost=0.1, far=0.0):
     """Estimates within angle_deg and ~shift mm of the truth, a fraction `lost` arbitrary, and a
     fraction `far` a metre off (their queries fall outside the grid)."""
     R_gt = Rotation.random(count, random_state=rng.integers(1 << 31)).as_matrix()
-    t_gt = np.column_stack([rng.uniform(-150, 150, count), rng.uniform(-100, 100, count), rng.uniform(500, 1500, count)])
+    t_gt = np.column_stack(
+        [rng.uniform(-150, 150, count), rng.uniform(-100, 100, count), rng.uniform(500, 1500, count)]
+    )
     axis = rng.normal(size=(count, 3))
     axis /= np.linalg.norm(axis, axis=1, keepdims=True)
     delta = Rotation.from_rotvec(axis * np.radians(rng.uniform(0, angle_deg, (count, 1))))
@@ -53,8 +55,9 @@ def rng():
 def _surface(shared_data, n, seed=0):
     import trimesh
 
-    points, _ = trimesh.sample.sample_surface(trimesh.load(shared_data / "lmo" / "models_eval" / "obj_000001.ply"), n,
-                                              seed=seed)
+    points, _ = trimesh.sample.sample_surface(
+        trimesh.load(shared_data / "lmo" / "models_eval" / "obj_000001.ply"), n, seed=seed
+    )
     return np.ascontiguousarray(points)
 
 
@@ -69,8 +72,9 @@ def _models(rng):
         "line": np.column_stack([np.linspace(-60, 60, 400), np.zeros(400), np.zeros(400)]),
         "duplicates": np.repeat(rng.normal(scale=20.0, size=(300, 3)), 4, axis=0),
         # Two tight clusters a kilometre apart: the cell budget, not the spacing, sets the cell size.
-        "far clusters": np.concatenate([rng.normal(scale=5.0, size=(600, 3)),
-                                        rng.normal(scale=5.0, size=(600, 3)) + [1e6, 0, 0]]),
+        "far clusters": np.concatenate(
+            [rng.normal(scale=5.0, size=(600, 3)), rng.normal(scale=5.0, size=(600, 3)) + [1e6, 0, 0]]
+        ),
         "off the origin": rng.normal(scale=25.0, size=(1500, 3)) + [3e4, -2e4, 5e4],
     }
 
@@ -127,8 +131,9 @@ def test_one_pose_builds_few_lists_and_repeats_build_the_rest(shared_data, rng):
         again = adi(index, R_gt, t_gt, R_est, t_est)
     assert once < 50 and index._cells.built > 20 * max(once, 1)
     np.testing.assert_allclose(again, first, rtol=1e-14)
-    np.testing.assert_allclose(first, reference_adi(points, *(p[None] for p in (R_gt, t_gt, R_est, t_est)))[0],
-                               rtol=1e-12)
+    np.testing.assert_allclose(
+        first, reference_adi(points, *(p[None] for p in (R_gt, t_gt, R_est, t_est)))[0], rtol=1e-12
+    )
 
 
 def test_concurrent_evaluations_on_one_index(shared_data, rng):

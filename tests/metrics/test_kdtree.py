@@ -42,8 +42,12 @@ def test_random_points_match_brute_force(rng, dtype, rtol):
 
 def test_clustered_points_match_brute_force(rng):
     centres = rng.uniform(-100, 100, size=(6, 3))
-    points = np.concatenate([c + rng.normal(scale=s, size=(700, 3)) for c, s in zip(centres, [1e-3, 0.1, 1, 5, 1e-6, 20])])
-    queries = np.concatenate([centres + rng.normal(scale=2, size=(6, 3)) for _ in range(50)] + [rng.uniform(-300, 300, (100, 3))])
+    points = np.concatenate(
+        [c + rng.normal(scale=s, size=(700, 3)) for c, s in zip(centres, [1e-3, 0.1, 1, 5, 1e-6, 20])]
+    )
+    queries = np.concatenate(
+        [centres + rng.normal(scale=2, size=(6, 3)) for _ in range(50)] + [rng.uniform(-300, 300, (100, 3))]
+    )
     check_exact(ModelIndex(points), points, queries, 1e-13)
 
 

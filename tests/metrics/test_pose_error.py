@@ -200,7 +200,9 @@ def test_array_points_use_a_content_keyed_index(rng, model):
     first = adi(model, *poses)
     np.testing.assert_array_equal(adi(model.copy(), *poses), first)
     moved = model + 5.0  # a different model must not hit the cached tree
-    np.testing.assert_allclose(adi(moved, *poses), [ref_adi_brute(moved, *(p[i] for p in poses)) for i in range(3)], rtol=1e-12)
+    np.testing.assert_allclose(
+        adi(moved, *poses), [ref_adi_brute(moved, *(p[i] for p in poses)) for i in range(3)], rtol=1e-12
+    )
 
 
 def test_single_point_model(rng):
@@ -248,7 +250,9 @@ def test_proj2d_projects_points_behind_the_camera_as_the_toolkit(rng, model):
 
 def test_rotation_and_translation_errors(rng):
     R_gt, t_gt, R_est, t_est = random_poses(rng, 20, angle=2.0)
-    ref = [np.degrees(np.arccos(np.clip((np.trace(R_est[i] @ np.linalg.inv(R_gt[i])) - 1) / 2, -1, 1))) for i in range(20)]
+    ref = [
+        np.degrees(np.arccos(np.clip((np.trace(R_est[i] @ np.linalg.inv(R_gt[i])) - 1) / 2, -1, 1))) for i in range(20)
+    ]
     np.testing.assert_allclose(rotation_error_deg(R_gt, R_est), ref, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(translation_error_mm(t_gt, t_est), np.linalg.norm(t_est - t_gt, axis=1), rtol=1e-15)
     tiny = Rotation.from_rotvec([1e-9, 0, 0]).as_matrix()
@@ -263,14 +267,46 @@ def test_rotation_and_translation_errors(rng):
 @pytest.mark.parametrize(
     "mutate, error, match",
     [
-        (lambda a: {**a, "R_gt": np.zeros((3, 4))}, ValueError, r"R_gt: expected shape \(3, 3\) or \(P, 3, 3\), got \(3, 4\)"),
-        (lambda a: {**a, "R_est": np.zeros((4, 3, 3, 1))}, ValueError, r"R_est: expected shape \(3, 3\) or \(P, 3, 3\), got \(4, 3, 3, 1\)"),
-        (lambda a: {**a, "t_gt": np.zeros((4, 2))}, ValueError, r"t_gt: expected shape \(3,\), \(3, 1\), \(P, 3\) or \(P, 3, 1\), got \(4, 2\)"),
-        (lambda a: {**a, "t_est": np.zeros((3, 3))}, ValueError, r"t_est: expected P = 4 poses \(that of R_gt\), got 3"),
-        (lambda a: {**a, "R_est": a["R_est"].astype(np.float32)}, TypeError, r"R_est: expected dtype float64 \(that of points\), got float32"),
-        (lambda a: {**a, "t_gt": a["t_gt"].astype(np.int64)}, TypeError, "t_gt: expected dtype float32 or float64, got int64"),
-        (lambda a: {**a, "t_gt": [0.0, 0.0, 1.0]}, TypeError, "t_gt: expected a numpy array or a torch.Tensor, got list"),
-        (lambda a: {**a, "t_gt": np.where(np.arange(12).reshape(4, 3) == 5, np.nan, a["t_gt"])}, ValueError, "t_gt: expected finite values"),
+        (
+            lambda a: {**a, "R_gt": np.zeros((3, 4))},
+            ValueError,
+            r"R_gt: expected shape \(3, 3\) or \(P, 3, 3\), got \(3, 4\)",
+        ),
+        (
+            lambda a: {**a, "R_est": np.zeros((4, 3, 3, 1))},
+            ValueError,
+            r"R_est: expected shape \(3, 3\) or \(P, 3, 3\), got \(4, 3, 3, 1\)",
+        ),
+        (
+            lambda a: {**a, "t_gt": np.zeros((4, 2))},
+            ValueError,
+            r"t_gt: expected shape \(3,\), \(3, 1\), \(P, 3\) or \(P, 3, 1\), got \(4, 2\)",
+        ),
+        (
+            lambda a: {**a, "t_est": np.zeros((3, 3))},
+            ValueError,
+            r"t_est: expected P = 4 poses \(that of R_gt\), got 3",
+        ),
+        (
+            lambda a: {**a, "R_est": a["R_est"].astype(np.float32)},
+            TypeError,
+            r"R_est: expected dtype float64 \(that of points\), got float32",
+        ),
+        (
+            lambda a: {**a, "t_gt": a["t_gt"].astype(np.int64)},
+            TypeError,
+            "t_gt: expected dtype float32 or float64, got int64",
+        ),
+        (
+            lambda a: {**a, "t_gt": [0.0, 0.0, 1.0]},
+            TypeError,
+            "t_gt: expected a numpy array or a torch.Tensor, got list",
+        ),
+        (
+            lambda a: {**a, "t_gt": np.where(np.arange(12).reshape(4, 3) == 5, np.nan, a["t_gt"])},
+            ValueError,
+            "t_gt: expected finite values",
+        ),
         (lambda a: {**a, "R_gt": np.full((3, 3), np.inf)}, ValueError, "R_gt: expected finite values"),
         (lambda a: {**a, "points": np.zeros((0, 3))}, ValueError, r"points: expected at least one point"),
         (lambda a: {**a, "points": np.zeros((10, 4))}, ValueError, r"points: expected shape \(N, 3\), got \(10, 4\)"),
@@ -291,7 +327,9 @@ def test_bad_input(rng, model, mutate, error, match, fn):
 def test_adi_rejects_a_non_rotation_estimate(rng, model):
     R_gt, t_gt, R_est, t_est = random_poses(rng, 3)
     R_est[2] *= 1.01
-    with pytest.raises(ValueError, match=r"R_est: expected rotation matrices \(max \|R\^T R - I\| <= 0.0001\), got 0.0201 for pose 2"):
+    with pytest.raises(
+        ValueError, match=r"R_est: expected rotation matrices \(max \|R\^T R - I\| <= 0.0001\), got 0.0201 for pose 2"
+    ):
         adi(model, R_gt, t_gt, R_est, t_est)
 
 
@@ -304,7 +342,10 @@ def test_adi_index_dtype_must_match(rng, model):
 @pytest.mark.parametrize(
     "bad_K, match",
     [
-        (np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 2]]), r"K: expected last row \(0, 0, 1\), got \(0.0, 0.0, 2.0\) for pose 0"),
+        (
+            np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 2]]),
+            r"K: expected last row \(0, 0, 1\), got \(0.0, 0.0, 2.0\) for pose 0",
+        ),
         (np.array([[0.0, 0, 320], [0, 500, 240], [0, 0, 1]]), "K: expected a non-singular matrix"),
         (np.zeros((2, 3, 3)), r"K: expected P = 4 poses \(that of R_gt\), got 2"),
         (np.eye(4), r"K: expected shape \(3, 3\) or \(P, 3, 3\), got \(4, 4\)"),
@@ -349,13 +390,14 @@ def _syms_R_t(syms):
 def ref_mssd(pts, R_gt, t_gt, R_est, t_est, syms):
     # the toolkit's loop: the symmetry on the GT side, max over points, min over symmetries
     est = transform(pts, R_est, t_est)
-    return min(np.linalg.norm(est - transform(pts, R_gt @ Rs, R_gt @ ts + t_gt), axis=1).max()
-               for Rs, ts in _syms_R_t(syms))
+    return min(
+        np.linalg.norm(est - transform(pts, R_gt @ Rs, R_gt @ ts + t_gt), axis=1).max() for Rs, ts in _syms_R_t(syms)
+    )
 
 
 def ref_mspd(pts, K, R_gt, t_gt, R_est, t_est, syms):
     def project(R, t):
-        x = (K @ transform(pts, R, t).T)
+        x = K @ transform(pts, R, t).T
         return (x[:2] / x[2]).T
 
     est = project(R_est, t_est)

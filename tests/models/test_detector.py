@@ -42,8 +42,15 @@ def test_targets_peaks_and_round_trip():
     assert t["heatmap"][1, cell[1], cell[0]] == 1  # obj 5 is channel 1
     assert t["heatmap"][2].max() == 0  # no obj 8
     # decode(encode(boxes)) returns the boxes (up to float rounding)
-    dets = decode_detections(_logit(t["heatmap"])[None], t["size"][None], t["offset"][None],
-                             torch.tensor(IDS), stride, k=10, score_threshold=0.5)
+    dets = decode_detections(
+        _logit(t["heatmap"])[None],
+        t["size"][None],
+        t["offset"][None],
+        torch.tensor(IDS),
+        stride,
+        k=10,
+        score_threshold=0.5,
+    )
     assert isinstance(dets[0], Detections) and dets[0].boxes.shape == (3, 4)
     order = [int(torch.argmin((dets[0].boxes - b).abs().sum(1))) for b in boxes]
     torch.testing.assert_close(dets[0].boxes[order], boxes, atol=1e-3, rtol=0)
@@ -55,8 +62,14 @@ def test_round_trip_anisotropic_stride():
     boxes = torch.tensor([[123.4, 56.7, 201.2, 143.9]])
     for stride, size in (((20.0, 20.0), (24, 32)), ((16.0, 24.0), (20, 40))):
         t = detector_targets(boxes, torch.tensor([8]), IDS, size, stride)
-        d = decode_detections(_logit(t["heatmap"])[None], t["size"][None], t["offset"][None], torch.tensor(IDS),
-                              stride, image_size=(640, 480))[0]
+        d = decode_detections(
+            _logit(t["heatmap"])[None],
+            t["size"][None],
+            t["offset"][None],
+            torch.tensor(IDS),
+            stride,
+            image_size=(640, 480),
+        )[0]
         assert d.obj_ids.tolist() == [8]
         torch.testing.assert_close(d.boxes, boxes, atol=1e-3, rtol=0)
 
@@ -145,7 +158,7 @@ def test_training_lowers_loss_and_reaches_every_parameter():
     targets = {k: torch.stack([p[k] for p in per]) for k in per[0]}
     opt = torch.optim.Adam(det.parameters(), lr=3e-3)
     first = None
-    for it in range(40):
+    for _ in range(40):
         loss = detector_loss(det(images), targets)
         if first is None:
             first = {k: v.item() for k, v in loss.items()}

@@ -61,7 +61,8 @@ def test_targets_scales():
     assert t["heatmaps"][0][0, 0, 19, 31] == 1
     u1 = (31.0 + 0.5) / 4 - 0.5  # 7.375 at scale 2, one pixel right: exp(-(1 - 0.375)^2 / (2 * 1.25^2))
     assert t["heatmaps"][2][0, 0, 4, 8].item() == pytest.approx(
-        math.exp(-((8 - u1) ** 2 + (4 - ((19 + 0.5) / 4 - 0.5)) ** 2) / (2 * 1.25**2)), rel=1e-5)
+        math.exp(-((8 - u1) ** 2 + (4 - ((19 + 0.5) / 4 - 0.5)) ** 2) / (2 * 1.25**2)), rel=1e-5
+    )
     single = localizer_targets(mask[0].float(), uv[0], scales=2, sigma=3.0)
     assert len(single["masks"]) == 2 and single["masks"][1].shape == (1, 32, 32)
 
@@ -146,7 +147,7 @@ def test_decode_centroid_cpu_kernel_equals_the_torch_path(dtype):
 
     g = torch.Generator().manual_seed(3)
     uv = torch.rand(12, 2, generator=g, dtype=torch.float64) * 40 - 2  # some peaks near or past the border
-    h = (gaussian_heatmap(uv, (36, 40), 4.0) + 0.02 * torch.randn(12, 1, 36, 40, generator=g, dtype=torch.float64))
+    h = gaussian_heatmap(uv, (36, 40), 4.0) + 0.02 * torch.randn(12, 1, 36, 40, generator=g, dtype=torch.float64)
     h = h.to(dtype)
     h[0] = torch.randn(1, 36, 40, generator=g).to(dtype)  # noise: the fit may fail and fall back
     h[1] = 0.0  # no usable pixel

@@ -33,11 +33,13 @@ def axis_angle(axis, angle, dtype=torch.float64):
 def exp_so3(w):
     # differentiable Rodrigues for a (3,) tensor, via matrix_exp of the skew matrix
     zero = torch.zeros((), dtype=w.dtype)
-    k = torch.stack([
-        torch.stack([zero, -w[2], w[1]]),
-        torch.stack([w[2], zero, -w[0]]),
-        torch.stack([-w[1], w[0], zero]),
-    ])
+    k = torch.stack(
+        [
+            torch.stack([zero, -w[2], w[1]]),
+            torch.stack([w[2], zero, -w[0]]),
+            torch.stack([-w[1], w[0], zero]),
+        ]
+    )
     return torch.linalg.matrix_exp(k)
 
 
@@ -247,15 +249,19 @@ class TestSymmetry:
         mesh.requires_grad_(True)
         R_pred = R_pred.clone().requires_grad_(True)
         zeros = [torch.zeros(2, 1, 4, 4, dtype=torch.float64)]
-        out = loss({"masks": zeros, "heatmaps": zeros, "mesh": mesh, "R_a": R_pred},
-                   {"masks": zeros, "heatmaps": zeros, "R_a": R_gt})
+        out = loss(
+            {"masks": zeros, "heatmaps": zeros, "mesh": mesh, "R_a": R_pred},
+            {"masks": zeros, "heatmaps": zeros, "R_a": R_gt},
+        )
         assert out["symmetry"].tolist() == [2, 0]
         assert out["L_a"].item() == pytest.approx(0.0, abs=1e-6)
         assert out["L_v"].item() < 1e-3
         # without symmetries the same prediction is a half-turn away for sample 0: L_a = mean(pi/2, 0)
         plain = MeshPoseLoss(can, edges, diameter=2.0)
-        out2 = plain({"masks": zeros, "heatmaps": zeros, "mesh": mesh, "R_a": R_pred},
-                     {"masks": zeros, "heatmaps": zeros, "R_a": R_gt})
+        out2 = plain(
+            {"masks": zeros, "heatmaps": zeros, "mesh": mesh, "R_a": R_pred},
+            {"masks": zeros, "heatmaps": zeros, "R_a": R_gt},
+        )
         assert out2["L_a"].item() == pytest.approx(math.pi / 4, abs=1e-3)
         # the gradient flows to the chosen ground truth: at the symmetric GT (noise only) it is the noise
         out["L_v"].backward()
@@ -272,16 +278,34 @@ class TestMeshPoseLoss:
         R_pred = torch.stack([axis_angle([1.0, 0, 0], 0.5), axis_angle([0, 0, 1.0], 1.3)]).to(dtype)
         mesh = can @ R_pred.mT + torch.randn(2, 4, 3, generator=g).to(dtype)
         shapes = [(2, 1, 8, 8), (2, 1, 4, 4), (2, 1, 2, 2)]
-        out = {"masks": [torch.randn(s, generator=g).to(dtype) for s in shapes],
-               "heatmaps": [torch.randn(s, generator=g).to(dtype) for s in shapes], "mesh": mesh, "R_a": R_pred}
-        tgt = {"masks": [torch.rand(s, generator=g).to(dtype) for s in shapes],
-               "heatmaps": [torch.rand(s, generator=g).to(dtype) for s in shapes], "R_a": R_gt}
+        out = {
+            "masks": [torch.randn(s, generator=g).to(dtype) for s in shapes],
+            "heatmaps": [torch.randn(s, generator=g).to(dtype) for s in shapes],
+            "mesh": mesh,
+            "R_a": R_pred,
+        }
+        tgt = {
+            "masks": [torch.rand(s, generator=g).to(dtype) for s in shapes],
+            "heatmaps": [torch.rand(s, generator=g).to(dtype) for s in shapes],
+            "R_a": R_gt,
+        }
         return can, out, tgt
 
     def test_combination(self):
         can, out, tgt = self._inputs()
-        loss = MeshPoseLoss(can, EDGES, 14.0, lambda_s=0.5, lambda_g=2.0, lambda_p=3.0, lambda_v=1.5, lambda_e=0.1,
-                            lambda_l=0.7, lambda_m=2.0, lambda_c=0.25)
+        loss = MeshPoseLoss(
+            can,
+            EDGES,
+            14.0,
+            lambda_s=0.5,
+            lambda_g=2.0,
+            lambda_p=3.0,
+            lambda_v=1.5,
+            lambda_e=0.1,
+            lambda_l=0.7,
+            lambda_m=2.0,
+            lambda_c=0.25,
+        )
         res = loss(out, tgt)
         gt = can @ tgt["R_a"].mT
         l_v = vertex_loss(out["mesh"], gt, 14.0)
@@ -299,8 +323,16 @@ class TestMeshPoseLoss:
     def test_paper_defaults(self):
         can = self._inputs()[0]
         w = MeshPoseLoss(can, EDGES, 14.0).weights
-        assert w == {"lambda_s": 1.0, "lambda_g": 1.0, "lambda_p": 5.0, "lambda_v": 1.0, "lambda_e": 1.0,
-                     "lambda_l": 1.0, "lambda_m": 1.0, "lambda_c": 1.0}
+        assert w == {
+            "lambda_s": 1.0,
+            "lambda_g": 1.0,
+            "lambda_p": 5.0,
+            "lambda_v": 1.0,
+            "lambda_e": 1.0,
+            "lambda_l": 1.0,
+            "lambda_m": 1.0,
+            "lambda_c": 1.0,
+        }
 
     def test_bad_input(self):
         can, out, tgt = self._inputs()

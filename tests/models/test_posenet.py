@@ -18,13 +18,21 @@ ROI = 64
 def hierarchy():
     mesh = trimesh.creation.icosphere(subdivisions=3, radius=40.0)
     # an ellipsoid with distinct axes, so that its rotation is well defined
-    return build_mesh_hierarchy(mesh.vertices * [1.5, 1.0, 0.6], mesh.faces, num_vertices=160, num_levels=3,
-                                use_cache=False)
+    return build_mesh_hierarchy(
+        mesh.vertices * [1.5, 1.0, 0.6], mesh.faces, num_vertices=160, num_levels=3, use_cache=False
+    )
 
 
 def _net(h):
-    return MeshPoseNet.from_hierarchy(h, diameter=120.0, roi_size=ROI, localizer_widths=(8, 8, 16, 16, 32),
-                                      encoder_widths=(8, 16, 32, 32), latent=32, hidden=(16, 16, 16))
+    return MeshPoseNet.from_hierarchy(
+        h,
+        diameter=120.0,
+        roi_size=ROI,
+        localizer_widths=(8, 8, 16, 16, 32),
+        encoder_widths=(8, 16, 32, 32),
+        latent=32,
+        hidden=(16, 16, 16),
+    )
 
 
 def _batch(b=2, seed=0):
@@ -34,7 +42,7 @@ def _batch(b=2, seed=0):
     uv = torch.zeros(b, 2)
     for i in range(b):
         r0, c0 = 8 + 12 * i, 10 + 9 * i
-        mask[i, 0, r0:r0 + 30, c0:c0 + 26] = 1
+        mask[i, 0, r0 : r0 + 30, c0 : c0 + 26] = 1
         uv[i] = torch.tensor([c0 + 12.5, r0 + 14.5])
         images[i] += 0.5 * mask[i] * torch.rand(3, 1, 1, generator=g)
     return images, localizer_targets(mask, uv)
@@ -135,8 +143,15 @@ def test_real_symmetric_model(shared_data):
 
     model = ObjectModel.from_bop(shared_data / "lmo" / "models", 10)  # eggbox: a discrete symmetry
     h = model.mesh_hierarchy(num_vertices=200, num_levels=2, use_cache=False)
-    net = MeshPoseNet.from_hierarchy(h, diameter=model.diameter, roi_size=ROI, localizer_widths=(8, 8, 16, 16, 32),
-                                     encoder_widths=(8, 16, 32, 32), latent=32, hidden=(16, 16))
+    net = MeshPoseNet.from_hierarchy(
+        h,
+        diameter=model.diameter,
+        roi_size=ROI,
+        localizer_widths=(8, 8, 16, 16, 32),
+        encoder_widths=(8, 16, 32, 32),
+        latent=32,
+        hidden=(16, 16),
+    )
     images, t = _batch()
     out = net(images)
     sym = torch.from_numpy(model.symmetries.copy()).float()

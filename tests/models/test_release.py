@@ -54,10 +54,17 @@ def checkpoint(dataset, tmp_path_factory, fresh_checkpoint) -> Path:
             t.copy_(0.1 * torch.randn_like(t))
         elif name.endswith("running_var"):
             t.copy_(0.5 + torch.rand_like(t))
-    moments = {i: {"step": torch.tensor(10.0), "exp_avg": torch.randn_like(t), "exp_avg_sq": torch.rand_like(t)}
-               for i, t in enumerate(v for v in state["model"].values() if v.is_floating_point())}
-    state.update(optimizer={"state": moments, "param_groups": [{"lr": 1e-3, "params": list(moments)}]},
-                 rng=[rng_state()], history=[{"epoch": 1, "loss": 1.0}], best={"epoch": 1}, epoch=1)
+    moments = {
+        i: {"step": torch.tensor(10.0), "exp_avg": torch.randn_like(t), "exp_avg_sq": torch.rand_like(t)}
+        for i, t in enumerate(v for v in state["model"].values() if v.is_floating_point())
+    }
+    state.update(
+        optimizer={"state": moments, "param_groups": [{"lr": 1e-3, "params": list(moments)}]},
+        rng=[rng_state()],
+        history=[{"epoch": 1, "loss": 1.0}],
+        best={"epoch": 1},
+        epoch=1,
+    )
     state.pop("format_version")
     save_checkpoint(path, state)
     return path
@@ -95,19 +102,32 @@ def _detector_file(path: Path, seed: int = 0) -> Path:
         if isinstance(m, torch.nn.BatchNorm2d):
             m.running_mean.normal_(0.0, 0.1)
             m.running_var.uniform_(0.5, 1.5)
-    torch.save({"detector": {"object_ids": [1], "input_size": [64, 48], "state_dict": det.state_dict(),
-                             "epoch": 3}}, path)
+    torch.save(
+        {"detector": {"object_ids": [1], "input_size": [64, 48], "state_dict": det.state_dict(), "epoch": 3}}, path
+    )
     return path
 
 
 def _write_double_ply(path: Path, model: ObjectModel) -> None:
     """An ASCII PLY with float64 coordinates and vertex colours (trimesh writes float32 ones)."""
-    header = ["ply", "format ascii 1.0", f"element vertex {model.num_vertices}", "property double x",
-              "property double y", "property double z", "property uchar red", "property uchar green",
-              "property uchar blue", f"element face {model.num_faces}", "property list uchar int vertex_indices",
-              "end_header"]
-    rows = [" ".join([*(repr(float(x)) for x in v), *(str(int(c)) for c in col)])
-            for v, col in zip(model.vertices, model.colors)]
+    header = [
+        "ply",
+        "format ascii 1.0",
+        f"element vertex {model.num_vertices}",
+        "property double x",
+        "property double y",
+        "property double z",
+        "property uchar red",
+        "property uchar green",
+        "property uchar blue",
+        f"element face {model.num_faces}",
+        "property list uchar int vertex_indices",
+        "end_header",
+    ]
+    rows = [
+        " ".join([*(repr(float(x)) for x in v), *(str(int(c)) for c in col)])
+        for v, col in zip(model.vertices, model.colors)
+    ]
     rows += ["3 " + " ".join(str(int(i)) for i in f) for f in model.faces]
     path.write_text("\n".join(header + rows) + "\n")
 
@@ -134,8 +154,18 @@ class TestPoseRelease:
 
     def test_holds_no_training_state_and_is_smaller(self, checkpoint, releases):
         state = torch.load(releases[True], weights_only=True)
-        assert set(state) == {"format", "release_version", "kind", "precision", "obj_id", "fingerprint", "config",
-                              "model", "hierarchy", "object"}
+        assert set(state) == {
+            "format",
+            "release_version",
+            "kind",
+            "precision",
+            "obj_id",
+            "fingerprint",
+            "config",
+            "model",
+            "hierarchy",
+            "object",
+        }
         assert state["format"] == RELEASE_FORMAT and state["kind"] == "pose" and state["precision"] == "float16"
         assert state["object"]["mesh_included"] is True
         trained = torch.load(checkpoint, weights_only=True)
@@ -152,7 +182,8 @@ class TestPoseRelease:
         assert releases[True].stat().st_size < 0.5 * checkpoint.stat().st_size
         assert releases[True].stat().st_size < releases[False].stat().st_size
         assert torch.load(releases[False], weights_only=True)["model"]["graphcnn.encoder.fc.weight"].dtype == (
-            torch.float32)
+            torch.float32
+        )
 
     def test_loads_with_no_dataset_on_disk(self, dataset, checkpoint, tmp_path, image):
         shutil.copytree(dataset / "demo" / "models", tmp_path / "models")
@@ -180,9 +211,14 @@ class TestPoseRelease:
 
         # vertices float32 cannot hold exactly (the demo mesh scaled, written as doubles), symmetries
         demo = make_demo_object(subdivisions=2)
-        sym = ObjectModel(demo.vertices * 1.1, demo.faces, colors=demo.colors, obj_id=1,
-                          symmetries_discrete=[np.diag([-1.0, -1.0, 1.0, 1.0])],
-                          symmetries_continuous=[{"axis": [0, 0, 1], "offset": [0, 0, 5]}])
+        sym = ObjectModel(
+            demo.vertices * 1.1,
+            demo.faces,
+            colors=demo.colors,
+            obj_id=1,
+            symmetries_discrete=[np.diag([-1.0, -1.0, 1.0, 1.0])],
+            symmetries_continuous=[{"axis": [0, 0, 1], "offset": [0, 0, 5]}],
+        )
         models = tmp_path / "sym" / "models"
         models.mkdir(parents=True)
         _write_double_ply(models / "obj_000001.ply", sym)
@@ -221,8 +257,7 @@ class TestPoseRelease:
         full_rows = {original.num_vertices, original.num_faces}
         state = torch.load(bare, weights_only=True)
         entry = state["object"]
-        assert set(entry) == {"mesh_included", "diameter", "symmetries_discrete", "symmetries_continuous",
-                              "mesh_hash"}
+        assert set(entry) == {"mesh_included", "diameter", "symmetries_discrete", "symmetries_continuous", "mesh_hash"}
         assert entry["mesh_included"] is False and entry["mesh_hash"] == original.content_hash()
         assert entry["diameter"] == original.diameter
         assert original.num_vertices > state["hierarchy"]["vertices_0"].shape[0]  # the check below means something
@@ -298,10 +333,14 @@ class TestPoseRelease:
             "newer.pt": ({**state, "release_version": 2}, "release format version 2"),
             "kind.pt": ({**state, "kind": "other"}, "release kind"),
             "nohier.pt": ({k: v for k, v in state.items() if k != "hierarchy"}, "incomplete or corrupt release file"),
-            "mesh.pt": ({**state, "object": {**state["object"], "vertices": state["object"]["vertices"] + 1}},
-                        "stored mesh of object 1 is corrupt"),
-            "weights.pt": ({**state, "model": {k: v for k, v in state["model"].items() if k != "canonical"}},
-                           "weights do not fit the network"),
+            "mesh.pt": (
+                {**state, "object": {**state["object"], "vertices": state["object"]["vertices"] + 1}},
+                "stored mesh of object 1 is corrupt",
+            ),
+            "weights.pt": (
+                {**state, "model": {k: v for k, v in state["model"].items() if k != "canonical"}},
+                "weights do not fit the network",
+            ),
             "fingerprint.pt": ({**state, "fingerprint": "0" * 64}, "not the one the network was trained on"),
         }
         for name, (content, match) in cases.items():
@@ -321,8 +360,13 @@ class TestPoseRelease:
         det = _detector_file(tmp_path / "det.pt")
         with pytest.raises(CheckpointError, match=r"det.pt: not a pose network's training checkpoint"):
             export_pose_release(det, tmp_path / "x.pt")
-        run = {"format_version": 1, "obj_id": 1, "fingerprint": "", "model": {},
-               "config": {"kind": "detector", "obj_ids": [1]}}
+        run = {
+            "format_version": 1,
+            "obj_id": 1,
+            "fingerprint": "",
+            "model": {},
+            "config": {"kind": "detector", "obj_ids": [1]},
+        }
         torch.save(run, tmp_path / "detrun.pt")
         with pytest.raises(CheckpointError, match=r"detrun.pt: a detector's training checkpoint"):
             export_pose_release(tmp_path / "detrun.pt", tmp_path / "x.pt")
@@ -356,15 +400,28 @@ class TestDetectorRelease:
     def test_from_a_detector_training_checkpoint(self, tmp_path):
         torch.manual_seed(0)
         det = CenterNetDetector([1, 5], input_size=(64, 48))
-        run = {"format_version": 1, "obj_id": 1, "fingerprint": "", "epoch": 7, "model": det.state_dict(),
-               "config": {"kind": "detector", "obj_ids": [1, 5], "input_width": 64, "input_height": 48},
-               "optimizer": {}, "rng": [], "history": []}
+        run = {
+            "format_version": 1,
+            "obj_id": 1,
+            "fingerprint": "",
+            "epoch": 7,
+            "model": det.state_dict(),
+            "config": {"kind": "detector", "obj_ids": [1, 5], "input_width": 64, "input_height": 48},
+            "optimizer": {},
+            "rng": [],
+            "history": [],
+        }
         torch.save(run, tmp_path / "best.pt")
         path = export_detector_release(tmp_path / "best.pt", tmp_path / "det.pt")
         entry = torch.load(path, weights_only=True)["detector"]
         assert entry["object_ids"] == [1, 5] and entry["input_size"] == [64, 48] and entry["epoch"] == 7
-        assert set(torch.load(path, weights_only=True)) == {"format", "release_version", "kind", "precision",
-                                                            "detector"}
+        assert set(torch.load(path, weights_only=True)) == {
+            "format",
+            "release_version",
+            "kind",
+            "precision",
+            "detector",
+        }
         est = PoseEstimator.load(path)  # a detector release alone: detection only
         assert est.obj_ids == () and est.detector.object_ids.tolist() == [1, 5]
 
@@ -409,8 +466,11 @@ class TestShippedSets:
         assert est.predict(image, K, DETECTIONS) == []
 
     def test_unknown_names_and_paths(self, weights, tmp_path, monkeypatch):
-        with pytest.raises(ValueError, match=r"'lmo2' is neither a file nor a shipped model set; shipped sets: "
-                                             r"detonly, empty, lmo"):
+        with pytest.raises(
+            ValueError,
+            match=r"'lmo2' is neither a file nor a shipped model set; shipped sets: "
+            r"detonly, empty, lmo",
+        ):
             PoseEstimator.load("lmo2")
         with pytest.raises(ValueError, match=r"'empty' .* holds no release file"):
             PoseEstimator.load("empty")

@@ -236,8 +236,10 @@ class TestChebConv:
     @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
     def test_empty_graph_and_empty_batch(self, dtype):
         # no rows at all (V = 0, or B = 0): forward and backward run, in both SIMD and plain kernels
-        for lap, (v, batch) in ((torch.zeros(0, 0, dtype=dtype).to_sparse_csr(), (0, 2)),
-                                (sphere_lap(1, dtype), (42, 0))):
+        for lap, (v, batch) in (
+            (torch.zeros(0, 0, dtype=dtype).to_sparse_csr(), (0, 2)),
+            (sphere_lap(1, dtype), (42, 0)),
+        ):
             x, w, b = (t.to(dtype).requires_grad_() for t in inputs(v, 3, 2, 3, batch=batch))
             y = cheb_conv(x, lap, w, b)
             assert y.shape == (batch, v, 2)
@@ -248,28 +250,60 @@ class TestChebConv:
     @pytest.mark.parametrize(
         "change, error, match",
         [
-            (dict(x=torch.zeros(2, 42, 3, dtype=torch.int64)), TypeError,
-             r"x: expected dtype float32 or float64, got int64"),
-            (dict(x=torch.zeros(1, 2, 42, 3, dtype=torch.float64)), ValueError,
-             r"x: expected shape \(B, N, F\) or \(N, F\), got \(1, 2, 42, 3\)"),
-            (dict(x=torch.zeros(2, 40, 3, dtype=torch.float64)), ValueError,
-             r"x: expected 42 rows on axis -2 \(the columns of lap, shape \(42, 42\)\), got shape \(2, 40, 3\)"),
-            (dict(lap="dense"), TypeError, r"lap: expected layout torch.sparse_csr \(or sparse_coo\), got torch.strided"),
+            (
+                dict(x=torch.zeros(2, 42, 3, dtype=torch.int64)),
+                TypeError,
+                r"x: expected dtype float32 or float64, got int64",
+            ),
+            (
+                dict(x=torch.zeros(1, 2, 42, 3, dtype=torch.float64)),
+                ValueError,
+                r"x: expected shape \(B, N, F\) or \(N, F\), got \(1, 2, 42, 3\)",
+            ),
+            (
+                dict(x=torch.zeros(2, 40, 3, dtype=torch.float64)),
+                ValueError,
+                r"x: expected 42 rows on axis -2 \(the columns of lap, shape \(42, 42\)\), got shape \(2, 40, 3\)",
+            ),
+            (
+                dict(lap="dense"),
+                TypeError,
+                r"lap: expected layout torch.sparse_csr \(or sparse_coo\), got torch.strided",
+            ),
             (dict(lap="float32"), TypeError, r"lap: expected dtype float64 \(that of x\), got float32"),
             (dict(lap="nonsquare"), ValueError, r"lap: expected a square matrix of shape \(V, V\), got \(40, 42\)"),
             (dict(lap="nan"), ValueError, r"lap: expected finite values, got NaN or inf"),
-            (dict(weight=torch.zeros(0, 3, 2, dtype=torch.float64)), ValueError,
-             r"weight: expected shape \(K, F_in, F_out\) with K >= 1, got \(0, 3, 2\)"),
-            (dict(weight=torch.zeros(3, 4, 2, dtype=torch.float64)), ValueError,
-             r"weight: expected shape \(K, 3, F_out\), got \(3, 4, 2\)"),
-            (dict(weight=torch.zeros(3, 3, 2)), TypeError, r"weight: expected dtype float64 \(that of x\), got float32"),
-            (dict(weight=torch.full((3, 3, 2), float("inf"), dtype=torch.float64)), ValueError,
-             r"weight: expected finite values, got NaN or inf"),
-            (dict(weight=torch.zeros(3, 3, 2, dtype=torch.float64, device="meta")), ValueError,
-             r"weight: expected device cpu \(that of x\), got meta"),
+            (
+                dict(weight=torch.zeros(0, 3, 2, dtype=torch.float64)),
+                ValueError,
+                r"weight: expected shape \(K, F_in, F_out\) with K >= 1, got \(0, 3, 2\)",
+            ),
+            (
+                dict(weight=torch.zeros(3, 4, 2, dtype=torch.float64)),
+                ValueError,
+                r"weight: expected shape \(K, 3, F_out\), got \(3, 4, 2\)",
+            ),
+            (
+                dict(weight=torch.zeros(3, 3, 2)),
+                TypeError,
+                r"weight: expected dtype float64 \(that of x\), got float32",
+            ),
+            (
+                dict(weight=torch.full((3, 3, 2), float("inf"), dtype=torch.float64)),
+                ValueError,
+                r"weight: expected finite values, got NaN or inf",
+            ),
+            (
+                dict(weight=torch.zeros(3, 3, 2, dtype=torch.float64, device="meta")),
+                ValueError,
+                r"weight: expected device cpu \(that of x\), got meta",
+            ),
             (dict(bias=torch.zeros(3, dtype=torch.float64)), ValueError, r"bias: expected shape \(2,\), got \(3,\)"),
-            (dict(bias=torch.tensor([0.0, float("nan")], dtype=torch.float64)), ValueError,
-             r"bias: expected finite values, got NaN or inf"),
+            (
+                dict(bias=torch.tensor([0.0, float("nan")], dtype=torch.float64)),
+                ValueError,
+                r"bias: expected finite values, got NaN or inf",
+            ),
         ],
     )
     def test_bad_input(self, change, error, match):
@@ -284,8 +318,9 @@ class TestChebConv:
         elif lap_kind == "nonsquare":
             args["lap"] = lap.to_dense()[:40].to_sparse_csr()
         elif lap_kind == "nan":
-            args["lap"] = torch.sparse_csr_tensor(lap.crow_indices(), lap.col_indices(), lap.values() / 0.0 * 0.0,
-                                                  size=lap.shape, check_invariants=False)
+            args["lap"] = torch.sparse_csr_tensor(
+                lap.crow_indices(), lap.col_indices(), lap.values() / 0.0 * 0.0, size=lap.shape, check_invariants=False
+            )
         args.update(change)
         with pytest.raises(error, match=match):
             cheb_conv(**args)
@@ -317,7 +352,9 @@ class TestChebConv:
                     _cheb_conv_trusted(indptr, indices, operands["lap"], x, operands["weight"], operands["bias"])
                 if name == "lap":  # the same check guards sparse_mm
                     with pytest.raises(ValueError, match="a: expected finite values, got NaN or inf"):
-                        sparse_mm(torch.sparse_csr_tensor(indptr, indices, broken, size=lap.shape, check_invariants=False), x)
+                        sparse_mm(
+                            torch.sparse_csr_tensor(indptr, indices, broken, size=lap.shape, check_invariants=False), x
+                        )
 
     def test_core_validates_directly(self):
         x = np.zeros((1, 3, 2))
@@ -339,11 +376,11 @@ class TestChebConv:
         with pytest.raises(ValueError, match=r"grad_x: expected shape \(1, 3, 2\), got \(1, 3, 3\)"):
             _core.cheb_conv_backward(*good, x, z, w, y, np.empty((1, 3, 3)), np.empty(0), np.empty(0))
         with pytest.raises(ValueError, match=r"x: expected shape \(1, 3, 2\), got \(1, 2, 2\)"):
-            _core.cheb_conv_backward(*good, np.zeros((1, 2, 2)), z, w, y, np.empty(0), np.empty((2, 2, 4)),
-                                     np.empty(0))
+            _core.cheb_conv_backward(*good, np.zeros((1, 2, 2)), z, w, y, np.empty(0), np.empty((2, 2, 4)), np.empty(0))
         with pytest.raises(ValueError, match=r"z: expected shape \(1, 3, 1, 2\), got \(1, 3, 2, 2\)"):
-            _core.cheb_conv_backward(*good, x, np.empty((1, 3, 2, 2)), w, y, np.empty(0), np.empty((2, 2, 4)),
-                                     np.empty(0))
+            _core.cheb_conv_backward(
+                *good, x, np.empty((1, 3, 2, 2)), w, y, np.empty(0), np.empty((2, 2, 4)), np.empty(0)
+            )
         with pytest.raises(TypeError):
             _core.cheb_conv_forward(*good, x.astype(np.float32), w, np.empty(0), z, y)
         # F_out < F_in: the output-space form keeps no Z, so z must be (0,)
@@ -353,8 +390,9 @@ class TestChebConv:
         with pytest.raises(ValueError, match=r"z: expected shape \(0,\) \(F_out < F_in: .*\), got \(1, 3, 1, 2\)"):
             _core.cheb_conv_backward(*good, x, z, w_out, y_out, np.empty(0), np.empty((2, 2, 1)), np.empty(0))
         with pytest.raises(ValueError, match=r"x: expected shape \(1, 3, 2\), got \(0,\)"):
-            _core.cheb_conv_backward(*good, np.empty(0), np.empty(0), w_out, y_out, np.empty(0), np.empty((2, 2, 1)),
-                                     np.empty(0))
+            _core.cheb_conv_backward(
+                *good, np.empty(0), np.empty(0), w_out, y_out, np.empty(0), np.empty((2, 2, 1)), np.empty(0)
+            )
 
     @pytest.mark.gpu
     def test_cuda_matches_cpu(self):

@@ -362,7 +362,11 @@ def test_float32_kernels_match_float64_in_both_simd_paths(n, simd):
     for weights, grads in ((None, "sd"), (None, "s"), (None, "d"), (w, "sd"), (w, "s"), (w, "sdw"), (w, "w")):
         results = []
         for dtype in (torch.float32, F64):
-            args = [src.to(dtype).clone(), dst.to(dtype).clone(), None if weights is None else weights.to(dtype).clone()]
+            args = [
+                src.to(dtype).clone(),
+                dst.to(dtype).clone(),
+                None if weights is None else weights.to(dtype).clone(),
+            ]
             for i, key in enumerate("sdw"):
                 if key in grads:
                     args[i].requires_grad_()

@@ -47,8 +47,11 @@ class TestSparseMM:
 
     def test_unsorted_and_repeated_columns_add_up(self):
         a = torch.sparse_csr_tensor(
-            torch.tensor([0, 3, 3]), torch.tensor([2, 0, 2]), torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64),
-            size=(2, 3), check_invariants=False,
+            torch.tensor([0, 3, 3]),
+            torch.tensor([2, 0, 2]),
+            torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64),
+            size=(2, 3),
+            check_invariants=False,
         )
         x = torch.arange(6, dtype=torch.float64).reshape(3, 2)  # rows [0, 1], [2, 3], [4, 5]
         expected = torch.tensor([[2 * 0 + (1 + 3) * 4, 2 * 1 + (1 + 3) * 5], [0, 0]], dtype=torch.float64)
@@ -86,8 +89,9 @@ class TestSparseMM:
         empty = torch.zeros(0, 5, dtype=torch.float64).to_sparse_csr()
         assert sparse_mm(empty, torch.randn(2, 5, 3, dtype=torch.float64)).shape == (2, 0, 3)
         no_cols = torch.zeros(4, 0, dtype=torch.float64).to_sparse_csr()
-        torch.testing.assert_close(sparse_mm(no_cols, torch.zeros(0, 3, dtype=torch.float64)),
-                                   torch.zeros(4, 3, dtype=torch.float64))
+        torch.testing.assert_close(
+            sparse_mm(no_cols, torch.zeros(0, 3, dtype=torch.float64)), torch.zeros(4, 3, dtype=torch.float64)
+        )
 
     def test_noncontiguous_input(self):
         a, dense = random_csr(10, 8)
@@ -98,16 +102,25 @@ class TestSparseMM:
     @pytest.mark.parametrize(
         "make, error, match",
         [
-            (lambda a, x: (a.to_dense(), x), TypeError,
-             r"a: expected layout torch.sparse_csr \(or sparse_coo\), got torch.strided"),
+            (
+                lambda a, x: (a.to_dense(), x),
+                TypeError,
+                r"a: expected layout torch.sparse_csr \(or sparse_coo\), got torch.strided",
+            ),
             (lambda a, x: (a, x.int()), TypeError, r"x: expected dtype float32 or float64, got int32"),
             (lambda a, x: (a, x.float()), TypeError, r"a: expected dtype float32 \(that of x\), got float64"),
-            (lambda a, x: (a, x[:, :4]), ValueError,
-             r"x: expected 5 rows on axis -2 \(the columns of a, shape \(6, 5\)\), got shape \(2, 4, 3\)"),
+            (
+                lambda a, x: (a, x[:, :4]),
+                ValueError,
+                r"x: expected 5 rows on axis -2 \(the columns of a, shape \(6, 5\)\), got shape \(2, 4, 3\)",
+            ),
             (lambda a, x: (a, x[None]), ValueError, r"x: expected shape \(B, N, F\) or \(N, F\), got \(1, 2, 5, 3\)"),
             (lambda a, x: (a, [1.0]), TypeError, r"x: expected a torch.Tensor, got list"),
-            (lambda a, x: (with_values(a, a.values() * float("nan")), x), ValueError,
-             r"a: expected finite values, got NaN or inf"),
+            (
+                lambda a, x: (with_values(a, a.values() * float("nan")), x),
+                ValueError,
+                r"a: expected finite values, got NaN or inf",
+            ),
         ],
     )
     def test_bad_input(self, make, error, match):

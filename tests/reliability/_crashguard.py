@@ -68,8 +68,14 @@ def _hypothesis_test(case, name: str, rec: Recorder, examples: int):
     from hypothesis import HealthCheck, given, settings
     from hypothesis import strategies as st
 
-    @settings(max_examples=examples, deadline=None, database=None, derandomize=True,
-              suppress_health_check=list(HealthCheck), print_blob=False)
+    @settings(
+        max_examples=examples,
+        deadline=None,
+        database=None,
+        derandomize=True,
+        suppress_health_check=list(HealthCheck),
+        print_blob=False,
+    )
     @given(st.data())
     def run(data):
         rec.begin(name)
@@ -92,8 +98,10 @@ def main(argv: list[str]) -> int:
         for name, case in module.TARGETS[group].items():
             started = time.perf_counter()
             _hypothesis_test(case, name, rec, examples)()
-            rec.note(f"=== {name}: {sum(rec.counts.get(name, Counter()).values())} cases in "
-                     f"{time.perf_counter() - started:.1f} s")
+            rec.note(
+                f"=== {name}: {sum(rec.counts.get(name, Counter()).values())} cases in "
+                f"{time.perf_counter() - started:.1f} s"
+            )
     print(SUMMARY + json.dumps({k: dict(v) for k, v in rec.counts.items()}), flush=True)
     return 0
 

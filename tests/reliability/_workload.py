@@ -50,9 +50,13 @@ def kernel_workload(seed: int) -> dict[str, Callable[[], object]]:
     R_est = random_rotations(8, dtype=f64, generator=gen).numpy()
     t_gt = rng.normal(size=(8, 3)) * 10 + np.array([0, 0, 600])
     t_est = t_gt + rng.normal(size=(8, 3)) * 10
-    objects = [render.RenderObject(np.asarray(sphere.vertices), faces.numpy(), R, t, colors=c)
-               for R, t, c in ((R_gt[0], np.array([-20.0, 0, 400]), None),
-                               (R_gt[1], np.array([20.0, 5, 450]), rng.random((nv, 3))))]
+    objects = [
+        render.RenderObject(np.asarray(sphere.vertices), faces.numpy(), R, t, colors=c)
+        for R, t, c in (
+            (R_gt[0], np.array([-20.0, 0, 400]), None),
+            (R_gt[1], np.array([20.0, 5, 450]), rng.random((nv, 3))),
+        )
+    ]
     Kn = K.numpy()
 
     def sparse_mm():

@@ -40,12 +40,17 @@ def fuzz_group(tmp_path):
         except subprocess.TimeoutExpired:
             pytest.fail(f"fuzz group {group!r}: no result after {timeout:.0f} s\n{_last_case(log)}")
         if proc.returncode != 0:
-            how = (f"killed by {signal.Signals(-proc.returncode).name}" if proc.returncode < 0
-                   else f"exit status {proc.returncode}")
-            pytest.fail(f"fuzz group {group!r}: child {how}\n{_last_case(log)}\n--- stderr (tail)\n"
-                        f"{proc.stderr[-8000:]}\n--- stdout (tail)\n{proc.stdout[-2000:]}")
+            how = (
+                f"killed by {signal.Signals(-proc.returncode).name}"
+                if proc.returncode < 0
+                else f"exit status {proc.returncode}"
+            )
+            pytest.fail(
+                f"fuzz group {group!r}: child {how}\n{_last_case(log)}\n--- stderr (tail)\n"
+                f"{proc.stderr[-8000:]}\n--- stdout (tail)\n{proc.stdout[-2000:]}"
+            )
         line = next(ln for ln in reversed(proc.stdout.splitlines()) if ln.startswith(SUMMARY))
-        counts = json.loads(line[len(SUMMARY):])
+        counts = json.loads(line[len(SUMMARY) :])
         _counts.update({f"{group}: {k}": v for k, v in counts.items()})
         return counts
 
@@ -58,7 +63,7 @@ def _last_case(log: Path) -> str:
     except OSError:
         return "(no case log)"
     start = max((i for i, ln in enumerate(lines) if ln.startswith("--- ")), default=0)
-    return "--- the last case started:\n" + "\n".join(lines[start:start + 40])
+    return "--- the last case started:\n" + "\n".join(lines[start : start + 40])
 
 
 def pytest_terminal_summary(terminalreporter):
@@ -79,9 +84,31 @@ OBJ_ID = 1
 SYNTH_IMAGES = 8
 #: ``pymeshpose train`` options of the tiny run (after --bop-root and --out): 3 epochs of 3 steps,
 #: last.pt written after every step, so that a kill at a random moment often lands in a write.
-TRAIN_OPTIONS = ["--dataset", "lmo", "--obj", str(OBJ_ID), "--roi-size", "32", "--mesh-vertices", "60",
-                 "--mesh-levels", "2", "--batch-size", "2", "--val-fraction", "0.25", "--epochs", "3",
-                 "--checkpoint-every", "1", "--seed", "5", "--threads", "1", "--no-progress"]
+TRAIN_OPTIONS = [
+    "--dataset",
+    "lmo",
+    "--obj",
+    str(OBJ_ID),
+    "--roi-size",
+    "32",
+    "--mesh-vertices",
+    "60",
+    "--mesh-levels",
+    "2",
+    "--batch-size",
+    "2",
+    "--val-fraction",
+    "0.25",
+    "--epochs",
+    "3",
+    "--checkpoint-every",
+    "1",
+    "--seed",
+    "5",
+    "--threads",
+    "1",
+    "--no-progress",
+]
 
 
 @dataclass(frozen=True)
@@ -98,9 +125,24 @@ class TinyRun:
     train_seconds: float
 
     def synth_args(self, out: Path, num_images: int = SYNTH_IMAGES) -> list[str]:
-        return ["synth", "--bop-root", str(self.bop_root.parent / "source"), "--dataset", "lmo", "--obj",
-                str(self.obj_id), "--out", str(out), "--num-images", str(num_images), "--seed", "3", "--workers",
-                "1", "--no-progress"]
+        return [
+            "synth",
+            "--bop-root",
+            str(self.bop_root.parent / "source"),
+            "--dataset",
+            "lmo",
+            "--obj",
+            str(self.obj_id),
+            "--out",
+            str(out),
+            "--num-images",
+            str(num_images),
+            "--seed",
+            "3",
+            "--workers",
+            "1",
+            "--no-progress",
+        ]
 
     def train_args(self, out: Path) -> list[str]:
         return ["train", "--bop-root", str(self.bop_root), "--out", str(out), *TRAIN_OPTIONS]
@@ -118,13 +160,26 @@ class TinyRun:
 
     def start(self, *args: str) -> subprocess.Popen:
         """Starts ``pymeshpose ARGS`` in a session of its own (a kill of the group reaches its workers)."""
-        return subprocess.Popen(self.command(*args), cwd=self.scratch, env=self.env(), stdout=subprocess.DEVNULL,
-                                stderr=subprocess.PIPE, start_new_session=True)
+        return subprocess.Popen(
+            self.command(*args),
+            cwd=self.scratch,
+            env=self.env(),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            start_new_session=True,
+        )
 
     def check_run(self, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
         """Runs ``pymeshpose ARGS`` to completion; fails the test on a non-zero exit."""
-        proc = subprocess.run(self.command(*args), cwd=self.scratch, env=self.env(), capture_output=True, text=True,
-                              timeout=timeout, check=False)
+        proc = subprocess.run(
+            self.command(*args),
+            cwd=self.scratch,
+            env=self.env(),
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            check=False,
+        )
         assert proc.returncode == 0, f"pymeshpose {' '.join(args)} failed ({proc.returncode}):\n{proc.stderr[-4000:]}"
         return proc
 
@@ -138,15 +193,22 @@ def tiny_run(shared_data, tmp_path_factory) -> TinyRun:
     for name in ("camera.json", "models", "models_eval"):
         if (shared_data / "lmo" / name).exists():
             os.symlink(shared_data / "lmo" / name, source / name)
-    run = TinyRun(bop_root=base / "bop", models=base / "bop" / "lmo" / "models", run=base / "run",
-                  cache=base / "cache", scratch=base, obj_id=OBJ_ID, synth_seconds=0.0, train_seconds=0.0)
+    run = TinyRun(
+        bop_root=base / "bop",
+        models=base / "bop" / "lmo" / "models",
+        run=base / "run",
+        cache=base / "cache",
+        scratch=base,
+        obj_id=OBJ_ID,
+        synth_seconds=0.0,
+        train_seconds=0.0,
+    )
     started = time.perf_counter()
     run.check_run(*run.synth_args(run.bop_root))
     synth_seconds = time.perf_counter() - started
     started = time.perf_counter()
     run.check_run(*run.train_args(run.run))
-    return TinyRun(**{**run.__dict__, "synth_seconds": synth_seconds,
-                      "train_seconds": time.perf_counter() - started})
+    return TinyRun(**{**run.__dict__, "synth_seconds": synth_seconds, "train_seconds": time.perf_counter() - started})
 
 
 # ---------------------------------------------------------------- a small call of every kernel

@@ -48,9 +48,16 @@ def toy(tmp_path):
             obj = RenderObject(sphere.vertices, np.asarray(sphere.faces, np.int64), np.eye(3), t)
             m = render_masks([obj], K, H, W)
             image = rng.integers(0, 256, (H, W, 3), dtype=np.uint8)
-            w.add_image(0, im_id, image, K, [{"obj_id": 1, "cam_R_m2c": np.eye(3), "cam_t_m2c": t}],
-                        gt_info=[gt_info_from_masks(m.full[0], m.visible[0])], masks=[m.full[0]],
-                        masks_visib=[m.visible[0]])
+            w.add_image(
+                0,
+                im_id,
+                image,
+                K,
+                [{"obj_id": 1, "cam_R_m2c": np.eye(3), "cam_t_m2c": t}],
+                gt_info=[gt_info_from_masks(m.full[0], m.visible[0])],
+                masks=[m.full[0]],
+                masks_visib=[m.visible[0]],
+            )
     return tmp_path
 
 
@@ -83,7 +90,9 @@ def test_nan_intrinsics_name_the_file_and_the_image(toy):
     content = json.loads(path.read_text())
     content["1"]["cam_K"][0] = float("nan")  # json writes NaN, which Python's json reads back
     path.write_text(json.dumps(content))
-    with pytest.raises(ValueError, match=r"scene_camera.json: image 1: 'cam_K' expected numbers, got nan at position 0"):
+    with pytest.raises(
+        ValueError, match=r"scene_camera.json: image 1: 'cam_K' expected numbers, got nan at position 0"
+    ):
         BopDataset(toy, "toy", "train")
 
 
@@ -234,8 +243,21 @@ def test_predict_with_a_truncated_checkpoint_is_a_one_line_error(tiny_run, tmp_p
     image, camera = tmp_path / "im.png", tmp_path / "camera.json"
     save_image(image, np.zeros((H, W, 3), np.uint8))
     save_camera(camera, {"K": K, "width": W, "height": H})
-    rc = predict_cli.main(["--checkpoint", str(truncated), "--image", str(image), "--camera", str(camera),
-                           "--box", str(tiny_run.obj_id), "0", "0", "20", "20"])
+    rc = predict_cli.main(
+        [
+            "--checkpoint",
+            str(truncated),
+            "--image",
+            str(image),
+            "--camera",
+            str(camera),
+            "--box",
+            str(tiny_run.obj_id),
+            "0",
+            "0",
+            "20",
+            "20",
+        ]
+    )
     err = capfd.readouterr().err.strip()
     assert rc == 2 and "cut.pt: truncated or corrupt checkpoint" in err and len(err.splitlines()) == 1, err
-

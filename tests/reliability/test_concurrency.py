@@ -71,8 +71,11 @@ def test_four_threads_predicting_with_one_estimator_match_sequential_calls(tiny_
     inputs = []
     for key in ds.image_keys[:THREADS]:
         img = ds.image(*key)
-        boxes = [{"obj_id": inst.obj_id, "bbox": inst.bbox_visib.tolist()} for inst in img.instances
-                 if inst.obj_id == tiny_run.obj_id and inst.bbox_visib[2] > 0]
+        boxes = [
+            {"obj_id": inst.obj_id, "bbox": inst.bbox_visib.tolist()}
+            for inst in img.instances
+            if inst.obj_id == tiny_run.obj_id and inst.bbox_visib[2] > 0
+        ]
         inputs.append((img.image, img.K, boxes))
 
     def predict(i):
@@ -98,8 +101,9 @@ def test_four_threads_predicting_several_objects_each_match_sequential_calls():
     from pymeshpose.train import TrainConfig
 
     obj = make_demo_object(subdivisions=2)
-    estimator = PoseEstimator.from_config(TrainConfig(roi_size=32, mesh_vertices=100, seed=5),
-                                          {1: obj, 2: obj, 3: obj}, detector=False)
+    estimator = PoseEstimator.from_config(
+        TrainConfig(roi_size=32, mesh_vertices=100, seed=5), {1: obj, 2: obj, 3: obj}, detector=False
+    )
     rng = np.random.default_rng(0)
     inputs = []
     for i in range(THREADS):

@@ -39,8 +39,10 @@ def _kill_when(proc: subprocess.Popen, ready, delay: float, timeout: float = 300
             proc.stderr.close()
             return False
         if proc.poll() is not None:
-            raise AssertionError(f"the command ended before it started working ({proc.returncode}): "
-                                 f"{proc.stderr.read().decode()[-3000:]}")
+            raise AssertionError(
+                f"the command ended before it started working ({proc.returncode}): "
+                f"{proc.stderr.read().decode()[-3000:]}"
+            )
         if time.monotonic() > deadline:
             os.killpg(proc.pid, signal.SIGKILL)
             raise AssertionError("the command never started working")
@@ -65,8 +67,11 @@ def test_training_killed_at_random_moments_resumes_to_the_uninterrupted_weights(
     last = run / "last.pt"
     kills, delays, scale, attempt = 0, [], 1.0, 0
     while attempt < 3:
-        args = tiny_run.train_args(run) if attempt == 0 else ["train", "--out", str(run), "--resume", "--threads",
-                                                                 "1", "--no-progress"]
+        args = (
+            tiny_run.train_args(run)
+            if attempt == 0
+            else ["train", "--out", str(run), "--resume", "--threads", "1", "--no-progress"]
+        )
         before = last.stat().st_mtime_ns if last.exists() else None
         proc = tiny_run.start(*args)
         delay = rng.uniform(0.0, 1.5) * scale
@@ -97,8 +102,10 @@ def test_training_killed_at_random_moments_resumes_to_the_uninterrupted_weights(
     reference = load_checkpoint(tiny_run.run / "last.pt", obj_id=tiny_run.obj_id)
     assert (resumed["epoch"], resumed["step"]) == (reference["epoch"], reference["step"])
     differ = _state_dicts_equal(resumed["model"], reference["model"])
-    assert not differ, f"{len(differ)} tensors differ from the uninterrupted run, e.g. {differ[:3]} " \
-                       f"(seed {SEED}, {kills} kills, delays {delays})"
+    assert not differ, (
+        f"{len(differ)} tensors differ from the uninterrupted run, e.g. {differ[:3]} "
+        f"(seed {SEED}, {kills} kills, delays {delays})"
+    )
     assert [row["train_total"] for row in resumed["history"]] == [row["train_total"] for row in reference["history"]]
     leftovers = sorted(p.name for p in run.iterdir() if p.name.endswith(".tmp"))
     assert not leftovers, f"temporary files of killed writes left behind: {leftovers}"
@@ -167,8 +174,11 @@ def test_a_restarted_synthesis_removes_the_temporary_files_of_killed_writes(tiny
     out = tmp_path / "synth"
     shutil.copytree(tiny_run.bop_root, out, symlinks=True)
     scene_dir = out / "lmo" / "train_synth" / "000000"
-    stale = [scene_dir / "rgb" / ".000003.jpg.k1ll3d.tmp", scene_dir / ".scene_gt.json.x7.tmp",
-             scene_dir / "shards" / ".000001.json.q.tmp"]
+    stale = [
+        scene_dir / "rgb" / ".000003.jpg.k1ll3d.tmp",
+        scene_dir / ".scene_gt.json.x7.tmp",
+        scene_dir / "shards" / ".000001.json.q.tmp",
+    ]
     for path in stale:
         path.write_bytes(b"\xff\xd8 half an image")
     tiny_run.check_run(*tiny_run.synth_args(out))

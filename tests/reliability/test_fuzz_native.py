@@ -114,8 +114,10 @@ def describe(x) -> str:
                 parts.append(f"crow={x.crow_indices().tolist()[:12]} col={x.col_indices().tolist()[:12]}")
             return " ".join(parts)
         finite = bool(torch.isfinite(x).all()) if x.is_floating_point() and 0 < x.numel() < 10**6 else None
-        return (f"tensor{tuple(x.shape)} {x.dtype} stride={x.stride()} contiguous={x.is_contiguous()} "
-                f"grad={x.requires_grad} finite={finite}")
+        return (
+            f"tensor{tuple(x.shape)} {x.dtype} stride={x.stride()} contiguous={x.is_contiguous()} "
+            f"grad={x.requires_grad} finite={finite}"
+        )
     if isinstance(x, np.ndarray):
         return f"ndarray{x.shape} {x.dtype} strides={x.strides} c={x.flags.c_contiguous} w={x.flags.writeable}"
     text = repr(x)
@@ -173,7 +175,11 @@ def poison(data, a: np.ndarray, label: str) -> np.ndarray:
         return a
     a = a.copy()
     a.flat[data.draw(st.integers(0, a.size - 1), label=f"{label} special at")] = {
-        "nan": np.nan, "inf": np.inf, "-inf": -np.inf, "max": np.finfo(a.dtype).max}[kind]
+        "nan": np.nan,
+        "inf": np.inf,
+        "-inf": -np.inf,
+        "max": np.finfo(a.dtype).max,
+    }[kind]
     return a
 
 
@@ -197,8 +203,9 @@ def as_tensor(data, a: np.ndarray, label: str, layouts=LAYOUTS) -> torch.Tensor:
 
 def as_array(data, a: np.ndarray, label: str) -> np.ndarray:
     """``a`` as a numpy array in a drawn layout: contiguous, strided, transposed, Fortran, read-only."""
-    layout = choose(data, f"{label} layout", ("contiguous", "contiguous", "strided", "transposed", "fortran",
-                                               "readonly"))
+    layout = choose(
+        data, f"{label} layout", ("contiguous", "contiguous", "strided", "transposed", "fortran", "readonly")
+    )
     if layout == "strided" and a.ndim >= 1:
         big = np.zeros(a.shape[:-1] + (2 * a.shape[-1],), a.dtype)
         big[..., ::2] = a
@@ -214,8 +221,12 @@ def as_array(data, a: np.ndarray, label: str) -> np.ndarray:
     return np.ascontiguousarray(a)
 
 
-def float_dtype(data, label: str, valid=(F64, F32), invalid=(torch.float16, torch.int64, torch.bool,
-                                                              torch.complex64, torch.bfloat16)):
+def float_dtype(
+    data,
+    label: str,
+    valid=(F64, F32),
+    invalid=(torch.float16, torch.int64, torch.bool, torch.complex64, torch.bfloat16),
+):
     return defect(data, f"{label} dtype", valid * 4 + invalid)
 
 
@@ -247,12 +258,12 @@ def shape_of(data, label: str, shape: tuple[int, ...]) -> tuple[tuple[int, ...],
         return shape, False
     axis = data.draw(st.integers(0, max(len(shape) - 1, 0)), label=f"{label} axis")
     if how == "drop":
-        return shape[:axis] + shape[axis + 1:], False
+        return shape[:axis] + shape[axis + 1 :], False
     if how == "add":
         return shape[:axis] + (size(data, 0, 3, f"{label} new size"),) + shape[axis:], False
     if how == "resize":
-        return shape[:axis] + (size(data, 0, 6, f"{label} size"),) + shape[axis + 1:], False
-    return shape[:axis] + (choose(data, f"{label} huge", HUGE_VIEW),) + shape[axis + 1:], True
+        return shape[:axis] + (size(data, 0, 6, f"{label} size"),) + shape[axis + 1 :], False
+    return shape[:axis] + (choose(data, f"{label} huge", HUGE_VIEW),) + shape[axis + 1 :], True
 
 
 def huge_view(a: np.ndarray, shape: tuple[int, ...], dtype: torch.dtype) -> torch.Tensor:
@@ -261,8 +272,9 @@ def huge_view(a: np.ndarray, shape: tuple[int, ...], dtype: torch.dtype) -> torc
     return one.reshape((1,) * len(shape)).expand(shape)
 
 
-def float_tensor(data, label: str, a: np.ndarray, *, dtype: torch.dtype | None = None, layouts=LAYOUTS,
-                 mutate_shape: bool = True):
+def float_tensor(
+    data, label: str, a: np.ndarray, *, dtype: torch.dtype | None = None, layouts=LAYOUTS, mutate_shape: bool = True
+):
     """A float tensor from ``a`` with drawn dtype, layout, NaN/inf and (sometimes) shape; returns (t, huge)."""
     dtype = dtype or float_dtype(data, label)
     shape, huge = shape_of(data, label, a.shape) if mutate_shape else (a.shape, False)
@@ -291,10 +303,20 @@ def rotations(rng, n: int) -> np.ndarray:
     q = rng.normal(size=(n, 4))
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     w, x, y, z = q.T
-    return np.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=1).reshape(n, 3, 3)
+    return np.stack(
+        [
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - z * w),
+            2 * (x * z + y * w),
+            2 * (x * y + z * w),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - x * w),
+            2 * (x * z - y * w),
+            2 * (y * z + x * w),
+            1 - 2 * (x * x + y * y),
+        ],
+        axis=1,
+    ).reshape(n, 3, 3)
 
 
 def intrinsics(rng, n: int | None) -> np.ndarray:
@@ -383,8 +405,9 @@ def _faces(data, rng, label: str = "faces"):
         a[0, 1] = a[0, 0]
     if f and flaw(data, "index out of range", 15):
         a.flat[data.draw(st.integers(0, a.size - 1))] = defect(data, "bad index", (-1, v, v + 7, 2**62, -(2**63)))
-    dtype = defect(data, f"{label} dtype", (torch.int64,) * 5 + (torch.int32, torch.int16, torch.uint8, F32, F64,
-                                                                  torch.bool))
+    dtype = defect(
+        data, f"{label} dtype", (torch.int64,) * 5 + (torch.int32, torch.int16, torch.uint8, F32, F64, torch.bool)
+    )
     shape, huge = shape_of(data, label, a.shape)
     if huge:
         faces = huge_view(a, shape, dtype)
@@ -398,8 +421,16 @@ def _faces(data, rng, label: str = "faces"):
             faces = faces.tolist()
     nv = defect(data, "num_vertices", ("V",) * 6 + ("V+3", "None", "-1", "huge", "bool", "float", "numpy int"))
     huge_nv = nv == "huge"
-    nv = {"V": v, "V+3": v + 3, "None": None, "-1": -1, "bool": True, "float": float(v), "numpy int": np.int64(v),
-          "huge": defect(data, "huge V", HUGE)}[nv]
+    nv = {
+        "V": v,
+        "V+3": v + 3,
+        "None": None,
+        "-1": -1,
+        "bool": True,
+        "float": float(v),
+        "numpy int": np.int64(v),
+        "huge": defect(data, "huge V", HUGE),
+    }[nv]
     return faces, nv, v, huge or huge_nv
 
 
@@ -489,12 +520,16 @@ def fuzz_largest_eigenvalue(data, rec):
 @target("graph", "graph.scaled_laplacian")
 def fuzz_scaled_laplacian(data, rec):
     faces, nv, _, huge = _faces(data, rng_of(data))
-    lam = defect(data, "lambda_max", (None, None, 2.0, 1.5, 1, 0.0, -1.0, float("nan"), float("inf"), 1e-300,
-                                      "2", True, np.float32(2.0)))
+    lam = defect(
+        data,
+        "lambda_max",
+        (None, None, 2.0, 1.5, 1, 0.0, -1.0, float("nan"), float("inf"), 1e-300, "2", True, np.float32(2.0)),
+    )
     dtype = defect(data, "dtype", (F64, F32, torch.float16))
     note(rec, faces=faces, num_vertices=nv, lambda_max=lam, dtype=dtype)
-    out = call(rec, ("faces", "num_vertices", "lambda_max", "dtype"), graph.scaled_laplacian, faces, nv, lam, dtype,
-               huge=huge)
+    out = call(
+        rec, ("faces", "num_vertices", "lambda_max", "dtype"), graph.scaled_laplacian, faces, nv, lam, dtype, huge=huge
+    )
     if out is REJECTED:
         return
     dense = _check_csr_result(out, nv, dtype)
@@ -510,7 +545,12 @@ def fuzz_scaled_laplacian(data, rec):
 
 
 def _maybe_grad(data, label: str, t, huge: bool):
-    if huge or not isinstance(t, torch.Tensor) or not t.dtype.is_floating_point or not chance(data, f"{label} grad", 30):
+    if (
+        huge
+        or not isinstance(t, torch.Tensor)
+        or not t.dtype.is_floating_point
+        or not chance(data, f"{label} grad", 30)
+    ):
         return t, False
     return t.detach().requires_grad_(), True
 
@@ -536,7 +576,11 @@ def fuzz_sparse_mm(data, rec):
         return
     assert not broken or (how == "non-square" and x.shape[-2] == n + 1), f"a with {how} accepted"
     assert out.dtype == x.dtype
-    ad = a.to_dense().to(F64).numpy() if how != "non-square" else np.pad(base.to_dense().to(F64).numpy(), ((0, 0), (0, 1)))
+    ad = (
+        a.to_dense().to(F64).numpy()
+        if how != "non-square"
+        else np.pad(base.to_dense().to(F64).numpy(), ((0, 0), (0, 1)))
+    )
     xd = x.detach().to(F64).numpy()
     if np.isfinite(xd).all():
         allclose(out, ad @ xd, float_tol(x.dtype), "sparse_mm")
@@ -595,10 +639,14 @@ def fuzz_cheb_conv(data, rec):
         y.backward(g)
         x2 = torch.from_numpy(xd).requires_grad_()
         w2 = torch.from_numpy(wd).requires_grad_()
-        lap64 = base.to(F64) if how == "coo" else torch.sparse_csr_tensor(
-            lap.crow_indices(), lap.col_indices(), lap.values().to(F64), size=lap.shape)
-        y2 = _chebconv._cheb_conv_torch(x2 if x2.dim() == 3 else x2[None], lap64, w2,
-                                        None if bd is None else torch.from_numpy(bd))
+        lap64 = (
+            base.to(F64)
+            if how == "coo"
+            else torch.sparse_csr_tensor(lap.crow_indices(), lap.col_indices(), lap.values().to(F64), size=lap.shape)
+        )
+        y2 = _chebconv._cheb_conv_torch(
+            x2 if x2.dim() == 3 else x2[None], lap64, w2, None if bd is None else torch.from_numpy(bd)
+        )
         y2.reshape(y.shape).backward(g.to(F64))
         if gx:
             allclose(x.grad, x2.grad, float_tol(dtype) * 10, "cheb_conv grad x")
@@ -727,8 +775,9 @@ def fuzz_lift_pose(data, rec):
     rng = rng_of(data)
     uv, K, huge = _pixels_and_K(data, rng)
     b = uv.shape[0] if uv.dim() == 2 and uv.shape[0] <= 64 else None
-    R_allo, h1 = float_tensor(data, "R_allo", rotations(rng, b or 1) if b is not None else rotations(rng, 1)[0],
-                              dtype=uv.dtype)
+    R_allo, h1 = float_tensor(
+        data, "R_allo", rotations(rng, b or 1) if b is not None else rotations(rng, 1)[0], dtype=uv.dtype
+    )
     dist, h2 = float_tensor(data, "distance", rng.uniform(-10, 1000, () if b is None else (b,)), dtype=uv.dtype)
     huge = huge or h1 or h2
     note(rec, R_allo=R_allo, uv=uv, distance=dist, K=K)
@@ -743,13 +792,15 @@ def fuzz_lift_pose(data, rec):
     t_ref = (Rc @ torch.tensor([0.0, 0.0, 1.0], dtype=uv.dtype)) * dist[..., None]
     allclose(t, torch.broadcast_to(t_ref, t.shape), tol * 1e3, "lift_pose t")
 
+
 @target("geometry", "geometry.orthonormalize")
 def fuzz_orthonormalize(data, rec):
     rng = rng_of(data)
     lead = choose(data, "batch shape", ((), (4,), (2, 3), (0,)))
     kind = choose(data, "matrices", ("noisy rotations", "random", "zero", "rank 1", "reflections"))  # all valid
     m = rotations(rng, int(np.prod(lead, dtype=np.int64)) or 1)[: int(np.prod(lead, dtype=np.int64))].reshape(
-        lead + (3, 3))
+        lead + (3, 3)
+    )
     if kind == "noisy rotations":
         m = m + rng.normal(size=m.shape) * 0.05
     elif kind == "random":
@@ -773,8 +824,11 @@ def fuzz_orthonormalize(data, rec):
     allclose(np.linalg.det(o), np.ones(len(o)), tol, "det R = 1")
     m64 = R.to(F64).reshape(-1, 3, 3).numpy()
     sv = np.linalg.svd(m64, compute_uv=False) if R.numel() else np.ones((0, 3))
-    if R.numel() and (sv[:, 1] + np.sign(np.linalg.det(m64)) * sv[:, 2] > 1e-6 * sv[:, 0]).all() \
-            and R.abs().max() < 1e100:
+    if (
+        R.numel()
+        and (sv[:, 1] + np.sign(np.linalg.det(m64)) * sv[:, 2] > 1e-6 * sv[:, 0]).all()
+        and R.abs().max() < 1e100
+    ):
         # the special polar factor is unique iff s_2 + det(M) s_3 > 0 (not for an expanded view's rank-1
         # matrix, nor for a reflected rotation): there the torch path must agree
         ref = _rotations._special_polar(R.reshape(-1, 3, 3)).reshape(R.shape)
@@ -784,8 +838,9 @@ def fuzz_orthonormalize(data, rec):
 @target("geometry", "geometry.lifting.mask_box_diagonal")
 def fuzz_mask_box_diagonal(data, rec):
     rng = rng_of(data)
-    shape = (size(data, 0, 3, "B"),) + choose(data, "channel", ((), (1,))) + (size(data, 0, 9, "H"),
-                                                                            size(data, 0, 9, "W"))
+    shape = (
+        (size(data, 0, 3, "B"),) + choose(data, "channel", ((), (1,))) + (size(data, 0, 9, "H"), size(data, 0, 9, "W"))
+    )
     m = rng.random(shape) * (rng.random(shape) < choose(data, "density", (0.3, 0.0, 1.0)))
     mask, huge = float_tensor(data, "mask", m)
     threshold = defect(data, "threshold", (0.5, 0.0, -1.0, float("nan"), float("inf")))
@@ -825,13 +880,48 @@ def fuzz_lift_network_outputs(data, rec):
     iterations = defect(data, "iterations", (3, 1, 0, -1, 1.5, True))
     mask = not_a_tensor(data, "mask", mask)
     huge = huge or h1 or h2 or h3
-    note(rec, R_allo=R_allo, uv=uv, mask=mask, K=K, points=points, threshold=threshold, min_fraction=min_fraction,
-         reference_distance=distance, iterations=iterations)
-    names = ("R_allo", "R", "uv", "mask", "K", "points", "threshold", "reference_distance", "iterations",
-             "min_fraction", "box_diagonal", "t")
+    note(
+        rec,
+        R_allo=R_allo,
+        uv=uv,
+        mask=mask,
+        K=K,
+        points=points,
+        threshold=threshold,
+        min_fraction=min_fraction,
+        reference_distance=distance,
+        iterations=iterations,
+    )
+    names = (
+        "R_allo",
+        "R",
+        "uv",
+        "mask",
+        "K",
+        "points",
+        "threshold",
+        "reference_distance",
+        "iterations",
+        "min_fraction",
+        "box_diagonal",
+        "t",
+    )
     with torch.no_grad():
-        out = call(rec, names, _lifting.lift_network_outputs, R_allo, uv, mask, K, points, threshold, distance,
-                   iterations, min_fraction, huge=huge)
+        out = call(
+            rec,
+            names,
+            _lifting.lift_network_outputs,
+            R_allo,
+            uv,
+            mask,
+            K,
+            points,
+            threshold,
+            distance,
+            iterations,
+            min_fraction,
+            huge=huge,
+        )
         if out is REJECTED:
             return
         # the reference: the three public functions on float64 copies
@@ -856,8 +946,16 @@ def fuzz_lift_from_mask_box(data, rec):
     # iterations are a loop count, not a size: no huge values (the loop would take that long)
     iterations = defect(data, "iterations", (3, 1, 0, -1, 1.5, True))
     huge = huge or h1 or h2 or h3
-    note(rec, R_allo=R_allo, uv=uv, box_diagonal=box, K=K, points=points, reference_distance=distance,
-         iterations=iterations)
+    note(
+        rec,
+        R_allo=R_allo,
+        uv=uv,
+        box_diagonal=box,
+        K=K,
+        points=points,
+        reference_distance=distance,
+        iterations=iterations,
+    )
     names = ("R_allo", "uv", "box_diagonal", "K", "points", "reference_distance", "iterations", "t")
     out = call(rec, names, _lifting.lift_from_mask_box, R_allo, uv, box, K, points, distance, iterations, huge=huge)
     if out is REJECTED:
@@ -873,8 +971,9 @@ def fuzz_lift_from_mask_box(data, rec):
 
 def np_float(data, label: str, a: np.ndarray, dtype=None):
     """A float numpy array or CPU tensor argument with drawn dtype, layout, NaN/inf and shape."""
-    dtype = dtype or defect(data, f"{label} dtype", (np.float64,) * 4 + (np.float32,) * 3 + (np.float16, np.int64,
-                                                                                          ">f8"))
+    dtype = dtype or defect(
+        data, f"{label} dtype", (np.float64,) * 4 + (np.float32,) * 3 + (np.float16, np.int64, ">f8")
+    )
     shape, huge = shape_of(data, label, a.shape)
     if huge:
         return np.broadcast_to(np.ones(1, dtype), shape), True
@@ -903,8 +1002,10 @@ def _poses(data, rng, dtype):
     t_est = t_gt + rng.normal(size=(n, 3)) * 20
     if chance(data, "behind the camera", 10):
         t_est[:, 2] = -600
-    shapes = {"R": (3, 3) if single else (n, 3, 3), "t": choose(data, "t form", ((3,), (3, 1))) if single
-              else choose(data, "t form", ((n, 3), (n, 3, 1)))}
+    shapes = {
+        "R": (3, 3) if single else (n, 3, 3),
+        "t": choose(data, "t form", ((3,), (3, 1))) if single else choose(data, "t form", ((n, 3), (n, 3, 1))),
+    }
     out, huge = {}, False
     for name, a in (("R_gt", R_gt), ("t_gt", t_gt), ("R_est", R_est), ("t_est", t_est)):
         a = a.reshape(shapes[name[0]])
@@ -927,15 +1028,17 @@ def _transform(R: np.ndarray, t: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 def _pose_arrays(poses):
-    return [np.asarray(poses[k].numpy() if isinstance(poses[k], torch.Tensor) else poses[k], np.float64)
-            for k in ("R_gt", "t_gt", "R_est", "t_est")]
+    return [
+        np.asarray(poses[k].numpy() if isinstance(poses[k], torch.Tensor) else poses[k], np.float64)
+        for k in ("R_gt", "t_gt", "R_est", "t_est")
+    ]
 
 
 def _model_points(data, rng):
     n = defect(data, "N points", (20, 1, 7, 0))
     pts = rng.normal(size=(n, 3)) * 30
     if n and chance(data, "duplicate points", 15):
-        pts[n // 2:] = pts[0]
+        pts[n // 2 :] = pts[0]
     dtype = choose(data, "points dtype", (np.float64, np.float32))
     points, huge = np_float(data, "points", pts, dtype)
     return points, huge, dtype
@@ -949,8 +1052,9 @@ def fuzz_model_index(data, rec):
     index = call(rec, ("points",), metrics.ModelIndex, points, huge=huge)
     if index is REJECTED:
         return
-    q, huge_q = np_float(data, "queries", rng.normal(size=(size(data, 0, 12, "size"), 3)) * 40,
-                         like_np(data, "queries", dtype))
+    q, huge_q = np_float(
+        data, "queries", rng.normal(size=(size(data, 0, 12, "size"), 3)) * 40, like_np(data, "queries", dtype)
+    )
     note(rec, queries=q)
     out = call(rec, ("queries",), index.query, q, huge=huge_q)
     if out is REJECTED:
@@ -959,8 +1063,12 @@ def fuzz_model_index(data, rec):
     qd, pd = np.asarray(q, np.float64), _to64(index)
     brute = np.linalg.norm(qd[:, None] - pd[None], axis=-1).min(1) if len(qd) else np.zeros(0)
     allclose(dist, brute, 1e-9 if dtype == np.float64 else 1e-3, "nearest distance")
-    allclose(np.linalg.norm(qd - pd[idx], axis=-1) if len(qd) else np.zeros(0), brute,
-             1e-9 if dtype == np.float64 else 1e-3, "nearest index")
+    allclose(
+        np.linalg.norm(qd - pd[idx], axis=-1) if len(qd) else np.zeros(0),
+        brute,
+        1e-9 if dtype == np.float64 else 1e-3,
+        "nearest index",
+    )
 
 
 def _metric_case(data, rec, which: str):
@@ -1040,8 +1148,7 @@ def _mesh(data, rng, k: int, dtype):
     t = np.array([0.0, 0.0, choose(data, "distance", (300.0, 50.0, 5.0, -300.0))]) + rng.normal(size=3) * 5
     colors = normals = None
     if chance(data, "colors", 40):
-        colors = (rng.random((v, choose(data, "color channels", (3, 4)))) *
-                  defect(data, "color range", (1.0, 1.0, 2.0)))
+        colors = rng.random((v, choose(data, "color channels", (3, 4)))) * defect(data, "color range", (1.0, 1.0, 2.0))
         if chance(data, "uint8 colors", 50):
             colors = (colors * 255).clip(0, 255).astype(np.uint8)
         colors = poison(data, colors, "colors") if colors.dtype != np.uint8 else colors
@@ -1062,8 +1169,14 @@ def _scene(data, rng):
     h = size(data, 1, 24, "height")
     w = size(data, 1, 24, "width")
     if kind != "small":
-        h = {"zero": 0, "negative": -4, "huge": defect(data, "huge side", HUGE), "max side + 1": rendering.MAX_SIDE + 1,
-             "float": float(h), "bool": True}[kind]
+        h = {
+            "zero": 0,
+            "negative": -4,
+            "huge": defect(data, "huge side", HUGE),
+            "max side + 1": rendering.MAX_SIDE + 1,
+            "float": float(h),
+            "bool": True,
+        }[kind]
     K = np.array([[40.0, 0, w / 2 if isinstance(w, int) else 8], [0, 40.0, 8], [0, 0, 1]])
     K = break_intrinsics(data, K)
     return objects, K, h, w, huge
@@ -1086,14 +1199,23 @@ def fuzz_render(data, rec):
         kwargs["background"] = defect(data, "background value", ((9, 9, 9), (256, 0, 0), (-1, 0, 0), (1.5, 0, 0), (1,)))
     if chance(data, "origin", 20):
         kwargs["origin"] = defect(data, "origin value", ((-5, 3), (2**30, 0), (0.5, 0), (1,)))
-    note(rec, objects=[(describe(o.vertices), describe(o.faces)) for o in objects], K=K.tolist(), height=h, width=w,
-         **kwargs)
+    note(
+        rec,
+        objects=[(describe(o.vertices), describe(o.faces)) for o in objects],
+        K=K.tolist(),
+        height=h,
+        width=w,
+        **kwargs,
+    )
     names = ("objects", "K", "height", "width", "outputs", "near", "light", "ambient", "background", "origin")
     out = call(rec, names, rendering.render, objects, K, h, w, huge=huge, **kwargs)
     if out is REJECTED:
         return
-    wanted = set((kwargs.get("outputs", ("rgb", "depth", "ids")),) if isinstance(kwargs.get("outputs"), str)
-                 else kwargs.get("outputs", ("rgb", "depth", "ids")))
+    wanted = set(
+        (kwargs.get("outputs", ("rgb", "depth", "ids")),)
+        if isinstance(kwargs.get("outputs"), str)
+        else kwargs.get("outputs", ("rgb", "depth", "ids"))
+    )
     for name, dtype, shape in (("rgb", np.uint8, (h, w, 3)), ("depth", np.float32, (h, w)), ("ids", np.int32, (h, w))):
         img = getattr(out, name)
         assert (img is None) == (name not in wanted), name
@@ -1127,6 +1249,7 @@ def fuzz_render_masks(data, rec):
     assert (m.px_count_all >= m.full.sum(axis=(1, 2))).all()
     assert ((m.visib_fract >= 0) & (m.visib_fract <= 1)).all()
     assert not m.visible.sum(0).max(initial=0) > 1, "a pixel visible for two objects"
+
 
 # ---------------------------------------------------------------- raw _core entry points
 
@@ -1163,80 +1286,217 @@ def _core_calls(rng, dt) -> dict[str, tuple]:
     nv_r, nf_r = 4, 2
     return {
         "mesh_edges": (_core.mesh_edges, [faces, V, e(3 * F, 2, dtype=np.int64)]),
-        "laplacian_csr": (_core.laplacian_csr, [edges, V, 1.0, 0.0, e(V + 1, dtype=np.int64), e(nnz, dtype=np.int64),
-                                                e(nnz)]),
+        "laplacian_csr": (
+            _core.laplacian_csr,
+            [edges, V, 1.0, 0.0, e(V + 1, dtype=np.int64), e(nnz, dtype=np.int64), e(nnz)],
+        ),
         "csr_largest_eigenvalue": (_core.csr_largest_eigenvalue, lap + [1e-8, 100]),
         "sparse_mm_forward": (_core.sparse_mm_forward, lap + [f(B, V, FIN), e(B, V, FIN)]),
         "sparse_mm_backward": (_core.sparse_mm_backward, lap + [f(B, V, FIN), e(B, V, FIN)]),
-        "cheb_conv_forward": (_core.cheb_conv_forward, lap + [f(B, V, FIN), f(K, FIN, FOUT), f(FOUT),
-                                                              e(B, V, K - 1, FIN), e(B, V, FOUT)]),
-        "cheb_conv_backward": (_core.cheb_conv_backward, lap + [f(B, V, FIN), f(B, V, K - 1, FIN), f(K, FIN, FOUT),
-                                                                f(B, V, FOUT), e(B, V, FIN), e(K, FIN, FOUT), e(FOUT)]),
+        "cheb_conv_forward": (
+            _core.cheb_conv_forward,
+            lap + [f(B, V, FIN), f(K, FIN, FOUT), f(FOUT), e(B, V, K - 1, FIN), e(B, V, FOUT)],
+        ),
+        "cheb_conv_backward": (
+            _core.cheb_conv_backward,
+            lap
+            + [
+                f(B, V, FIN),
+                f(B, V, K - 1, FIN),
+                f(K, FIN, FOUT),
+                f(B, V, FOUT),
+                e(B, V, FIN),
+                e(K, FIN, FOUT),
+                e(FOUT),
+            ],
+        ),
         # F_out < F_in: the output-space form, which takes a (0,) z
-        "cheb_conv_forward_output_space": (_core.cheb_conv_forward, lap + [f(B, V, FOUT), f(K, FOUT, FIN), f(FIN),
-                                                                           e(0), e(B, V, FIN)]),
-        "cheb_conv_backward_output_space": (_core.cheb_conv_backward, lap + [f(B, V, FOUT), e(0), f(K, FOUT, FIN),
-                                                                             f(B, V, FIN), e(B, V, FOUT),
-                                                                             e(K, FOUT, FIN), e(FIN)]),
+        "cheb_conv_forward_output_space": (
+            _core.cheb_conv_forward,
+            lap + [f(B, V, FOUT), f(K, FOUT, FIN), f(FIN), e(0), e(B, V, FIN)],
+        ),
+        "cheb_conv_backward_output_space": (
+            _core.cheb_conv_backward,
+            lap + [f(B, V, FOUT), e(0), f(K, FOUT, FIN), f(B, V, FIN), e(B, V, FOUT), e(K, FOUT, FIN), e(FIN)],
+        ),
         "procrustes_forward": (_core.procrustes_forward, [src, dst, w, e(B, 3, 3), e(B, 28, dtype=np.float64)]),
-        "procrustes_backward": (_core.procrustes_backward, [src, dst, w, aux, f(B, 3, 3), e(B, N, 3), e(B, N, 3),
-                                                            e(B, N)]),
+        "procrustes_backward": (
+            _core.procrustes_backward,
+            [src, dst, w, aux, f(B, 3, 3), e(B, N, 3), e(B, N, 3), e(B, N)],
+        ),
         "ray_rotation_forward": (_core.ray_rotation_forward, [f(B, 2), Kb, e(B, 3), e(B, 3, 3)]),
-        "ray_rotation_backward": (_core.ray_rotation_backward, [f(B, 2), Kb, f(B, 3), f(B, 3, 3), e(B, 2),
-                                                                e(1, 3, 3)]),
+        "ray_rotation_backward": (_core.ray_rotation_backward, [f(B, 2), Kb, f(B, 3), f(B, 3, 3), e(B, 2), e(1, 3, 3)]),
         "project_points": (_core.project_points, [f(B, N, 3) + np.array([0, 0, 9], dt), Kb, Rs, ts, e(B, N, 2)]),
         "KDTree": (_core.KDTree64 if dt == np.float64 else _core.KDTree32, [pts]),
         "CellLists": (_core.CellLists64 if dt == np.float64 else _core.CellLists32, [tree]),
         "kdtree_nearest": (_core.kdtree_nearest, [tree, f(6, 3), e(6), e(6, dtype=np.int64)]),
-        "pose_error_add": (_core.pose_error_add, [pts, Rs, ts, Rs[::-1].copy(), ts[::-1].copy(),
-                                                  e(P, dtype=np.float64)]),
-        "pose_error_adi": (_core.pose_error_adi, [cells, Rs, ts, Rs[::-1].copy(), ts[::-1].copy(),
-                                                  e(P, dtype=np.float64)]),
-        "pose_error_proj": (_core.pose_error_proj, [pts, np.repeat(Kb, P, 0), Rs, ts, Rs[::-1].copy(), ts[::-1].copy(),
-                                                    e(P, dtype=np.float64)]),
-        "pose_error_mssd": (_core.pose_error_mssd, [pts, rotations(rng, 2).astype(dt), f(2, 3), Rs, ts,
-                                                    Rs[::-1].copy(), ts[::-1].copy(), e(P, dtype=np.float64)]),
-        "pose_error_mspd": (_core.pose_error_mspd, [pts, np.repeat(Kb, P, 0), rotations(rng, 2).astype(dt), f(2, 3),
-                                                    Rs, ts, Rs[::-1].copy(), ts[::-1].copy(), e(P, dtype=np.float64)]),
-        "vsd_errors": (_core.vsd_errors, [
-            (rng.random((10, 12)) * 500).astype(np.float32), (rng.random((10, 12)) * 500).astype(np.float32),
-            (rng.random((10, 12)) * 500).astype(np.float32), intrinsics(rng, None).astype(np.float64), 15.0, 100.0,
-            np.array([0.05, 0.1, 0.5]), e(3, dtype=np.float64)]),
-        "rasterize": (_core.rasterize, [
-            f(nv_r, 3), rng.integers(0, nv_r, (nf_r, 3)).astype(np.int64), np.array([0, nv_r], np.int64),
-            np.array([0, nf_r], np.int64), rotations(rng, 1), np.array([[0.0, 0.0, 40.0]]), f(nv_r, 3) * 0 + 0.5,
-            f(nv_r, 3), np.ones(1, np.uint8), intrinsics(rng, None), 12, 10, 0, 0, 1.0, np.array([0.0, 0, -1]),
-            0.3, 0.7, np.zeros(3, np.uint8), e(12, 10, 3, dtype=np.uint8), e(12, 10, dtype=np.float32),
-            e(12, 10, dtype=np.int32)]),
+        "pose_error_add": (
+            _core.pose_error_add,
+            [pts, Rs, ts, Rs[::-1].copy(), ts[::-1].copy(), e(P, dtype=np.float64)],
+        ),
+        "pose_error_adi": (
+            _core.pose_error_adi,
+            [cells, Rs, ts, Rs[::-1].copy(), ts[::-1].copy(), e(P, dtype=np.float64)],
+        ),
+        "pose_error_proj": (
+            _core.pose_error_proj,
+            [pts, np.repeat(Kb, P, 0), Rs, ts, Rs[::-1].copy(), ts[::-1].copy(), e(P, dtype=np.float64)],
+        ),
+        "pose_error_mssd": (
+            _core.pose_error_mssd,
+            [
+                pts,
+                rotations(rng, 2).astype(dt),
+                f(2, 3),
+                Rs,
+                ts,
+                Rs[::-1].copy(),
+                ts[::-1].copy(),
+                e(P, dtype=np.float64),
+            ],
+        ),
+        "pose_error_mspd": (
+            _core.pose_error_mspd,
+            [
+                pts,
+                np.repeat(Kb, P, 0),
+                rotations(rng, 2).astype(dt),
+                f(2, 3),
+                Rs,
+                ts,
+                Rs[::-1].copy(),
+                ts[::-1].copy(),
+                e(P, dtype=np.float64),
+            ],
+        ),
+        "vsd_errors": (
+            _core.vsd_errors,
+            [
+                (rng.random((10, 12)) * 500).astype(np.float32),
+                (rng.random((10, 12)) * 500).astype(np.float32),
+                (rng.random((10, 12)) * 500).astype(np.float32),
+                intrinsics(rng, None).astype(np.float64),
+                15.0,
+                100.0,
+                np.array([0.05, 0.1, 0.5]),
+                e(3, dtype=np.float64),
+            ],
+        ),
+        "rasterize": (
+            _core.rasterize,
+            [
+                f(nv_r, 3),
+                rng.integers(0, nv_r, (nf_r, 3)).astype(np.int64),
+                np.array([0, nv_r], np.int64),
+                np.array([0, nf_r], np.int64),
+                rotations(rng, 1),
+                np.array([[0.0, 0.0, 40.0]]),
+                f(nv_r, 3) * 0 + 0.5,
+                f(nv_r, 3),
+                np.ones(1, np.uint8),
+                intrinsics(rng, None),
+                12,
+                10,
+                0,
+                0,
+                1.0,
+                np.array([0.0, 0, -1]),
+                0.3,
+                0.7,
+                np.zeros(3, np.uint8),
+                e(12, 10, 3, dtype=np.uint8),
+                e(12, 10, dtype=np.float32),
+                e(12, 10, dtype=np.int32),
+            ],
+        ),
         "set_num_threads": (_core.set_num_threads, [2]),
         "special_polar_forward": (_core.special_polar_forward, [f(B, 3, 3), e(B, 3, 3)]),
         "mask_box_diagonal": (_core.mask_box_diagonal, [rng.random((B, 6, 7)).astype(dt), 0.5, e(B)]),
-        "lift_mask_box": (_core.lift_mask_box, [rotations(rng, B).astype(dt), f(B, 2) + 30, np.abs(f(B)) * 20,
-                                                Kb, pts, 1000.0, 3, e(B, 3, 3), e(B, 3)]),
-        "lift_network_outputs": (_core.lift_network_outputs, [
-            f(B, 3, 3), f(B, 2) + 30, rng.random((B, 1, 6, 7)).astype(dt), Kb.astype(np.float64),
-            pts.astype(np.float64), 0.5, 1000.0, 3, 0.2, e(B, 3, 3, dtype=np.float64), e(B, 3, 3, dtype=np.float64),
-            e(B, 3, dtype=np.float64)]),
+        "lift_mask_box": (
+            _core.lift_mask_box,
+            [rotations(rng, B).astype(dt), f(B, 2) + 30, np.abs(f(B)) * 20, Kb, pts, 1000.0, 3, e(B, 3, 3), e(B, 3)],
+        ),
+        "lift_network_outputs": (
+            _core.lift_network_outputs,
+            [
+                f(B, 3, 3),
+                f(B, 2) + 30,
+                rng.random((B, 1, 6, 7)).astype(dt),
+                Kb.astype(np.float64),
+                pts.astype(np.float64),
+                0.5,
+                1000.0,
+                3,
+                0.2,
+                e(B, 3, 3, dtype=np.float64),
+                e(B, 3, 3, dtype=np.float64),
+                e(B, 3, dtype=np.float64),
+            ],
+        ),
     }
 
 
-CORE_ENTRIES = ("mesh_edges", "laplacian_csr", "csr_largest_eigenvalue", "sparse_mm_forward", "sparse_mm_backward",
-                "cheb_conv_forward", "cheb_conv_backward", "cheb_conv_forward_output_space",
-                "cheb_conv_backward_output_space", "procrustes_forward", "procrustes_backward",
-                "ray_rotation_forward", "ray_rotation_backward", "project_points", "KDTree", "CellLists", "kdtree_nearest",
-                "pose_error_add", "pose_error_adi", "pose_error_proj", "pose_error_mssd", "pose_error_mspd",
-                "vsd_errors", "rasterize", "set_num_threads",
-                "special_polar_forward", "mask_box_diagonal", "lift_mask_box", "lift_network_outputs")
+CORE_ENTRIES = (
+    "mesh_edges",
+    "laplacian_csr",
+    "csr_largest_eigenvalue",
+    "sparse_mm_forward",
+    "sparse_mm_backward",
+    "cheb_conv_forward",
+    "cheb_conv_backward",
+    "cheb_conv_forward_output_space",
+    "cheb_conv_backward_output_space",
+    "procrustes_forward",
+    "procrustes_backward",
+    "ray_rotation_forward",
+    "ray_rotation_backward",
+    "project_points",
+    "KDTree",
+    "CellLists",
+    "kdtree_nearest",
+    "pose_error_add",
+    "pose_error_adi",
+    "pose_error_proj",
+    "pose_error_mssd",
+    "pose_error_mspd",
+    "vsd_errors",
+    "rasterize",
+    "set_num_threads",
+    "special_polar_forward",
+    "mask_box_diagonal",
+    "lift_mask_box",
+    "lift_network_outputs",
+)
 # Loop counts, not sizes: a huge value would only make the call take that long.
 NO_HUGE = {("lift_mask_box", 6), ("lift_network_outputs", 7)}
 
 
 def _mutate_array(data, a: np.ndarray, label: str, others: list):
-    how = choose(data, f"{label} mutation", ("dtype", "grow", "shrink", "rank", "empty", "strided", "readonly",
-                                             "value", "value", "value", "none", "alias", "list"))
+    how = choose(
+        data,
+        f"{label} mutation",
+        (
+            "dtype",
+            "grow",
+            "shrink",
+            "rank",
+            "empty",
+            "strided",
+            "readonly",
+            "value",
+            "value",
+            "value",
+            "none",
+            "alias",
+            "list",
+        ),
+    )
     if how == "dtype":
-        return a.astype(choose(data, f"{label} new dtype", (np.float32, np.float64, np.int32, np.int64, np.uint8,
-                                                           np.bool_, np.float16)))
+        return a.astype(
+            choose(
+                data, f"{label} new dtype", (np.float32, np.float64, np.int32, np.int64, np.uint8, np.bool_, np.float16)
+            )
+        )
     if how in ("grow", "shrink") and a.ndim:
         axis = data.draw(st.integers(0, a.ndim - 1), label=f"{label} axis")
         shape = list(a.shape)
@@ -1347,8 +1607,13 @@ def test_render_accepts_fortran_ordered_arrays_among_several_objects():
     c_order = rendering.RenderObject(rng.normal(size=(3, 3)), faces, np.eye(3), np.array([0, 0, 30.0]))
     f_order = rendering.RenderObject(np.asfortranarray(c_order.vertices), faces, np.eye(3), np.array([0, 0, 20.0]))
     both = rendering.render([c_order, f_order], K, 16, 16, outputs=("depth",)).depth
-    alone = rendering.render(rendering.RenderObject(c_order.vertices, faces, np.eye(3), np.array([0, 0, 20.0])), K,
-                             16, 16, outputs=("depth",)).depth
+    alone = rendering.render(
+        rendering.RenderObject(c_order.vertices, faces, np.eye(3), np.array([0, 0, 20.0])),
+        K,
+        16,
+        16,
+        outputs=("depth",),
+    ).depth
     assert (alone > 0).any()
     np.testing.assert_array_equal(both[alone > 0], alone[alone > 0])
 
@@ -1356,8 +1621,13 @@ def test_render_accepts_fortran_ordered_arrays_among_several_objects():
 @pytest.mark.parametrize("crow", [[0], [0, 0, 1, 1]])
 def test_a_csr_matrix_whose_crow_indices_disagree_with_its_shape_is_named(crow):
     # built with check_invariants=False, as a user can; the error named the core's output buffer
-    a = torch.sparse_csr_tensor(torch.tensor(crow), torch.tensor([0][: crow[-1]]), torch.ones(crow[-1], dtype=F64),
-                                size=(2, 3), check_invariants=False)
+    a = torch.sparse_csr_tensor(
+        torch.tensor(crow),
+        torch.tensor([0][: crow[-1]]),
+        torch.ones(crow[-1], dtype=F64),
+        size=(2, 3),
+        check_invariants=False,
+    )
     with pytest.raises(ValueError, match=r"^a: expected crow_indices of length 3 \(rows \+ 1\), got"):
         ops.sparse_mm(a, torch.ones(3, 2, dtype=F64))
 

@@ -47,6 +47,8 @@ def test_no_memory_growth_over_10000_kernel_calls(workload_module, report):
         growth = (rss_bytes() - before) / 2**20
     finally:
         pymeshpose.set_num_threads(threads)
-    report(f"RSS growth over {CALLS} calls of {len(calls)} kernels: {growth:+.2f} MB (bound {BOUND_MB:g} MB, "
-           f"resident {before / 2**20:.0f} MB after warm-up)")
+    report(
+        f"RSS growth over {CALLS} calls of {len(calls)} kernels: {growth:+.2f} MB (bound {BOUND_MB:g} MB, "
+        f"resident {before / 2**20:.0f} MB after warm-up)"
+    )
     assert growth < BOUND_MB, f"resident set grew by {growth:.1f} MB over {CALLS} kernel calls"

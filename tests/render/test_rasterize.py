@@ -36,7 +36,10 @@ def load_lmo(shared_data, obj_id: int, im_id: str = IM_ID):
 
 def lmo_object(mesh, R, t, colors=True) -> RenderObject:
     return RenderObject(
-        np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.int64), R, t,
+        np.asarray(mesh.vertices, np.float32),
+        np.asarray(mesh.faces, np.int64),
+        R,
+        t,
         colors=mesh.visual.vertex_colors if colors else None,
     )
 
@@ -109,8 +112,15 @@ def ape_ray_cast(ape):
     jj, ii = np.meshgrid(cols, rows)
     hit, z, tri, pts = ray_cast(cam, mesh.faces, K, ii, jj)
     shape = ii.shape
-    return {"rows": rows, "cols": cols, "hit": hit.reshape(shape), "z": z.reshape(shape),
-            "tri": tri.reshape(shape), "pts": pts.reshape(shape + (3,)), "cam": cam}
+    return {
+        "rows": rows,
+        "cols": cols,
+        "hit": hit.reshape(shape),
+        "z": z.reshape(shape),
+        "tri": tri.reshape(shape),
+        "pts": pts.reshape(shape + (3,)),
+        "cam": cam,
+    }
 
 
 # ---------------------------------------------------------------- agreement with ray casting
@@ -221,8 +231,11 @@ class TestCoverage:
         xy[inner] += rng.uniform(-0.8, 0.8, (inner.sum(), 2))
         on_centres = inner & (rng.random(len(xy)) < 0.4)
         xy[on_centres] = np.round(xy[on_centres])
-        quads = [(r * (n + 1) + c, r * (n + 1) + c + 1, (r + 1) * (n + 1) + c + 1, (r + 1) * (n + 1) + c)
-                 for r in range(n) for c in range(n)]
+        quads = [
+            (r * (n + 1) + c, r * (n + 1) + c + 1, (r + 1) * (n + 1) + c + 1, (r + 1) * (n + 1) + c)
+            for r in range(n)
+            for c in range(n)
+        ]
         faces = [f for a, b, c, d in quads for f in ((a, b, c), (a, c, d))]
         count = np.zeros((28, 28), int)
         for f in faces:
@@ -257,7 +270,7 @@ class TestCoverage:
         part = render(obj, K, H, 420)
         big = render(obj, K, H + 200, W + 200, origin=(-100, -100))
         for a, b in ((part.rgb, big.rgb), (part.depth, big.depth), (part.ids, big.ids)):
-            np.testing.assert_array_equal(a, b[100:100 + H, 100:520])
+            np.testing.assert_array_equal(a, b[100 : 100 + H, 100:520])
         assert 0 < (part.ids >= 0).sum() < (big.ids >= 0).sum()
         gone = render(obj, K, H, W, origin=(1000, 0))
         assert (gone.ids == -1).all() and (gone.depth == 0).all() and (gone.rgb == 0).all()
@@ -403,7 +416,9 @@ class TestApi:
         for name in ("rgb", "depth", "ids"):
             np.testing.assert_array_equal(getattr(got, name), getattr(ref, name))
         assert render(obj, K, H, W, outputs=("ids",), out=out).depth is None
-        with pytest.raises(ValueError, match=r"out\.depth: expected a writeable C-contiguous float32 array of shape \(10, 10\)"):
+        with pytest.raises(
+            ValueError, match=r"out\.depth: expected a writeable C-contiguous float32 array of shape \(10, 10\)"
+        ):
             render(obj, K, 10, 10, outputs=("depth",), out=out)
         with pytest.raises(ValueError, match="read-only"):
             ro = np.zeros((H, W), np.int32)
@@ -431,8 +446,13 @@ class TestApi:
         obj = lmo_object(mesh, R, t)
         ref = render(obj, K, H, W)
         as64 = RenderObject(obj.vertices.astype(np.float64), obj.faces, R, t, colors=obj.colors)
-        tens = RenderObject(torch.from_numpy(obj.vertices), torch.from_numpy(obj.faces), torch.from_numpy(R),
-                            torch.from_numpy(t), colors=torch.from_numpy(np.asarray(obj.colors)))
+        tens = RenderObject(
+            torch.from_numpy(obj.vertices),
+            torch.from_numpy(obj.faces),
+            torch.from_numpy(R),
+            torch.from_numpy(t),
+            colors=torch.from_numpy(np.asarray(obj.colors)),
+        )
         for other in (render(as64, K, H, W), render(tens, torch.from_numpy(K), H, W)):
             np.testing.assert_array_equal(other.ids, ref.ids)
             np.testing.assert_allclose(other.depth, ref.depth, atol=1e-3)
@@ -456,8 +476,12 @@ class TestApi:
         assert (out.ids == -1).all() and (out.depth == 0).all() and (out.rgb == [1, 2, 3]).all()
         empty = RenderObject(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64), R, t)
         no_faces = RenderObject(np.ones((3, 3), np.float32), np.zeros((0, 3), np.int64), R, t)
-        line = RenderObject(np.array([[0, 0, 500], [10, 10, 500], [20, 20, 500]], np.float32),
-                            np.array([[0, 1, 2]]), np.eye(3), np.zeros(3))
+        line = RenderObject(
+            np.array([[0, 0, 500], [10, 10, 500], [20, 20, 500]], np.float32),
+            np.array([[0, 1, 2]]),
+            np.eye(3),
+            np.zeros(3),
+        )
         out = render([empty, no_faces, line, lmo_object(mesh, R, t)], K, H, W)
         ref = render(lmo_object(mesh, R, t), K, H, W)
         np.testing.assert_array_equal(out.ids, np.where(ref.ids >= 0, 3, -1))
@@ -503,10 +527,16 @@ class TestApi:
     def test_bad_input_raises(self, change, error, match):
         rng = np.random.default_rng(0)
         v = rng.uniform(-10, 10, (10, 3)) + [0, 0, 100]
-        obj = {"vertices": v, "faces": rng.integers(0, 10, (6, 3)), "R": np.eye(3), "t": np.zeros(3),
-               "colors": rng.random((10, 3)), "normals": rng.normal(size=(10, 3))}
+        obj = {
+            "vertices": v,
+            "faces": rng.integers(0, 10, (6, 3)),
+            "R": np.eye(3),
+            "t": np.zeros(3),
+            "colors": rng.random((10, 3)),
+            "normals": rng.normal(size=(10, 3)),
+        }
         kw = {"K": plane_K(), "height": 8, "width": 8}
-        (key, what), = change.items()
+        ((key, what),) = change.items()
         if key in obj:
             x = obj[key].copy()
             if what == "nan":
@@ -543,11 +573,28 @@ class TestApi:
         v = np.zeros((3, 3), np.float32)
         f = np.array([[0, 1, 2]])
         args = {
-            "vertices": v, "faces": f, "vertex_offsets": np.array([0, 3]), "face_offsets": np.array([0, 1]),
-            "rotations": np.eye(3)[None], "translations": np.zeros((1, 3)), "colors": None, "normals": None,
-            "smooth": None, "K": plane_K(), "height": 4, "width": 4, "origin_x": 0, "origin_y": 0, "near": 1.0,
-            "light": np.array([0, 0, -1.0]), "ambient": 0.3, "diffuse": 0.7, "background": np.zeros(3, np.uint8),
-            "rgb": None, "depth": None, "ids": np.empty((4, 4), np.int32),
+            "vertices": v,
+            "faces": f,
+            "vertex_offsets": np.array([0, 3]),
+            "face_offsets": np.array([0, 1]),
+            "rotations": np.eye(3)[None],
+            "translations": np.zeros((1, 3)),
+            "colors": None,
+            "normals": None,
+            "smooth": None,
+            "K": plane_K(),
+            "height": 4,
+            "width": 4,
+            "origin_x": 0,
+            "origin_y": 0,
+            "near": 1.0,
+            "light": np.array([0, 0, -1.0]),
+            "ambient": 0.3,
+            "diffuse": 0.7,
+            "background": np.zeros(3, np.uint8),
+            "rgb": None,
+            "depth": None,
+            "ids": np.empty((4, 4), np.int32),
         }
         _core.rasterize(**args)
         for key, value, match in [

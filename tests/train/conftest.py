@@ -41,8 +41,9 @@ class TinyData(Dataset):
 class TinyNet(nn.Module):
     def __init__(self, dropout: float = 0.0) -> None:
         super().__init__()
-        self.body = nn.Sequential(nn.Linear(8, 16), nn.GroupNorm(4, 16), nn.ReLU(), nn.Dropout(dropout),
-                                  nn.Linear(16, 2))
+        self.body = nn.Sequential(
+            nn.Linear(8, 16), nn.GroupNorm(4, 16), nn.ReLU(), nn.Dropout(dropout), nn.Linear(16, 2)
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.body(x)
@@ -62,8 +63,15 @@ def tiny_evaluate(model: nn.Module, batch: dict) -> dict:
 
 def make_tiny_task(n_train: int = 24, n_val: int = 8, dropout: float = 0.0, seed: int = 0) -> TrainTask:
     torch.manual_seed(seed)
-    return TrainTask(model=TinyNet(dropout), train_set=TinyData(n_train), losses=tiny_losses,
-                     val_set=TinyData(n_val, seed=7), evaluate=tiny_evaluate, obj_id=1, fingerprint="tiny-v1")
+    return TrainTask(
+        model=TinyNet(dropout),
+        train_set=TinyData(n_train),
+        losses=tiny_losses,
+        val_set=TinyData(n_val, seed=7),
+        evaluate=tiny_evaluate,
+        obj_id=1,
+        fingerprint="tiny-v1",
+    )
 
 
 def tiny_config(**changes) -> TrainConfig:

@@ -13,9 +13,20 @@ def _state(**changes):
     opt = torch.optim.Adam(model.parameters())
     model(torch.ones(1, 3)).sum().backward()
     opt.step()
-    state = {"obj_id": 1, "fingerprint": "abc", "config": {"lr": 1e-3, "mesh_vertices": [4, 8]}, "epoch": 2,
-             "epoch_step": 0, "step": 10, "model": model.state_dict(), "optimizer": opt.state_dict(),
-             "rng": [rng_state()], "history": [{"epoch": 1, "train_total": 0.5}], "best": None, "epoch_sums": {}}
+    state = {
+        "obj_id": 1,
+        "fingerprint": "abc",
+        "config": {"lr": 1e-3, "mesh_vertices": [4, 8]},
+        "epoch": 2,
+        "epoch_step": 0,
+        "step": 10,
+        "model": model.state_dict(),
+        "optimizer": opt.state_dict(),
+        "rng": [rng_state()],
+        "history": [{"epoch": 1, "train_total": 0.5}],
+        "best": None,
+        "epoch_sums": {},
+    }
     state.update(changes)
     return state
 

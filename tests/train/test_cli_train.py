@@ -13,8 +13,21 @@ def test_help(capsys):
         cli.main(["--help"])
     assert e.value.code == 0
     out = capsys.readouterr().out
-    for flag in ("--bop-root", "--dataset", "--obj", "--out", "--split", "--val-split", "--epochs", "--batch-size",
-                 "--lr", "--resume", "--seed", "--device", "--workers"):
+    for flag in (
+        "--bop-root",
+        "--dataset",
+        "--obj",
+        "--out",
+        "--split",
+        "--val-split",
+        "--epochs",
+        "--batch-size",
+        "--lr",
+        "--resume",
+        "--seed",
+        "--device",
+        "--workers",
+    ):
         assert flag in out
 
 
@@ -22,8 +35,14 @@ def test_dispatcher_help(tmp_path):
     # Run outside the source tree, so `-m` imports the installed package (a relative PYTHONPATH of a
     # developer build is made absolute first).
     path = os.pathsep.join(os.path.abspath(p) for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p)
-    out = subprocess.run([sys.executable, "-m", "pymeshpose.cli.main", "train", "--help"], capture_output=True,
-                         text=True, timeout=120, cwd=tmp_path, env={**os.environ, "PYTHONPATH": path})
+    out = subprocess.run(
+        [sys.executable, "-m", "pymeshpose.cli.main", "train", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+        env={**os.environ, "PYTHONPATH": path},
+    )
     assert out.returncode == 0 and "--bop-root" in out.stdout
 
 
@@ -40,8 +59,23 @@ def test_missing_split_and_object_name_the_path(tmp_path, capsys):
     (tmp_path / "ds" / "test").mkdir()
     assert cli.main(["--bop-root", str(tmp_path), "--dataset", "ds", "--out", str(tmp_path / "run")]) == 2
     assert f"split not found: {tmp_path / 'ds' / 'train_synth'}" in capsys.readouterr().err
-    assert cli.main(["--bop-root", str(tmp_path), "--dataset", "ds", "--split", "test", "--obj", "7",
-                     "--out", str(tmp_path / "run")]) == 2
+    assert (
+        cli.main(
+            [
+                "--bop-root",
+                str(tmp_path),
+                "--dataset",
+                "ds",
+                "--split",
+                "test",
+                "--obj",
+                "7",
+                "--out",
+                str(tmp_path / "run"),
+            ]
+        )
+        == 2
+    )
     assert f"object model not found: {tmp_path / 'ds' / 'models' / 'obj_000007.ply'}" in capsys.readouterr().err
 
 
@@ -72,7 +106,6 @@ def test_one_epoch_run_then_resume(tmp_path, shared_data, monkeypatch):
     import csv
 
     import pymeshpose
-
     from pymeshpose.data.synth import synthesize
     from pymeshpose.train import load_checkpoint
 
@@ -80,10 +113,31 @@ def test_one_epoch_run_then_resume(tmp_path, shared_data, monkeypatch):
     threads = pymeshpose.get_num_threads(), torch.get_num_threads()
     synthesize(shared_data, "lmo", [1], tmp_path / "bop", 6, seed=1, workers=1, progress=False)
     run = tmp_path / "run"
+
     def args_for(out):
-        return ["--bop-root", str(tmp_path / "bop"), "--dataset", "lmo", "--obj", "1", "--out", str(out),
-                "--roi-size", "64", "--mesh-vertices", "100", "--mesh-levels", "2", "--batch-size", "4",
-                "--val-fraction", "0.34", "--threads", "1", "--no-progress"]
+        return [
+            "--bop-root",
+            str(tmp_path / "bop"),
+            "--dataset",
+            "lmo",
+            "--obj",
+            "1",
+            "--out",
+            str(out),
+            "--roi-size",
+            "64",
+            "--mesh-vertices",
+            "100",
+            "--mesh-levels",
+            "2",
+            "--batch-size",
+            "4",
+            "--val-fraction",
+            "0.34",
+            "--threads",
+            "1",
+            "--no-progress",
+        ]
 
     args = args_for(run)
     assert cli.main(args + ["--epochs", "1"]) == 0

@@ -28,9 +28,13 @@ class OracleDetector(nn.Module):
     def detect(self, x, k=20, score_threshold=0.3):
         boxes, ids = self.per_image.pop(0)
         n = len(ids)
-        return [Detections(torch.tensor(boxes, dtype=torch.float32).reshape(n, 4),
-                           torch.linspace(0.9, 0.5, n) if n else torch.zeros(0),
-                           torch.tensor(ids, dtype=torch.int64).reshape(n))]
+        return [
+            Detections(
+                torch.tensor(boxes, dtype=torch.float32).reshape(n, 4),
+                torch.linspace(0.9, 0.5, n) if n else torch.zeros(0),
+                torch.tensor(ids, dtype=torch.int64).reshape(n),
+            )
+        ]
 
 
 def _answers(shared_data, max_images, extra_false=True, drop_obj=None):
@@ -80,16 +84,24 @@ def test_without_targets_the_visible_instances_are_the_ground_truth(shared_data)
     ids = [1, 5, 6, 8, 9, 10, 11, 12]
     answers, exp, n = _answers(shared_data, 5, extra_false=False)
     result = evaluate_detector(OracleDetector(ids, answers), shared_data, "lmo", "test", max_images=5)
-    visible = sum(1 for k in sorted(BopDataset(shared_data, "lmo", "test").image_keys)[:5]
-                  for i in BopDataset(shared_data, "lmo", "test").image(*k).instances if i.visib_fract >= 0.1)
+    visible = sum(
+        1
+        for k in sorted(BopDataset(shared_data, "lmo", "test").image_keys)[:5]
+        for i in BopDataset(shared_data, "lmo", "test").image(*k).instances
+        if i.visib_fract >= 0.1
+    )
     assert result["targets"] is None and result["all"]["gt"] == visible
     assert result["all"]["tp"] == visible and result["all"]["recall"] == 1.0
 
 
 def test_detection_table_rows():
-    result = {"objects": {1: {"gt": 4, "det": 5, "tp": 3, "recall": 0.75, "precision": 0.6},
-                          5: {"gt": 2, "det": 0, "tp": 0, "recall": 0.0, "precision": float("nan")}},
-              "all": {"gt": 6, "det": 5, "tp": 3, "recall": 0.5, "precision": 0.6}}
+    result = {
+        "objects": {
+            1: {"gt": 4, "det": 5, "tp": 3, "recall": 0.75, "precision": 0.6},
+            5: {"gt": 2, "det": 0, "tp": 0, "recall": 0.0, "precision": float("nan")},
+        },
+        "all": {"gt": 6, "det": 5, "tp": 3, "recall": 0.5, "precision": 0.6},
+    }
     lines = detection_table(result, {1: "ape"}).splitlines()
     assert lines[2] == "| 1 ape | 4 | 5 | 3 | 75.00 | 60.00 |"
     assert lines[3] == "| 5 | 2 | 0 | 0 | 0.00 | - |"
@@ -100,11 +112,25 @@ def test_eval_command_evaluates_a_detector_alone(shared_data, tmp_path, capsys):
     from pymeshpose.models.detector import CenterNetDetector
 
     det = CenterNetDetector([1, 5])
-    torch.save({"detector": {"object_ids": [1, 5], "input_size": [320, 240], "state_dict": det.state_dict()}},
-               tmp_path / "det.pt")
+    torch.save(
+        {"detector": {"object_ids": [1, 5], "input_size": [320, 240], "state_dict": det.state_dict()}},
+        tmp_path / "det.pt",
+    )
     out = tmp_path / "ev"
-    code = eval_main(["--detector", str(tmp_path / "det.pt"), "--bop-root", str(shared_data), "--dataset", "lmo",
-                      "--out", str(out), "--max-images", "2"])
+    code = eval_main(
+        [
+            "--detector",
+            str(tmp_path / "det.pt"),
+            "--bop-root",
+            str(shared_data),
+            "--dataset",
+            "lmo",
+            "--out",
+            str(out),
+            "--max-images",
+            "2",
+        ]
+    )
     assert code == 0
     report = json.loads((out / "detector.json").read_text())
     assert report["images"] == 2 and report["targets"] == "bop19"

@@ -28,14 +28,32 @@ def detection_data(tmp_path_factory, small_demo):
 
     root = tmp_path_factory.mktemp("det")
     small_demo(root, 128, 96)
-    synthesize(root, "demo", [1], root, 10, split="train_synth", workers=1, poses=PoseRanges(distance=(450.0, 700.0)),
-               progress=False)
+    synthesize(
+        root,
+        "demo",
+        [1],
+        root,
+        10,
+        split="train_synth",
+        workers=1,
+        poses=PoseRanges(distance=(450.0, 700.0)),
+        progress=False,
+    )
     return root
 
 
 def _config(root, **changes):
-    base = dict(bop_root=str(root), dataset="demo", obj_ids=(1,), input_width=64, input_height=48, epochs=2,
-                val_fraction=0.2, progress=False, seed=0)
+    base = dict(
+        bop_root=str(root),
+        dataset="demo",
+        obj_ids=(1,),
+        input_width=64,
+        input_height=48,
+        epochs=2,
+        val_fraction=0.2,
+        progress=False,
+        seed=0,
+    )
     base.update(changes)
     return DetectorConfig(**base)
 
@@ -48,10 +66,15 @@ def test_config_round_trip_and_errors():
     assert DetectorConfig.from_dict(json.loads(json.dumps(d))) == cfg
     assert cfg.training_differences(cfg.replace(epochs=9)) == []
     assert cfg.training_differences(cfg.replace(input_width=160)) == ["input_width"]
-    for bad, match in ((dict(obj_ids=(1, 1)), "obj_ids: expected distinct"), (dict(obj_ids="1"), "obj_ids"),
-                       (dict(input_width=100), "input_width: expected a positive multiple of 8"),
-                       (dict(iou_threshold=1.5), "iou_threshold"), (dict(epochs=0), "epochs"),
-                       (dict(lr=True), "lr: expected float"), (dict(device="tpu"), "device")):
+    for bad, match in (
+        (dict(obj_ids=(1, 1)), "obj_ids: expected distinct"),
+        (dict(obj_ids="1"), "obj_ids"),
+        (dict(input_width=100), "input_width: expected a positive multiple of 8"),
+        (dict(iou_threshold=1.5), "iou_threshold"),
+        (dict(epochs=0), "epochs"),
+        (dict(lr=True), "lr: expected float"),
+        (dict(device="tpu"), "device"),
+    ):
         with pytest.raises((TypeError, ValueError), match=match):
             DetectorConfig(**bad)
     with pytest.raises(ValueError, match="not a detector configuration"):
@@ -76,10 +99,14 @@ def test_box_iou_and_greedy_matching_against_brute_force():
     # two detections of one box: only the higher-scored one matches; another object's box never does
     gt = torch.tensor([[10.0, 10, 30, 30], [50, 50, 70, 80]])
     dets = torch.tensor([[11.0, 10, 30, 31], [10, 11, 29, 30], [50, 50, 70, 80], [40, 40, 60, 60]])
-    hit = match_detections(dets, torch.tensor([0.6, 0.9, 0.8, 0.7]), torch.tensor([1, 1, 2, 1]), gt,
-                           torch.tensor([1, 1]))
+    hit = match_detections(
+        dets, torch.tensor([0.6, 0.9, 0.8, 0.7]), torch.tensor([1, 1, 2, 1]), gt, torch.tensor([1, 1])
+    )
     assert hit.tolist() == [False, True, False, False]
-    assert match_detections(dets[:0], torch.zeros(0), torch.zeros(0, dtype=torch.int64), gt, torch.tensor([1, 1])).numel() == 0
+    assert (
+        match_detections(dets[:0], torch.zeros(0), torch.zeros(0, dtype=torch.int64), gt, torch.tensor([1, 1])).numel()
+        == 0
+    )
     s = detection_summary({"val_tp": 1.0, "val_gt": 2.0, "val_det": 4.0})
     assert s == pytest.approx({"val_recall": 0.5, "val_precision": 0.25, "val_f1": 1 / 3})
     assert detection_summary({"val_tp": 0.0, "val_gt": 1.0, "val_det": 0.0})["val_f1"] == 0.0
@@ -100,22 +127,38 @@ def test_dataset_items_hold_the_visible_boxes_and_targets(detection_data):
     assert coco_to_box([10, 20, 5, 4]).tolist() == [9.5, 19.5, 14.5, 23.5]
 
 
-def test_training_finds_the_object_and_exports_a_detector_the_estimator_loads(detection_data, tmp_path,
-                                                                            fresh_checkpoint):
+def test_training_finds_the_object_and_exports_a_detector_the_estimator_loads(
+    detection_data, tmp_path, fresh_checkpoint
+):
     from pymeshpose import PoseEstimator
     from pymeshpose.data.bop import BopDataset
     from pymeshpose.train import load_checkpoint
 
     run = tmp_path / "run"
     # overfit: train and validate on the same 10 images (val_split = split), the focal loss falls
-    cfg = _config(detection_data, epochs=90, val_split="train_synth", val_every=30, augment=False, lr=3e-3,
-                  batch_size=5, input_width=128, input_height=96)
+    cfg = _config(
+        detection_data,
+        epochs=90,
+        val_split="train_synth",
+        val_every=30,
+        augment=False,
+        lr=3e-3,
+        batch_size=5,
+        input_width=128,
+        input_height=96,
+    )
     result = train_detector(cfg, run)
     first, last = result.history[0], result.history[-1]
     assert last["train_total"] < 0.3 * first["train_total"]
     assert last["val_recall"] >= 0.8 and last["val_precision"] >= 0.5, last  # 0 before training
-    assert sorted(p.name for p in run.iterdir()) == ["best.pt", "config.json", "detector.pt", "last.pt",
-                                                      "log.csv", "log.json"]
+    assert sorted(p.name for p in run.iterdir()) == [
+        "best.pt",
+        "config.json",
+        "detector.pt",
+        "last.pt",
+        "log.csv",
+        "log.json",
+    ]
     assert result.best["val_f1"] == max(r["val_f1"] for r in result.history if "val_f1" in r)
     state = load_checkpoint(run / "best.pt")
     assert DetectorConfig.from_dict(state["config"]) == cfg
@@ -155,8 +198,22 @@ def test_cli_trains_a_detector_and_names_bad_flags(detection_data, tmp_path, cap
     from pymeshpose.cli import train as cli
 
     run = tmp_path / "cli"
-    code = cli.main(["--detector", "--bop-root", str(detection_data), "--dataset", "demo", "--out", str(run),
-                     "--epochs", "1", "--no-progress", "--val-fraction", "0.2"])
+    code = cli.main(
+        [
+            "--detector",
+            "--bop-root",
+            str(detection_data),
+            "--dataset",
+            "demo",
+            "--out",
+            str(run),
+            "--epochs",
+            "1",
+            "--no-progress",
+            "--val-fraction",
+            "0.2",
+        ]
+    )
     assert code == 0, capsys.readouterr().err
     assert (run / "detector.pt").is_file()
     saved = json.loads((run / "config.json").read_text())
@@ -164,12 +221,44 @@ def test_cli_trains_a_detector_and_names_bad_flags(detection_data, tmp_path, cap
     assert cli.main(["--detector", "--out", str(run), "--resume", "--epochs", "2", "--no-progress"]) == 0
     assert len(json.loads((run / "log.json").read_text())["epochs"]) == 2
     capsys.readouterr()
-    assert cli.main(["--detector", "--bop-root", str(detection_data), "--dataset", "demo", "--out",
-                     str(tmp_path / "x"), "--roi-size", "64"]) == 2
+    assert (
+        cli.main(
+            [
+                "--detector",
+                "--bop-root",
+                str(detection_data),
+                "--dataset",
+                "demo",
+                "--out",
+                str(tmp_path / "x"),
+                "--roi-size",
+                "64",
+            ]
+        )
+        == 2
+    )
     assert "--roi-size: pose-network options" in capsys.readouterr().err
-    assert cli.main(["--bop-root", str(detection_data), "--dataset", "demo", "--obj", "1", "2", "--out",
-                     str(tmp_path / "y")]) == 2
+    assert (
+        cli.main(
+            ["--bop-root", str(detection_data), "--dataset", "demo", "--obj", "1", "2", "--out", str(tmp_path / "y")]
+        )
+        == 2
+    )
     assert "--obj: a pose network is trained for one object" in capsys.readouterr().err
-    assert cli.main(["--detector", "--bop-root", str(detection_data), "--dataset", "demo", "--split", "nope",
-                     "--out", str(tmp_path / "z")]) == 2
+    assert (
+        cli.main(
+            [
+                "--detector",
+                "--bop-root",
+                str(detection_data),
+                "--dataset",
+                "demo",
+                "--split",
+                "nope",
+                "--out",
+                str(tmp_path / "z"),
+            ]
+        )
+        == 2
+    )
     assert "split not found" in capsys.readouterr().err

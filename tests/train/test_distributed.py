@@ -12,8 +12,16 @@ WORKER = Path(__file__).with_name("ddp_worker.py")
 
 
 def _torchrun(nproc: int, run_dir: Path, epochs: int) -> None:
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={nproc}",
-           str(WORKER), str(run_dir), str(epochs)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        f"--nproc_per_node={nproc}",
+        str(WORKER),
+        str(run_dir),
+        str(epochs),
+    ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=240)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
@@ -33,8 +41,13 @@ def test_two_processes_train_like_one_with_the_combined_batch(tmp_path, tiny_tas
     (a,), (b,) = ddp["history"], single.history
     assert a["val_err"] == pytest.approx(b["val_err"], rel=1e-5)
     assert a["train_total"] == pytest.approx(b["train_total"], rel=1e-5)
-    assert sorted(p.name for p in (tmp_path / "ddp").iterdir()) == \
-        ["best.pt", "config.json", "last.pt", "log.csv", "log.json"]
+    assert sorted(p.name for p in (tmp_path / "ddp").iterdir()) == [
+        "best.pt",
+        "config.json",
+        "last.pt",
+        "log.csv",
+        "log.json",
+    ]
 
     # The 2-process run, resumed by one process for a second epoch, equals a 2-epoch run.
     resumed = fit(tiny_task(n_train=32), tiny_cfg(epochs=2, batch_size=8), tmp_path / "ddp", resume=True)

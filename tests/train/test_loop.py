@@ -84,8 +84,11 @@ def test_existing_run_needs_resume(tmp_path, tiny_task, tiny_cfg):
 
 def test_resume_with_another_config_or_object_raises(tmp_path, tiny_task, tiny_cfg):
     fit(tiny_task(), tiny_cfg(epochs=1), tmp_path / "run")
-    with pytest.raises(CheckpointError, match=r"last\.pt: the run was trained with another configuration "
-                                              r"\(lr: saved 0.01, now 0.5\)"):
+    with pytest.raises(
+        CheckpointError,
+        match=r"last\.pt: the run was trained with another configuration "
+        r"\(lr: saved 0.01, now 0.5\)",
+    ):
         fit(tiny_task(), tiny_cfg(epochs=2, lr=0.5), tmp_path / "run", resume=True)
     other = tiny_task()
     other.obj_id = 3
@@ -117,7 +120,7 @@ def test_epoch_indices_shard_the_single_process_order():
     assert r0 == one[0::2] and r1 == one[1::2]
     # batch 4 on each of 2 ranks holds, step by step, the samples of batch 8 on one rank
     for s in range(3):
-        assert sorted(r0[4 * s:4 * s + 4] + r1[4 * s:4 * s + 4]) == sorted(one[8 * s:8 * s + 8])
+        assert sorted(r0[4 * s : 4 * s + 4] + r1[4 * s : 4 * s + 4]) == sorted(one[8 * s : 8 * s + 8])
 
 
 def test_epoch_seeded_depends_on_seed_epoch_index_only(tiny_task):

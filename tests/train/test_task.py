@@ -3,7 +3,6 @@ import pytest
 import torch
 
 import pymeshpose
-
 from pymeshpose.train.task import split_by_image
 
 
@@ -31,8 +30,19 @@ def test_split_by_image_bounds():
 
 # The loss weights and schedule these short runs were tuned with (the paper's lambda_p and lambda_m, a
 # constant rate): the defaults are the recipe for full-length runs.
-SMALL = dict(dataset="lmo", obj_id=1, roi_size=64, mesh_vertices=128, mesh_levels=2, val_fraction=0.5,
-             batch_size=4, progress=False, lambda_p=5.0, lambda_m=1.0, lr_step=0)
+SMALL = dict(
+    dataset="lmo",
+    obj_id=1,
+    roi_size=64,
+    mesh_vertices=128,
+    mesh_levels=2,
+    val_fraction=0.5,
+    batch_size=4,
+    progress=False,
+    lambda_p=5.0,
+    lambda_m=1.0,
+    lr_step=0,
+)
 
 
 @pytest.fixture(scope="session")
@@ -100,8 +110,10 @@ def test_overfitting_four_samples_gets_the_rotation_within_5_degrees(synth_root,
     from pymeshpose.train import TrainConfig, fit
     from pymeshpose.train.task import LOSS_NAMES, build_task
 
-    config = TrainConfig(bop_root=str(synth_root), **{**SMALL, "epochs": 25, "val_every": 25, "augment": False,
-                                                        "lr_step": 10, "lr_gamma": 0.3})
+    config = TrainConfig(
+        bop_root=str(synth_root),
+        **{**SMALL, "epochs": 25, "val_every": 25, "augment": False, "lr_step": 10, "lr_gamma": 0.3},
+    )
     task = build_task(config)
     task.train_set = Subset(task.val_set, [0, 1, 2, 3] * 4)
     task.val_set = Subset(task.val_set, [0, 1, 2, 3])
@@ -168,7 +180,23 @@ def test_pose_warmup_is_a_config_field_and_a_train_flag():
     assert TrainConfig().pose_warmup == 2.0
     with pytest.raises(ValueError, match="pose_warmup"):
         TrainConfig(pose_warmup=-0.5)
-    args = _parser().parse_args(["--out", "x", "--pose-warmup", "0", "--lambda-m", "1000", "--lambda-p", "2",
-                                 "--lr-step", "15", "--lr-gamma", "0.3", "--grad-clip", "2000"])
+    args = _parser().parse_args(
+        [
+            "--out",
+            "x",
+            "--pose-warmup",
+            "0",
+            "--lambda-m",
+            "1000",
+            "--lambda-p",
+            "2",
+            "--lr-step",
+            "15",
+            "--lr-gamma",
+            "0.3",
+            "--grad-clip",
+            "2000",
+        ]
+    )
     assert (args.pose_warmup, args.lambda_m, args.lambda_p) == (0.0, 1000.0, 2.0)
     assert (args.lr_step, args.lr_gamma, args.grad_clip) == (15, 0.3, 2000.0)

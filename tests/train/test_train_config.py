@@ -42,19 +42,22 @@ def test_int_accepted_for_float():
     assert TrainConfig(lr=1).lr == 1.0 and isinstance(TrainConfig(lr=1).lr, float)
 
 
-@pytest.mark.parametrize("changes, error, match", [
-    ({"lr": 0.0}, ValueError, "lr: expected a value > 0, got 0.0"),
-    ({"batch_size": 0}, ValueError, "batch_size: expected a value > 0"),
-    ({"batch_size": 2.5}, TypeError, "batch_size: expected int, got float"),
-    ({"epochs": True}, TypeError, "epochs: expected int, got bool"),
-    ({"val_fraction": 1.0}, ValueError, r"val_fraction: expected a value in \[0, 1\)"),
-    ({"device": "tpu"}, ValueError, "device: expected 'cpu' or 'cuda', got 'tpu'"),
-    ({"mesh_vertices": 2}, ValueError, "mesh_vertices, mesh_factor: expected >= 4 and >= 2, got 2, 4"),
-    ({"mesh_vertices": 40, "mesh_levels": 3}, ValueError, "mesh_levels: the coarsest of 3 levels would have"),
-    ({"lr": float("nan")}, ValueError, "lr: expected a finite number"),
-    ({"dataset": 3}, TypeError, "dataset: expected str, got int"),
-    ({"lambda_p": -1.0}, ValueError, "lambda_p: expected a value >= 0"),
-])
+@pytest.mark.parametrize(
+    "changes, error, match",
+    [
+        ({"lr": 0.0}, ValueError, "lr: expected a value > 0, got 0.0"),
+        ({"batch_size": 0}, ValueError, "batch_size: expected a value > 0"),
+        ({"batch_size": 2.5}, TypeError, "batch_size: expected int, got float"),
+        ({"epochs": True}, TypeError, "epochs: expected int, got bool"),
+        ({"val_fraction": 1.0}, ValueError, r"val_fraction: expected a value in \[0, 1\)"),
+        ({"device": "tpu"}, ValueError, "device: expected 'cpu' or 'cuda', got 'tpu'"),
+        ({"mesh_vertices": 2}, ValueError, "mesh_vertices, mesh_factor: expected >= 4 and >= 2, got 2, 4"),
+        ({"mesh_vertices": 40, "mesh_levels": 3}, ValueError, "mesh_levels: the coarsest of 3 levels would have"),
+        ({"lr": float("nan")}, ValueError, "lr: expected a finite number"),
+        ({"dataset": 3}, TypeError, "dataset: expected str, got int"),
+        ({"lambda_p": -1.0}, ValueError, "lambda_p: expected a value >= 0"),
+    ],
+)
 def test_bad_values_raise(changes, error, match):
     with pytest.raises(error, match=match):
         TrainConfig(**changes)
