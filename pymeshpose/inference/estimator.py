@@ -1,51 +1,4 @@
-"""6D poses in an image: detection -> ROI -> mask / centroid -> mesh -> rotation -> pose.
-
-:class:`PoseEstimator` runs trained pose networks (one :class:`pymeshpose.models.posenet.MeshPoseNet`
-per object, as in the paper) on an RGB image and returns one :class:`Pose` per detection.
-
-Conventions: a pose maps model to camera, ``x_cam = R @ x_model + t``, t in millimetres; K is the
-(3, 3) pinhole matrix, ``u = fx x / z + cx``, ``v = fy y / z + cy``; the pixel in row i, column j has
-its centre at (u, v) = (j, i). A box ``(x0, y0, x1, y1)`` is in those continuous pixel coordinates
-(a box tight around the pixels of columns a..b spans x0 = a - 0.5 .. x1 = b + 0.5).
-
-Pipeline, per detection:
-
-1. ROI: the square of side ``pad * max(x1 - x0, y1 - y0)`` centred on the box (pad 1.5, as in
-   training), cropped to S x S (:func:`pymeshpose.data.crops.crop_roi`); ``A`` maps image pixels to
-   ROI pixels and ``K_roi = A K`` (:mod:`pymeshpose.data.crops`).
-2. Network (all ROIs of one object in one batch): mask probabilities and centroid heatmap (scale 0),
-   the reconstructed mesh, ``R_a`` by Procrustes and the reconstruction residual (mm).
-3. Centroid: the heatmap's sub-pixel peak (:func:`pymeshpose.models.localizer.decode_centroid`), in
-   ROI pixels; in the image, ``c = A^-1 (u_roi, v_roi, 1)``.
-4. Lifting (:func:`pymeshpose.geometry.lifting.lift_from_mask_box`, the one implementation shared with
-   validation): ``R = R_c R_a``, ``t = d r`` with r the centroid's ray and d refined until the model,
-   turned by R and placed at d, projects to a box whose diagonal equals that of the predicted mask's
-   box (``mask > 0.5``, without its speckle: :func:`clean_masks`). The model's projected box is
-   that of its convex hull's vertices (a perspective projection's extremes over a convex body are
-   at its vertices).
-5. Score (self-validation, paper section 5.2): the reconstruction residual r (mean distance, mm,
-   between the reconstructed mesh and the canonical mesh rigidly aligned to it) mapped to (0, 1],
-
-       score = exp(-r / (alpha * diameter)) * s_det,     alpha = 0.05 by default,
-
-   times the detection score s_det when the detection has one (1 otherwise). A residual of 5% of
-   the diameter gives 0.37 (times s_det).
-
-Detections (``predict(..., detections=...)``) may be:
-
-* ``None``: the estimator's detector runs (a :class:`pymeshpose.models.detector.CenterNetDetector`
-  loaded with the checkpoints); without one, ``predict`` raises ValueError asking for detections.
-* a list of dicts, each with ``"obj_id"`` (or ``"category_id"``, as in BOP's default detections),
-  optional ``"score"``, and either ``"box"`` = (x0, y0, x1, y1) in the continuous coordinates
-  above, or ``"bbox"`` = [x, y, w, h] in the COCO convention used by BOP's default detections
-  files ((x, y) the top-left corner, integer coordinates on pixel edges), i.e. the box
-  (x - 0.5, y - 0.5, x + w - 0.5, y + h - 0.5);
-* an array (N, 5) ``[obj_id, x0, y0, x1, y1]`` or (N, 6) ``[..., score]``;
-* a :class:`pymeshpose.models.detector.Detections`.
-
-Detections of objects the estimator has no network for are ignored; an empty list gives an empty
-result. Everything runs under ``torch.inference_mode``.
-"""
+"""The pose estimator (:class:`PoseEstimator`); the pipeline it runs is :mod:`pymeshpose.inference`'s."""
 
 from __future__ import annotations
 
@@ -53,8 +6,6 @@ import math
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -65,97 +16,17 @@ from pymeshpose._checks import check_pinhole, check_rgb_image
 from pymeshpose.data.crops import crop_roi, roi_matrix
 from pymeshpose.data.objects import ObjectModel
 from pymeshpose.geometry.boxes import ROI_PAD
-from pymeshpose.geometry.boxes import coco_to_corners as coco_to_box
 from pymeshpose.geometry.boxes import square_roi as roi_from_box
-from pymeshpose.geometry.lifting import MASK_MIN_FRACTION, drop_speckle, lift_network_outputs
+from pymeshpose.geometry.lifting import MASK_MIN_FRACTION, lift_network_outputs
+from pymeshpose.inference.loading import level0_faces, load_networks
+from pymeshpose.inference.pose import SCORE_ALPHA, Pose
 from pymeshpose.models.detections import parse_detections
 from pymeshpose.models.localizer import decode_centroid, gaussian_heatmap
 
-__all__ = ["Pose", "PoseEstimator", "clean_masks", "coco_to_box", "parse_detections", "roi_from_box"]
+__all__ = ["PoseEstimator"]
 
-#: Residual scale of the score, as a fraction of the object's diameter (module docstring).
-SCORE_ALPHA = 0.05
 #: The timed stages of :meth:`PoseEstimator.estimate` (``last_timings``), in order.
 _STAGES = ("crop", "network", "centroid", "lift", "output")
-
-
-@dataclass(frozen=True, eq=False)
-class Pose:
-    """One object's estimated pose and what it was computed from.
-
-    Attributes:
-        obj_id: the object.
-        R: (3, 3) float64 rotation, model -> camera. t: (3,) float64, mm, camera frame;
-            x_cam = R @ x_model + t.
-        score: in (0, 1], the self-validation score (module docstring), times the detection score.
-        box: (4,) float64 (x0, y0, x1, y1), the detection box, image pixels.
-        roi: (4,) float64 (x0, y0, x1, y1), the square ROI cropped around it, image pixels.
-        centroid: (2,) float64 (u, v), the projected object centre, image pixels (sub-pixel).
-        mask: (S, S) float32 mask probabilities in the ROI (row i, column j: ROI pixel (j, i)).
-        heatmap: (S, S) float32 centroid heatmap in the ROI.
-        mesh: (V, 3) float32, mm, the reconstructed mesh in the allocentric frame (the model
-            rotated by about R_a, its origin at 0); :meth:`mesh_camera` places it in the camera frame.
-        R_allo: (3, 3) float64, the allocentric rotation R_a; R = R_c R_a.
-        residual: mm, the reconstruction residual after Procrustes alignment.
-        reconstruction_score: exp(-residual / (alpha * diameter)) in (0, 1].
-        detection_score: the detection's score (1.0 when it had none).
-        roi_image: (S, S, 3) uint8 RGB, the crop the network saw.
-    """
-
-    obj_id: int
-    R: np.ndarray
-    t: np.ndarray
-    score: float
-    box: np.ndarray
-    roi: np.ndarray
-    centroid: np.ndarray
-    mask: np.ndarray
-    heatmap: np.ndarray
-    mesh: np.ndarray
-    R_allo: np.ndarray
-    residual: float
-    reconstruction_score: float
-    detection_score: float
-    roi_image: np.ndarray = field(repr=False)
-
-    def mesh_camera(self) -> np.ndarray:
-        """(V, 3) float64, mm: the reconstructed mesh in the camera frame, ``x = R_c x_allo + t``."""
-        R_c = self.R @ self.R_allo.T
-        return self.mesh.astype(np.float64) @ R_c.T + self.t
-
-    def image_mask(self, height: int, width: int, threshold: float = 0.5) -> np.ndarray:
-        """(height, width) bool, the ROI mask (``mask > threshold``) resampled into the image."""
-        import cv2
-
-        A = roi_matrix(self.roi, self.mask.shape[0])
-        warped = cv2.warpAffine(
-            self.mask,
-            np.linalg.inv(A)[:2],
-            (int(width), int(height)),
-            flags=cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_CONSTANT,
-            borderValue=0,
-        )
-        return warped > threshold
-
-    def to_dict(self) -> dict:
-        """JSON-ready summary: obj_id, R (9, row-major), t (mm), score, box, centroid, residual."""
-        return {
-            "obj_id": int(self.obj_id),
-            "R": [float(x) for x in self.R.reshape(-1)],
-            "t": [float(x) for x in self.t],
-            "score": float(self.score),
-            "box": [float(x) for x in self.box],
-            "centroid": [float(x) for x in self.centroid],
-            "residual_mm": float(self.residual),
-            "reconstruction_score": float(self.reconstruction_score),
-            "detection_score": float(self.detection_score),
-        }
-
-
-#: Drops speckle from predicted masks: :func:`pymeshpose.geometry.lifting.drop_speckle` (predict
-#: measures the mask box the same way inside the C++ lifting kernel, ``min_fraction=MASK_MIN_FRACTION``).
-clean_masks = drop_speckle
 
 
 class _ObjectNet:
@@ -320,90 +191,9 @@ class PoseEstimator:
             ValueError: no file, an unknown shipped set's name (lists the shipped sets), or two
                 files for one object.
         """
-        from pymeshpose.models import release as rel
-        from pymeshpose.models.checkpoint import CheckpointError, check_checkpoint
-        from pymeshpose.models.factory import build_network, roi_pad
-
-        paths, shipped_detector = rel.resolve_checkpoints(checkpoints)
-        if not paths and shipped_detector is None and detector is None:
-            raise ValueError("checkpoints: expected at least one checkpoint file (or a detector), got none")
-        networks, models, faces, pads, detector_state = {}, {}, {}, {}, None
-        for path in paths:
-            state = rel.read_weights_file(path)
-            if rel.is_release(state):
-                release = rel.release_from_state(state, path)
-                if isinstance(release, rel.DetectorRelease):
-                    if detector is None and detector_state is None:
-                        detector_state = (path, release.detector)
-                    continue
-                obj_id, net, hierarchy = release.obj_id, release.network, release.hierarchy
-                if obj_id in networks:
-                    raise ValueError(f"checkpoints: two checkpoints for object {obj_id} ({path})")
-                model = _given_model(obj_id, objects, models_dir, path)
-                if model is None:
-                    model = release.object
-                elif model.content_hash() != release.mesh_hash:
-                    raise CheckpointError(
-                        f"{path}: exported with another mesh of object {obj_id} than "
-                        f"{model.source} (the network would not fit its model)"
-                    )
-                own_detector = release.detector
-                pads[obj_id] = roi_pad(release.config)
-            else:
-                state = check_checkpoint(state, path)
-                config = _training_config(state["config"], path)
-                obj_id = int(state["obj_id"])
-                if obj_id in networks:
-                    raise ValueError(f"checkpoints: two checkpoints for object {obj_id} ({path})")
-                model = _given_model(obj_id, objects, models_dir, path)
-                if model is None:
-                    folder = Path(str(config.get("bop_root", "."))) / str(config.get("dataset", "")) / "models"
-                    model = _dataset_model(obj_id, folder, path)
-                try:
-                    net, hierarchy = build_network(model, config)
-                except (TypeError, ValueError) as e:
-                    raise CheckpointError(f"{path}: the training config gives no network ({e})") from None
-                if state["fingerprint"] and hierarchy.key != state["fingerprint"]:
-                    raise CheckpointError(
-                        f"{path}: trained on mesh hierarchy {state['fingerprint'][:12]}..., the "
-                        f"model of object {obj_id} gives {hierarchy.key[:12]}... (another mesh or "
-                        "settings)"
-                    )
-                try:
-                    net.load_state_dict(state["model"])
-                except RuntimeError as e:
-                    raise CheckpointError(
-                        f"{path}: the weights do not fit the network ({str(e).splitlines()[0]})"
-                    ) from None
-                own_detector = state.get("detector")
-                pads[obj_id] = roi_pad(config)
-            net = net.to(device).eval()
-            if fuse:
-                net.fuse_batchnorm()
-            networks[obj_id], models[obj_id] = net, model
-            faces[obj_id] = _level0_faces(hierarchy)
-            if detector is None and detector_state is None and isinstance(own_detector, dict):
-                detector_state = (path, own_detector)
-        if detector is None and detector_state is None and shipped_detector is not None:
-            detector = shipped_detector
-        if isinstance(detector, str) and rel.is_set_name(detector):
-            _, shipped = rel.resolve_checkpoints(detector)
-            if shipped is None:
-                raise ValueError(f"detector: the shipped model set {detector!r} holds no detector")
-            detector = shipped
-        if isinstance(detector, (str, Path)):
-            det = rel.read_weights_file(detector)
-            if rel.is_release(det):
-                release = rel.release_from_state(det, detector)
-                if not isinstance(release, rel.DetectorRelease):
-                    raise CheckpointError(f"{detector}: a pose network's release file, not a detector")
-                detector_state = (detector, release.detector)
-            elif isinstance(det, dict) and isinstance(det.get("detector"), dict):
-                detector_state = (detector, det["detector"])
-            else:
-                raise CheckpointError(f"{detector}: no 'detector' entry")
-        if detector_state is not None:
-            detector = _build_detector(*detector_state, device=device, fuse=fuse)
+        networks, models, detector, faces, pads = load_networks(
+            checkpoints, objects, models_dir, detector, device, fuse
+        )
         options.setdefault("pad", pads)
         return cls(networks, models, detector, mesh_faces=faces, **options)
 
@@ -446,7 +236,7 @@ class PoseEstimator:
                 net, hierarchy = build_network(model, config)
                 net = net.to(device).eval()
                 networks[int(obj_id)] = net.fuse_batchnorm() if fuse else net
-                faces[int(obj_id)] = _level0_faces(hierarchy)
+                faces[int(obj_id)] = level0_faces(hierarchy)
             det = None
             if detector:
                 torch.manual_seed(config.seed)
@@ -793,52 +583,6 @@ class PoseEstimator:
             "total": time.perf_counter() - t_start,
         }
         return poses, timings
-
-
-def _given_model(obj_id: int, objects, models_dir, path) -> ObjectModel | None:
-    """The model of ``obj_id`` given by ``objects`` or ``models_dir`` (FileNotFoundError where that
-    folder lacks it), or None when neither gives one."""
-    if objects is not None and obj_id in objects:
-        return objects[obj_id]
-    if models_dir is not None:
-        return _dataset_model(obj_id, Path(models_dir), path)
-    return None
-
-
-def _dataset_model(obj_id: int, folder: Path, path) -> ObjectModel:
-    ply = folder / f"obj_{obj_id:06d}.ply"
-    if not ply.is_file():
-        raise FileNotFoundError(
-            f"{path}: the model of object {obj_id} is not at {ply} (the training "
-            "dataset's models folder); pass models_dir or objects"
-        )
-    return ObjectModel.from_bop(folder, obj_id)
-
-
-def _training_config(d, path) -> Mapping:
-    """A checkpoint's training config dict, checked for the fields the network is built from
-    (CheckpointError naming the file otherwise)."""
-    from pymeshpose.models.checkpoint import CheckpointError
-    from pymeshpose.models.factory import NETWORK_FIELDS
-
-    if not isinstance(d, Mapping):
-        raise CheckpointError(f"{path}: unreadable training config (a {type(d).__name__}, not a mapping)")
-    lacking = [k for k in NETWORK_FIELDS if not isinstance(d.get(k), int) or isinstance(d.get(k), bool)]
-    if lacking:
-        raise CheckpointError(f"{path}: the training config lacks integer {', '.join(lacking)}")
-    return d
-
-
-def _level0_faces(hierarchy) -> np.ndarray:
-    f = hierarchy.faces[0]
-    return f.cpu().numpy() if torch.is_tensor(f) else np.asarray(f)
-
-
-def _build_detector(path, entry: Mapping, device: str, fuse: bool):
-    from pymeshpose.models.release import build_detector
-
-    det = build_detector(entry, path).to(device).eval()
-    return det.fuse_batchnorm() if fuse else det
 
 
 def _frames_of_one_size(tracker, frames):
