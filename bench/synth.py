@@ -21,7 +21,8 @@ from _timing import machine, median_ms, print_table, write_json
 import pymeshpose
 from pymeshpose.data.bop import load_camera, load_models_info
 from pymeshpose.data.objects import ObjectModel
-from pymeshpose.data.synth import Backgrounds, Occlusion, RenderedScenes, _write_image, run_generator
+from pymeshpose.data.synth import Backgrounds, Occlusion, RenderedScenes, run_generator
+from pymeshpose.data.synth.writer import _write_image
 
 COLUMNS = ["case", "workers", "images", "ms_per_image", "images_per_s"]
 
