@@ -6,7 +6,6 @@ import cv2
 import numpy as np
 import pytest
 
-from pymeshpose.data import bop
 from pymeshpose.data.bop import (
     BopDataset,
     BopWriter,
@@ -443,7 +442,7 @@ class TestAtomicWrites:
         def fail(src, dst):
             raise OSError("disk full")
 
-        monkeypatch.setattr(bop.os, "replace", fail)
+        monkeypatch.setattr(os, "replace", fail)
         with pytest.raises(OSError, match="disk full"):
             save_json(path, {1: "new"})
         with pytest.raises(OSError, match="disk full"):
