@@ -39,6 +39,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from pymeshpose.metrics.accuracy import ADD_DIAMETER_FRACTION, PROJ2D_THRESHOLD_PX
+
 __all__ = [
     "MSPD_THRESHOLDS_PX",
     "MSSD_THRESHOLDS",
@@ -60,8 +62,8 @@ VSD_THRESHOLDS = tuple(float(x) for x in np.arange(0.05, 0.51, 0.05))
 #: VSD's visibility tolerance delta in mm, per dataset (the toolkit's ``vsd_deltas``); 15 mm otherwise.
 VSD_DELTAS = {"itodd": 5.0}
 #: ADD(-S) threshold (fraction of the diameter) and 2D projection threshold (px) of the extra recalls.
-ADD_S_THRESHOLD = 0.1
-PROJ_THRESHOLD_PX = 5.0
+ADD_S_THRESHOLD = ADD_DIAMETER_FRACTION
+PROJ_THRESHOLD_PX = PROJ2D_THRESHOLD_PX
 
 
 @dataclass(frozen=True, eq=False)

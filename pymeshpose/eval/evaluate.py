@@ -33,6 +33,8 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from pymeshpose.metrics.accuracy import ADD_DIAMETER_FRACTION, AUC_MAX_THRESHOLD_MM, PROJ2D_THRESHOLD_PX
+
 __all__ = [
     "EvalObject",
     "Evaluation",
@@ -297,9 +299,9 @@ def evaluate_poses(
     ground_truth: Iterable[Mapping],
     objects: Mapping[int, EvalObject] | Sequence[EvalObject],
     *,
-    add_threshold: float = 0.1,
-    proj_threshold: float = 5.0,
-    auc_max: float = 100.0,
+    add_threshold: float = ADD_DIAMETER_FRACTION,
+    proj_threshold: float = PROJ2D_THRESHOLD_PX,
+    auc_max: float = AUC_MAX_THRESHOLD_MM,
 ) -> Evaluation:
     """Scores pose predictions against ground truth (module docstring for the metrics and matching).
 

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from pymeshpose.geometry.boxes import ROI_PAD
+from pymeshpose.metrics.accuracy import ADD_DIAMETER_FRACTION, PROJ2D_THRESHOLD_PX
 
 # Fields that describe where and how a run executes rather than what it trains: a resumed run may
 # change them (a longer schedule, another machine, a moved dataset) without changing the model.
@@ -106,8 +107,8 @@ class TrainConfig:
     roi_pad: float = ROI_PAD
     augment: bool = True
     augment_recipe: str = "basic"
-    add_threshold: float = 0.1
-    proj_threshold: float = 5.0
+    add_threshold: float = ADD_DIAMETER_FRACTION
+    proj_threshold: float = PROJ2D_THRESHOLD_PX
     seed: int = 0
     checkpoint_every: int = 0
     val_every: int = 1
