@@ -1,22 +1,29 @@
-"""Pose tracking on video: the detector only where the track is lost, else the ROI from the last pose.
+"""Pose tracking on video: the detector only where a track is lost, else the ROI from the last frame.
 
 :class:`PoseTracker` follows the objects of a :class:`pymeshpose.PoseEstimator` through a sequence
 of frames taken by one camera (:meth:`pymeshpose.PoseEstimator.track` runs one over an iterable of
 frames). Each object has at most one track (one instance per object, as in LM-O). Per frame:
 
-1. Every tracked object's ROI comes from its pose in the previous frame: the box of the object's
-   convex hull projected in that pose (the object's whole extent, where a detector gives the
-   visible part), padded into the square ROI as a detection box is (:func:`pymeshpose.geometry.boxes.square_roi`).
-   The networks of all tracked objects run as in :meth:`pymeshpose.PoseEstimator.predict`.
-2. A tracked pose is kept when it passes the self-validation: its reconstruction score (the
-   paper's residual mapped to (0, 1], :mod:`pymeshpose.inference`) is at least ``min_score``, its
-   translation is finite and in front of the camera, its projected centre lies in the image, and
-   its projected size is within a factor ``max_scale_change`` of the previous frame's (an empty or
-   speckled mask gives a far, tiny pose). Otherwise the track is lost.
+1. Every tracked object's box comes from the previous frame: the box of the mask the localizer
+   predicted there (mapped from its ROI into the image, speckle dropped as for the lifting), which
+   like a detector's box covers the visible object; it is padded into the square ROI as a
+   detection box is (:func:`pymeshpose.geometry.boxes.square_roi`). The box of the previous pose's
+   projected model would follow that pose's errors (a translation error of a few centimetres
+   shifts it by a third of a small object's size), the mask's box follows the image. The networks
+   of all tracked objects run as in :meth:`pymeshpose.PoseEstimator.predict`.
+2. A tracked pose is kept when it passes the self-validation: its predicted mask covers at least
+   ``min_mask`` of the ROI (a hidden object leaves it empty); its reconstruction score (the
+   paper's residual mapped to (0, 1], :mod:`pymeshpose.inference`) is at least ``min_score`` and
+   at least ``min_relative_score`` times the score of the frame that started the track (a
+   network's residuals have their own scale); the pose is finite, in front of the camera, and its
+   centre projects into the image; and the mask's box is within a factor ``max_scale_change`` of
+   the previous frame's in size, its area (in image pixels) within that factor squared (an object
+   that disappears leaves a few scattered pixels whose box may still be large). Otherwise the
+   track is lost.
 3. The detector runs on the frame when an object is not tracked: on the first frame, after a
    loss (on the very frame the track is lost) and every ``redetect_every`` frames when that is set.
    An object's best-scoring detection gives its pose for the frame, which starts a track when it
-   passes the same self-validation (without the scale test).
+   passes the same checks (without the relative score and the size change).
 
 A frame's result (:class:`TrackedFrame`) holds the poses found in it, each marked ``"track"`` or
 ``"detector"``; an object that is neither tracked nor detected has no pose in that frame.
@@ -32,9 +39,11 @@ from typing import Iterable, Iterator, Sequence
 import numpy as np
 
 from pymeshpose._checks import check_pinhole, check_rgb_image
+from pymeshpose.data.crops import roi_matrix
+from pymeshpose.geometry.lifting import drop_speckle
 from pymeshpose.models.detections import parse_detections
 
-__all__ = ["PoseTracker", "TrackedFrame", "projected_box"]
+__all__ = ["PoseTracker", "TrackedFrame", "mask_box", "projected_box"]
 
 #: Where a tracked frame's pose came from.
 SOURCES = ("track", "detector")
@@ -97,8 +106,12 @@ class PoseTracker:
             is given a starting pose with :meth:`start`.
         K: (3, 3) intrinsics of the frames.
         obj_ids: the objects to track (default: every object the estimator has a network for).
-        min_score: the smallest reconstruction score in (0, 1] that keeps a track.
-        max_scale_change: > 1, the largest factor by which an object's projected size may change
+        min_score: the smallest reconstruction score, in [0, 1], that keeps a track (0: no
+            absolute floor).
+        min_relative_score: in [0, 1], the smallest reconstruction score that keeps a track, as a
+            fraction of the score of the frame that started it.
+        min_mask: in [0, 1), the smallest share of the ROI's pixels the predicted mask must cover.
+        max_scale_change: > 1, the largest factor by which an object's mask box may change in size
             from one frame to the next within a track.
         redetect_every: also run the detector every that many frames (0: only when needed); a
             detection replaces a track when its pose scores higher.
@@ -114,7 +127,9 @@ class PoseTracker:
         K,
         *,
         obj_ids: Sequence[int] | None = None,
-        min_score: float = 0.2,
+        min_score: float = 0.0,
+        min_relative_score: float = 0.25,
+        min_mask: float = 0.02,
         max_scale_change: float = 1.5,
         redetect_every: int = 0,
         image_size: tuple[int, int] | None = None,
@@ -127,8 +142,11 @@ class PoseTracker:
         if unknown or not ids:
             raise ValueError(f"obj_ids: expected ids among {sorted(known)}, got {list(obj_ids or [])}")
         self.obj_ids = tuple(dict.fromkeys(ids))
-        if not (0.0 < float(min_score) <= 1.0):
-            raise ValueError(f"min_score: expected a value in (0, 1], got {min_score!r}")
+        for name, value, top in (("min_score", min_score, 1.0), ("min_relative_score", min_relative_score, 1.0)):
+            if not (0.0 <= float(value) <= top):
+                raise ValueError(f"{name}: expected a value in [0, 1], got {value!r}")
+        if not (0.0 <= float(min_mask) < 1.0):
+            raise ValueError(f"min_mask: expected a share in [0, 1), got {min_mask!r}")
         if not (float(max_scale_change) > 1.0 and math.isfinite(float(max_scale_change))):
             raise ValueError(f"max_scale_change: expected a finite factor > 1, got {max_scale_change!r}")
         if isinstance(redetect_every, bool) or not isinstance(redetect_every, int) or redetect_every < 0:
@@ -139,11 +157,13 @@ class PoseTracker:
                 raise ValueError(f"image_size: expected (height, width) >= 1, got {image_size!r}")
             image_size = (h, w)
         self.min_score = float(min_score)
+        self.min_relative_score = float(min_relative_score)
+        self.min_mask = float(min_mask)
         self.max_scale_change = float(max_scale_change)
         self.redetect_every = int(redetect_every)
         self.image_size = image_size
         self._hull = {i: estimator._net(i).hull.numpy() for i in self.obj_ids}
-        self._tracks: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}  # obj_id -> (R, t, box size)
+        self._tracks: dict[int, _Track] = {}
         self._index = 0
 
     # -- state ----------------------------------------------------------------------------------
@@ -167,9 +187,10 @@ class PoseTracker:
         R = np.asarray(R, np.float64).reshape(3, 3)
         t = np.asarray(t, np.float64).reshape(3)
         box = projected_box(self._hull[obj_id], R, t, self.K)
-        if box is None:
+        if box is None or not np.isfinite(R).all():
             raise ValueError(f"t: expected the object in front of the camera, got t = {t.tolist()}")
-        self._tracks[obj_id] = (R, t, _size(box))
+        # no mask yet: the first ROI is the projected model's box; the first frame sets the score
+        self._tracks[obj_id] = _Track(box, None, None)
 
     # -- frames ---------------------------------------------------------------------------------
 
@@ -186,20 +207,17 @@ class PoseTracker:
         found: dict[int, tuple[object, str]] = {}
         lost = []
         tracked = [i for i in self.obj_ids if i in self._tracks]
-        groups = []
-        for obj_id in tracked:
-            R, t, _ = self._tracks[obj_id]
-            groups.append((obj_id, [0], projected_box(self._hull[obj_id], R, t, self.K)[None], [None]))
+        groups = [(obj_id, [0], self._tracks[obj_id].box[None], [None]) for obj_id in tracked]
         if groups:
             for (obj_id, _, _, _), (poses, _) in zip(groups, self.estimator._estimate_groups(image, self.K, groups)):
-                pose = poses[0]
-                size = self._check(pose, height, width, self._tracks[obj_id][2])
-                if size is None:
+                track = self._tracks.pop(obj_id)
+                kept = self._check(poses[0], height, width, track)
+                if kept is None:
                     lost.append(obj_id)
-                    del self._tracks[obj_id]
                 else:
-                    found[obj_id] = (pose, "track")
-                    self._tracks[obj_id] = (pose.R, pose.t, size)
+                    found[obj_id] = (poses[0], "track")
+                    ref = poses[0].reconstruction_score if track.score is None else track.score
+                    self._tracks[obj_id] = _Track(kept[0], ref, kept[1])
         wanted = [i for i in self.obj_ids if i not in found]
         periodic = self.redetect_every > 0 and self._index % self.redetect_every == 0
         detected = bool(wanted) or periodic
@@ -214,11 +232,10 @@ class PoseTracker:
                 if obj_id in found and pose.reconstruction_score <= found[obj_id][0].reconstruction_score:
                     continue
                 found[obj_id] = (pose, "detector")
-                size = self._check(pose, height, width, None)
-                if size is None:
-                    self._tracks.pop(obj_id, None)
-                else:
-                    self._tracks[obj_id] = (pose.R, pose.t, size)
+                kept = self._check(pose, height, width, None)
+                self._tracks.pop(obj_id, None)
+                if kept is not None:
+                    self._tracks[obj_id] = _Track(kept[0], pose.reconstruction_score, kept[1])
         order = [i for i in self.obj_ids if i in found]
         frame = TrackedFrame(
             index=self._index,
@@ -250,25 +267,55 @@ class PoseTracker:
         results = self.estimator._estimate_groups(image, self.K, groups)
         return {obj_id: poses[0] for (obj_id, _, _, _), (poses, _) in zip(groups, results)}
 
-    def _check(self, pose, height: int, width: int, previous_size: float | None) -> float | None:
-        """The pose's projected size when it passes the self-validation (module docstring), else None."""
-        if not (pose.reconstruction_score >= self.min_score):
+    def _check(self, pose, height: int, width: int, track: _Track | None) -> tuple[np.ndarray, float] | None:
+        """(the box of the pose's mask in the image, the next frame's ROI box; the mask's area in
+        image pixels) when the pose passes the self-validation (module docstring; ``track``: the
+        track it continues, None for a detection), else None."""
+        rec = pose.reconstruction_score
+        if not (rec >= self.min_score):
             return None
-        if not (np.isfinite(pose.R).all() and np.isfinite(pose.t).all()):
+        if track is not None and track.score is not None and not rec >= self.min_relative_score * track.score:
             return None
-        box = projected_box(self._hull[pose.obj_id], pose.R, pose.t, self.K)
-        if box is None:
+        if not (np.isfinite(pose.R).all() and np.isfinite(pose.t).all()) or not pose.t[2] > 0:
             return None
         c = self.K @ pose.t
         u, v = c[0] / c[2], c[1] / c[2]
         if not (-0.5 <= u <= width - 0.5 and -0.5 <= v <= height - 0.5):
             return None
-        size = _size(box)
-        if not size > 1.0:
+        box = mask_box(pose, self.estimator.mask_threshold)
+        share = float((pose.mask > self.estimator.mask_threshold).mean())
+        if box is None or not share >= self.min_mask:
             return None
-        if previous_size is not None and max(size / previous_size, previous_size / size) > self.max_scale_change:
-            return None
-        return size
+        area = share * float(pose.roi[2] - pose.roi[0]) * float(pose.roi[3] - pose.roi[1])
+        if track is not None:
+            ratio = _size(box) / _size(track.box)
+            if max(ratio, 1.0 / ratio) > self.max_scale_change:
+                return None
+            if track.area is not None:
+                ratio = area / track.area
+                if max(ratio, 1.0 / ratio) > self.max_scale_change**2:
+                    return None
+        return box, area
+
+
+@dataclass(frozen=True)
+class _Track:
+    box: np.ndarray  # the ROI box of the next frame, image pixels
+    score: float | None  # the reconstruction score of the frame that started the track
+    area: float | None  # the mask's area in the last frame, image pixels
+
+
+def mask_box(pose, threshold: float = 0.5) -> np.ndarray | None:
+    """(4,) float64 (x0, y0, x1, y1), image pixels: the box of the pose's predicted mask (``mask >
+    threshold`` without its speckle, as the lifting measures it), mapped from the pose's ROI into the
+    image; None when the mask is empty."""
+    m = drop_speckle(np.asarray(pose.mask, np.float32)[None], threshold)[0] > threshold
+    rows, cols = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
+    if rows.size == 0:
+        return None
+    back = np.linalg.inv(roi_matrix(pose.roi, m.shape[0]))
+    (x0, y0, _), (x1, y1, _) = back @ [cols[0] - 0.5, rows[0] - 0.5, 1.0], back @ [cols[-1] + 0.5, rows[-1] + 0.5, 1.0]
+    return np.array([x0, y0, x1, y1])
 
 
 def _size(box: np.ndarray) -> float:

@@ -5,13 +5,16 @@ import numpy as np
 import pytest
 import torch
 
+from pymeshpose.data.crops import roi_matrix
 from pymeshpose.data.demo_object import DEMO_CAMERA, make_demo_object
 from pymeshpose.data.sequence import orbit_poses, render_sequence
+from pymeshpose.geometry.boxes import square_roi
 from pymeshpose.inference import Pose, PoseEstimator
-from pymeshpose.tracking import PoseTracker, TrackedFrame, projected_box
+from pymeshpose.tracking import PoseTracker, TrackedFrame, mask_box, projected_box
 
 K = DEMO_CAMERA["K"]
 H, W = DEMO_CAMERA["height"], DEMO_CAMERA["width"]
+S = 32
 
 
 def _box_iou(a, b):
@@ -30,16 +33,20 @@ class ScriptedEstimator:
     """The part of PoseEstimator a tracker uses, answering from a sequence's ground truth.
 
     Frame k is recognised by its first pixel's value (k). A box that overlaps the object's true box
-    (IoU >= 0.3) in a frame where it is visible gives the true pose with reconstruction score 0.9;
-    any other box a far pose of score 0.01. The detector finds the true box where the object is
-    visible. Every call is recorded.
+    (IoU >= 0.3) in a frame where it is visible gives the true pose with reconstruction score 0.9
+    and a mask covering the true box in the ROI (the square ROI of the box, 32 x 32); any other box
+    a far pose of score 0.01 with an empty mask. ``overrides`` {frame: {"R", "t", "rec", "mask"}}
+    replace parts of what a tracked ROI gives in a frame ("mask": a function of the true mask).
+    The detector finds the true box where the object is visible. Every call is recorded.
     """
+
+    mask_threshold = 0.5
 
     def __init__(self, obj, poses, hidden=(), overrides=None):
         self.obj = obj
         self.poses = poses
         self.hidden = set(hidden)
-        self.overrides = overrides or {}  # frame -> (R, t, reconstruction score) the tracked ROI gives
+        self.overrides = overrides or {}
         self.hull = np.asarray(obj.vertices, np.float64)
         self.detector = object()
         self.detect_calls, self.boxes = [], []
@@ -69,11 +76,22 @@ class ScriptedEstimator:
         for obj_id, _, boxes, scores in groups:
             box = boxes[0]
             self.boxes.append((k, box.copy()))
+            roi = square_roi(box, 1.5)
             good = k not in self.hidden and _box_iou(box, self._true_box(k)) >= 0.3
             R, t = self.poses[k] if good else (np.eye(3), np.array([0.0, 0.0, 1e5]))
             rec = 0.9 if good else 0.01
-            if k in self.overrides and scores[0] is None:
-                R, t, rec = self.overrides[k]
+            mask = np.zeros((S, S), np.float32)
+            if good:
+                A = roi_matrix(roi, S)
+                tb = self._true_box(k)
+                (u0, v0, _), (u1, v1, _) = A @ [tb[0], tb[1], 1.0], A @ [tb[2], tb[3], 1.0]
+                cols = (np.arange(S) >= u0) & (np.arange(S) <= u1)
+                rows = (np.arange(S) >= v0) & (np.arange(S) <= v1)
+                mask[np.ix_(rows, cols)] = 1.0
+            change = self.overrides.get(k, {}) if scores[0] is None else {}
+            R, t, rec = change.get("R", R), change.get("t", t), change.get("rec", rec)
+            if "mask" in change:
+                mask = change["mask"](mask)
             det = 1.0 if scores[0] is None else scores[0]
             pose = Pose(
                 obj_id=obj_id,
@@ -81,16 +99,16 @@ class ScriptedEstimator:
                 t=t,
                 score=rec * det,
                 box=box,
-                roi=box,
+                roi=roi,
                 centroid=np.zeros(2),
-                mask=np.zeros((4, 4), np.float32),
-                heatmap=np.zeros((4, 4), np.float32),
+                mask=mask,
+                heatmap=np.zeros((S, S), np.float32),
                 mesh=np.zeros((1, 3), np.float32),
                 R_allo=R,
                 residual=1.0,
                 reconstruction_score=rec,
                 detection_score=det,
-                roi_image=np.zeros((4, 4, 3), np.uint8),
+                roi_image=np.zeros((S, S, 3), np.uint8),
             )
             out.append(([pose], {}))
         return out
@@ -117,9 +135,11 @@ def test_detects_once_then_follows_the_last_pose(sequence):
     assert [r.sources for r in results] == [["detector"]] + [["track"]] * 39
     for r, (_, t) in zip(results, poses):
         np.testing.assert_allclose(r.pose(1).t, t)
-    # the ROI of frame k is the box of the hull projected in frame k-1's pose
-    for k, box in est.boxes[1:]:
-        np.testing.assert_allclose(box, projected_box(est.hull, *poses[k - 1], K))
+    # the box of frame k is the box of frame k-1's mask: its true box, to a mask pixel (ROI / 32)
+    for (k, box), (_, previous) in zip(est.boxes[1:], est.boxes):
+        assert k >= 1
+        pixel = 1.5 * max(previous[2] - previous[0], previous[3] - previous[1]) / S
+        np.testing.assert_allclose(box, est._true_box(k - 1), atol=pixel + 1e-9)
 
 
 def test_a_hidden_frame_loses_the_track_and_the_detector_recovers_it(sequence):
@@ -141,26 +161,74 @@ def test_redetect_every_runs_the_detector_periodically(sequence):
     assert est.detect_calls == list(range(0, 40, 4))
 
 
+def _scattered(mask):
+    out = np.zeros_like(mask)
+    rows, cols = np.nonzero(mask)
+    out[rows.min(), cols.min()] = out[rows.max(), cols.max()] = 1.0  # two pixels: the same box
+    return out
+
+
+def _grown(factor):
+    def grow(mask):
+        rows, cols = np.nonzero(mask)
+        c, r = cols.mean(), rows.mean()
+        hw, hh = factor * (np.ptp(cols) + 1) / 2, factor * (np.ptp(rows) + 1) / 2
+        out = np.zeros_like(mask)
+        out[max(0, int(r - hh)) : int(r + hh) + 1, max(0, int(c - hw)) : int(c + hw) + 1] = 1.0
+        return out
+
+    return grow
+
+
 @pytest.mark.parametrize(
-    "override, lost",
+    "change, lost",
     [
-        (lambda R, t: (R, t * 2.0, 0.9), True),  # the distance doubles: the size halves (> 1.5x)
-        (lambda R, t: (R, t * 1.2, 0.9), False),  # 1.2x: kept
-        (lambda R, t: (R, t + np.array([1e4, 0.0, 0.0]), 0.9), True),  # the centre leaves the image
-        (lambda R, t: (R, t, 0.1), True),  # reconstruction score below min_score
-        (lambda R, t: (R, np.array([0.0, 0.0, np.nan]), 0.9), True),
+        ({}, False),
+        ({"mask": _grown(1.2)}, False),  # the mask box grows 1.2x: kept
+        ({"mask": _grown(1.9)}, True),  # 1.9x (> 1.5x) from one frame to the next
+        ({"mask": lambda m: np.zeros_like(m)}, True),  # an empty mask: the object is gone
+        ({"mask": _scattered}, True),  # a few scattered pixels whose box is the object's
+        ({"rec": 0.2}, True),  # below 0.25 x the 0.9 of the detection that started the track
+        ({"rec": 0.3}, False),
+        ({"t": lambda t: t + np.array([1e4, 0.0, 0.0])}, True),  # the centre leaves the image
+        ({"t": lambda t: np.array([0.0, 0.0, np.nan])}, True),
+        ({"t": lambda t: -t}, True),  # behind the camera
     ],
 )
-def test_self_validation_of_a_tracked_pose(sequence, override, lost):
+def test_self_validation_of_a_tracked_pose(sequence, change, lost):
     obj, poses, frames = sequence
-    est = ScriptedEstimator(obj, poses, overrides={3: override(*poses[2])})
-    tracker = PoseTracker(est, K)
-    tracker.start(1, *poses[2])
+    change = dict(change)
+    if callable(change.get("t")):
+        change["t"] = change["t"](poses[3][1])
+    est = ScriptedEstimator(obj, poses, overrides={3: change})
+    # min_mask 0: the scattered mask is caught by its area, not by the share of the ROI
+    tracker = PoseTracker(est, K, min_mask=0.0)
+    assert tracker.step(frames[2]).sources == ["detector"]  # starts the track (score 0.9)
     r = tracker.step(frames[3])
     assert r.lost == ((1,) if lost else ())
-    assert r.detected == lost and est.detect_calls == ([3] if lost else [])
+    assert r.detected == lost and est.detect_calls == ([2, 3] if lost else [2])
     # after a loss the detector's pose of the same frame is reported
     assert r.sources == (["detector"] if lost else ["track"])
+
+
+def test_a_mask_below_min_mask_loses_the_track(sequence):
+    obj, poses, frames = sequence
+    est = ScriptedEstimator(obj, poses, overrides={3: {"mask": _scattered}})
+    tracker = PoseTracker(est, K, min_mask=0.02)
+    tracker.step(frames[2])
+    assert tracker.step(frames[3]).lost == (1,)
+
+
+def test_mask_box_maps_the_roi_mask_into_the_image():
+    mask = np.zeros((S, S), np.float32)
+    mask[8:16, 4:28] = 0.9
+    mask[30, 30] = 0.9  # speckle: dropped, as the lifting drops it
+    roi = np.array([100.0, 50.0, 164.0, 114.0])  # 64 px side: 2 image px per ROI px
+    pose = type("P", (), {"mask": mask, "roi": roi})()
+    # ROI pixel u is image x = 2 (u + 0.5) + 100: columns 4..27 span x 108..156, rows 8..15 y 66..82
+    np.testing.assert_allclose(mask_box(pose), [108.0, 66.0, 156.0, 82.0])
+    pose.mask = np.zeros((S, S), np.float32)
+    assert mask_box(pose) is None
 
 
 def test_start_and_reset(sequence):
@@ -189,8 +257,10 @@ def test_to_dict_is_json():
     [
         ({"obj_ids": [7]}, "obj_ids"),
         ({"obj_ids": []}, "obj_ids"),
-        ({"min_score": 0.0}, "min_score"),
+        ({"min_score": -0.1}, "min_score"),
         ({"min_score": 1.5}, "min_score"),
+        ({"min_relative_score": 2.0}, "min_relative_score"),
+        ({"min_mask": 1.0}, "min_mask"),
         ({"max_scale_change": 1.0}, "max_scale_change"),
         ({"redetect_every": -1}, "redetect_every"),
         ({"redetect_every": True}, "redetect_every"),

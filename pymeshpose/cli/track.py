@@ -58,8 +58,17 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--min-score",
         type=float,
-        default=0.2,
-        help="smallest reconstruction score that keeps a track (below it the detector runs)",
+        default=0.0,
+        help="smallest reconstruction score that keeps a track (below it the detector runs; 0: no floor)",
+    )
+    p.add_argument(
+        "--min-relative-score",
+        type=float,
+        default=0.25,
+        help="smallest reconstruction score that keeps a track, as a fraction of the track's first",
+    )
+    p.add_argument(
+        "--min-mask", type=float, default=0.02, help="smallest share of the ROI the predicted mask must cover"
     )
     p.add_argument(
         "--max-scale-change",
@@ -168,17 +177,16 @@ def main(argv: list[str] | None = None) -> int:
             K,
             obj_ids=args.obj,
             min_score=args.min_score,
+            min_relative_score=args.min_relative_score,
+            min_mask=args.min_mask,
             max_scale_change=args.max_scale_change,
             redetect_every=args.redetect_every,
         )
     except (CheckpointError, FileNotFoundError, ValueError, TypeError) as e:
-        return _fail(
-            str(e)
-            .replace("obj_ids:", "--obj:")
-            .replace("min_score:", "--min-score:")
-            .replace("max_scale_change:", "--max-scale-change:")
-            .replace("redetect_every:", "--redetect-every:")
-        )
+        message = str(e).replace("obj_ids:", "--obj:")
+        for name in ("min_score", "min_relative_score", "min_mask", "max_scale_change", "redetect_every"):
+            message = message.replace(f"{name}:", f"--{name.replace('_', '-')}:")
+        return _fail(message)
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -362,7 +362,9 @@ class PoseEstimator:
         K,
         *,
         obj_ids: Sequence[int] | None = None,
-        min_score: float = 0.2,
+        min_score: float = 0.0,
+        min_relative_score: float = 0.25,
+        min_mask: float = 0.02,
         max_scale_change: float = 1.5,
         redetect_every: int = 0,
         initial_poses: Mapping[int, tuple] | None = None,
@@ -370,17 +372,20 @@ class PoseEstimator:
         """Tracks the objects through a sequence of frames of one camera (:mod:`pymeshpose.tracking`).
 
         The detector runs on the first frame and on every frame where a track is lost (its pose
-        fails the self-validation: a reconstruction score below ``min_score``, a jump of the
-        projected size by more than ``max_scale_change``, or the object leaving the image); on the
-        other frames each object's ROI comes from its pose in the previous frame.
+        fails the self-validation: an empty mask, a reconstruction score below ``min_score`` or
+        below ``min_relative_score`` times the track's first, a jump of the mask box's size by more
+        than ``max_scale_change``, or the object leaving the image); on the other frames each
+        object's ROI comes from the box of its mask in the previous frame.
 
         Args:
             frames: an iterable of (H, W, 3) uint8 RGB frames (read lazily, one at a time).
             K: (3, 3) intrinsics of the frames.
             obj_ids: the objects to track (default: all the estimator's).
-            min_score, max_scale_change, redetect_every: see :class:`pymeshpose.tracking.PoseTracker`.
+            min_score, min_relative_score, min_mask, max_scale_change, redetect_every: see
+                :class:`pymeshpose.tracking.PoseTracker`.
             initial_poses: optional {obj_id: (R, t)}, poses known just before the first frame: those
-                objects start tracked (the first frame's ROI comes from that pose, no detection).
+                objects start tracked (the first frame's ROI is the box of the model projected in
+                that pose, no detection).
 
         Returns:
             An iterator of :class:`pymeshpose.tracking.TrackedFrame`, one per frame, as the frames come.
@@ -396,6 +401,8 @@ class PoseEstimator:
             K,
             obj_ids=obj_ids,
             min_score=min_score,
+            min_relative_score=min_relative_score,
+            min_mask=min_mask,
             max_scale_change=max_scale_change,
             redetect_every=redetect_every,
         )
