@@ -351,7 +351,7 @@ def run_track(estimator: PoseEstimator, sequence: dict, trained: bool, warmup: i
     from pymeshpose.tracking import PoseTracker
 
     obj_id, K, poses, frames = sequence["obj_id"], sequence["K"], sequence["poses"], sequence["frames"]
-    settings = {} if trained else {"min_score": 1e-300, "max_scale_change": 1e300}
+    settings = {} if trained else {"min_relative_score": 0.0, "min_mask": 0.0, "max_scale_change": 1e300}
     tracker = PoseTracker(estimator, K, obj_ids=[obj_id], **settings)
     for k in range(min(warmup, len(frames))):
         tracker.step(frames[k])
