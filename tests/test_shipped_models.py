@@ -6,6 +6,7 @@ inference or the files fails here. The margin allows a detection at the matching
 with another CPU's float rounding.
 """
 
+import numpy as np
 import pytest
 import torch
 
@@ -29,10 +30,13 @@ def test_lmo_detector_loads_offline_and_detects_on_a_real_image(shared_data):
     assert estimator.detector is not None
     assert sorted(int(i) for i in estimator.detector.object_ids) == [1, 5, 6, 8, 9, 10, 11, 12]
     image = load_image(shared_data / "lmo" / "test" / "000002" / "rgb" / "000003.png")
-    found = estimator.detect(image)
+    # the detector alone finds the objects of all its classes; the estimator those it has a network for
+    found = pymeshpose.PoseEstimator.load([], detector="lmo").detect(image)
     assert len(found.boxes) >= 1 and torch.isfinite(found.boxes).all()
+    own = estimator.detect(image)
+    assert set(own.obj_ids.tolist()) <= set(estimator.obj_ids)
     K = load_camera(shared_data / "lmo" / "camera.json")["K"]
-    assert len(estimator.predict(image, K)) == sum(int(o) in estimator.obj_ids for o in found.obj_ids)
+    assert len(estimator.predict(image, K)) == len(own.boxes)
 
 
 @pytest.mark.slow
@@ -51,3 +55,74 @@ def test_a_shipped_sets_name_is_a_detector(tmp_path):
     assert detector is not None and detector.input_size == (320, 240)
     with pytest.raises(ValueError, match="'nope' is neither a file nor a shipped model set; shipped sets: lmo"):
         pymeshpose.PoseEstimator.load([], detector="nope")
+
+
+#: The shipped LM-O pose networks on the 50 real images (their model cards): {obj_id: {boxes:
+#: (ADD(-S)-correct, 2D-projection-correct instances, mean rotation error in degrees)}}.
+LMO_POSE_FIGURES = {1: {"gt": (1, 9, 33.0), "detector": (1, 5, 59.4)}}
+
+
+def _evaluate_shipped(shared_data, tmp_path, obj_id, boxes):
+    from pymeshpose.cli.eval import evaluate_checkpoints
+
+    estimator = pymeshpose.PoseEstimator.load("lmo", models_dir=shared_data / "lmo" / "models")
+    result = evaluate_checkpoints(
+        estimator, shared_data, "lmo", tmp_path / boxes, obj_ids=[obj_id], boxes=boxes, pictures=0, progress=False
+    )
+    return result["evaluation"].per_object[obj_id]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("obj_id", sorted(LMO_POSE_FIGURES))
+@pytest.mark.parametrize("boxes", ["gt", "detector"])
+def test_lmo_pose_networks_keep_their_accuracy_on_the_real_images(shared_data, tmp_path, obj_id, boxes):
+    add, proj, rot = LMO_POSE_FIGURES[obj_id][boxes]
+    m = _evaluate_shipped(shared_data, tmp_path, obj_id, boxes)
+    n = m["count"]
+    assert abs(round(m["add_recall"] * n) - add) <= 2, m
+    assert abs(round(m["proj_recall"] * n) - proj) <= 2, m
+    assert abs(m["mean_rot_deg"] - rot) <= 3.0, m
+
+
+def test_lmo_pose_network_predicts_on_a_real_image(shared_data):
+    estimator = pymeshpose.PoseEstimator.load("lmo")
+    assert set(LMO_POSE_FIGURES) <= set(estimator.obj_ids)
+    image = load_image(shared_data / "lmo" / "test" / "000002" / "rgb" / "000003.png")
+    K = load_camera(shared_data / "lmo" / "camera.json")["K"]
+    # the ape's visible box in this image (scene_gt_info.json: mostly occluded); it is 1113 mm away
+    poses = estimator.predict(image, K, [{"obj_id": 1, "bbox": [401, 164, 20, 33]}])
+    assert len(poses) == 1 and 0 < poses[0].score <= 1 and 500 < poses[0].t[2] < 3000
+    x0, y0, x1, y1 = poses[0].roi
+    assert x0 <= poses[0].centroid[0] <= x1 and y0 <= poses[0].centroid[1] <= y1
+
+
+def test_the_lmo_ape_tracks_a_rendered_sequence_and_recovers_after_a_hidden_frame(shared_data):
+    """The shipped ape network and detector on 24 rendered frames of a moving ape (a background
+    photograph behind it) with the ape hidden in frame 12: tracked without the detector, the track
+    lost on the hidden frame, and the ape found again just after (measured: 11 of frames 1-11
+    tracked, frame 12 lost with no pose, found again in frame 13; rotation errors 12-25 deg)."""
+    import cv2
+
+    from pymeshpose.data.objects import ObjectModel
+    from pymeshpose.data.sequence import orbit_poses, render_sequence
+    from pymeshpose.data.synth import list_images
+    from pymeshpose.metrics.pose_error import rotation_error_deg
+
+    models = shared_data / "lmo" / "models"
+    estimator = pymeshpose.PoseEstimator.load("lmo", models_dir=models)
+    K = load_camera(shared_data / "lmo" / "camera.json")["K"]
+    background = cv2.resize(load_image(list_images(shared_data / "backgrounds")[3]), (640, 480))
+    poses = orbit_poses(24, K, 640, 480, distance=(600.0, 800.0), elevation_deg=(30.0, 45.0), azimuth_deg=(0.0, 60.0))
+    frames = render_sequence(ObjectModel.from_bop(models, 1), K, 640, 480, poses, background, hidden=[12])
+    results = list(estimator.track(frames, K, obj_ids=[1]))
+    assert results[0].detected and results[0].sources == ["detector"]
+    assert sum(r.sources == ["track"] for r in results[1:12]) >= 8
+    hidden = results[12]
+    assert hidden.lost == (1,) and hidden.detected and "track" not in hidden.sources
+    assert any(r.pose(1) is not None for r in results[13:16])
+    errors = [
+        float(rotation_error_deg(R, r.pose(1).R))
+        for r, (R, _) in zip(results, poses)
+        if r.pose(1) is not None and r.index != 12
+    ]
+    assert len(errors) >= 18 and np.median(errors) < 30.0
