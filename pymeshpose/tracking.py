@@ -6,8 +6,9 @@ frames). Each object has at most one track (one instance per object, as in LM-O)
 
 1. Every tracked object's box comes from the previous frame: the box of the mask the localizer
    predicted there (mapped from its ROI into the image, speckle dropped as for the lifting), which
-   like a detector's box covers the visible object; it is padded into the square ROI as a
-   detection box is (:func:`pymeshpose.geometry.boxes.square_roi`). The box of the previous pose's
+   like a detector's box covers the visible object, moved on by the box centre's motion between
+   the two frames before (constant velocity); it is padded into the square ROI as a detection box
+   is (:func:`pymeshpose.geometry.boxes.square_roi`). The box of the previous pose's
    projected model would follow that pose's errors (a translation error of a few centimetres
    shifts it by a third of a small object's size), the mask's box follows the image. The networks
    of all tracked objects run as in :meth:`pymeshpose.PoseEstimator.predict`.
@@ -164,6 +165,7 @@ class PoseTracker:
         self.image_size = image_size
         self._hull = {i: estimator._net(i).hull.numpy() for i in self.obj_ids}
         self._tracks: dict[int, _Track] = {}
+        self._seen: dict[int, tuple[int, np.ndarray]] = {}  # obj_id -> (frame, its mask box there)
         self._index = 0
 
     # -- state ----------------------------------------------------------------------------------
@@ -176,6 +178,7 @@ class PoseTracker:
     def reset(self) -> None:
         """Forgets every track; the next frame is the first of a new sequence."""
         self._tracks.clear()
+        self._seen.clear()
         self._index = 0
 
     def start(self, obj_id: int, R, t) -> None:
@@ -207,7 +210,7 @@ class PoseTracker:
         found: dict[int, tuple[object, str]] = {}
         lost = []
         tracked = [i for i in self.obj_ids if i in self._tracks]
-        groups = [(obj_id, [0], self._tracks[obj_id].box[None], [None]) for obj_id in tracked]
+        groups = [(obj_id, [0], self._tracks[obj_id].predicted()[None], [None]) for obj_id in tracked]
         if groups:
             for (obj_id, _, _, _), (poses, _) in zip(groups, self.estimator._estimate_groups(image, self.K, groups)):
                 track = self._tracks.pop(obj_id)
@@ -217,7 +220,7 @@ class PoseTracker:
                 else:
                     found[obj_id] = (poses[0], "track")
                     ref = poses[0].reconstruction_score if track.score is None else track.score
-                    self._tracks[obj_id] = _Track(kept[0], ref, kept[1])
+                    self._tracks[obj_id] = _Track(kept[0], ref, kept[1], track.box)
         wanted = [i for i in self.obj_ids if i not in found]
         periodic = self.redetect_every > 0 and self._index % self.redetect_every == 0
         detected = bool(wanted) or periodic
@@ -235,7 +238,12 @@ class PoseTracker:
                 kept = self._check(pose, height, width, None)
                 self._tracks.pop(obj_id, None)
                 if kept is not None:
-                    self._tracks[obj_id] = _Track(kept[0], pose.reconstruction_score, kept[1])
+                    # the object's box in the frame before, if it was seen there, gives the motion
+                    frame, before = self._seen.get(obj_id, (-1, None))
+                    before = before if frame == self._index - 1 else None
+                    self._tracks[obj_id] = _Track(kept[0], pose.reconstruction_score, kept[1], before)
+        for obj_id, track in self._tracks.items():
+            self._seen[obj_id] = (self._index, track.box)
         order = [i for i in self.obj_ids if i in found]
         frame = TrackedFrame(
             index=self._index,
@@ -303,6 +311,15 @@ class _Track:
     box: np.ndarray  # the ROI box of the next frame, image pixels
     score: float | None  # the reconstruction score of the frame that started the track
     area: float | None  # the mask's area in the last frame, image pixels
+    before: np.ndarray | None = None  # the box of the frame before that, for the motion
+
+    def predicted(self) -> np.ndarray:
+        """The box in the next frame: the last box moved by its centre's last motion (none without
+        a frame before)."""
+        if self.before is None:
+            return self.box
+        shift = 0.5 * ((self.box[:2] + self.box[2:]) - (self.before[:2] + self.before[2:]))
+        return self.box + np.concatenate([shift, shift])
 
 
 def mask_box(pose, threshold: float = 0.5) -> np.ndarray | None:

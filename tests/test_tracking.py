@@ -135,11 +135,17 @@ def test_detects_once_then_follows_the_last_pose(sequence):
     assert [r.sources for r in results] == [["detector"]] + [["track"]] * 39
     for r, (_, t) in zip(results, poses):
         np.testing.assert_allclose(r.pose(1).t, t)
-    # the box of frame k is the box of frame k-1's mask: its true box, to a mask pixel (ROI / 32)
+    # the box of frame k is that of frame k-1's mask (its true box, to a mask pixel: ROI / 32), moved
+    # by the centre's motion from k-2 to k-1 (none in frame 1, whose track starts at frame 0)
     for (k, box), (_, previous) in zip(est.boxes[1:], est.boxes):
-        assert k >= 1
         pixel = 1.5 * max(previous[2] - previous[0], previous[3] - previous[1]) / S
-        np.testing.assert_allclose(box, est._true_box(k - 1), atol=pixel + 1e-9)
+        expected = est._true_box(k - 1)
+        if k >= 2:
+            a, b = est._true_box(k - 2), est._true_box(k - 1)
+            shift = 0.5 * ((b[:2] + b[2:]) - (a[:2] + a[2:]))
+            expected = expected + np.concatenate([shift, shift])
+        np.testing.assert_allclose(box, expected, atol=3 * pixel + 1e-9)
+    assert np.abs(est.boxes[5][1] - est._true_box(5)).max() < np.abs(est.boxes[5][1] - est._true_box(4)).max()
 
 
 def test_a_hidden_frame_loses_the_track_and_the_detector_recovers_it(sequence):
