@@ -389,7 +389,7 @@ def test_the_roi_pad_comes_from_each_checkpoint(small_demo, fresh_checkpoint, tm
         PoseEstimator.load(wide, pad=float("nan"))
 
 
-def test_import_pymeshpose_is_light():
+def test_import_pymeshpose_is_light(tmp_path):
     import subprocess
     import sys
 
@@ -398,5 +398,6 @@ def test_import_pymeshpose_is_light():
         "m.startswith(('pymeshpose.inference', 'pymeshpose.data', 'pymeshpose.models', 'pymeshpose.render'))); "
         "print(heavy); pymeshpose.PoseEstimator; pymeshpose.ops.cheb_conv; print('pymeshpose.inference' in sys.modules)"
     )
-    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    # from outside the source tree, whose pymeshpose/ (no built core) would shadow the installed package
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=tmp_path)
     assert run.stdout.split("\n")[:2] == ["[]", "True"]
