@@ -198,8 +198,9 @@ def test_report_files(obj, tmp_path):
     from pymeshpose.data.bop import load_image
 
     gt = _gt(6)
+    step = 0.04 * obj.diameter
     preds = [
-        dict(g, t=g["t"] + np.array([2.0 * k, 0, 0]), residual=1.0 + k, score=1 / (1 + k)) for k, g in enumerate(gt)
+        dict(g, t=g["t"] + np.array([step * k, 0, 0]), residual=1.0 + k, score=1 / (1 + k)) for k, g in enumerate(gt)
     ]
     ev = evaluate_poses(preds, gt, [obj])
     files = write_report(ev, tmp_path / "rep", title="T", paper={1: 42.5}, notes="some notes")
@@ -207,6 +208,13 @@ def test_report_files(obj, tmp_path):
     assert "# T" in md and "| blob |" in md and "42.50" in md and "Spearman" in md
     lines = files["csv"].read_text().splitlines()
     assert lines[0].startswith("obj_id,name") and lines[1].startswith("1,blob") and lines[-1].startswith("mean")
+    # the measured columns, not only the paper's number the report was given: prediction k is
+    # shifted by k x 0.04 diameters, so its ADD is that, correct below 0.1 diameter: k = 0, 1, 2
+    row = dict(zip(lines[0].split(","), lines[1].split(",")))
+    expected = 0.5
+    assert float(row["add_recall"]) == pytest.approx(expected)
+    assert float(row["mean_add_mm"]) == pytest.approx(np.mean([step * k for k in range(6)]), rel=1e-5)
+    assert f"| {100 * expected:.2f} |" in md
     data = json.loads(files["json"].read_text())
     assert data["per_object"]["1"]["count"] == 6 and len(data["instances"]) == 6
     for key in ("curve", "histogram"):
