@@ -70,13 +70,15 @@ def _random_rotation(rng):
 
 class TestLmoReader:
     def test_counts(self, lmo, shared_data):
-        assert len(lmo) == 383
-        assert len(lmo.image_keys) == 50
+        # the counts of the files themselves (the shared copy: 383 instances, 50 images, 365 targets)
+        raw_gt = json.loads((shared_data / "lmo/test/000002/scene_gt.json").read_text())
+        raw_targets = json.loads((shared_data / "lmo/test_targets_bop19.json").read_text())
+        assert len(lmo) == sum(len(v) for v in raw_gt.values()) == 383
+        assert len(lmo.image_keys) == len(raw_gt) == 50
         assert lmo.scene_ids == (2,)
         targets = BopDataset(shared_data, "lmo", targets="bop19")
-        assert len(targets) == 365
-        assert len(targets.targets) == 365
-        assert len(list(targets.images())) == 50
+        assert len(targets) == len(targets.targets) == sum(t["inst_count"] for t in raw_targets) == 365
+        assert len(list(targets.images())) == len({(t["scene_id"], t["im_id"]) for t in raw_targets}) == 50
 
     def test_instances_match_the_json(self, lmo, shared_data):
         raw_gt = json.loads((shared_data / "lmo/test/000002/scene_gt.json").read_text())
@@ -122,7 +124,7 @@ class TestLmoReader:
         assert [x.inst_id for x in im.instances] == list(range(8))
         assert im.target_inst_ids == tuple(range(8))
         assert im.image.shape == (480, 640, 3)
-        assert sum(len(i.instances) for i in lmo.images()) == 383
+        assert sum(len(i.instances) for i in lmo.images()) == len(lmo)
         with pytest.raises(KeyError, match="scene 2, image 4: not in"):
             lmo.image(2, 4)
 
