@@ -116,7 +116,8 @@ class PoseTracker:
             from one frame to the next within a track.
         redetect_every: also run the detector every that many frames (0: only when needed); a
             detection replaces a track when its pose scores higher.
-        image_size: optional (height, width) every frame must have (e.g. the camera file's).
+        image_size: optional (height, width) every frame must have (e.g. the camera file's); by
+            default the first frame's (K belongs to one frame size).
 
     Raises:
         ValueError: a bad K, obj_ids the estimator has no network for, or out-of-range settings.
@@ -163,6 +164,7 @@ class PoseTracker:
         self.max_scale_change = float(max_scale_change)
         self.redetect_every = int(redetect_every)
         self.image_size = image_size
+        self._given_size = image_size
         self._hull = {i: estimator._net(i).hull.numpy() for i in self.obj_ids}
         self._tracks: dict[int, _Track] = {}
         self._seen: dict[int, tuple[int, np.ndarray]] = {}  # obj_id -> (frame, its mask box there)
@@ -180,6 +182,7 @@ class PoseTracker:
         self._tracks.clear()
         self._seen.clear()
         self._index = 0
+        self.image_size = self._given_size
 
     def start(self, obj_id: int, R, t) -> None:
         """Starts (or replaces) the track of ``obj_id`` at pose (R, t) (model -> camera, mm), e.g.
@@ -201,10 +204,13 @@ class PoseTracker:
         """Poses of the tracked objects in the next frame ((H, W, 3) uint8 RGB)."""
         start = time.perf_counter()
         image = check_rgb_image(image)
-        if self.image_size is not None and image.shape[:2] != self.image_size:
+        if self.image_size is None:
+            self.image_size = tuple(image.shape[:2])
+        elif image.shape[:2] != self.image_size:
+            whose = "the camera's" if self._given_size is not None else "the first frame's"
             raise ValueError(
                 f"image: frame {self._index} is {image.shape[1]}x{image.shape[0]}, expected "
-                f"{self.image_size[1]}x{self.image_size[0]} (the camera's size)"
+                f"{self.image_size[1]}x{self.image_size[0]} ({whose} size)"
             )
         height, width = image.shape[:2]
         found: dict[int, tuple[object, str]] = {}

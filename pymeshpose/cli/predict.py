@@ -75,9 +75,16 @@ def _fail(message: str) -> int:
 
 def read_camera(path) -> "object":
     """K (3, 3) from a BOP camera.json or a JSON object with cam_K; raises ValueError naming the file."""
+    return read_camera_file(path)[0]
+
+
+def read_camera_file(path) -> tuple:
+    """(K (3, 3), (height, width) or None) from a BOP camera.json (which gives the image size) or a
+    JSON object with cam_K (which does not), read once; errors name the file."""
     import numpy as np
 
-    from pymeshpose.data.bop import load_camera, load_json
+    from pymeshpose.data.bop import load_json
+    from pymeshpose.data.bop.files import camera_from_json
 
     path = Path(path)
     if not path.is_file():
@@ -87,8 +94,9 @@ def read_camera(path) -> "object":
         K = np.asarray(content["cam_K"], dtype=np.float64)
         if K.size != 9:
             raise ValueError(f"--camera: {path}: 'cam_K' expected 9 numbers, got {K.size}")
-        return K.reshape(3, 3)
-    return load_camera(path)["K"]
+        return K.reshape(3, 3), None
+    cam = camera_from_json(content, path)
+    return cam["K"], (int(cam["height"]), int(cam["width"]))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -95,20 +95,6 @@ def _fail(message: str) -> int:
     return 2
 
 
-def read_camera_size(path) -> tuple:
-    """(K (3, 3), (height, width) or None) from a BOP camera.json or a JSON object with cam_K."""
-    from pymeshpose.cli.predict import read_camera
-    from pymeshpose.data.bop import load_camera, load_json
-
-    path = Path(path)
-    K = read_camera(path)
-    content = load_json(path)
-    if isinstance(content, dict) and "cam_K" not in content:
-        cam = load_camera(path)
-        return K, (int(cam["height"]), int(cam["width"]))
-    return K, None
-
-
 def check_camera_fits(K, size, height: int, width: int, path) -> None:
     """ValueError naming the camera file when it does not describe frames of height x width."""
     if size is not None and tuple(size) != (height, width):
@@ -142,6 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     import numpy as np
 
     import pymeshpose
+    from pymeshpose.cli.predict import read_camera_file
     from pymeshpose.data.video import open_frames
     from pymeshpose.train.checkpoint import CheckpointError
 
@@ -156,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
             source = open_frames(args.video)
         except (FileNotFoundError, ValueError) as e:
             return _fail(f"--video: {e}")
-        K, size = read_camera_size(args.camera)
+        K, size = read_camera_file(args.camera)
         check_camera_fits(K, size, source.height, source.width, args.camera)
         estimator = pymeshpose.PoseEstimator.load(args.checkpoint, models_dir=args.models_dir, detector=args.detector)
         if not estimator.obj_ids:

@@ -356,19 +356,7 @@ class PoseEstimator:
             _core.set_num_threads(threads)
         return changed, self._estimate(image, K, obj_id, boxes, detection_scores=scores)
 
-    def track(
-        self,
-        frames,
-        K,
-        *,
-        obj_ids: Sequence[int] | None = None,
-        min_score: float = 0.0,
-        min_relative_score: float = 0.25,
-        min_mask: float = 0.02,
-        max_scale_change: float = 1.5,
-        redetect_every: int = 0,
-        initial_poses: Mapping[int, tuple] | None = None,
-    ):
+    def track(self, frames, K, *, initial_poses: Mapping[int, tuple] | None = None, **settings):
         """Tracks the objects through a sequence of frames of one camera (:mod:`pymeshpose.tracking`).
 
         The detector runs on the first frame and on every frame where a track is lost (its pose
@@ -378,14 +366,14 @@ class PoseEstimator:
         object's ROI comes from the box of its mask in the previous frame.
 
         Args:
-            frames: an iterable of (H, W, 3) uint8 RGB frames (read lazily, one at a time).
+            frames: an iterable of (H, W, 3) uint8 RGB frames (read lazily, one at a time), all of
+                one size.
             K: (3, 3) intrinsics of the frames.
-            obj_ids: the objects to track (default: all the estimator's).
-            min_score, min_relative_score, min_mask, max_scale_change, redetect_every: see
-                :class:`pymeshpose.tracking.PoseTracker`.
             initial_poses: optional {obj_id: (R, t)}, poses known just before the first frame: those
                 objects start tracked (the first frame's ROI is the box of the model projected in
                 that pose, no detection).
+            **settings: :class:`pymeshpose.tracking.PoseTracker`'s keyword settings: obj_ids,
+                min_score, min_relative_score, min_mask, max_scale_change, redetect_every.
 
         Returns:
             An iterator of :class:`pymeshpose.tracking.TrackedFrame`, one per frame, as the frames come.
@@ -396,21 +384,12 @@ class PoseEstimator:
         """
         from pymeshpose.tracking import PoseTracker
 
-        tracker = PoseTracker(
-            self,
-            K,
-            obj_ids=obj_ids,
-            min_score=min_score,
-            min_relative_score=min_relative_score,
-            min_mask=min_mask,
-            max_scale_change=max_scale_change,
-            redetect_every=redetect_every,
-        )
+        tracker = PoseTracker(self, K, **settings)
         for obj_id, (R, t) in (initial_poses or {}).items():
             if int(obj_id) not in tracker.obj_ids:
                 raise ValueError(f"initial_poses: expected obj_ids among {list(tracker.obj_ids)}, got {obj_id}")
             tracker.start(obj_id, R, t)
-        return _frames_of_one_size(tracker, frames)
+        return tracker.run(frames)
 
     @torch.inference_mode()
     def detect(self, image: np.ndarray):
@@ -590,11 +569,3 @@ class PoseEstimator:
             "total": time.perf_counter() - t_start,
         }
         return poses, timings
-
-
-def _frames_of_one_size(tracker, frames):
-    """``tracker.run(frames)``, with every frame required to have the first one's size."""
-    for image in frames:
-        if tracker.image_size is None:
-            tracker.image_size = tuple(check_rgb_image(image).shape[:2])
-        yield tracker.step(image)

@@ -73,7 +73,11 @@ def load_camera(path) -> dict:
         dict with K (3, 3) float64 pixels, width and height (int, pixels), depth_scale (float, mm per depth
         unit; 1.0 when absent).
     """
-    c = load_json(path)
+    return camera_from_json(load_json(path), path)
+
+
+def camera_from_json(c, path) -> dict:
+    """:func:`load_camera` of a ``camera.json`` already read (``path``: the file, for the messages)."""
     if not isinstance(c, dict):
         raise _err(path, "", f"expected a JSON object, got {type(c).__name__}")
     fx, fy, cx, cy = (_number(_field(c, k, path, ""), path, "", k) for k in ("fx", "fy", "cx", "cy"))
