@@ -11,6 +11,8 @@
 #define PYMESHPOSE_X86_SIMD 0
 #endif
 
+#include <type_traits>
+
 namespace pymeshpose {
 
 // True when this CPU has AVX2 and FMA and allow_simd has not forbidden them.
@@ -19,5 +21,12 @@ bool simd_avx2_fma();
 // Test hook: allows (true) or forbids (false) the AVX2/FMA kernels of every op; returns
 // simd_avx2_fma() from now on (false on a CPU without them).
 bool allow_simd(bool allow);
+
+// Whether the float kernels of T take their AVX2 + FMA copies: T is float and this CPU has them. double,
+// and other CPUs, use plain loops and Eigen.
+template <typename T>
+bool use_simd() {
+  return std::is_same<T, float>::value && simd_avx2_fma();
+}
 
 }  // namespace pymeshpose
