@@ -150,16 +150,34 @@ def check_rgb_image(image) -> np.ndarray:
     return image
 
 
-def check_pinhole(K) -> np.ndarray:
-    """(3, 3) float64 pinhole intrinsics from a numpy array or tensor: finite, last row (0, 0, 1),
-    invertible; ValueError naming ``K`` otherwise."""
+def check_pinhole(K, batched: bool = False) -> np.ndarray:
+    """Pinhole intrinsics as float64 numpy, from a numpy array, a tensor or nested lists: the one rule
+    of the package (the C++ core checks the same): finite, last row (0, 0, 1) within 1e-6, and
+    invertible, ``|det K| > 1e-12 s^2`` with ``s`` the largest ``|K[:2, :2]|`` entry (a relative
+    bound, so that K in pixels of any resolution passes). ValueError naming ``K`` otherwise.
+
+    Args:
+        K: (3, 3), or (P, 3, 3) when ``batched``.
+        batched: accept (P, 3, 3) (messages then name the first bad matrix's index).
+    """
     k = np.asarray(K.detach().cpu() if isinstance(K, torch.Tensor) else K, dtype=np.float64)
-    if k.shape != (3, 3):
-        raise ValueError(f"K: expected a (3, 3) intrinsic matrix, got shape {k.shape}")
-    if not np.isfinite(k).all():
-        raise ValueError("K: expected finite values, got NaN or inf")
-    if not np.allclose(k[2], [0.0, 0.0, 1.0], rtol=0, atol=1e-6):
-        raise ValueError(f"K: expected a pinhole matrix with last row (0, 0, 1), got {k[2].tolist()}")
-    if abs(np.linalg.det(k)) <= 1e-12 * max(abs(k[0, 0]), abs(k[1, 1]), 1e-300) ** 2:
-        raise ValueError(f"K: expected an invertible matrix (fx, fy != 0), got det(K) = {np.linalg.det(k):g}")
+    if k.shape != (3, 3) and not (batched and k.ndim == 3 and k.shape[1:] == (3, 3)):
+        want = "(3, 3) or (P, 3, 3)" if batched else "(3, 3)"
+        raise ValueError(f"K: expected a {want} intrinsic matrix, got shape {k.shape}")
+    kb = k.reshape(-1, 3, 3)
+    where = (lambda i: f" for pose {i}") if batched and k.ndim == 3 else (lambda i: "")
+    finite = np.isfinite(kb).all(axis=(1, 2))
+    if not finite.all():
+        raise ValueError(f"K: expected finite values, got NaN or inf{where(int(np.argmin(finite)))}")
+    last = kb[:, 2]
+    bad = np.flatnonzero((np.abs(last - [0.0, 0.0, 1.0]) > 1e-6).any(axis=1))
+    if bad.size:
+        i = int(bad[0])
+        raise ValueError(f"K: expected a pinhole matrix with last row (0, 0, 1), got {last[i].tolist()}{where(i)}")
+    det = np.abs(np.linalg.det(kb)) if len(kb) else np.zeros(0)
+    scale = np.abs(kb[:, :2, :2]).max(axis=(1, 2)) if len(kb) else np.zeros(0)
+    bad = np.flatnonzero(~(det > 1e-12 * scale**2))
+    if bad.size:
+        i = int(bad[0])
+        raise ValueError(f"K: expected an invertible matrix (fx, fy != 0), got det(K) = {det[i]:g}{where(i)}")
     return k

@@ -106,8 +106,9 @@ const T* check_intrinsics(const Array<T>& K, std::int64_t count) {
   const T* k = in_ptr(K, "K", {count, 3, 3});
   require_finite(k, 9 * count, "K");
   for (std::int64_t p = 0; p < count; ++p)
-    require(k[9 * p + 6] == T(0) && k[9 * p + 7] == T(0) && k[9 * p + 8] == T(1),
-            "K: expected last row (0, 0, 1) in pose " + std::to_string(p));
+    require(std::abs(k[9 * p + 6]) <= T(1e-6) && std::abs(k[9 * p + 7]) <= T(1e-6) &&
+                std::abs(k[9 * p + 8] - T(1)) <= T(1e-6),
+            "K: expected a pinhole matrix with last row (0, 0, 1) in pose " + std::to_string(p));
   return k;
 }
 

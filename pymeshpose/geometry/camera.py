@@ -29,7 +29,7 @@ from __future__ import annotations
 import torch
 
 from pymeshpose import _core
-from pymeshpose._checks import FLOAT_DTYPES, check_same, check_tensor
+from pymeshpose._checks import FLOAT_DTYPES, check_pinhole, check_same, check_tensor
 from pymeshpose.geometry.rotations import _skew
 
 
@@ -48,18 +48,10 @@ def _check_intrinsics(K, ref: torch.Tensor, ref_name: str) -> torch.Tensor:
 
 
 def _check_intrinsic_values(K: torch.Tensor) -> torch.Tensor:
+    """The values of K off the CPU: the package's pinhole rule, on a host copy of the 3x3 matrices."""
     check_tensor(K, "K", finite=True)
-    if K.numel() == 0:
-        return K
-    last = K[..., 2, :]
-    expected = torch.tensor([0.0, 0.0, 1.0], dtype=K.dtype, device=K.device)
-    if not bool(torch.isclose(last, expected.expand_as(last), rtol=0, atol=1e-6).all()):
-        raise ValueError(f"K: expected a pinhole matrix with last row (0, 0, 1), got {last.reshape(-1, 3)[0].tolist()}")
-    # relative to the focal scale, so that K in pixels of any resolution passes
-    det = torch.linalg.det(K).abs()
-    scale = K[..., :2, :2].abs().amax((-2, -1))
-    if not bool((det > 1e-12 * scale.square()).all()):
-        raise ValueError(f"K: expected an invertible matrix (fx, fy != 0), got det(K) = {det.min().item():g}")
+    if K.numel():
+        check_pinhole(K.detach().reshape(-1, 3, 3), batched=True)
     return K
 
 

@@ -41,6 +41,7 @@ import numpy as np
 import torch
 
 from pymeshpose import _core
+from pymeshpose._checks import check_pinhole
 
 ArrayLike = Union[np.ndarray, torch.Tensor]
 
@@ -233,18 +234,8 @@ def _poses(dtype, R_gt, t_gt, R_est, t_est, **extra):
 
 
 def _check_intrinsics(Kb: np.ndarray) -> None:
-    """(P, 3, 3) pinhole matrices: last row (0, 0, 1), non-singular."""
-    if not Kb.shape[0]:
-        return
-    last = Kb[:, 2, :]
-    bad = np.flatnonzero((last != np.array([0, 0, 1], dtype=Kb.dtype)).any(axis=1))
-    if bad.size:
-        raise ValueError(f"K: expected last row (0, 0, 1), got {tuple(last[bad[0]].tolist())} for pose {bad[0]}")
-    k64 = Kb.astype(np.float64)
-    scale = np.abs(k64).max(axis=(1, 2)) ** 3
-    singular = np.flatnonzero(np.abs(np.linalg.det(k64)) <= 1e-12 * scale)
-    if singular.size:
-        raise ValueError(f"K: expected a non-singular matrix (fx, fy != 0), got {k64[singular[0]].tolist()}")
+    """(P, 3, 3) pinhole matrices (:func:`pymeshpose._checks.check_pinhole`'s rule)."""
+    check_pinhole(Kb, batched=True)
 
 
 def _result(out: np.ndarray, single: bool):

@@ -35,7 +35,7 @@ import numpy as np
 import torch
 
 from pymeshpose import _core
-from pymeshpose._checks import check_memory
+from pymeshpose._checks import check_memory, check_pinhole
 from pymeshpose.geometry.boxes import mask_to_bop
 
 #: Largest accepted image side in pixels; larger requests raise ValueError instead of exhausting memory.
@@ -172,13 +172,14 @@ def _small_float(x, name: str, shape: Sequence[int]) -> np.ndarray:
 
 
 def _check_K(K) -> np.ndarray:
-    k = _small_float(K, "K", (3, 3))
-    if not np.isfinite(k).all():
-        raise ValueError(f"K: expected finite values, got {k.tolist()}")
-    if not (k[0, 0] > 0 and k[1, 1] > 0 and k[1, 0] == 0 and (k[2] == (0, 0, 1)).all()):
+    """The package's pinhole rule (:func:`pymeshpose._checks.check_pinhole`), then the rasterizer's
+    form ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]`` with fx, fy > 0; the last row is then exact."""
+    k = check_pinhole(_small_float(K, "K", (3, 3)))
+    if not (k[0, 0] > 0 and k[1, 1] > 0 and k[1, 0] == 0):
         raise ValueError(
             f"K: expected a pinhole matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {k.tolist()}"
         )
+    k[2] = (0.0, 0.0, 1.0)
     return k
 
 

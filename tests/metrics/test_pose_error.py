@@ -344,9 +344,12 @@ def test_adi_index_dtype_must_match(rng, model):
     [
         (
             np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 2]]),
-            r"K: expected last row \(0, 0, 1\), got \(0.0, 0.0, 2.0\) for pose 0",
+            r"K: expected a pinhole matrix with last row \(0, 0, 1\), got \[0.0, 0.0, 2.0\] for pose 0",
         ),
-        (np.array([[0.0, 0, 320], [0, 500, 240], [0, 0, 1]]), "K: expected a non-singular matrix"),
+        (
+            np.array([[0.0, 0, 320], [0, 500, 240], [0, 0, 1]]),
+            r"K: expected an invertible matrix \(fx, fy != 0\), got det\(K\) = 0 for pose 0",
+        ),
         (np.zeros((2, 3, 3)), r"K: expected P = 4 poses \(that of R_gt\), got 2"),
         (np.eye(4), r"K: expected shape \(3, 3\) or \(P, 3, 3\), got \(4, 4\)"),
         (np.full((3, 3), np.nan), "K: expected finite values"),
@@ -371,7 +374,7 @@ def test_core_entry_points_validate_directly(rng, model):
         _core.pose_error_adi(_core.CellLists64(_core.KDTree64(model)), R_gt, t_gt, R_est, t_est, np.empty(3))
     with pytest.raises(ValueError, match="points: expected at least one point"):
         _core.pose_error_add(np.zeros((0, 3)), R_gt, t_gt, R_est, t_est, out)
-    with pytest.raises(ValueError, match=r"K: expected last row \(0, 0, 1\) in pose 1"):
+    with pytest.raises(ValueError, match=r"K: expected a pinhole matrix with last row \(0, 0, 1\) in pose 1"):
         Ks = np.stack([K, K * 2])
         _core.pose_error_proj(model, Ks, R_gt, t_gt, R_est, t_est, out)
     with pytest.raises(ValueError, match="R_gt: expected finite values"):

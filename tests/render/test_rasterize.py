@@ -509,7 +509,8 @@ class TestApi:
             ({"colors": "range"}, ValueError, r"objects\[0\]\.colors: expected values in \[0, 1\]"),
             ({"colors": "shape"}, ValueError, r"objects\[0\]\.colors: expected shape \(10, 3\) or \(10, 4\)"),
             ({"normals": "nan"}, ValueError, r"objects\[0\]\.normals: expected finite values"),
-            ({"K": "singular"}, ValueError, r"K: expected a pinhole matrix"),
+            ({"K": "singular"}, ValueError, r"K: expected an invertible matrix"),
+            ({"K": "negative"}, ValueError, r"K: expected a pinhole matrix \[\[fx, s, cx\]"),
             ({"K": "nan"}, ValueError, r"K: expected finite values"),
             ({"K": "shape"}, ValueError, r"K: expected shape \(3, 3\), got \(3, 4\)"),
             ({"height": 0}, ValueError, r"height: expected an integer in \[1, 16384\], got 0"),
@@ -558,6 +559,8 @@ class TestApi:
             K = plane_K()
             if what == "singular":
                 K[1, 1] = 0.0
+            elif what == "negative":
+                K[0, 0] = -K[0, 0]
             elif what == "nan":
                 K[0, 2] = np.nan
             elif what == "shape":
