@@ -14,6 +14,7 @@ import torch
 
 from pymeshpose import _core
 from pymeshpose._checks import FLOAT_DTYPES, check_same, check_tensor
+from pymeshpose.metrics.geodesic import geodesic_angle
 from pymeshpose.ops.procrustes import _special_polar
 
 
@@ -78,8 +79,9 @@ def rotation_angle(R1: torch.Tensor, R2: torch.Tensor) -> torch.Tensor:
     """Geodesic angle between rotations: the angle of ``R1^T R2``, in radians, in [0, pi].
 
     ``theta = atan2(|w|, (trace(R1^T R2) - 1) / 2)`` with ``w = vee(R1^T R2 - R2^T R1) / 2`` (so
-    |w| = sin(theta)): accurate near 0 and near pi, where ``acos`` of the trace loses half the
-    digits. For rotations, ``||R1 - R2||_F = 2 sqrt(2) sin(theta / 2)``, so the paper's loss
+    |w| = sin(theta); :func:`pymeshpose.metrics.geodesic.geodesic_angle`, the evaluation's formula
+    too): accurate near 0 and near pi, where ``acos`` of the trace loses half the digits. For
+    rotations, ``||R1 - R2||_F = 2 sqrt(2) sin(theta / 2)``, so the paper's loss
     ``arcsin(||R1 - R2||_F / (2 sqrt(2)))`` equals ``theta / 2``. The gradient is finite everywhere
     (0 at theta = 0, where the angle is not differentiable).
 
@@ -93,10 +95,7 @@ def rotation_angle(R1: torch.Tensor, R2: torch.Tensor) -> torch.Tensor:
     _check_matrices(R1, "R1")
     _check_matrices(R2, "R2")
     check_same(R1, "R1", R2=R2)
-    m = R1.mT @ R2
-    w = torch.stack([m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1) / 2
-    cos = (m.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2
-    return torch.atan2(_safe_norm(w), cos)
+    return geodesic_angle(R1.mT @ R2, _safe_norm)
 
 
 def _safe_norm(v: torch.Tensor) -> torch.Tensor:

@@ -42,6 +42,7 @@ import torch
 
 from pymeshpose import _core
 from pymeshpose._checks import check_pinhole
+from pymeshpose.metrics.geodesic import geodesic_angle
 
 ArrayLike = Union[np.ndarray, torch.Tensor]
 
@@ -408,8 +409,8 @@ def mspd(points, K: ArrayLike, R_gt: ArrayLike, t_gt: ArrayLike, R_est: ArrayLik
 def rotation_error_deg(R_gt: ArrayLike, R_est: ArrayLike):
     """Angle of the rotation that takes R_gt to R_est [deg] (BOP toolkit ``re``).
 
-    ``e = arccos((trace(R_est R_gt^T) - 1) / 2)``, in [0, 180]; evaluated as
-    ``atan2(|vee(D - D^T)| / 2, (trace(D) - 1) / 2)`` with D = R_est R_gt^T, which is accurate for
+    ``e = arccos((trace(R_est R_gt^T) - 1) / 2)``, in [0, 180]; evaluated by
+    :func:`pymeshpose.metrics.geodesic.geodesic_angle` of ``R_est R_gt^T``, which is accurate for
     small angles too (arccos loses half the digits near 0).
 
     Args:
@@ -426,15 +427,8 @@ def rotation_error_deg(R_gt: ArrayLike, R_est: ArrayLike):
     )
     _check_finite(Rg, "R_gt")
     _check_finite(Re, "R_est")
-    D = Re @ np.swapaxes(Rg, 1, 2)
-    cos = (np.trace(D, axis1=1, axis2=2) - 1.0) / 2.0
-    sin = (
-        np.linalg.norm(
-            np.stack([D[:, 2, 1] - D[:, 1, 2], D[:, 0, 2] - D[:, 2, 0], D[:, 1, 0] - D[:, 0, 1]], axis=1), axis=1
-        )
-        / 2.0
-    )
-    return _result(np.degrees(np.arctan2(sin, cos)), single)
+    angle = geodesic_angle(Re @ np.swapaxes(Rg, 1, 2), lambda v: np.linalg.norm(v, axis=-1))
+    return _result(np.degrees(angle), single)
 
 
 def translation_error_mm(t_gt: ArrayLike, t_est: ArrayLike):
