@@ -38,7 +38,7 @@ def _through_metrics(K):
 
 
 def _through_geometry(K):
-    pixel_rays(torch.tensor([[10.0, 12.0]], dtype=torch.float64), torch.from_numpy(K))
+    pixel_rays(torch.tensor([[10.0, 12.0]], dtype=torch.float64), torch.tensor(K))
 
 
 def _through_renderer(K):
@@ -81,3 +81,12 @@ def test_batched_matrices_name_the_bad_one():
     with pytest.raises(ValueError, match=r"expected a \(3, 3\) intrinsic matrix, got shape \(2, 3, 3\)"):
         check_pinhole(Ks)
     assert check_pinhole(Ks[:0], batched=True).shape == (0, 3, 3)
+
+
+@pytest.mark.parametrize("entry", ENTRY_POINTS, ids=lambda f: f.__name__)
+def test_no_entry_point_writes_to_the_callers_matrix(entry):
+    K = _variant("last row within 1e-6")
+    K.setflags(write=False)
+    before = K.copy()
+    entry(K)
+    np.testing.assert_array_equal(K, before)

@@ -174,7 +174,7 @@ def _small_float(x, name: str, shape: Sequence[int]) -> np.ndarray:
 def _check_K(K) -> np.ndarray:
     """The package's pinhole rule (:func:`pymeshpose._checks.check_pinhole`), then the rasterizer's
     form ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]`` with fx, fy > 0; the last row is then exact."""
-    k = check_pinhole(_small_float(K, "K", (3, 3)))
+    k = check_pinhole(_small_float(K, "K", (3, 3))).copy()  # the last row is set below: not the caller's array
     if not (k[0, 0] > 0 and k[1, 1] > 0 and k[1, 0] == 0):
         raise ValueError(
             f"K: expected a pinhole matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {k.tolist()}"
