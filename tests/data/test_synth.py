@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 import trimesh
+from lmo_camera import K as K_LMO
 
 from pymeshpose.data.bop import BopDataset, load_json, save_camera, save_models_info
 from pymeshpose.data.objects import ObjectModel
@@ -29,7 +30,6 @@ from pymeshpose.render import RenderObject, render
 WIDTH, HEIGHT = 160, 120
 K_TINY = np.array([[200.0, 0.0, 79.5], [0.0, 200.0, 59.5], [0.0, 0.0, 1.0]])
 POSES = PoseRanges(distance=(300.0, 450.0), inside=1.0)
-K_LMO = np.array([[572.4114, 0, 325.2611], [0, 573.57043, 242.04899], [0, 0, 1]])
 
 
 def _meshes():
@@ -181,7 +181,7 @@ class TestPoses:
             assert margin - 1e-6 <= uv[0] <= 639 - margin + 1e-6 and margin - 1e-6 <= uv[1] <= 479 - margin + 1e-6
             cam = -R.T @ t  # camera centre in the model frame
             assert 10 - 1e-6 <= np.degrees(np.arcsin(cam[2] / d)) <= 80 + 1e-6
-            R_a = ray_rotation(torch.from_numpy(uv), torch.from_numpy(K_LMO)).numpy().T @ R
+            R_a = ray_rotation(torch.from_numpy(uv), torch.tensor(K_LMO)).numpy().T @ R
             up = R_a[:, 2]  # the allocentric image of the model's z axis: the roll is the in-plane angle
             assert abs(np.degrees(np.arctan2(up[0], -up[1]))) <= 30 + 1e-6
 

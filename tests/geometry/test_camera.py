@@ -4,6 +4,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from lmo_camera import K as LMO_K
 from scipy.spatial.transform import Rotation
 from torch.autograd import gradcheck
 from torch.testing import assert_close
@@ -17,7 +18,7 @@ PROJECT_PATHS = {"core": project, "torch": _project_torch}
 
 F64 = torch.float64
 # LINEMOD / LM-O intrinsics (pixels)
-K = torch.tensor([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]], dtype=F64)
+K = torch.tensor(LMO_K, dtype=F64)
 A = torch.tensor([0.0, 0.0, 1.0], dtype=F64)
 
 

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 import torch
+from lmo_camera import K
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
@@ -17,8 +18,6 @@ from pymeshpose.metrics import (
     rotation_error_deg,
     translation_error_mm,
 )
-
-K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
 
 
 # Independent references: the BOP toolkit's formulas (bop_toolkit_lib/pose_error.py), one pose at a
