@@ -230,154 +230,275 @@ def fit(
     """
     ctx = ctx or D.init_distributed(config.device, rank=0, world_size=1, local_rank=0)
     run_dir = Path(run_dir)
-    last_path, best_path = run_dir / "last.pt", run_dir / "best.pt"
     if config.batch_size % ctx.world_size:
         raise ValueError(f"batch_size: expected a multiple of the {ctx.world_size} processes, got {config.batch_size}")
     if len(task.train_set) == 0:
         raise ValueError("train_set: expected at least one sample, got an empty dataset")
-    per_rank = config.batch_size // ctx.world_size
 
     model = task.model.to(ctx.device)
     if isinstance(task.losses, nn.Module):
         task.losses.to(ctx.device)
     optimizer = make_optimizer(model, config)
-    start_epoch, epoch_step, step = 0, 0, 0
-    history: list[dict[str, Any]] = []
-    best: dict[str, Any] | None = None
-    epoch_sums: dict[str, float] = {}
-
-    if resume:
-        state = _load_for_resume(last_path, task, config, ctx)
-        model.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        start_epoch, epoch_step, step = state["epoch"], state["epoch_step"], state["step"]
-        history, best, epoch_sums = list(state["history"]), state["best"], dict(state["epoch_sums"])
-        if len(state["rng"]) == ctx.world_size:
-            set_rng_state(state["rng"][ctx.rank])
-        else:
-            # Another process count than the interrupted run: the weights and the data order carry
-            # over exactly, the dropout streams cannot; derive fresh ones deterministically.
-            _seed_all(config.seed * 1_000_003 + start_epoch * 1009 + ctx.rank)
-    else:
-        if D.broadcast_object(ctx.is_main and last_path.exists(), ctx):
-            raise FileExistsError(f"{run_dir}: already holds a run (last.pt); resume it or choose another folder")
-        _seed_all(config.seed + ctx.rank)
+    progress = _initial_progress(task, config, ctx, model, optimizer, run_dir, resume)
     if ctx.is_main:
-        # the temporary files of writes that a kill interrupted (nothing else can remove them)
-        for name in ("last.pt", "best.pt", "config.json", "log.csv", "log.json"):
-            for stale in run_dir.glob(f".{name}.*.tmp"):
-                stale.unlink(missing_ok=True)
-        save_config(config, run_dir / "config.json")
+        _prepare_run_dir(run_dir, config)
     D.barrier(ctx)
 
     ddp_model = D.wrap_model(model, ctx)
     train_set = EpochSeeded(task.train_set, config.seed)
-    n_train = len(train_set)
-
-    def checkpoint_state(epoch: int) -> dict[str, Any]:
-        rngs = D.gather_objects(rng_state(), ctx)
-        return {
-            "obj_id": task.obj_id,
-            "fingerprint": task.fingerprint,
-            "config": config.to_dict(),
-            "epoch": epoch,
-            "epoch_step": epoch_step,
-            "step": step,
-            "model": model.state_dict(),
-            "optimizer": optimizer.state_dict(),
-            "rng": rngs,
-            "history": history,
-            "best": best,
-            "epoch_sums": dict(epoch_sums),
-        }
-
-    for epoch in range(start_epoch, config.epochs):
+    run = _Run(
+        task=task,
+        config=config,
+        ctx=ctx,
+        run_dir=run_dir,
+        model=model,
+        ddp_model=ddp_model,
+        optimizer=optimizer,
+        train_set=train_set,
+        n_train=len(train_set),
+        per_rank=config.batch_size // ctx.world_size,
+    )
+    for epoch in range(progress.start_epoch, config.epochs):
         t0 = time.perf_counter()
         lr = epoch_lr(config, epoch)
         for group in optimizer.param_groups:
             group["lr"] = lr
-        indices = epoch_indices(n_train, epoch, config.seed, ctx.rank, ctx.world_size)
-        steps_per_epoch = math.ceil(len(indices) / per_rank)
-        train_set.set_epoch(epoch)
-        loader = DataLoader(
-            train_set,
-            batch_size=per_rank,
-            sampler=_ListSampler(indices[epoch_step * per_rank :]),
-            num_workers=config.workers,
-            collate_fn=task.collate,
-            pin_memory=ctx.device.type == "cuda",
-            generator=torch.Generator().manual_seed(config.seed * 7919 + epoch),
-        )
-        model.train()
-        bar = tqdm(
-            total=steps_per_epoch,
-            initial=epoch_step,
-            desc=f"epoch {epoch + 1}/{config.epochs}",
-            disable=not (config.progress and ctx.is_main),
-            dynamic_ncols=True,
-            leave=True,
-        )
-        if epoch_step == 0:
-            epoch_sums = {}
-        for batch in loader:
-            batch = _to_device(batch, ctx.device)
-            if hasattr(task.losses, "set_progress"):
-                task.losses.set_progress(epoch + epoch_step / steps_per_epoch)
-            losses = task.losses(ddp_model, batch)
-            if "total" not in losses:
-                raise KeyError(f"losses: expected a 'total' entry, got {sorted(losses)}")
-            if not _all_finite(losses["total"], ctx):
-                bad = sorted(k for k, v in losses.items() if not bool(torch.isfinite(v.detach()).all()))
-                raise FloatingPointError(
-                    f"step {step + 1}: the training loss is not finite (on this process: {', '.join(bad) or 'none'}); "
-                    f"{last_path} holds the last checkpoint before it (try a lower lr or check the data)"
-                )
-            optimizer.zero_grad(set_to_none=True)
-            losses["total"].backward()
-            if config.grad_clip > 0:
-                nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
-            optimizer.step()
-            step += 1
-            epoch_step += 1
-            for name, value in losses.items():
-                epoch_sums[name] = epoch_sums.get(name, 0.0) + float(value.detach())
-            epoch_sums["_steps"] = epoch_sums.get("_steps", 0.0) + 1.0
-            bar.update(1)
-            bar.set_postfix(
-                {k: f"{v / epoch_sums['_steps']:.4g}" for k, v in epoch_sums.items() if k != "_steps"}, refresh=False
-            )
-            if config.checkpoint_every and step % config.checkpoint_every == 0 and epoch_step < steps_per_epoch:
-                state = checkpoint_state(epoch)
-                if ctx.is_main:
-                    save_checkpoint(last_path, state)
-        bar.close()
+        _train_epoch(run, progress, epoch)
+        row = _epoch_row(run, progress, epoch, lr, t0)
+        _finish_epoch(run, progress, epoch, row)
 
-        row: dict[str, Any] = {"epoch": epoch + 1, "step": step, "lr": lr}
-        row.update(_mean_losses(epoch_sums, ctx))
-        if _has_validation(task) and ((epoch + 1) % config.val_every == 0 or epoch + 1 == config.epochs):
-            row.update(validate(task, model, ctx, per_rank, config.workers))
-            if task.summarize is not None:
-                row.update(task.summarize(row))
-        row["time_s"] = time.perf_counter() - t0
-        history.append(row)
-        is_best = _is_better(row, best, task)
+    if ctx.is_main and not progress.history:
+        write_logs(run_dir, config, progress.history, progress.best)
+    return FitResult(history=progress.history, best=progress.best, run_dir=run_dir, model=model)
+
+
+@dataclass(frozen=True)
+class _Run:
+    """What one :func:`fit` call trains with; fixed for the whole call."""
+
+    task: TrainTask
+    config: TrainConfig
+    ctx: D.DistContext
+    run_dir: Path
+    model: nn.Module
+    ddp_model: nn.Module
+    optimizer: torch.optim.Optimizer
+    train_set: EpochSeeded
+    n_train: int
+    per_rank: int
+
+    @property
+    def last_path(self) -> Path:
+        return self.run_dir / "last.pt"
+
+    @property
+    def best_path(self) -> Path:
+        return self.run_dir / "best.pt"
+
+
+@dataclass
+class _Progress:
+    """Where a run stands: the data position, the logged epochs and the current epoch's loss sums.
+
+    Attributes:
+        start_epoch: the first epoch this :func:`fit` call runs.
+        epoch_step: steps done in the current epoch.
+        step: steps done in the whole run.
+        history: one log row per completed epoch.
+        best: the best row so far, or None.
+        epoch_sums: the current epoch's sums of each loss, and its step count as ``"_steps"``.
+    """
+
+    start_epoch: int = 0
+    epoch_step: int = 0
+    step: int = 0
+    history: list[dict[str, Any]] = field(default_factory=list)
+    best: dict[str, Any] | None = None
+    epoch_sums: dict[str, float] = field(default_factory=dict)
+
+
+def _initial_progress(
+    task: TrainTask,
+    config: TrainConfig,
+    ctx: D.DistContext,
+    model: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    run_dir: Path,
+    resume: bool,
+) -> _Progress:
+    """Restores the run from ``run_dir/last.pt`` (``resume``) or checks it is new; seeds the generators.
+
+    Raises:
+        CheckpointError: resuming from a missing, corrupt or incompatible checkpoint.
+        FileExistsError: ``run_dir`` holds a run and ``resume`` is False.
+    """
+    last_path = run_dir / "last.pt"
+    if not resume:
+        if D.broadcast_object(ctx.is_main and last_path.exists(), ctx):
+            raise FileExistsError(f"{run_dir}: already holds a run (last.pt); resume it or choose another folder")
+        _seed_all(config.seed + ctx.rank)
+        return _Progress()
+    state = _load_for_resume(last_path, task, config, ctx)
+    model.load_state_dict(state["model"])
+    optimizer.load_state_dict(state["optimizer"])
+    progress = _Progress(
+        start_epoch=state["epoch"],
+        epoch_step=state["epoch_step"],
+        step=state["step"],
+        history=list(state["history"]),
+        best=state["best"],
+        epoch_sums=dict(state["epoch_sums"]),
+    )
+    if len(state["rng"]) == ctx.world_size:
+        set_rng_state(state["rng"][ctx.rank])
+    else:
+        # Another process count than the interrupted run: the weights and the data order carry
+        # over exactly, the dropout streams cannot; derive fresh ones deterministically.
+        _seed_all(config.seed * 1_000_003 + progress.start_epoch * 1009 + ctx.rank)
+    return progress
+
+
+def _prepare_run_dir(run_dir: Path, config: TrainConfig) -> None:
+    """Removes from ``run_dir`` the temporary files of writes that a kill interrupted, and writes config.json."""
+    # nothing else can remove them
+    for name in ("last.pt", "best.pt", "config.json", "log.csv", "log.json"):
+        for stale in run_dir.glob(f".{name}.*.tmp"):
+            stale.unlink(missing_ok=True)
+    save_config(config, run_dir / "config.json")
+
+
+def _checkpoint_state(run: _Run, progress: _Progress, epoch: int) -> dict[str, Any]:
+    """The checkpoint of the run at ``progress``, ``epoch`` being the epoch to continue with.
+
+    Collective: every process calls it (the generator states are gathered from all of them).
+    """
+    rngs = D.gather_objects(rng_state(), run.ctx)
+    return {
+        "obj_id": run.task.obj_id,
+        "fingerprint": run.task.fingerprint,
+        "config": run.config.to_dict(),
+        "epoch": epoch,
+        "epoch_step": progress.epoch_step,
+        "step": progress.step,
+        "model": run.model.state_dict(),
+        "optimizer": run.optimizer.state_dict(),
+        "rng": rngs,
+        "history": progress.history,
+        "best": progress.best,
+        "epoch_sums": dict(progress.epoch_sums),
+    }
+
+
+def _epoch_loader(run: _Run, epoch: int, indices: Sequence[int]) -> DataLoader:
+    """The training DataLoader of epoch ``epoch`` over ``indices``, in that order."""
+    return DataLoader(
+        run.train_set,
+        batch_size=run.per_rank,
+        sampler=_ListSampler(indices),
+        num_workers=run.config.workers,
+        collate_fn=run.task.collate,
+        pin_memory=run.ctx.device.type == "cuda",
+        generator=torch.Generator().manual_seed(run.config.seed * 7919 + epoch),
+    )
+
+
+def _train_epoch(run: _Run, progress: _Progress, epoch: int) -> None:
+    """Runs the remaining steps of epoch ``epoch``, adding their losses to ``progress.epoch_sums``.
+
+    Writes last.pt every ``checkpoint_every`` steps (but not after the epoch's last step).
+    """
+    config, ctx = run.config, run.ctx
+    indices = epoch_indices(run.n_train, epoch, config.seed, ctx.rank, ctx.world_size)
+    steps_per_epoch = math.ceil(len(indices) / run.per_rank)
+    run.train_set.set_epoch(epoch)
+    loader = _epoch_loader(run, epoch, indices[progress.epoch_step * run.per_rank :])
+    run.model.train()
+    bar = tqdm(
+        total=steps_per_epoch,
+        initial=progress.epoch_step,
+        desc=f"epoch {epoch + 1}/{config.epochs}",
+        disable=not (config.progress and ctx.is_main),
+        dynamic_ncols=True,
+        leave=True,
+    )
+    if progress.epoch_step == 0:
+        progress.epoch_sums = {}
+    for batch in loader:
+        losses = _train_step(run, batch, epoch + progress.epoch_step / steps_per_epoch, progress.step)
+        progress.step += 1
+        progress.epoch_step += 1
+        sums = progress.epoch_sums
+        for name, value in losses.items():
+            sums[name] = sums.get(name, 0.0) + float(value.detach())
+        sums["_steps"] = sums.get("_steps", 0.0) + 1.0
+        bar.update(1)
+        bar.set_postfix({k: f"{v / sums['_steps']:.4g}" for k, v in sums.items() if k != "_steps"}, refresh=False)
+        due = config.checkpoint_every and progress.step % config.checkpoint_every == 0
+        if due and progress.epoch_step < steps_per_epoch:
+            state = _checkpoint_state(run, progress, epoch)
+            if ctx.is_main:
+                save_checkpoint(run.last_path, state)
+    bar.close()
+
+
+def _train_step(run: _Run, batch: Any, epochs_done: float, step: int) -> Mapping[str, torch.Tensor]:
+    """One optimiser step on ``batch``, ``epochs_done`` epochs into training; returns its losses.
+
+    Raises:
+        KeyError: the losses have no ``"total"`` entry.
+        FloatingPointError: the total loss is not finite (on any process).
+    """
+    task = run.task
+    batch = _to_device(batch, run.ctx.device)
+    if hasattr(task.losses, "set_progress"):
+        task.losses.set_progress(epochs_done)
+    losses = task.losses(run.ddp_model, batch)
+    if "total" not in losses:
+        raise KeyError(f"losses: expected a 'total' entry, got {sorted(losses)}")
+    if not _all_finite(losses["total"], run.ctx):
+        bad = sorted(k for k, v in losses.items() if not bool(torch.isfinite(v.detach()).all()))
+        raise FloatingPointError(
+            f"step {step + 1}: the training loss is not finite (on this process: {', '.join(bad) or 'none'}); "
+            f"{run.last_path} holds the last checkpoint before it (try a lower lr or check the data)"
+        )
+    run.optimizer.zero_grad(set_to_none=True)
+    losses["total"].backward()
+    if run.config.grad_clip > 0:
+        nn.utils.clip_grad_norm_(run.model.parameters(), run.config.grad_clip)
+    run.optimizer.step()
+    return losses
+
+
+def _epoch_row(run: _Run, progress: _Progress, epoch: int, lr: float, t0: float) -> dict[str, Any]:
+    """The log row of epoch ``epoch``: mean losses, and validation where due; ``t0`` its start time."""
+    task, config = run.task, run.config
+    row: dict[str, Any] = {"epoch": epoch + 1, "step": progress.step, "lr": lr}
+    row.update(_mean_losses(progress.epoch_sums, run.ctx))
+    if _has_validation(task) and ((epoch + 1) % config.val_every == 0 or epoch + 1 == config.epochs):
+        row.update(validate(task, run.model, run.ctx, run.per_rank, config.workers))
+        if task.summarize is not None:
+            row.update(task.summarize(row))
+    row["time_s"] = time.perf_counter() - t0
+    return row
+
+
+def _finish_epoch(run: _Run, progress: _Progress, epoch: int, row: dict[str, Any]) -> None:
+    """Logs ``row``, updates the best row and writes last.pt, best.pt (if best) and the logs."""
+    progress.history.append(row)
+    is_best = _is_better(row, progress.best, run.task)
+    if is_best:
+        progress.best = row
+    progress.epoch_step = 0
+    progress.epoch_sums = {}
+    state = _checkpoint_state(run, progress, epoch + 1)
+    if run.ctx.is_main:
+        save_checkpoint(run.last_path, state)
         if is_best:
-            best = row
-        epoch_step = 0
-        epoch_sums = {}
-        state = checkpoint_state(epoch + 1)
-        if ctx.is_main:
-            save_checkpoint(last_path, state)
-            if is_best:
-                save_checkpoint(best_path, state)
-            write_logs(run_dir, config, history, best)
-            if config.progress:
-                tqdm.write(_summary(row))
-        D.barrier(ctx)
-
-    if ctx.is_main and not history:
-        write_logs(run_dir, config, history, best)
-    return FitResult(history=history, best=best, run_dir=run_dir, model=model)
+            save_checkpoint(run.best_path, state)
+        write_logs(run.run_dir, run.config, progress.history, progress.best)
+        if run.config.progress:
+            tqdm.write(_summary(row))
+    D.barrier(run.ctx)
 
 
 @torch.no_grad()
