@@ -28,7 +28,13 @@ import json
 import math
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from pymeshpose.data.synth import PoseRanges
+    from pymeshpose.train import TrainConfig
 
 #: The mask loss weight of the demo's training. L_m is a per-pixel mean of the BCE while L_c is a
 #: per-pixel sum (paper eqs. 2-3); with lambda_m = 1 the mask head gets ~1/S^2 of the heatmap's
@@ -198,13 +204,6 @@ def run_demo(
     quick: bool = False,
 ) -> dict:
     """Runs the demo (module docstring) and returns a summary dict (also written to report/summary.json)."""
-    from pymeshpose.cli.eval import evaluate_checkpoints
-    from pymeshpose.data.demo_object import DEMO_DATASET, DEMO_OBJ_ID, write_demo_dataset
-    from pymeshpose.data.synth import PoseRanges, synthesize
-    from pymeshpose.eval import metrics_table
-    from pymeshpose.inference import PoseEstimator
-    from pymeshpose.train import TrainConfig
-
     out = Path(out)
     data = out / "data"
     report = out / "report"
@@ -216,70 +215,140 @@ def run_demo(
         train_images = max(40, int(90 * minutes))
 
     clock.step("1. object")
-    if bop_root is None:
-        dataset, obj_id = DEMO_DATASET, DEMO_OBJ_ID
-        source = write_demo_dataset(data, dataset)
-        src_root = data
-        poses = PoseRanges(distance=(350.0, 700.0))
-        occluders = None
-        detail = "the built-in demo object"
-    else:
-        if dataset is None:
-            raise ValueError("--dataset: expected a BOP dataset name with --bop-root")
-        src_root = Path(bop_root)
-        source = src_root / dataset
-        if not (source / "models" / f"obj_{obj_id:06d}.ply").is_file():
-            raise FileNotFoundError(f"--obj: {source / 'models' / f'obj_{obj_id:06d}.ply'}: no such object model")
-        poses = PoseRanges()
-        occluders = None
-        detail = f"object {obj_id} of {source}"
-    clock.done(detail)
+    obj = _demo_object(data, bop_root, dataset, obj_id)
+    clock.done(obj.detail)
 
     clock.step(f"2. synthesising {train_images} training images")
-    synthesize(
-        src_root,
-        dataset,
-        [obj_id],
-        data,
-        train_images,
-        split="train_synth",
-        backgrounds=backgrounds,
-        seed=seed,
-        workers=workers,
-        poses=poses,
-        occluder_ids=occluders,
-        progress=progress,
-    )
-    real_test = bop_root is not None and (Path(bop_root) / dataset / "test").is_dir()
-    if real_test:
-        test_root, test_split = Path(bop_root), "test"
-    else:
-        synthesize(
-            src_root,
-            dataset,
-            [obj_id],
-            data,
-            test_images,
-            split="test_synth",
-            backgrounds=backgrounds,
-            seed=seed + 1_000_003,
-            workers=workers,
-            poses=poses,
-            occluder_ids=occluders,
-            progress=progress,
-        )
-        test_root, test_split = data, "test_synth"
-    clock.done(
-        f"test images: {'the real ' + str(test_root / dataset / 'test') if real_test else f'{test_images} synthetic'}"
-    )
+    test = _synthesize_data(obj, data, bop_root, train_images, test_images, seed, backgrounds, workers, progress)
+    which = f"the real {test.root / obj.dataset / 'test'}" if test.real else f"{test_images} synthetic"
+    clock.done(f"test images: {which}")
 
     budget = 60.0 * minutes
     clock.step(f"3. training for ~{budget / 60:.1f} min")
     run_dir = out / "run"
-    config = TrainConfig(
+    config = _demo_config(data, obj, roi_size, mesh_vertices, seed, progress)
+    if (run_dir / "last.pt").exists():
+        raise FileExistsError(f"{run_dir}: holds a previous demo run; remove {out} or choose another --out")
+    training = _train_for(config, run_dir, budget, progress)
+    clock.done(f"{training['epochs']} epochs")
+
+    clock.step(f"4. evaluating on {test.root / obj.dataset / test.split}")
+    # no validation split (the test split is the evaluation): the last checkpoint is the most trained
+    checkpoint = run_dir / "last.pt"
+    result = _evaluate_demo(checkpoint, data, obj, test, report, named=bop_root is None, progress=progress)
+    evaluation = result["evaluation"]
+    clock.done()
+
+    clock.step("5. report")
+    curve = _training_curve(run_dir, report)
+    summary = _demo_summary(obj, train_images, test, roi_size, mesh_vertices, training, checkpoint, result, clock)
+    _write_report(report, summary, evaluation, result["files"], curve, clock)
+    clock.done(str(report / "README.md"))
+    _print_outcome(evaluation, obj.obj_id, clock, report)
+    return summary
+
+
+@dataclass(frozen=True)
+class _DemoObject:
+    """The demo's object: where it lives, the poses to synthesise it in and how the report names it.
+
+    Attributes:
+        dataset: BOP dataset name. obj_id: BOP object id. src_root: the BOP root holding ``dataset``.
+        poses: the random poses of the synthetic images. detail: its description in the report.
+    """
+
+    dataset: str
+    obj_id: int
+    src_root: Path
+    poses: PoseRanges
+    detail: str
+
+
+def _demo_object(data: Path, bop_root, dataset: str | None, obj_id: int) -> _DemoObject:
+    """The built-in demo object (written as a BOP dataset into ``data``), or ``obj_id`` of ``bop_root/dataset``.
+
+    Raises:
+        ValueError: ``bop_root`` without ``dataset``.
+        FileNotFoundError: the dataset has no model of ``obj_id``.
+    """
+    from pymeshpose.data.demo_object import DEMO_DATASET, DEMO_OBJ_ID, write_demo_dataset
+    from pymeshpose.data.synth import PoseRanges
+
+    if bop_root is None:
+        write_demo_dataset(data, DEMO_DATASET)
+        return _DemoObject(
+            DEMO_DATASET, DEMO_OBJ_ID, data, PoseRanges(distance=(350.0, 700.0)), "the built-in demo object"
+        )
+    if dataset is None:
+        raise ValueError("--dataset: expected a BOP dataset name with --bop-root")
+    src_root = Path(bop_root)
+    source = src_root / dataset
+    if not (source / "models" / f"obj_{obj_id:06d}.ply").is_file():
+        raise FileNotFoundError(f"--obj: {source / 'models' / f'obj_{obj_id:06d}.ply'}: no such object model")
+    return _DemoObject(dataset, obj_id, src_root, PoseRanges(), f"object {obj_id} of {source}")
+
+
+@dataclass(frozen=True)
+class _TestImages:
+    """The demo's test images: a BOP root and split, and whether they are a dataset's real test split."""
+
+    root: Path
+    split: str
+    real: bool
+
+
+def _synthesize_data(
+    obj: _DemoObject,
+    data: Path,
+    bop_root,
+    train_images: int,
+    test_images: int,
+    seed: int,
+    backgrounds,
+    workers: int,
+    progress: bool,
+) -> _TestImages:
+    """Synthesises the training split into ``data`` and, unless the dataset has a real test split, a test split."""
+    synth = dict(backgrounds=backgrounds, workers=workers, progress=progress)
+    _synthesize_split(obj, data, "train_synth", train_images, seed, **synth)
+    if bop_root is not None and (Path(bop_root) / obj.dataset / "test").is_dir():
+        return _TestImages(Path(bop_root), "test", True)
+    _synthesize_split(obj, data, "test_synth", test_images, seed + 1_000_003, **synth)
+    return _TestImages(data, "test_synth", False)
+
+
+def _synthesize_split(
+    obj: _DemoObject, data: Path, split: str, num_images: int, seed: int, *, backgrounds, workers: int, progress: bool
+) -> None:
+    """Synthesises ``num_images`` images of ``obj`` into the split ``data/<dataset>/<split>``."""
+    from pymeshpose.data.synth import synthesize
+
+    synthesize(
+        obj.src_root,
+        obj.dataset,
+        [obj.obj_id],
+        data,
+        num_images,
+        split=split,
+        backgrounds=backgrounds,
+        seed=seed,
+        workers=workers,
+        poses=obj.poses,
+        occluder_ids=None,
+        progress=progress,
+    )
+
+
+def _demo_config(
+    data: Path, obj: _DemoObject, roi_size: int, mesh_vertices: int, seed: int, progress: bool
+) -> TrainConfig:
+    """The demo's TrainConfig: one epoch (the budget adds more), on the ``train_synth`` split of ``data``."""
+    from pymeshpose.train import TrainConfig
+
+    return TrainConfig(
         bop_root=str(data),
-        dataset=dataset,
-        obj_id=obj_id,
+        dataset=obj.dataset,
+        obj_id=obj.obj_id,
         split="train_synth",
         epochs=1,
         batch_size=8,
@@ -295,60 +364,84 @@ def run_demo(
         workers=0,
         progress=progress,
     )
-    if (run_dir / "last.pt").exists():
-        raise FileExistsError(f"{run_dir}: holds a previous demo run; remove {out} or choose another --out")
-    training = _train_for(config, run_dir, budget, progress)
-    clock.done(f"{training['epochs']} epochs")
 
-    clock.step(f"4. evaluating on {test_root / dataset / test_split}")
-    # no validation split (the test split is the evaluation): the last checkpoint is the most trained
-    checkpoint = run_dir / "last.pt"
-    estimator = PoseEstimator.load(checkpoint, models_dir=data / dataset / "models")
-    result = evaluate_checkpoints(
+
+def _evaluate_demo(
+    checkpoint: Path, data: Path, obj: _DemoObject, test: _TestImages, report: Path, *, named: bool, progress: bool
+) -> dict:
+    """Evaluates ``checkpoint`` on the test images into ``report`` (:func:`evaluate_checkpoints`' result).
+
+    A real test split is scored on its BOP19 targets; ``named``: the object is the built-in one,
+    called "demo object" in the tables.
+    """
+    from pymeshpose.cli.eval import evaluate_checkpoints
+    from pymeshpose.inference import PoseEstimator
+
+    estimator = PoseEstimator.load(checkpoint, models_dir=data / obj.dataset / "models")
+    return evaluate_checkpoints(
         estimator,
-        test_root,
-        dataset,
+        test.root,
+        obj.dataset,
         report,
-        split=test_split,
-        targets="bop19" if real_test else None,
-        obj_ids=[obj_id],
+        split=test.split,
+        targets="bop19" if test.real else None,
+        obj_ids=[obj.obj_id],
         progress=progress,
-        title=f"pymeshpose demo: {detail}",
-        names={obj_id: "demo object"} if bop_root is None else None,
+        title=f"pymeshpose demo: {obj.detail}",
+        names={obj.obj_id: "demo object"} if named else None,
     )
-    evaluation = result["evaluation"]
-    clock.done()
 
-    clock.step("5. report")
-    curve = _training_curve(run_dir, report)
-    summary = {
-        "object": detail,
-        "dataset": dataset,
-        "obj_id": obj_id,
+
+def _demo_summary(
+    obj: _DemoObject,
+    train_images: int,
+    test: _TestImages,
+    roi_size: int,
+    mesh_vertices: int,
+    training: dict,
+    checkpoint: Path,
+    result: dict,
+    clock: _Clock,
+) -> dict:
+    """The demo's summary: what was done, the object's metrics and the times so far."""
+    evaluation = result["evaluation"]
+    return {
+        "object": obj.detail,
+        "dataset": obj.dataset,
+        "obj_id": obj.obj_id,
         "train_images": train_images,
-        "test": f"{test_root / dataset / test_split}",
+        "test": f"{test.root / obj.dataset / test.split}",
         "roi_size": roi_size,
         "mesh_vertices": mesh_vertices,
         "training": training,
         "checkpoint": str(checkpoint),
-        "metrics": evaluation.per_object[obj_id],
+        "metrics": evaluation.per_object[obj.obj_id],
         "self_validation": {k: evaluation.self_validation[k] for k in ("spearman_score_rot", "spearman_residual_rot")},
         "timing": result["timing"],
         "steps_s": dict(clock.steps),
         "total_s": clock.total,
     }
+
+
+def _write_report(report: Path, summary: dict, evaluation, files: dict, curve: Path | None, clock: _Clock) -> None:
+    """Writes report/summary.json and report/README.md."""
+    from pymeshpose.eval import metrics_table
     from pymeshpose.eval.evaluate import _jsonable
 
     (report / "summary.json").write_text(json.dumps(_jsonable(summary), indent=1) + "\n")
-    _write_readme(report, summary, metrics_table(evaluation), result["files"], curve, clock)
-    clock.done(str(report / "README.md"))
+    _write_readme(report, summary, metrics_table(evaluation), files, curve, clock)
+
+
+def _print_outcome(evaluation, obj_id: int, clock: _Clock, report: Path) -> None:
+    """Prints the metrics table and a one-line summary of the demo."""
+    from pymeshpose.eval import metrics_table
+
     m = evaluation.per_object[obj_id]
     print(f"\n{metrics_table(evaluation)}")
     print(
         f"ADD(-S) recall {100 * m['add_recall']:.1f}%, 2D projection recall {100 * m['proj_recall']:.1f}%, "
         f"mean rotation error {m['mean_rot_deg']:.1f} deg, in {clock.total / 60:.1f} min; report: {report}"
     )
-    return summary
 
 
 def _write_readme(report: Path, summary: dict, table: str, files: dict, curve: Path | None, clock: _Clock) -> None:
