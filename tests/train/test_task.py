@@ -135,8 +135,45 @@ def test_cuda_training_runs_the_pure_pytorch_paths(synth_root, tmp_path):
     result = fit(build_task(config), config, tmp_path / "run")
     assert next(result.model.parameters()).is_cuda
     last = result.history[-1]
-    assert last["train_total"] < result.history[0]["train_total"] and 0 <= last["val_rot_err_deg"] <= 180
+    assert last["train_total"] < result.history[0]["train_total"]
+    assert all(np.isfinite(v) for k, v in last.items() if k.startswith("val_"))
     assert load_checkpoint(tmp_path / "run" / "last.pt", obj_id=1)["epoch"] == 2
+
+
+def _losses_and_gradients(task, batch, device: str):
+    """The pose task's loss parts and the flattened parameter gradient of one batch, on ``device``."""
+    import copy
+
+    model = copy.deepcopy(task.model).to(device).eval()  # eval: BatchNorm's fixed statistics on both
+    losses = copy.deepcopy(task.losses).to(device)
+    parts = losses(model, {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()})
+    parts["total"].backward()
+    grad = torch.cat([p.grad.flatten() for p in model.parameters() if p.grad is not None]).cpu()
+    return {k: float(v.detach()) for k, v in parts.items()}, grad
+
+
+def _one_batch(synth_root):
+    from torch.utils.data import default_collate
+
+    from pymeshpose.train import TrainConfig
+    from pymeshpose.train.task import build_task
+
+    task = build_task(TrainConfig(bop_root=str(synth_root), **SMALL))
+    return task, (task.collate or default_collate)([task.val_set[i] for i in range(4)])
+
+
+@pytest.mark.gpu
+@pytest.mark.slow
+def test_cuda_losses_and_gradients_match_the_cpu(synth_root):
+    # The CUDA paths (pure PyTorch) compute what the CPU's C++ kernels compute, loss by loss and in
+    # every parameter's gradient, on one batch of real training crops.
+    task, batch = _one_batch(synth_root)
+    cpu_parts, cpu_grad = _losses_and_gradients(task, batch, "cpu")
+    cuda_parts, cuda_grad = _losses_and_gradients(task, batch, "cuda")
+    for name, value in cpu_parts.items():
+        assert cuda_parts[name] == pytest.approx(value, rel=1e-3, abs=1e-6), name
+    assert cpu_grad.norm() > 0
+    assert float((cuda_grad - cpu_grad).norm() / cpu_grad.norm()) < 1e-2
 
 
 class _FixedParts(torch.nn.Module):
