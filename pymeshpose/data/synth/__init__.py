@@ -29,7 +29,7 @@ distance and its appearance from the centroid's ray.
 
 from __future__ import annotations
 
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -155,19 +155,72 @@ def synthesize(
     Returns:
         The split folder ``out/dataset/split``.
     """
-    from pymeshpose._runtime import __version__
-    from pymeshpose.data.bop import BopDataset
     from pymeshpose.data.objects import ObjectModel
 
     src = Path(bop_root) / dataset
+    _check_mode(mode, distractors, source_split)
+    camera = load_camera(src / "camera.json")
+    models_dir = src / "models"
+    targets, occluders = _object_ids(models_dir, dataset, obj_ids, occluder_ids, mode, occlusion)
+    objects = {o: ObjectModel.from_bop(models_dir, o) for o in targets + occluders}
+    if source_images is not None:
+        source_images = sorted({(int(s), int(i)) for s, i in source_images})
+    options = _SynthOptions(
+        mode, seed, source_split, source_images, poses, occlusion, lighting, distractors, reposition, min_visib
+    )
+    bg = Backgrounds(camera["width"], camera["height"], backgrounds)
+    generator = _make_generator(options, bop_root, dataset, objects, targets, camera, bg)
+    out_dir = Path(out) / dataset
+    _copy_source_files(src, out_dir)
+    config = _synth_config(options, src, targets, occluders, backgrounds, bg, camera)
+    split_dir = out_dir / split
+    run_generator(
+        generator, split_dir, num_images, config=config, workers=workers, image_ext=image_ext, progress=progress
+    )
+    return split_dir
+
+
+@dataclass(frozen=True)
+class _SynthOptions:
+    """How :func:`synthesize` makes the images: its arguments of the same names (``source_images`` sorted)."""
+
+    mode: str
+    seed: int
+    source_split: str | None
+    source_images: list[tuple[int, int]] | None
+    poses: PoseRanges
+    occlusion: Occlusion
+    lighting: Lighting
+    distractors: Distractors
+    reposition: bool
+    min_visib: float
+
+
+def _check_mode(mode: str, distractors: Distractors, source_split: str | None) -> None:
+    """Checks that ``mode`` is known and that the paste mode has a source split and no distractors.
+
+    Raises:
+        ValueError: an unknown mode, or the paste mode with distractors or without a source split.
+    """
     if mode not in ("render", "paste"):
         raise ValueError(f"mode: expected 'render' or 'paste', got {mode!r}")
     if mode == "paste" and distractors.enabled:
         raise ValueError(f"distractors: the paste mode takes none, got count {distractors.count}")
     if mode == "paste" and source_split is None:
         raise ValueError("source_split: the paste mode needs a source split with mask_visib files, got None")
-    camera = load_camera(src / "camera.json")
-    models_dir = src / "models"
+
+
+def _object_ids(
+    models_dir: Path, dataset: str, obj_ids, occluder_ids, mode: str, occlusion: Occlusion
+) -> tuple[list[int], list[int]]:
+    """The target objects and the objects that may occlude them, checked against ``models_dir/models_info.json``.
+
+    Occluders exist in render mode only, and only when ``occlusion.objects`` allows any.
+
+    Raises:
+        ValueError: no target, a target that is no object of the dataset, or an occluder that is
+            a target or no object of the dataset.
+    """
     available = sorted(load_models_info(models_dir / "models_info.json"))
     targets = [int(o) for o in obj_ids]
     unknown = [o for o in targets if o not in available]
@@ -182,75 +235,101 @@ def synthesize(
             raise ValueError(f"occluder_ids: expected non-target objects of {dataset}, got {bad}")
     else:
         occluders = []
-    objects = {o: ObjectModel.from_bop(models_dir, o) for o in targets + occluders}
-    if source_images is not None:
-        source_images = sorted({(int(s), int(i)) for s, i in source_images})
-    width, height = camera["width"], camera["height"]
-    bg = Backgrounds(width, height, backgrounds)
-    if mode == "render":
+    return targets, occluders
+
+
+def _make_generator(
+    options: _SynthOptions, bop_root, dataset: str, objects: dict, targets: list[int], camera: dict, bg: Backgrounds
+) -> RenderedScenes | PastedScenes:
+    """The image generator of ``options.mode``: :class:`RenderedScenes` or :class:`PastedScenes`."""
+    from pymeshpose.data.bop import BopDataset
+
+    if options.mode == "render":
         source_poses = None
-        if source_split is not None:
-            ds = BopDataset(bop_root, dataset, source_split, obj_ids=targets)
-            keys = ds.image_keys if source_images is None else [k for k in ds.image_keys if k in set(source_images)]
-            source_poses = [[(i.obj_id, i.R, i.t) for i in ds.image(*k).instances if i.obj_id in targets] for k in keys]
-        generator = RenderedScenes(
+        if options.source_split is not None:
+            source_poses = _source_poses(bop_root, dataset, options.source_split, options.source_images, targets)
+        return RenderedScenes(
             objects,
             targets,
             camera["K"],
-            width,
-            height,
+            camera["width"],
+            camera["height"],
             bg,
-            poses=poses,
-            occlusion=occlusion,
-            lighting=lighting,
-            distractors=distractors,
+            poses=options.poses,
+            occlusion=options.occlusion,
+            lighting=options.lighting,
+            distractors=options.distractors,
             source_poses=source_poses,
-            seed=seed,
+            seed=options.seed,
         )
-    else:
-        ds = BopDataset(bop_root, dataset, source_split)
-        generator = PastedScenes(
-            ds,
-            objects,
-            targets,
-            bg,
-            images=source_images,
-            reposition=reposition,
-            inside=poses.inside,
-            occlusion=occlusion,
-            min_visib=min_visib,
-            seed=seed,
-        )
-    out_dir = Path(out) / dataset
+    ds = BopDataset(bop_root, dataset, options.source_split)
+    return PastedScenes(
+        ds,
+        objects,
+        targets,
+        bg,
+        images=options.source_images,
+        reposition=options.reposition,
+        inside=options.poses.inside,
+        occlusion=options.occlusion,
+        min_visib=options.min_visib,
+        seed=options.seed,
+    )
+
+
+def _source_poses(bop_root, dataset: str, split: str, images, targets: list[int]) -> list[list[tuple]]:
+    """The GT poses ``(obj_id, R, t)`` of the targets in each image of ``split`` (or of ``images``, if given)."""
+    from pymeshpose.data.bop import BopDataset
+
+    ds = BopDataset(bop_root, dataset, split, obj_ids=targets)
+    keys = ds.image_keys if images is None else [k for k in ds.image_keys if k in set(images)]
+    return [[(i.obj_id, i.R, i.t) for i in ds.image(*k).instances if i.obj_id in targets] for k in keys]
+
+
+def _copy_source_files(src: Path, out_dir: Path) -> None:
+    """Copies camera.json and the files of models/ and models_eval/ of the dataset ``src`` into ``out_dir``."""
     _copy_if_changed(src / "camera.json", out_dir / "camera.json")
     for folder in ("models", "models_eval"):
         if (src / folder).is_dir():
             for f in sorted((src / folder).iterdir()):
                 if f.is_file():
                     _copy_if_changed(f, out_dir / folder / f.name)
-    config = {
+
+
+def _synth_config(
+    options: _SynthOptions,
+    src: Path,
+    targets: list[int],
+    occluders: list[int],
+    backgrounds,
+    bg: Backgrounds,
+    camera: dict,
+) -> dict:
+    """The settings written to synth_config.json, which a resume must repeat."""
+    from pymeshpose._runtime import __version__
+
+    return {
         "pymeshpose": __version__,
-        "mode": mode,
+        "mode": options.mode,
         "source": str(src.resolve()),
         "obj_ids": targets,
         "occluder_ids": occluders,
-        "seed": int(seed),
+        "seed": int(options.seed),
         "backgrounds": None if backgrounds is None else [p.name for p in bg.files],
-        "source_split": source_split,
-        "source_images": source_images,
-        "poses": asdict(poses),
-        "occlusion": asdict(occlusion),
-        "lighting": asdict(lighting),
-        "reposition": bool(reposition),
+        "source_split": options.source_split,
+        "source_images": options.source_images,
+        "poses": asdict(options.poses),
+        "occlusion": asdict(options.occlusion),
+        "lighting": asdict(options.lighting),
+        "reposition": bool(options.reposition),
         # only when used, so that splits made before distractors existed still resume
-        **({"distractors": asdict(distractors)} if distractors.enabled and mode == "render" else {}),
-        "min_visib": float(min_visib),
+        **(
+            {"distractors": asdict(options.distractors)}
+            if options.distractors.enabled and options.mode == "render"
+            else {}
+        ),
+        "min_visib": float(options.min_visib),
         "K": np.asarray(camera["K"]).reshape(-1).tolist(),
-        "width": width,
-        "height": height,
+        "width": camera["width"],
+        "height": camera["height"],
     }
-    split_dir = out_dir / split
-    run_generator(
-        generator, split_dir, num_images, config=config, workers=workers, image_ext=image_ext, progress=progress
-    )
-    return split_dir
