@@ -187,10 +187,59 @@ def score_estimates(
         "estimates": rows given, "scored": estimates kept, "vsd": "computed" or why not,
         "dataset", "split", "targets_file", "image_width"}. Recalls in [0, 1]; None where undefined.
     """
-    from pymeshpose.data.bop import BopDataset, load_camera, load_targets
+    from pymeshpose.data.bop import BopDataset, load_camera
 
     dataset_dir = Path(bop_root) / dataset
     targets_path = dataset_dir / "test_targets_bop19.json" if targets is None else Path(targets)
+    by_image = _targets_by_image(targets_path, obj_ids, images)
+    ds = BopDataset(bop_root, dataset, split)
+    _check_target_images(ds, by_image, targets_path)
+    width = int(load_camera(dataset_dir / "camera.json")["width"])
+    objs = (
+        dict(objects)
+        if objects is not None
+        else load_score_objects(dataset_dir, sorted({o for v in by_image.values() for o in v}))
+    )
+    grouped = _estimates_by_target(estimates)
+    gt_images = {key: ds.image(*key) for key in sorted(by_image)}
+    use_vsd = _use_vsd(vsd, gt_images, ds)
+    groups, kept = _target_groups(estimates, grouped, gt_images, by_image, objs)
+    _add_pair_errors(groups, kept, estimates, gt_images, objs)
+    if use_vsd:
+        _add_vsd_errors(groups, kept, estimates, gt_images, objs, VSD_DELTAS.get(dataset, 15.0))
+    _add_scaled_errors(groups, objs, 640.0 / width)
+
+    scored_ids = sorted({g.obj_id for g in groups})
+    n_valid = {o: int(sum(g.valid.sum() for g in groups if g.obj_id == o)) for o in scored_ids}
+    total = sum(n_valid.values())
+    recalls = _recalls(groups, _threshold_setups(use_vsd), n_valid)
+    return {
+        **_recall_summary(recalls, "all", use_vsd),
+        "per_object": {o: {**_recall_summary(recalls, o, use_vsd), "targets": n_valid[o]} for o in scored_ids},
+        "targets": total,
+        "estimates": len(estimates),
+        "scored": sum(len(k) for k in kept),
+        "vsd": "computed" if use_vsd else f"absent: {ds.split_dir} has no depth images",
+        "dataset": dataset,
+        "split": split,
+        "targets_file": str(targets_path),
+        "image_width": width,
+    }
+
+
+def _targets_by_image(
+    targets_path: Path, obj_ids: Sequence[int] | None, images: Sequence[tuple[int, int]] | None
+) -> dict[tuple[int, int], dict[int, int]]:
+    """The targets of ``targets_path`` (only of ``obj_ids`` / in ``images`` where given), per image.
+
+    Returns:
+        {(scene_id, im_id): {obj_id: inst_count}}.
+
+    Raises:
+        ValueError: no target is left.
+    """
+    from pymeshpose.data.bop import load_targets
+
     target_list = load_targets(targets_path)
     if obj_ids is not None:
         wanted = {int(o) for o in obj_ids}
@@ -206,7 +255,11 @@ def score_estimates(
     by_image: dict[tuple[int, int], dict[int, int]] = {}
     for t in target_list:
         by_image.setdefault((t["scene_id"], t["im_id"]), {})[t["obj_id"]] = t["inst_count"]
-    ds = BopDataset(bop_root, dataset, split)
+    return by_image
+
+
+def _check_target_images(ds, by_image: Mapping[tuple[int, int], Any], targets_path: Path) -> None:
+    """Raises ValueError where a target image is not in the split ``ds``."""
     known = set(ds.image_keys)
     missing = [k for k in by_image if k not in known]
     if missing:
@@ -214,33 +267,48 @@ def score_estimates(
             f"targets: {targets_path} names images that {ds.split_dir} does not hold, e.g. "
             f"scene {missing[0][0]}, image {missing[0][1]}"
         )
-    width = int(load_camera(dataset_dir / "camera.json")["width"])
-    objs = (
-        dict(objects)
-        if objects is not None
-        else load_score_objects(dataset_dir, sorted({o for v in by_image.values() for o in v}))
-    )
 
+
+def _estimates_by_target(estimates: Sequence[Mapping[str, Any]]) -> dict[tuple[int, int, int], list[int]]:
+    """The indices of the estimates of each (scene_id, im_id, obj_id), in file order."""
     grouped: dict[tuple[int, int, int], list[int]] = {}
     for k, e in enumerate(estimates):
         grouped.setdefault((int(e["scene_id"]), int(e["im_id"]), int(e["obj_id"])), []).append(k)
+    return grouped
 
-    images = {key: ds.image(*key) for key in sorted(by_image)}
+
+def _use_vsd(vsd: bool | None, gt_images: Mapping[tuple[int, int], Any], ds) -> bool:
+    """Whether to compute VSD (see :func:`score_estimates`' ``vsd``).
+
+    Raises:
+        ValueError: ``vsd`` is True and a target image has no depth image.
+    """
     if vsd is None:
-        use_vsd = all(img.depth_path is not None for img in images.values())
-    else:
-        use_vsd = bool(vsd)
-        if use_vsd:
-            lacking = [k for k, img in images.items() if img.depth_path is None]
-            if lacking:
-                raise ValueError(
-                    f"vsd: {ds.split_dir} has no depth image for scene {lacking[0][0]}, image {lacking[0][1]}"
-                )
-    delta = VSD_DELTAS.get(dataset, 15.0)
+        return all(img.depth_path is not None for img in gt_images.values())
+    if vsd:
+        lacking = [k for k, img in gt_images.items() if img.depth_path is None]
+        if lacking:
+            raise ValueError(f"vsd: {ds.split_dir} has no depth image for scene {lacking[0][0]}, image {lacking[0][1]}")
+    return bool(vsd)
 
+
+def _target_groups(
+    estimates: Sequence[Mapping[str, Any]],
+    grouped: Mapping[tuple[int, int, int], list[int]],
+    gt_images: Mapping[tuple[int, int], Any],
+    by_image: Mapping[tuple[int, int], Mapping[int, int]],
+    objs: Mapping[int, ScoreObject],
+) -> tuple[list[_Group], list[list[int]]]:
+    """One :class:`_Group` per target (image, object), without errors, and the indices of its kept estimates.
+
+    Kept: the ``inst_count`` estimates of highest score (stable: ties keep file order).
+
+    Raises:
+        ValueError: a target object has no :class:`ScoreObject`.
+    """
     groups: list[_Group] = []
     kept: list[list[int]] = []
-    for key, img in images.items():
+    for key, img in gt_images.items():
         valid_all = _valid_instances(img.instances, by_image[key])
         for obj_id, count in sorted(by_image[key].items()):
             if obj_id not in objs:
@@ -249,12 +317,22 @@ def score_estimates(
             kept.append(sorted(rows, key=lambda k: -float(estimates[k]["score"]))[:count])  # stable
             gt_ids = np.array([i.inst_id for i in img.instances if i.obj_id == obj_id], np.int64)
             groups.append(_Group(key[0], key[1], obj_id, gt_ids, valid_all[gt_ids], {}))
-    scored = sum(len(k) for k in kept)
+    return groups, kept
+
+
+def _add_pair_errors(
+    groups: Sequence[_Group],
+    kept: Sequence[list[int]],
+    estimates: Sequence[Mapping[str, Any]],
+    gt_images: Mapping[tuple[int, int], Any],
+    objs: Mapping[int, ScoreObject],
+) -> None:
+    """Sets each group's MSSD, MSPD, ADD(-S) and 2D projection errors, (E, G) each (:func:`_pair_errors`)."""
     # every (estimate, instance) pair of an object in one call per error: the core threads over them
     for obj_id in sorted({g.obj_id for g in groups}):
         mine = [k for k, g in enumerate(groups) if g.obj_id == obj_id]
         pairs = [
-            (estimates[e], images[(groups[k].scene_id, groups[k].im_id)], int(gt))
+            (estimates[e], gt_images[(groups[k].scene_id, groups[k].im_id)], int(gt))
             for k in mine
             for e in kept[k]
             for gt in groups[k].gt_ids
@@ -265,56 +343,79 @@ def score_estimates(
             n_e, n_g = len(kept[k]), len(groups[k].gt_ids)
             groups[k].errors = {n: a[start : start + n_e * n_g].reshape(n_e, n_g) for n, a in errors.items()}
             start += n_e * n_g
-    if use_vsd:
-        from pymeshpose.eval.vsd import vsd as vsd_error
 
-        for g, rows in zip(groups, kept):
-            img, obj = images[(g.scene_id, g.im_id)], objs[g.obj_id]
-            depth = img.depth
-            g.errors["vsd"] = np.array(
+
+def _add_vsd_errors(
+    groups: Sequence[_Group],
+    kept: Sequence[list[int]],
+    estimates: Sequence[Mapping[str, Any]],
+    gt_images: Mapping[tuple[int, int], Any],
+    objs: Mapping[int, ScoreObject],
+    delta: float,
+) -> None:
+    """Sets each group's VSD errors, (E, G, T) for the T tolerances :data:`VSD_TAUS`; ``delta`` in mm."""
+    from pymeshpose.eval.vsd import vsd as vsd_error
+
+    for g, rows in zip(groups, kept):
+        img, obj = gt_images[(g.scene_id, g.im_id)], objs[g.obj_id]
+        depth = img.depth
+        g.errors["vsd"] = np.array(
+            [
                 [
-                    [
-                        vsd_error(
-                            np.asarray(estimates[k]["R"], np.float64),
-                            np.asarray(estimates[k]["t"], np.float64),
-                            img.instances[gt].R,
-                            img.instances[gt].t,
-                            depth,
-                            img.K,
-                            obj.points,
-                            obj.faces,
-                            obj.diameter,
-                            delta=delta,
-                            taus=VSD_TAUS,
-                        )
-                        for gt in g.gt_ids
-                    ]
-                    for k in rows
-                ],
-                np.float64,
-            ).reshape(len(rows), len(g.gt_ids), len(VSD_TAUS))
+                    vsd_error(
+                        np.asarray(estimates[k]["R"], np.float64),
+                        np.asarray(estimates[k]["t"], np.float64),
+                        img.instances[gt].R,
+                        img.instances[gt].t,
+                        depth,
+                        img.K,
+                        obj.points,
+                        obj.faces,
+                        obj.diameter,
+                        delta=delta,
+                        taus=VSD_TAUS,
+                    )
+                    for gt in g.gt_ids
+                ]
+                for k in rows
+            ],
+            np.float64,
+        ).reshape(len(rows), len(g.gt_ids), len(VSD_TAUS))
 
-    scale = 640.0 / width
+
+def _add_scaled_errors(groups: Sequence[_Group], objs: Mapping[int, ScoreObject], scale: float) -> None:
+    """Adds the errors the thresholds apply to: MSSD and ADD(-S) / diameter, MSPD x ``scale`` (640 / width)."""
+    for g in groups:
+        d = objs[g.obj_id].diameter
+        g.errors["mssd_norm"] = g.errors["mssd"] / d
+        g.errors["mspd_scaled"] = g.errors["mspd"] * scale
+        g.errors["add_s_norm"] = g.errors["add_s"] / d
+
+
+def _threshold_setups(use_vsd: bool) -> dict[str, list[tuple[str, float]]]:
+    """Per recall, the (error name, threshold) pairs it is the mean over (VSD: each tau, then each threshold)."""
     setups = {
         "mssd": [("mssd_norm", th) for th in MSSD_THRESHOLDS],
         "mspd": [("mspd_scaled", th) for th in MSPD_THRESHOLDS_PX],
         "add_s": [("add_s_norm", ADD_S_THRESHOLD)],
         "proj": [("proj", PROJ_THRESHOLD_PX)],
     }
-    for g in groups:
-        d = objs[g.obj_id].diameter
-        g.errors["mssd_norm"] = g.errors["mssd"] / d
-        g.errors["mspd_scaled"] = g.errors["mspd"] * scale
-        g.errors["add_s_norm"] = g.errors["add_s"] / d
     if use_vsd:
         setups["vsd"] = [("vsd", th) for _ in VSD_TAUS for th in VSD_THRESHOLDS]
+    return setups
 
-    obj_ids = sorted({g.obj_id for g in groups})
-    n_valid = {o: int(sum(g.valid.sum() for g in groups if g.obj_id == o)) for o in obj_ids}
+
+def _recalls(
+    groups: Sequence[_Group], setups: Mapping[str, list[tuple[str, float]]], n_valid: Mapping[int, int]
+) -> dict[str, dict[Any, np.ndarray]]:
+    """Per setup, the recall at each of its thresholds: pooled (``"all"``) and per object (keys of ``n_valid``).
+
+    ``n_valid``: the number of valid instances of each object.
+    """
     total = sum(n_valid.values())
     recalls: dict[str, dict[Any, np.ndarray]] = {}
     for name, setup in setups.items():
-        tp = {o: np.zeros(len(setup), np.int64) for o in obj_ids}
+        tp = {o: np.zeros(len(setup), np.int64) for o in n_valid}
         for g in groups:
             if name == "vsd":  # one tau after another, each with every threshold
                 counts = [
@@ -326,35 +427,24 @@ def score_estimates(
         pooled = sum(tp.values()) / total if total else np.zeros(len(setup))
         recalls[name] = {
             "all": pooled,
-            **{o: tp[o] / n_valid[o] if n_valid[o] else np.zeros(len(setup)) for o in obj_ids},
+            **{o: tp[o] / n_valid[o] if n_valid[o] else np.zeros(len(setup)) for o in n_valid},
         }
+    return recalls
 
-    def summary(which) -> dict[str, Any]:
-        ar = {n: float(np.mean(recalls[n][which])) for n in ("mssd", "mspd")}
-        ar_vsd = float(np.mean(recalls["vsd"][which])) if use_vsd else None
-        return {
-            "ar": float(np.mean([ar_vsd, ar["mssd"], ar["mspd"]])) if use_vsd else None,
-            "ar_vsd": ar_vsd,
-            "ar_mssd": ar["mssd"],
-            "ar_mspd": ar["mspd"],
-            "ar_mssd_mspd": float(np.mean([ar["mssd"], ar["mspd"]])),
-            "add_s_recall": float(recalls["add_s"][which][0]),
-            "proj_recall": float(recalls["proj"][which][0]),
-        }
 
-    out = {
-        **summary("all"),
-        "per_object": {o: {**summary(o), "targets": n_valid[o]} for o in obj_ids},
-        "targets": total,
-        "estimates": len(estimates),
-        "scored": scored,
-        "vsd": "computed" if use_vsd else f"absent: {ds.split_dir} has no depth images",
-        "dataset": dataset,
-        "split": split,
-        "targets_file": str(targets_path),
-        "image_width": width,
+def _recall_summary(recalls: Mapping[str, Mapping[Any, np.ndarray]], which, use_vsd: bool) -> dict[str, Any]:
+    """The ARs and the ADD(-S) and 2D projection recalls of ``which`` (an object id, or ``"all"``)."""
+    ar = {n: float(np.mean(recalls[n][which])) for n in ("mssd", "mspd")}
+    ar_vsd = float(np.mean(recalls["vsd"][which])) if use_vsd else None
+    return {
+        "ar": float(np.mean([ar_vsd, ar["mssd"], ar["mspd"]])) if use_vsd else None,
+        "ar_vsd": ar_vsd,
+        "ar_mssd": ar["mssd"],
+        "ar_mspd": ar["mspd"],
+        "ar_mssd_mspd": float(np.mean([ar["mssd"], ar["mspd"]])),
+        "add_s_recall": float(recalls["add_s"][which][0]),
+        "proj_recall": float(recalls["proj"][which][0]),
     }
-    return out
 
 
 def _pair_errors(obj: ScoreObject, pairs: Sequence[tuple]) -> dict[str, np.ndarray]:
