@@ -24,7 +24,10 @@ frames). Each object has at most one track (one instance per object, as in LM-O)
 3. The detector runs on the frame when an object is not tracked: on the first frame, after a
    loss (on the very frame the track is lost) and every ``redetect_every`` frames when that is set.
    An object's best-scoring detection gives its pose for the frame, which starts a track when it
-   passes the same checks (without the relative score and the size change).
+   passes the same checks (without the size change), its score measured against the best start
+   score of the object's earlier tracks that held for a frame or more: a detector that fires on the
+   background where the object is hidden gives a pose that scores far below the object's own, and
+   a track started there would follow the background for the rest of the sequence.
 
 A frame's result (:class:`TrackedFrame`) holds the poses found in it, each marked ``"track"`` or
 ``"detector"``; an object that is neither tracked nor detected has no pose in that frame.
@@ -110,7 +113,8 @@ class PoseTracker:
         min_score: the smallest reconstruction score, in [0, 1], that keeps a track (0: no
             absolute floor).
         min_relative_score: in [0, 1], the smallest reconstruction score that keeps a track, as a
-            fraction of the score of the frame that started it.
+            fraction of the score of the frame that started it; and that starts one, as a fraction
+            of the best start score of the object's earlier tracks that held.
         min_mask: in [0, 1), the smallest share of the ROI's pixels the predicted mask must cover.
         max_scale_change: > 1, the largest factor by which an object's mask box may change in size
             from one frame to the next within a track.
@@ -168,6 +172,7 @@ class PoseTracker:
         self._hull = {i: estimator._net(i).hull.numpy() for i in self.obj_ids}
         self._tracks: dict[int, _Track] = {}
         self._seen: dict[int, tuple[int, np.ndarray]] = {}  # obj_id -> (frame, its mask box there)
+        self._reference: dict[int, float] = {}  # obj_id -> best start score of its tracks that held
         self._index = 0
 
     # -- state ----------------------------------------------------------------------------------
@@ -181,6 +186,7 @@ class PoseTracker:
         """Forgets every track; the next frame is the first of a new sequence."""
         self._tracks.clear()
         self._seen.clear()
+        self._reference.clear()
         self._index = 0
         self.image_size = self._given_size
 
@@ -227,6 +233,8 @@ class PoseTracker:
                     found[obj_id] = (poses[0], "track")
                     ref = poses[0].reconstruction_score if track.score is None else track.score
                     self._tracks[obj_id] = _Track(kept[0], ref, kept[1], track.box)
+                    # a track that held: the best such start score is what this object scores
+                    self._reference[obj_id] = max(ref, self._reference.get(obj_id, ref))
         wanted = [i for i in self.obj_ids if i not in found]
         periodic = self.redetect_every > 0 and self._index % self.redetect_every == 0
         detected = bool(wanted) or periodic
@@ -242,6 +250,9 @@ class PoseTracker:
                     continue
                 found[obj_id] = (pose, "detector")
                 kept = self._check(pose, height, width, None)
+                ref = self._reference.get(obj_id)
+                if ref is not None and not pose.reconstruction_score >= self.min_relative_score * ref:
+                    kept = None  # far below the tracks this object held: not the object
                 self._tracks.pop(obj_id, None)
                 if kept is not None:
                     # the object's box in the frame before, if it was seen there, gives the motion

@@ -24,6 +24,17 @@ def _box_iou(a, b):
     return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
 
 
+def _box_mask(roi, box):
+    """The (S, S) mask of the ROI's pixels inside ``box`` (image pixels)."""
+    A = roi_matrix(roi, S)
+    (u0, v0, _), (u1, v1, _) = A @ [box[0], box[1], 1.0], A @ [box[2], box[3], 1.0]
+    mask = np.zeros((S, S), np.float32)
+    cols = (np.arange(S) >= u0) & (np.arange(S) <= u1)
+    rows = (np.arange(S) >= v0) & (np.arange(S) <= v1)
+    mask[np.ix_(rows, cols)] = 1.0
+    return mask
+
+
 class _Net:
     def __init__(self, hull):
         self.hull = torch.from_numpy(np.array(hull))
@@ -42,11 +53,15 @@ class ScriptedEstimator:
 
     mask_threshold = 0.5
 
-    def __init__(self, obj, poses, hidden=(), overrides=None):
+    def __init__(self, obj, poses, hidden=(), overrides=None, background=None):
         self.obj = obj
         self.poses = poses
         self.hidden = set(hidden)
         self.overrides = overrides or {}
+        # {"box": (4,), "frames": set, "rec": float}: the detector also fires on this patch of
+        # background in those frames; a ROI there gives a plausible pose (in front, a full mask)
+        # that scores ``rec``, in every frame (a tracker that follows it keeps finding it)
+        self.background = background
         self.hull = np.asarray(obj.vertices, np.float64)
         self.detector = object()
         self.detect_calls, self.boxes = [], []
@@ -68,7 +83,10 @@ class ScriptedEstimator:
     def detect(self, image):
         k = self._frame(image)
         self.detect_calls.append(k)
-        return [] if k in self.hidden else [{"obj_id": 1, "box": self._true_box(k), "score": 0.8}]
+        found = [] if k in self.hidden else [{"obj_id": 1, "box": self._true_box(k), "score": 0.8}]
+        if self.background and k in self.background["frames"]:
+            found.append({"obj_id": 1, "box": np.array(self.background["box"], float), "score": 0.9})
+        return found
 
     def _estimate_groups(self, image, K_, groups):
         k = self._frame(image)
@@ -80,14 +98,11 @@ class ScriptedEstimator:
             good = k not in self.hidden and _box_iou(box, self._true_box(k)) >= 0.3
             R, t = self.poses[k] if good else (np.eye(3), np.array([0.0, 0.0, 1e5]))
             rec = 0.9 if good else 0.01
-            mask = np.zeros((S, S), np.float32)
-            if good:
-                A = roi_matrix(roi, S)
-                tb = self._true_box(k)
-                (u0, v0, _), (u1, v1, _) = A @ [tb[0], tb[1], 1.0], A @ [tb[2], tb[3], 1.0]
-                cols = (np.arange(S) >= u0) & (np.arange(S) <= u1)
-                rows = (np.arange(S) >= v0) & (np.arange(S) <= v1)
-                mask[np.ix_(rows, cols)] = 1.0
+            mask = _box_mask(roi, self._true_box(k)) if good else np.zeros((S, S), np.float32)
+            if not good and self.background and _box_iou(box, self.background["box"]) >= 0.3:
+                bb = np.array(self.background["box"], float)
+                t = 600.0 * np.linalg.solve(K, [(bb[0] + bb[2]) / 2, (bb[1] + bb[3]) / 2, 1.0])
+                rec, mask = self.background["rec"], _box_mask(roi, bb)
             change = self.overrides.get(k, {}) if scores[0] is None else {}
             R, t, rec = change.get("R", R), change.get("t", t), change.get("rec", rec)
             if "mask" in change:
@@ -158,6 +173,34 @@ def test_a_hidden_frame_loses_the_track_and_the_detector_recovers_it(sequence):
     assert results[6].sources == ["detector"] and results[7].sources == ["track"]
     for k in (6, 7, 39):
         np.testing.assert_allclose(results[k].pose(1).R, poses[k][0])
+
+
+def test_a_detection_on_the_background_where_the_object_hides_starts_no_track(sequence):
+    # In the hidden frame the detector fires on the background; the pose there scores 0.05, far
+    # below the 0.9 that started the object's track: no track starts on it, so the next frame runs
+    # the detector again and finds the object, instead of following the background from then on.
+    obj, poses, frames = sequence
+    background = {"box": (10.0, 10.0, 40.0, 40.0), "frames": {5}, "rec": 0.05}
+    est = ScriptedEstimator(obj, poses, hidden=[5], background=background)
+    results = list(PoseTracker(est, K).run(frames))
+    assert est.detect_calls == [0, 5, 6]
+    assert results[5].sources == ["detector"] and results[5].pose(1).reconstruction_score == 0.05
+    assert results[6].sources == ["detector"] and all(r.sources == ["track"] for r in results[7:])
+    for k in (6, 7, 39):
+        np.testing.assert_allclose(results[k].pose(1).t, poses[k][1])
+
+
+def test_without_an_earlier_track_a_low_scoring_detection_starts_one(sequence):
+    # the comparison needs a track of the object that held; a new sequence (reset) has none
+    obj, poses, frames = sequence
+    background = {"box": (10.0, 10.0, 40.0, 40.0), "frames": {5}, "rec": 0.05}
+    est = ScriptedEstimator(obj, poses, hidden=range(5, 40), background=background)
+    tracker = PoseTracker(est, K)
+    list(tracker.run(frames[:5]))
+    tracker.reset()
+    results = list(tracker.run(frames[5:8]))
+    assert results[0].sources == ["detector"] and results[1].sources == results[2].sources == ["track"]
+    assert est.detect_calls == [0, 5]
 
 
 def test_redetect_every_runs_the_detector_periodically(sequence):

@@ -65,7 +65,8 @@ def _parser() -> argparse.ArgumentParser:
         "--min-relative-score",
         type=float,
         default=0.25,
-        help="smallest reconstruction score that keeps a track, as a fraction of the track's first",
+        help="smallest reconstruction score that keeps a track, as a fraction of the track's first; "
+        "and that starts one, as a fraction of the object's best earlier track start",
     )
     p.add_argument(
         "--min-mask", type=float, default=0.02, help="smallest share of the ROI the predicted mask must cover"
