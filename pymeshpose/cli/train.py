@@ -128,7 +128,8 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument(
         "--augment-recipe",
         choices=("strong", "basic"),
-        help="photometric augmentation: basic (the paper's HSV jitter, default) or strong (sim-to-real)",
+        help="photometric augmentation: strong (sim-to-real, the default of pose networks) or basic (the "
+        "paper's HSV jitter, the detector's default)",
     )
     r = p.add_argument_group("runtime")
     r.add_argument("--device", choices=("cpu", "cuda"), help="compute device (default cpu)")

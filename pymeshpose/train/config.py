@@ -65,9 +65,11 @@ class TrainConfig:
         roi_pad: the ROI's side as a multiple of the box's longer side
             (:func:`pymeshpose.geometry.boxes.square_roi`); inference reads it from the checkpoint.
         augment: photometric augmentation of the training crops.
-        augment_recipe: which one (:func:`pymeshpose.data.augment.make_augment`): ``"basic"``
-            (the paper's HSV jitter, blur and noise; default) or ``"strong"`` (the GDR-Net /
-            CosyPose sim-to-real recipe, which has not yet measured better on real images).
+        augment_recipe: which one (:func:`pymeshpose.data.augment.make_augment`): ``"strong"``
+            (the GDR-Net / CosyPose sim-to-real recipe; default) or ``"basic"`` (the paper's HSV
+            jitter, blur and noise). On the real LM-O images the ape trained with the strong
+            recipe doubled its 2D projection recall over the basic one (docs/benchmarks.md). A
+            saved config without this field is from before the choice existed: it reads as basic.
         add_threshold: ADD(-S) correctness threshold as a fraction of the object diameter.
         proj_threshold: 2D projection correctness threshold, pixels.
         seed: seeds model initialisation, data order, augmentation and the validation split.
@@ -106,7 +108,7 @@ class TrainConfig:
     mesh_factor: int = 4
     roi_pad: float = ROI_PAD
     augment: bool = True
-    augment_recipe: str = "basic"
+    augment_recipe: str = "strong"
     add_threshold: float = ADD_DIAMETER_FRACTION
     proj_threshold: float = PROJ2D_THRESHOLD_PX
     seed: int = 0
@@ -169,7 +171,9 @@ class TrainConfig:
         unknown = sorted(set(d) - set(_TYPES))
         if unknown:
             raise ValueError(f"config: unknown field(s) {', '.join(unknown)}")
-        return cls(**dict(d))
+        d = dict(d)
+        d.setdefault("augment_recipe", "basic")  # the only recipe of the configs that lack the field
+        return cls(**d)
 
     def replace(self, **changes: Any) -> "TrainConfig":
         """A copy with some fields changed (validated like a new config)."""
