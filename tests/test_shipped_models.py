@@ -59,7 +59,7 @@ def test_a_shipped_sets_name_is_a_detector(tmp_path):
 
 #: The shipped LM-O pose networks on the 50 real images (their model cards): {obj_id: {boxes:
 #: (ADD(-S)-correct, 2D-projection-correct instances, mean rotation error in degrees)}}.
-LMO_POSE_FIGURES = {1: {"gt": (1, 9, 33.0), "detector": (1, 5, 59.4)}}
+LMO_POSE_FIGURES = {1: {"gt": (1, 16, 28.6), "detector": (1, 10, 60.7)}}
 
 
 def _evaluate_shipped(shared_data, tmp_path, obj_id, boxes):
