@@ -35,9 +35,9 @@ def empty_cache() -> None:
 
     Kernels such as :func:`pymeshpose.ops.cheb_conv` need scratch memory of a few MB during a call; the
     core keeps up to 64 MB of it for the next call, because a fresh buffer costs a page fault for each
-    of its 4 KB pages every call (a 64 -> 3 ``cheb_conv`` forward at B=8, V=2562: 3.7-3.9 ms with fresh
-    buffers, 2.7 ms with cached ones). This returns that memory to the system, like
-    ``torch.cuda.empty_cache()``; the next call allocates afresh.
+    of its 4 KB pages every call (a noticeable share of a small ``cheb_conv`` forward's time). This
+    returns that memory to the system, like ``torch.cuda.empty_cache()``; the next call allocates
+    afresh.
     Buffers in use by a running call are not affected.
     """
     _core.empty_scratch_cache()

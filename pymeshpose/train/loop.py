@@ -180,8 +180,8 @@ def epoch_indices(n: int, epoch: int, seed: int, rank: int = 0, world_size: int 
 def make_optimizer(model: nn.Module, config: TrainConfig) -> torch.optim.Optimizer:
     """Adam over the model's parameters, the fused implementation where torch has one for the device.
 
-    The fused update (one kernel over all parameters; CPU since torch 2.4) saves ~40 ms per step
-    against the per-tensor loop for the pose network on a CPU; it is deterministic as well.
+    The fused update (one kernel over all parameters; CPU since torch 2.4) is faster than the
+    per-tensor loop for the pose network on a CPU, and deterministic as well.
     """
     kwargs = dict(lr=config.lr, weight_decay=config.weight_decay)
     try:
