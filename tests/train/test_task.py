@@ -28,8 +28,9 @@ def test_split_by_image_bounds():
 
 # -- the real task on a small synthetic LM-O set -------------------------------------------------
 
-# The loss weights and schedule these short runs were tuned with (the paper's lambda_p and lambda_m, a
-# constant rate): the defaults are the recipe for full-length runs.
+# The loss weights, schedule and augmentation these short runs were tuned with (the paper's lambda_p
+# and lambda_m, a constant rate, the basic augmentation): the defaults are the recipe for full-length
+# runs (with the strong augmentation, a dozen epochs on six images need not lower the mask loss).
 SMALL = dict(
     dataset="lmo",
     obj_id=1,
@@ -42,6 +43,7 @@ SMALL = dict(
     lambda_p=5.0,
     lambda_m=1.0,
     lr_step=0,
+    augment_recipe="basic",
 )
 
 
