@@ -174,8 +174,8 @@ def check_pinhole(K, batched: bool = False) -> np.ndarray:
     if bad.size:
         i = int(bad[0])
         raise ValueError(f"K: expected a pinhole matrix with last row (0, 0, 1), got {last[i].tolist()}{where(i)}")
-    det = np.abs(np.linalg.det(kb)) if len(kb) else np.zeros(0)
-    scale = np.abs(kb[:, :2, :2]).max(axis=(1, 2)) if len(kb) else np.zeros(0)
+    det = np.abs(np.linalg.det(kb))
+    scale = np.abs(kb[:, :2, :2]).max(axis=(1, 2))
     bad = np.flatnonzero(~(det > 1e-12 * scale**2))
     if bad.size:
         i = int(bad[0])

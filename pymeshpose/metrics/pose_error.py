@@ -234,11 +234,6 @@ def _poses(dtype, R_gt, t_gt, R_est, t_est, **extra):
     return out, single
 
 
-def _check_intrinsics(Kb: np.ndarray) -> None:
-    """(P, 3, 3) pinhole matrices (:func:`pymeshpose._checks.check_pinhole`'s rule)."""
-    check_pinhole(Kb, batched=True)
-
-
 def _result(out: np.ndarray, single: bool):
     return float(out[0]) if single else out
 
@@ -337,7 +332,7 @@ def proj2d(points, K: ArrayLike, R_gt: ArrayLike, t_gt: ArrayLike, R_est: ArrayL
     """
     pts = _points_of(points)
     (Rg, tg, Re, te, Kb), single = _poses(pts.dtype, R_gt, t_gt, R_est, t_est, K=K)
-    _check_intrinsics(Kb)
+    check_pinhole(Kb, batched=True)
     out = np.empty(Rg.shape[0], dtype=np.float64)
     _core.pose_error_proj(pts, Kb, Rg, tg, Re, te, out)
     return _result(out, single)
@@ -400,7 +395,7 @@ def mspd(points, K: ArrayLike, R_gt: ArrayLike, t_gt: ArrayLike, R_est: ArrayLik
     pts = _points_of(points)
     sym_R, sym_t = _symmetries(symmetries, pts.dtype)
     (Rg, tg, Re, te, Kb), single = _poses(pts.dtype, R_gt, t_gt, R_est, t_est, K=K)
-    _check_intrinsics(Kb)
+    check_pinhole(Kb, batched=True)
     out = np.empty(Rg.shape[0], dtype=np.float64)
     _core.pose_error_mspd(pts, Kb, sym_R, sym_t, Rg, tg, Re, te, out)
     return _result(out, single)
