@@ -3,6 +3,7 @@
     pymeshpose train --bop-root ROOT --dataset lmo --obj 1 --out runs/lmo-1
     pymeshpose train --out runs/lmo-1 --resume              # continue an interrupted run
     pymeshpose train --detector --bop-root ROOT --dataset lmo --out runs/det   # all objects of the split
+    pymeshpose train --detector ... --widths 32 64 128 192 256 --head-channels 128   # a wider detector
     torchrun --nproc_per_node 4 -m pymeshpose.cli.main train ...   # data parallel, batch split over processes
 
 Checkpoints and logs go to the run folder (see :mod:`pymeshpose.train.loop`).
@@ -42,6 +43,8 @@ _FIELDS = {
     "lr_gamma": "lr_gamma",
     "grad_clip": "grad_clip",
     "augment_recipe": "augment_recipe",
+    "widths": "widths",
+    "head_channels": "head_channels",
 }
 
 
@@ -131,6 +134,24 @@ def _parser() -> argparse.ArgumentParser:
         help="photometric augmentation: strong (sim-to-real, the default of pose networks) or basic (the "
         "paper's HSV jitter, the detector's default)",
     )
+    a = p.add_argument_group("detector architecture (with --detector)")
+    a.add_argument(
+        "--input-size",
+        type=int,
+        nargs=2,
+        metavar=("W", "H"),
+        help="network input width and height, multiples of 8 (default 320 240; images are resized)",
+    )
+    a.add_argument(
+        "--widths",
+        type=int,
+        nargs=5,
+        metavar="C",
+        help="channels at strides 2, 4, 8, 16, 32 (default 16 32 64 96 128)",
+    )
+    a.add_argument(
+        "--head-channels", type=int, metavar="C", help="channels of the fused stride-8 map and heads (default 64)"
+    )
     r = p.add_argument_group("runtime")
     r.add_argument("--device", choices=("cpu", "cuda"), help="compute device (default cpu)")
     r.add_argument("--workers", type=int, metavar="N", help="data-loading worker processes (default 0)")
@@ -146,6 +167,12 @@ def main(argv: list[str] | None = None) -> int:
 
     run_dir = Path(args.out)
     given = {_FIELDS[k]: v for k, v in vars(args).items() if k in _FIELDS}
+    detector_only = sorted(k for k in _DETECTOR_ONLY if k in args)
+    if detector_only and not args.detector:
+        flags = ", ".join("--" + k.replace("_", "-") for k in detector_only)
+        return _fail(f"{flags}: detector options (with --detector); the pose network does not take them")
+    if "input_size" in args:
+        given["input_width"], given["input_height"] = args.input_size
     if args.detector:
         from pymeshpose.train.detector import DetectorConfig, load_detector_config, train_detector
 
@@ -169,8 +196,9 @@ def main(argv: list[str] | None = None) -> int:
     return _run(args, run_dir, given, TrainConfig, load_config, train, "")
 
 
-# the pose-network flags that mean nothing for the detector
+# the pose-network flags that mean nothing for the detector, and the other way round
 _POSE_ONLY = {"roi_size", "mesh_vertices", "mesh_levels", "lambda_m", "lambda_p", "pose_warmup"}
+_DETECTOR_ONLY = {"input_size", "widths", "head_channels"}
 
 
 def _run(args, run_dir: Path, given: dict, config_type, load_saved, run, flags: str) -> int:

@@ -34,6 +34,9 @@ from pymeshpose.models._blocks import conv_bn_relu, fuse_batchnorm, separable_bl
 # ImageNet statistics; BatchNorm after the stem would absorb any fixed choice
 _MEAN = (0.485, 0.456, 0.406)
 _STD = (0.229, 0.224, 0.225)
+#: the default architecture: channels at strides 2..32, and of the fused stride-8 map and heads
+DEFAULT_WIDTHS = (16, 32, 64, 96, 128)
+DEFAULT_HEAD_CHANNELS = 64
 # TTFNet's elliptical Gaussian: sigma = alpha * box size / 6 (in feature cells)
 _GAUSSIAN_ALPHA = 0.54
 
@@ -74,8 +77,8 @@ class CenterNetDetector(nn.Module):
         self,
         object_ids: Sequence[int],
         input_size: tuple[int, int] = (320, 240),
-        widths: tuple[int, int, int, int, int] = (16, 32, 64, 96, 128),
-        head_channels: int = 64,
+        widths: tuple[int, int, int, int, int] = DEFAULT_WIDTHS,
+        head_channels: int = DEFAULT_HEAD_CHANNELS,
     ):
         super().__init__()
         ids = [int(i) for i in object_ids]

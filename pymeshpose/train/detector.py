@@ -34,6 +34,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from pymeshpose.geometry.boxes import bop_to_corners
+from pymeshpose.models.detector import DEFAULT_HEAD_CHANNELS, DEFAULT_WIDTHS
 from pymeshpose.train import distributed as D
 from pymeshpose.train.config import (
     check_augment_recipe,
@@ -61,6 +62,8 @@ class DetectorConfig:
         epochs, batch_size, lr, weight_decay, lr_step, lr_gamma, grad_clip: the optimisation
             (Adam), as for the pose network.
         input_width, input_height: the network's input size (multiples of 8; images are resized).
+        widths, head_channels: the network's channels at strides 2, 4, 8, 16, 32 and of its fused
+            stride-8 map and heads (:class:`pymeshpose.models.detector.CenterNetDetector`).
         min_visib_fract: instances less visible than this are not targets.
         augment: photometric augmentation of the training images.
         augment_recipe: which one, as :class:`pymeshpose.train.TrainConfig`'s (default ``"basic"``: on
@@ -84,6 +87,8 @@ class DetectorConfig:
     grad_clip: float = 0.0
     input_width: int = 320
     input_height: int = 240
+    widths: tuple[int, ...] = DEFAULT_WIDTHS
+    head_channels: int = DEFAULT_HEAD_CHANNELS
     min_visib_fract: float = 0.1
     augment: bool = True
     augment_recipe: str = "basic"
@@ -104,10 +109,18 @@ class DetectorConfig:
             raise TypeError(f"obj_ids: expected a sequence of integers, got {ids!r}")
         if len(set(self.obj_ids)) != len(self.obj_ids) or any(i < 0 for i in self.obj_ids):
             raise ValueError(f"obj_ids: expected distinct ids >= 0, got {list(self.obj_ids)}")
+        widths = self.widths
+        if not (
+            isinstance(widths, (list, tuple))
+            and len(widths) == 5
+            and all(isinstance(w, int) and not isinstance(w, bool) and w > 0 for w in widths)
+        ):
+            raise ValueError(f"widths: expected 5 positive channel counts (strides 2..32), got {widths!r}")
+        object.__setattr__(self, "widths", tuple(int(w) for w in widths))
         check_field_types(self, _TYPES)
         check_signs(
             self,
-            positive=("epochs", "batch_size", "lr", "val_every"),
+            positive=("epochs", "batch_size", "lr", "val_every", "head_channels"),
             non_negative=("weight_decay", "lr_step", "lr_gamma", "grad_clip", "checkpoint_every", "workers", "seed"),
         )
         for name in ("input_width", "input_height"):
@@ -141,8 +154,9 @@ class DetectorConfig:
         unknown = sorted(set(d) - set(_TYPES) - {"obj_ids"})
         if unknown:
             raise ValueError(f"config: unknown field(s) {', '.join(unknown)}")
-        if isinstance(d.get("obj_ids"), list):
-            d["obj_ids"] = tuple(d["obj_ids"])
+        for key in ("obj_ids", "widths"):
+            if isinstance(d.get(key), list):
+                d[key] = tuple(d[key])
         return cls(**d)
 
     def replace(self, **changes: Any) -> DetectorConfig:
@@ -402,7 +416,9 @@ def build_detector_task(config: DetectorConfig) -> TrainTask:
     if val_keys is None or val_keys:
         val_set = DetectionImages(config.bop_root, config.dataset, val_split, images=val_keys, **common)
     torch.manual_seed(config.seed)
-    model = CenterNetDetector(config.obj_ids, input_size=config.input_size)
+    model = CenterNetDetector(
+        config.obj_ids, input_size=config.input_size, widths=config.widths, head_channels=config.head_channels
+    )
     # the config check of a resume names any other difference (objects, input size)
     fingerprint = "detector"
     return TrainTask(
@@ -464,6 +480,8 @@ def export_detector(checkpoint: str | Path, out: str | Path) -> None:
     entry = {
         "object_ids": list(config.obj_ids),
         "input_size": list(config.input_size),
+        "widths": list(config.widths),
+        "head_channels": int(config.head_channels),
         "state_dict": state["model"],
         "epoch": int(state["epoch"]),
     }

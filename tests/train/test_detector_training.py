@@ -66,7 +66,20 @@ def test_config_round_trip_and_errors():
     assert DetectorConfig.from_dict(json.loads(json.dumps(d))) == cfg
     assert cfg.training_differences(cfg.replace(epochs=9)) == []
     assert cfg.training_differences(cfg.replace(input_width=160)) == ["input_width"]
+    wide = cfg.replace(widths=[24, 48, 96, 144, 192], head_channels=96)
+    assert wide.widths == (24, 48, 96, 144, 192) and cfg.widths == (16, 32, 64, 96, 128)
+    assert DetectorConfig.from_dict(json.loads(json.dumps(wide.to_dict()))) == wide
+    assert cfg.training_differences(wide) == ["widths", "head_channels"]
+    # a config saved before the architecture was a setting reads as the default architecture
+    old = {k: v for k, v in d.items() if k not in ("widths", "head_channels")}
+    assert DetectorConfig.from_dict(old) == cfg
     for bad, match in (
+        (dict(widths=(16, 32, 64, 96)), "widths: expected 5 positive channel counts"),
+        (dict(widths=(16, 32, 0, 96, 128)), "widths: expected 5 positive"),
+        (dict(widths=(16, 32, 64.0, 96, 128)), "widths: expected 5 positive"),
+        (dict(widths="16"), "widths"),
+        (dict(head_channels=0), "head_channels: expected a value > 0"),
+        (dict(head_channels=8.5), "head_channels: expected int"),
         (dict(obj_ids=(1, 1)), "obj_ids: expected distinct"),
         (dict(obj_ids="1"), "obj_ids"),
         (dict(input_width=100), "input_width: expected a positive multiple of 8"),
@@ -238,6 +251,40 @@ def test_cli_trains_a_detector_and_names_bad_flags(detection_data, tmp_path, cap
         == 2
     )
     assert "--roi-size: pose-network options" in capsys.readouterr().err
+    for flags in (["--widths", "8", "8", "8", "8", "8"], ["--head-channels", "8"], ["--input-size", "64", "48"]):
+        assert cli.main(["--bop-root", str(detection_data), "--out", str(tmp_path / "y"), *flags]) == 2
+        assert f"{flags[0]}: detector options" in capsys.readouterr().err
+    assert not (tmp_path / "y").exists()
+
+
+def test_cli_trains_a_detector_of_another_architecture(detection_data, tmp_path, capsys):
+    from pymeshpose import PoseEstimator
+    from pymeshpose.cli import train as cli
+    from pymeshpose.data.bop import BopDataset
+    from pymeshpose.models.release import export_detector_release, load_release
+
+    run = tmp_path / "wide"
+    args = ["--detector", "--bop-root", str(detection_data), "--dataset", "demo", "--out", str(run)]
+    arch = ["--input-size", "96", "64", "--widths", "8", "16", "24", "40", "48", "--head-channels", "24"]
+    code = cli.main([*args, *arch, "--epochs", "1", "--no-progress", "--val-fraction", "0.2"])
+    assert code == 0, capsys.readouterr().err
+    saved = json.loads((run / "config.json").read_text())
+    assert (saved["input_width"], saved["input_height"]) == (96, 64)
+    assert saved["widths"] == [8, 16, 24, 40, 48] and saved["head_channels"] == 24
+    # the architecture travels with the weights: the run's detector.pt and a release of it
+    export_detector_release(run / "detector.pt", tmp_path / "release.pt")
+    for path in (run / "detector.pt", tmp_path / "release.pt"):
+        det = PoseEstimator.load([], detector=path).detector
+        assert det.input_size == (96, 64) and det.stage2[0].out_channels == 8
+        assert det.lateral32.in_channels == 48 and det.heatmap.in_channels == 24
+    assert load_release(tmp_path / "release.pt").detector["widths"] == [8, 16, 24, 40, 48]
+    img = BopDataset(detection_data, "demo", "train_synth").image(0, 0)
+    dets = PoseEstimator.load([], detector=tmp_path / "release.pt").detect(img.image)
+    assert dets.boxes.shape[1] == 4
+    # a resume with another architecture is refused, naming the field
+    capsys.readouterr()
+    assert cli.main(["--detector", "--out", str(run), "--resume", "--widths", "8", "8", "8", "8", "8"]) == 2
+    assert "widths" in capsys.readouterr().err
     assert (
         cli.main(
             ["--bop-root", str(detection_data), "--dataset", "demo", "--obj", "1", "2", "--out", str(tmp_path / "y")]
