@@ -59,7 +59,10 @@ def test_a_shipped_sets_name_is_a_detector(tmp_path):
 
 #: The shipped LM-O pose networks on the 50 real images (their model cards): {obj_id: {boxes:
 #: (ADD(-S)-correct, 2D-projection-correct instances, mean rotation error in degrees)}}.
-LMO_POSE_FIGURES = {1: {"gt": (1, 16, 28.6), "detector": (1, 10, 60.7)}}
+LMO_POSE_FIGURES = {
+    1: {"gt": (1, 16, 28.6), "detector": (1, 10, 60.7)},
+    6: {"gt": (5, 12, 30.7), "detector": (0, 2, 70.5)},
+}
 
 
 def _evaluate_shipped(shared_data, tmp_path, obj_id, boxes):
