@@ -15,19 +15,23 @@ frames). Each object has at most one track (one instance per object, as in LM-O)
 2. A tracked pose is kept when it passes the self-validation: its predicted mask covers at least
    ``min_mask`` of the ROI (a hidden object leaves it empty); its reconstruction score (the
    paper's residual mapped to (0, 1], :mod:`pymeshpose.inference`) is at least ``min_score`` and
-   at least ``min_relative_score`` times the score of the frame that started the track (a
-   network's residuals have their own scale); the pose is finite, in front of the camera, and its
+   at least ``min_relative_score`` times the best score the track has had so far (a network's
+   residuals have their own scale; a track started on a poor frame, or on something else, is held
+   to the best it reached, not to its start); the pose is finite, in front of the camera, and its
    centre projects into the image; and the mask's box is within a factor ``max_scale_change`` of
    the previous frame's in size, its area (in image pixels) within that factor squared (an object
    that disappears leaves a few scattered pixels whose box may still be large). Otherwise the
    track is lost.
 3. The detector runs on the frame when an object is not tracked: on the first frame, after a
    loss (on the very frame the track is lost) and every ``redetect_every`` frames when that is set.
-   An object's best-scoring detection gives its pose for the frame, which starts a track when it
-   passes the same checks (without the size change), its score measured against the best start
-   score of the object's earlier tracks that held for a frame or more: a detector that fires on the
-   background where the object is hidden gives a pose that scores far below the object's own, and
-   a track started there would follow the background for the rest of the sequence.
+   The networks run on each wanted object's ``detection_candidates`` best-scoring detections, and
+   the one whose pose scores best (:attr:`pymeshpose.Pose.score`: the detection's score times the
+   reconstruction score) gives the object's pose for the frame: a detector's best box is often on
+   something else, and a track started there follows it. That pose starts a track when it passes
+   the same checks (without the size change), its score measured against the best score of the
+   object's earlier tracks that held for a frame or more: a detector that fires on the background
+   where the object is hidden gives a pose that scores far below the object's own, and a track
+   started there would follow the background for the rest of the sequence.
 
 A frame's result (:class:`TrackedFrame`) holds the poses found in it, each marked ``"track"`` or
 ``"detector"``; an object that is neither tracked nor detected has no pose in that frame.
@@ -113,13 +117,16 @@ class PoseTracker:
         min_score: the smallest reconstruction score, in [0, 1], that keeps a track (0: no
             absolute floor).
         min_relative_score: in [0, 1], the smallest reconstruction score that keeps a track, as a
-            fraction of the score of the frame that started it; and that starts one, as a fraction
-            of the best start score of the object's earlier tracks that held.
+            fraction of the best score the track has had; and that starts one, as a fraction of
+            the best score of the object's earlier tracks that held.
         min_mask: in [0, 1), the smallest share of the ROI's pixels the predicted mask must cover.
         max_scale_change: > 1, the largest factor by which an object's mask box may change in size
             from one frame to the next within a track.
         redetect_every: also run the detector every that many frames (0: only when needed); a
             detection replaces a track when its pose scores higher.
+        detection_candidates: >= 1, how many of an object's best-scoring detections the networks
+            run on when the detector runs; the best-scoring pose among them is kept (1: the best
+            detection only, the cheapest).
         image_size: optional (height, width) every frame must have (e.g. the camera file's); by
             default the first frame's (K belongs to one frame size).
 
@@ -138,6 +145,7 @@ class PoseTracker:
         min_mask: float = 0.02,
         max_scale_change: float = 1.5,
         redetect_every: int = 0,
+        detection_candidates: int = 3,
         image_size: tuple[int, int] | None = None,
     ):
         self.estimator = estimator
@@ -157,6 +165,12 @@ class PoseTracker:
             raise ValueError(f"max_scale_change: expected a finite factor > 1, got {max_scale_change!r}")
         if isinstance(redetect_every, bool) or not isinstance(redetect_every, int) or redetect_every < 0:
             raise ValueError(f"redetect_every: expected an integer >= 0, got {redetect_every!r}")
+        if (
+            not isinstance(detection_candidates, int)
+            or isinstance(detection_candidates, bool)
+            or detection_candidates < 1
+        ):
+            raise ValueError(f"detection_candidates: expected an integer >= 1, got {detection_candidates!r}")
         if image_size is not None:
             h, w = (int(x) for x in image_size)
             if h < 1 or w < 1:
@@ -167,6 +181,7 @@ class PoseTracker:
         self.min_mask = float(min_mask)
         self.max_scale_change = float(max_scale_change)
         self.redetect_every = int(redetect_every)
+        self.detection_candidates = int(detection_candidates)
         self.image_size = image_size
         self._given_size = image_size
         self._hull = {i: estimator._net(i).hull.numpy() for i in self.obj_ids}
@@ -231,9 +246,11 @@ class PoseTracker:
                     lost.append(obj_id)
                 else:
                     found[obj_id] = (poses[0], "track")
-                    ref = poses[0].reconstruction_score if track.score is None else track.score
+                    # the best score the track has had: one that started on a poor frame rises
+                    rec = poses[0].reconstruction_score
+                    ref = rec if track.score is None else max(track.score, rec)
                     self._tracks[obj_id] = _Track(kept[0], ref, kept[1], track.box)
-                    # a track that held: the best such start score is what this object scores
+                    # a track that held: the best score of such tracks is what this object scores
                     self._reference[obj_id] = max(ref, self._reference.get(obj_id, ref))
         wanted = [i for i in self.obj_ids if i not in found]
         periodic = self.redetect_every > 0 and self._index % self.redetect_every == 0
@@ -281,16 +298,20 @@ class PoseTracker:
     # -- parts ----------------------------------------------------------------------------------
 
     def _detect(self, image: np.ndarray, obj_ids: Sequence[int]) -> dict:
-        """{obj_id: Pose} from each wanted object's best-scoring detection."""
-        best: dict[int, tuple[np.ndarray, float | None]] = {}
+        """{obj_id: Pose}: of each wanted object's ``detection_candidates`` best-scoring detections,
+        the one whose pose scores best (detection and reconstruction scores together)."""
+        found: dict[int, list[tuple[np.ndarray, float | None]]] = {}
         for obj_id, box, score in parse_detections(self.estimator.detect(image)):
-            if obj_id in obj_ids and (obj_id not in best or (score or 0.0) > (best[obj_id][1] or 0.0)):
-                best[obj_id] = (box, score)
-        groups = [(i, [0], best[i][0][None], [best[i][1]]) for i in sorted(best)]
+            if obj_id in obj_ids:
+                found.setdefault(obj_id, []).append((box, score))
+        groups = []
+        for obj_id in sorted(found):
+            ranked = sorted(found[obj_id], key=lambda d: -(d[1] or 0.0))[: self.detection_candidates]
+            groups.append((obj_id, list(range(len(ranked))), np.stack([b for b, _ in ranked]), [s for _, s in ranked]))
         if not groups:
             return {}
         results = self.estimator._estimate_groups(image, self.K, groups)
-        return {obj_id: poses[0] for (obj_id, _, _, _), (poses, _) in zip(groups, results)}
+        return {obj_id: max(poses, key=lambda p: p.score) for (obj_id, _, _, _), (poses, _) in zip(groups, results)}
 
     def _check(self, pose, height: int, width: int, track: _Track | None) -> tuple[np.ndarray, float] | None:
         """(the box of the pose's mask in the image, the next frame's ROI box; the mask's area in
@@ -326,7 +347,7 @@ class PoseTracker:
 @dataclass(frozen=True)
 class _Track:
     box: np.ndarray  # the ROI box of the next frame, image pixels
-    score: float | None  # the reconstruction score of the frame that started the track
+    score: float | None  # the best reconstruction score of the track's frames (None: none yet)
     area: float | None  # the mask's area in the last frame, image pixels
     before: np.ndarray | None = None  # the box of the frame before that, for the motion
 

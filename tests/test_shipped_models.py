@@ -102,8 +102,8 @@ def test_lmo_pose_network_predicts_on_a_real_image(shared_data):
 def test_the_lmo_ape_tracks_a_rendered_sequence_and_recovers_after_a_hidden_frame(shared_data):
     """The shipped ape network and detector on 24 rendered frames of a moving ape (a background
     photograph behind it) with the ape hidden in frame 12: tracked without the detector, the track
-    lost on the hidden frame, and the ape found again just after (measured: 11 of frames 1-11
-    tracked, frame 12 lost with no pose, found again in frame 13; rotation errors 12-25 deg)."""
+    lost on the hidden frame, and the ape found again just after (measured: all of frames 1-11
+    tracked, frame 12 lost with no pose, found again in frame 13; rotation errors 5-32 deg, median 14)."""
     import cv2
 
     from pymeshpose.data.objects import ObjectModel

@@ -47,8 +47,9 @@ class ScriptedEstimator:
     (IoU >= 0.3) in a frame where it is visible gives the true pose with reconstruction score 0.9
     and a mask covering the true box in the ROI (the square ROI of the box, 32 x 32); any other box
     a far pose of score 0.01 with an empty mask. ``overrides`` {frame: {"R", "t", "rec", "mask"}}
-    replace parts of what a tracked ROI gives in a frame ("mask": a function of the true mask).
-    The detector finds the true box where the object is visible. Every call is recorded.
+    replace parts of what a tracked ROI gives in a frame ("mask": a function of the true mask);
+    {("detector", frame): {...}} those of what a detection's box gives. The detector finds the true
+    box (score 0.8) where the object is visible. Every call is recorded.
     """
 
     mask_threshold = 0.5
@@ -92,41 +93,42 @@ class ScriptedEstimator:
         k = self._frame(image)
         out = []
         for obj_id, _, boxes, scores in groups:
-            box = boxes[0]
-            self.boxes.append((k, box.copy()))
-            roi = square_roi(box, 1.5)
-            good = k not in self.hidden and _box_iou(box, self._true_box(k)) >= 0.3
-            R, t = self.poses[k] if good else (np.eye(3), np.array([0.0, 0.0, 1e5]))
-            rec = 0.9 if good else 0.01
-            mask = _box_mask(roi, self._true_box(k)) if good else np.zeros((S, S), np.float32)
-            if not good and self.background and _box_iou(box, self.background["box"]) >= 0.3:
-                bb = np.array(self.background["box"], float)
-                t = 600.0 * np.linalg.solve(K, [(bb[0] + bb[2]) / 2, (bb[1] + bb[3]) / 2, 1.0])
-                rec, mask = self.background["rec"], _box_mask(roi, bb)
-            change = self.overrides.get(k, {}) if scores[0] is None else {}
-            R, t, rec = change.get("R", R), change.get("t", t), change.get("rec", rec)
-            if "mask" in change:
-                mask = change["mask"](mask)
-            det = 1.0 if scores[0] is None else scores[0]
-            pose = Pose(
-                obj_id=obj_id,
-                R=R,
-                t=t,
-                score=rec * det,
-                box=box,
-                roi=roi,
-                centroid=np.zeros(2),
-                mask=mask,
-                heatmap=np.zeros((S, S), np.float32),
-                mesh=np.zeros((1, 3), np.float32),
-                R_allo=R,
-                residual=1.0,
-                reconstruction_score=rec,
-                detection_score=det,
-                roi_image=np.zeros((S, S, 3), np.uint8),
-            )
-            out.append(([pose], {}))
+            out.append(([self._pose(k, obj_id, box, score) for box, score in zip(boxes, scores)], {}))
         return out
+
+    def _pose(self, k, obj_id, box, score):
+        self.boxes.append((k, box.copy()))
+        roi = square_roi(box, 1.5)
+        good = k not in self.hidden and _box_iou(box, self._true_box(k)) >= 0.3
+        R, t = self.poses[k] if good else (np.eye(3), np.array([0.0, 0.0, 1e5]))
+        rec = 0.9 if good else 0.01
+        mask = _box_mask(roi, self._true_box(k)) if good else np.zeros((S, S), np.float32)
+        if not good and self.background and _box_iou(box, self.background["box"]) >= 0.3:
+            bb = np.array(self.background["box"], float)
+            t = 600.0 * np.linalg.solve(K, [(bb[0] + bb[2]) / 2, (bb[1] + bb[3]) / 2, 1.0])
+            rec, mask = self.background["rec"], _box_mask(roi, bb)
+        change = self.overrides.get(k if score is None else ("detector", k), {})
+        R, t, rec = change.get("R", R), change.get("t", t), change.get("rec", rec)
+        if "mask" in change:
+            mask = change["mask"](mask)
+        det = 1.0 if score is None else score
+        return Pose(
+            obj_id=obj_id,
+            R=R,
+            t=t,
+            score=rec * det,
+            box=box,
+            roi=roi,
+            centroid=np.zeros(2),
+            mask=mask,
+            heatmap=np.zeros((S, S), np.float32),
+            mesh=np.zeros((1, 3), np.float32),
+            R_allo=R,
+            residual=1.0,
+            reconstruction_score=rec,
+            detection_score=det,
+            roi_image=np.zeros((S, S, 3), np.uint8),
+        )
 
 
 @pytest.fixture(scope="module")
@@ -201,6 +203,40 @@ def test_without_an_earlier_track_a_low_scoring_detection_starts_one(sequence):
     results = list(tracker.run(frames[5:8]))
     assert results[0].sources == ["detector"] and results[1].sources == results[2].sources == ["track"]
     assert est.detect_calls == [0, 5]
+
+
+@pytest.mark.parametrize("candidates, follows_the_object", [(1, False), (2, True), (3, True)])
+def test_of_the_best_detections_the_best_scoring_pose_starts_the_track(sequence, candidates, follows_the_object):
+    # In the first frame the detector's best box (0.9) is on the background, whose pose scores 0.05;
+    # the object's own box (0.8) gives 0.9. Its best box alone starts a track on the background.
+    obj, poses, frames = sequence
+    background = {"box": (10.0, 10.0, 40.0, 40.0), "frames": {0}, "rec": 0.05}
+    est = ScriptedEstimator(obj, poses, background=background)
+    results = list(PoseTracker(est, K, detection_candidates=candidates).run(frames[:6]))
+    assert len([k for k, _ in est.boxes if k == 0]) == min(candidates, 2)
+    first = results[0].pose(1)
+    assert first.reconstruction_score == (0.9 if follows_the_object else 0.05)
+    assert first.score == pytest.approx(0.9 * 0.8 if follows_the_object else 0.05 * 0.9)
+    if follows_the_object:
+        for r, (_, t) in zip(results, poses):
+            np.testing.assert_allclose(r.pose(1).t, t)
+    assert est.detect_calls == [0]  # the background's pose passes the checks and is followed
+
+
+def test_a_track_is_held_to_the_best_score_it_has_had(sequence):
+    # started at 0.3, it reaches 0.9 in frame 3; 0.2 in frame 4 is above 0.25 x the start (0.075)
+    # but below 0.25 x the best (0.225): lost
+    obj, poses, frames = sequence
+    est = ScriptedEstimator(obj, poses, overrides={("detector", 2): {"rec": 0.3}, 4: {"rec": 0.2}})
+    tracker = PoseTracker(est, K)
+    assert tracker.step(frames[2]).pose(1).reconstruction_score == 0.3
+    assert tracker.step(frames[3]).sources == ["track"]
+    r = tracker.step(frames[4])
+    assert r.lost == (1,) and est.detect_calls == [2, 4]
+    # without the rise it holds
+    est = ScriptedEstimator(obj, poses, overrides={("detector", 2): {"rec": 0.3}, 3: {"rec": 0.3}, 4: {"rec": 0.2}})
+    tracker = PoseTracker(est, K)
+    assert [tracker.step(frames[k]).sources for k in (2, 3, 4)] == [["detector"], ["track"], ["track"]]
 
 
 def test_redetect_every_runs_the_detector_periodically(sequence):
@@ -313,6 +349,8 @@ def test_to_dict_is_json():
         ({"max_scale_change": 1.0}, "max_scale_change"),
         ({"redetect_every": -1}, "redetect_every"),
         ({"redetect_every": True}, "redetect_every"),
+        ({"detection_candidates": 0}, "detection_candidates"),
+        ({"detection_candidates": 2.5}, "detection_candidates"),
         ({"image_size": (0, 5)}, "image_size"),
     ],
 )

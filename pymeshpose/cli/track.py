@@ -65,8 +65,8 @@ def _parser() -> argparse.ArgumentParser:
         "--min-relative-score",
         type=float,
         default=0.25,
-        help="smallest reconstruction score that keeps a track, as a fraction of the track's first; "
-        "and that starts one, as a fraction of the object's best earlier track start",
+        help="smallest reconstruction score that keeps a track, as a fraction of the track's best so far; "
+        "and that starts one, as a fraction of the object's best earlier track",
     )
     p.add_argument(
         "--min-mask", type=float, default=0.02, help="smallest share of the ROI the predicted mask must cover"
@@ -83,6 +83,13 @@ def _parser() -> argparse.ArgumentParser:
         default=0,
         metavar="N",
         help="also run the detector every N frames (0: only where a track is lost)",
+    )
+    p.add_argument(
+        "--detection-candidates",
+        type=int,
+        default=3,
+        metavar="N",
+        help="run the networks on each object's N best detections and keep the best-scoring pose",
     )
     p.add_argument("--max-frames", type=int, metavar="N", help="stop after N frames")
     p.add_argument("--fps", type=float, help="frame rate of overlay.mp4 (default: the video's, else 30)")
@@ -169,10 +176,18 @@ def main(argv: list[str] | None = None) -> int:
             min_mask=args.min_mask,
             max_scale_change=args.max_scale_change,
             redetect_every=args.redetect_every,
+            detection_candidates=args.detection_candidates,
         )
     except (CheckpointError, FileNotFoundError, ValueError, TypeError) as e:
         message = str(e).replace("obj_ids:", "--obj:")
-        for name in ("min_score", "min_relative_score", "min_mask", "max_scale_change", "redetect_every"):
+        for name in (
+            "min_score",
+            "min_relative_score",
+            "min_mask",
+            "max_scale_change",
+            "redetect_every",
+            "detection_candidates",
+        ):
             message = message.replace(f"{name}:", f"--{name.replace('_', '-')}:")
         return _fail(message)
 

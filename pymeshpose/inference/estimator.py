@@ -361,7 +361,7 @@ class PoseEstimator:
 
         The detector runs on the first frame and on every frame where a track is lost (its pose
         fails the self-validation: an empty mask, a reconstruction score below ``min_score`` or
-        below ``min_relative_score`` times the track's first, a jump of the mask box's size by more
+        below ``min_relative_score`` times the track's best so far, a jump of the mask box's size by more
         than ``max_scale_change``, or the object leaving the image); on the other frames each
         object's ROI comes from the box of its mask in the previous frame.
 
@@ -373,7 +373,8 @@ class PoseEstimator:
                 objects start tracked (the first frame's ROI is the box of the model projected in
                 that pose, no detection).
             **settings: :class:`pymeshpose.tracking.PoseTracker`'s keyword settings: obj_ids,
-                min_score, min_relative_score, min_mask, max_scale_change, redetect_every.
+                min_score, min_relative_score, min_mask, max_scale_change, redetect_every,
+                detection_candidates.
 
         Returns:
             An iterator of :class:`pymeshpose.tracking.TrackedFrame`, one per frame, as the frames come.

@@ -133,6 +133,10 @@ def test_bad_sources_and_cameras_exit_2_with_one_line(clip, tiny_checkpoint, tmp
         (_args(tiny_checkpoint, folder, far, tmp_path / "o"), "--camera: .*principal point"),
         (_args(tiny_checkpoint, folder, camera, tmp_path / "o", "--min-score", "-1"), "--min-score"),
         (_args(tiny_checkpoint, folder, camera, tmp_path / "o", "--min-mask", "1"), "--min-mask"),
+        (
+            _args(tiny_checkpoint, folder, camera, tmp_path / "o", "--detection-candidates", "0"),
+            "--detection-candidates",
+        ),
         (_args(tiny_checkpoint, folder, camera, tmp_path / "o", "--obj", "7"), "--obj"),
         (_args(tiny_checkpoint, folder, camera, tmp_path / "o", "--max-frames", "0"), "--max-frames"),
     ]
