@@ -417,6 +417,10 @@ def export_detector_release(path: str | os.PathLike, out_path: str | os.PathLike
             "input_size": [config["input_width"], config["input_height"]],
             "state_dict": state["model"],
         }
+        # the architecture, where the run chose one (configs before these options: the defaults)
+        for key in ("widths", "head_channels"):
+            if key in config:
+                entry[key] = config[key]
         if "epoch" in state:
             entry["epoch"] = state["epoch"]
     else:

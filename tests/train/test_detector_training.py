@@ -271,9 +271,11 @@ def test_cli_trains_a_detector_of_another_architecture(detection_data, tmp_path,
     saved = json.loads((run / "config.json").read_text())
     assert (saved["input_width"], saved["input_height"]) == (96, 64)
     assert saved["widths"] == [8, 16, 24, 40, 48] and saved["head_channels"] == 24
-    # the architecture travels with the weights: the run's detector.pt and a release of it
+    # the architecture travels with the weights: the run's detector.pt, a release of it and one of
+    # a training checkpoint (last.pt)
     export_detector_release(run / "detector.pt", tmp_path / "release.pt")
-    for path in (run / "detector.pt", tmp_path / "release.pt"):
+    export_detector_release(run / "last.pt", tmp_path / "release_last.pt")
+    for path in (run / "detector.pt", tmp_path / "release.pt", tmp_path / "release_last.pt"):
         det = PoseEstimator.load([], detector=path).detector
         assert det.input_size == (96, 64) and det.stage2[0].out_channels == 8
         assert det.lateral32.in_channels == 48 and det.heatmap.in_channels == 24
