@@ -43,6 +43,7 @@ _FIELDS = {
     "lr_gamma": "lr_gamma",
     "grad_clip": "grad_clip",
     "augment_recipe": "augment_recipe",
+    "mask": "mask",
     "widths": "widths",
     "head_channels": "head_channels",
 }
@@ -134,6 +135,12 @@ def _parser() -> argparse.ArgumentParser:
         help="photometric augmentation: strong (sim-to-real, the default of pose networks) or basic (the "
         "paper's HSV jitter, the detector's default)",
     )
+    t.add_argument(
+        "--mask",
+        choices=("visib", "full"),
+        help="the mask the localizer learns: visib (the visible part, default) or full (the whole "
+        "silhouette, occluded parts included; the distance then comes from the completed object)",
+    )
     a = p.add_argument_group("detector architecture (with --detector)")
     a.add_argument(
         "--input-size",
@@ -197,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 # the pose-network flags that mean nothing for the detector, and the other way round
-_POSE_ONLY = {"roi_size", "mesh_vertices", "mesh_levels", "lambda_m", "lambda_p", "pose_warmup"}
+_POSE_ONLY = {"roi_size", "mesh_vertices", "mesh_levels", "lambda_m", "lambda_p", "pose_warmup", "mask"}
 _DETECTOR_ONLY = {"input_size", "widths", "head_channels"}
 
 

@@ -70,6 +70,11 @@ class TrainConfig:
             jitter, blur and noise). On the real LM-O images the ape trained with the strong
             recipe doubled its 2D projection recall over the basic one (docs/benchmarks.md). A
             saved config without this field is from before the choice existed: it reads as basic.
+        mask: the localizer's mask target: ``"visib"`` (the visible part, what the image shows; the
+            paper's and the default) or ``"full"`` (the whole silhouette, occluded parts included).
+            The lifting takes the distance from the predicted mask's box, so a visible mask of an
+            occluded object gives too far a pose; a full mask asks the network to complete the
+            silhouette instead. Inference is the same for both.
         add_threshold: ADD(-S) correctness threshold as a fraction of the object diameter.
         proj_threshold: 2D projection correctness threshold, pixels.
         seed: seeds model initialisation, data order, augmentation and the validation split.
@@ -109,6 +114,7 @@ class TrainConfig:
     roi_pad: float = ROI_PAD
     augment: bool = True
     augment_recipe: str = "strong"
+    mask: str = "visib"
     add_threshold: float = ADD_DIAMETER_FRACTION
     proj_threshold: float = PROJ2D_THRESHOLD_PX
     seed: int = 0
@@ -158,6 +164,8 @@ class TrainConfig:
             raise ValueError(f"roi_pad: expected a finite factor > 0, got {self.roi_pad!r}")
         check_runtime(self)
         check_augment_recipe(self)
+        if self.mask not in ("visib", "full"):
+            raise ValueError(f"mask: expected 'visib' or 'full', got {self.mask!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """The config as a plain dict of str, int, float, bool and None (JSON and weights_only safe)."""

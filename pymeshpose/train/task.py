@@ -218,7 +218,7 @@ def build_task(config: TrainConfig) -> TrainTask:
     else:
         train_images = val_images = None
         val_split = config.val_split
-    common = dict(size=config.roi_size, pad=config.roi_pad, hierarchy=hierarchy, seed=config.seed)
+    common = dict(size=config.roi_size, pad=config.roi_pad, hierarchy=hierarchy, seed=config.seed, mask=config.mask)
     train_set = RoiDataset(
         config.bop_root,
         config.dataset,

@@ -154,6 +154,28 @@ def _losses_and_gradients(task, batch, device: str):
     return {k: float(v.detach()) for k, v in parts.items()}, grad
 
 
+def test_the_mask_target_is_the_visible_part_or_the_whole_silhouette(synth_root):
+    from pymeshpose.train import TrainConfig
+    from pymeshpose.train.task import build_task
+
+    visib = build_task(TrainConfig(bop_root=str(synth_root), **SMALL))
+    full = build_task(TrainConfig(bop_root=str(synth_root), **{**SMALL, "mask": "full"}))
+    assert (visib.train_set.mask, visib.val_set.mask) == ("visib", "visib")
+    assert (full.train_set.mask, full.val_set.mask) == ("full", "full")
+    # the same crops (the same ROI, image and jitter); the full mask holds the visible one, and more
+    # where an occluder (another object or a 2D shape) hides part of the ape
+    grown = 0
+    for i in range(len(visib.val_set)):
+        a, b = visib.val_set[i], full.val_set[i]
+        assert torch.equal(a["image"], b["image"])
+        v, f = a["masks"][0] > 0.5, b["masks"][0] > 0.5
+        assert not (v & ~f).any()
+        grown += int((f & ~v).sum() > 0)
+    assert grown >= 1
+    with pytest.raises(ValueError, match="mask: expected 'visib' or 'full', got 'amodal'"):
+        TrainConfig(mask="amodal")
+
+
 def _one_batch(synth_root):
     from torch.utils.data import default_collate
 

@@ -12,6 +12,7 @@ def test_defaults_are_the_recipe_that_trains_on_synthetic_images():
     assert (c.lambda_s, c.lambda_g, c.lambda_p, c.lambda_m) == (1.0, 1.0, 0.5, 1000.0)
     assert (c.lambda_v, c.lambda_e, c.lambda_l) == (1.0, 1.0, 1.0)
     assert c.augment and c.augment_recipe == "strong"
+    assert c.mask == "visib"
 
 
 def test_a_saved_config_from_before_the_recipe_choice_reads_as_basic():
