@@ -44,6 +44,8 @@ _FIELDS = {
     "grad_clip": "grad_clip",
     "augment_recipe": "augment_recipe",
     "mask": "mask",
+    "roi_shift": "roi_shift",
+    "roi_scale": "roi_scale",
     "widths": "widths",
     "head_channels": "head_channels",
 }
@@ -141,6 +143,18 @@ def _parser() -> argparse.ArgumentParser:
         help="the mask the localizer learns: visib (the visible part, default) or full (the whole "
         "silhouette, occluded parts included; the distance then comes from the completed object)",
     )
+    t.add_argument(
+        "--roi-shift",
+        type=float,
+        metavar="F",
+        help="training ROI jitter: largest centre shift as a fraction of the ROI side (default 0.1)",
+    )
+    t.add_argument(
+        "--roi-scale",
+        type=float,
+        metavar="F",
+        help="training ROI jitter: largest log2 change of the ROI side (default 0.25, i.e. x0.84-1.19)",
+    )
     a = p.add_argument_group("detector architecture (with --detector)")
     a.add_argument(
         "--input-size",
@@ -204,7 +218,17 @@ def main(argv: list[str] | None = None) -> int:
 
 
 # the pose-network flags that mean nothing for the detector, and the other way round
-_POSE_ONLY = {"roi_size", "mesh_vertices", "mesh_levels", "lambda_m", "lambda_p", "pose_warmup", "mask"}
+_POSE_ONLY = {
+    "roi_size",
+    "mesh_vertices",
+    "mesh_levels",
+    "lambda_m",
+    "lambda_p",
+    "pose_warmup",
+    "mask",
+    "roi_shift",
+    "roi_scale",
+}
 _DETECTOR_ONLY = {"input_size", "widths", "head_channels"}
 
 

@@ -64,6 +64,11 @@ class TrainConfig:
         mesh_factor: vertex ratio between consecutive levels.
         roi_pad: the ROI's side as a multiple of the box's longer side
             (:func:`pymeshpose.geometry.boxes.square_roi`); inference reads it from the checkpoint.
+        roi_shift, roi_scale: the training crops' ROI jitter (:func:`pymeshpose.data.crops.jitter_roi`):
+            the largest centre shift as a fraction of the ROI's side, and the largest log2 change of
+            the side. At test time the ROI comes from a detector's box, whose error the jitter has
+            to cover: the shipped LM-O detector's boxes on the real images are off by more than
+            0.1 of the ROI side in 25% of the matches and by more than 2^0.25 in size in 37%.
         augment: photometric augmentation of the training crops.
         augment_recipe: which one (:func:`pymeshpose.data.augment.make_augment`): ``"strong"``
             (the GDR-Net / CosyPose sim-to-real recipe; default) or ``"basic"`` (the paper's HSV
@@ -112,6 +117,8 @@ class TrainConfig:
     mesh_levels: int = 3
     mesh_factor: int = 4
     roi_pad: float = ROI_PAD
+    roi_shift: float = 0.1
+    roi_scale: float = 0.25
     augment: bool = True
     augment_recipe: str = "strong"
     mask: str = "visib"
@@ -146,6 +153,8 @@ class TrainConfig:
                 "lambda_e",
                 "lambda_l",
                 "pose_warmup",
+                "roi_shift",
+                "roi_scale",
                 "add_threshold",
                 "proj_threshold",
                 "seed",
@@ -160,8 +169,9 @@ class TrainConfig:
                 f"mesh_levels: the coarsest of {self.mesh_levels} levels would have "
                 f"{self.mesh_vertices} / {self.mesh_factor}^{self.mesh_levels - 1} < 4 vertices"
             )
-        if not math.isfinite(self.roi_pad):
-            raise ValueError(f"roi_pad: expected a finite factor > 0, got {self.roi_pad!r}")
+        for name in ("roi_pad", "roi_shift", "roi_scale"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name}: expected a finite number, got {getattr(self, name)!r}")
         check_runtime(self)
         check_augment_recipe(self)
         if self.mask not in ("visib", "full"):

@@ -225,6 +225,8 @@ def build_task(config: TrainConfig) -> TrainTask:
         config.split,
         config.obj_id,
         train=True,
+        shift=config.roi_shift,
+        scale=config.roi_scale,
         augment=make_augment(config.augment_recipe) if config.augment else None,
         images=train_images,
         **common,

@@ -254,6 +254,8 @@ def test_cli_trains_a_detector_and_names_bad_flags(detection_data, tmp_path, cap
     args = ["--detector", "--bop-root", str(detection_data), "--dataset", "demo", "--out", str(tmp_path / "x")]
     assert cli.main([*args, "--mask", "full"]) == 2
     assert "--mask: pose-network options" in capsys.readouterr().err
+    assert cli.main([*args, "--roi-scale", "0.5"]) == 2
+    assert "--roi-scale: pose-network options" in capsys.readouterr().err
     for flags in (["--widths", "8", "8", "8", "8", "8"], ["--head-channels", "8"], ["--input-size", "64", "48"]):
         assert cli.main(["--bop-root", str(detection_data), "--out", str(tmp_path / "y"), *flags]) == 2
         assert f"{flags[0]}: detector options" in capsys.readouterr().err

@@ -1,3 +1,5 @@
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -174,6 +176,30 @@ def test_the_mask_target_is_the_visible_part_or_the_whole_silhouette(synth_root)
     assert grown >= 1
     with pytest.raises(ValueError, match="mask: expected 'visib' or 'full', got 'amodal'"):
         TrainConfig(mask="amodal")
+
+
+def test_the_training_roi_jitter_is_the_configured_one(synth_root):
+    from pymeshpose.train import TrainConfig
+    from pymeshpose.train.task import build_task
+
+    fixed = build_task(TrainConfig(bop_root=str(synth_root), **{**SMALL, "roi_shift": 0.0, "roi_scale": 0.0}))
+    wide = build_task(TrainConfig(bop_root=str(synth_root), **{**SMALL, "roi_shift": 0.15, "roi_scale": 0.5}))
+    assert (wide.train_set.shift, wide.train_set.scale) == (0.15, 0.5)
+    shifts, sizes = [], []
+    for epoch in range(6):
+        fixed.train_set.set_epoch(epoch)
+        wide.train_set.set_epoch(epoch)
+        for i in range(len(fixed.train_set)):
+            a, b = fixed.train_set[i]["roi"].double(), wide.train_set[i]["roi"].double()
+            side = float(a[2] - a[0])
+            shifts.append(float(((b[:2] + b[2:]) - (a[:2] + a[2:])).abs().max()) / 2 / side)
+            sizes.append(abs(math.log2(float(b[2] - b[0]) / side)))
+    # within the configured bounds, and beyond the default ones (0.1, 0.25) somewhere
+    assert max(shifts) <= 0.15 + 1e-9 and max(sizes) <= 0.5 + 1e-9
+    assert max(shifts) > 0.1 and max(sizes) > 0.25
+    # held-out crops are never jittered
+    for i in range(len(fixed.val_set)):
+        assert torch.equal(fixed.val_set[i]["roi"], wide.val_set[i]["roi"])
 
 
 def _one_batch(synth_root):

@@ -13,6 +13,7 @@ def test_defaults_are_the_recipe_that_trains_on_synthetic_images():
     assert (c.lambda_v, c.lambda_e, c.lambda_l) == (1.0, 1.0, 1.0)
     assert c.augment and c.augment_recipe == "strong"
     assert c.mask == "visib"
+    assert (c.roi_shift, c.roi_scale) == (0.1, 0.25)
 
 
 def test_a_saved_config_from_before_the_recipe_choice_reads_as_basic():
@@ -64,6 +65,9 @@ def test_int_accepted_for_float():
         ({"lr": float("nan")}, ValueError, "lr: expected a finite number"),
         ({"dataset": 3}, TypeError, "dataset: expected str, got int"),
         ({"lambda_p": -1.0}, ValueError, "lambda_p: expected a value >= 0"),
+        ({"roi_shift": -0.1}, ValueError, "roi_shift: expected a value >= 0, got -0.1"),
+        ({"roi_scale": float("inf")}, ValueError, "roi_scale: expected a finite number, got inf"),
+        ({"roi_pad": float("inf")}, ValueError, "roi_pad: expected a finite number, got inf"),
     ],
 )
 def test_bad_values_raise(changes, error, match):
