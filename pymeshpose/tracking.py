@@ -25,8 +25,8 @@ frames). Each object has at most one track (one instance per object, as in LM-O)
 3. The detector runs on the frame when an object is not tracked: on the first frame, after a
    loss (on the very frame the track is lost) and every ``redetect_every`` frames when that is set.
    The networks run on each wanted object's ``detection_candidates`` best-scoring detections, and
-   the one whose pose scores best (:attr:`pymeshpose.Pose.score`: the detection's score times the
-   reconstruction score) gives the object's pose for the frame: a detector's best box is often on
+   the one whose pose scores best (the detection's score times the reconstruction score, whatever
+   :attr:`pymeshpose.Pose.score` is) gives the object's pose for the frame: a detector's best box is often on
    something else, and a track started there follows it. That pose starts a track when it passes
    the same checks (without the size change), its score measured against the best score of the
    object's earlier tracks that held for a frame or more: a detector that fires on the background
@@ -239,7 +239,9 @@ class PoseTracker:
         tracked = [i for i in self.obj_ids if i in self._tracks]
         groups = [(obj_id, [0], self._tracks[obj_id].predicted()[None], [None]) for obj_id in tracked]
         if groups:
-            for (obj_id, _, _, _), (poses, _) in zip(groups, self.estimator._estimate_groups(image, self.K, groups)):
+            for (obj_id, _, _, _), (poses, _) in zip(
+                groups, self.estimator._estimate_groups(image, self.K, groups, framings=False)
+            ):
                 track = self._tracks.pop(obj_id)
                 kept = self._check(poses[0], height, width, track)
                 if kept is None:
@@ -311,7 +313,12 @@ class PoseTracker:
         if not groups:
             return {}
         results = self.estimator._estimate_groups(image, self.K, groups)
-        return {obj_id: max(poses, key=lambda p: p.score) for (obj_id, _, _, _), (poses, _) in zip(groups, results)}
+        # the criterion the tracking figures of docs/usage.md were measured with, whatever the
+        # estimator's Pose.score is
+        return {
+            obj_id: max(poses, key=lambda p: p.detection_score * p.reconstruction_score)
+            for (obj_id, _, _, _), (poses, _) in zip(groups, results)
+        }
 
     def _check(self, pose, height: int, width: int, track: _Track | None) -> tuple[np.ndarray, float] | None:
         """(the box of the pose's mask in the image, the next frame's ROI box; the mask's area in

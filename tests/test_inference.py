@@ -84,10 +84,13 @@ POSES = [
 ]
 
 
-def _oracle(obj, image, masks, boxes, residuals=(1.0, 5.0), pad=1.5):
-    """An OracleNet knowing the true outputs for the ROIs the estimator will crop from ``boxes``."""
+def _oracle(obj, image, masks, boxes, residuals=(1.0, 5.0), pad=1.5, poses=POSES):
+    """An OracleNet knowing the true outputs for the ROIs the estimator will crop from ``boxes``
+    (box k shows ``poses[k]``, whose mask is ``masks[k]``)."""
     targets = {}
-    for (R, t), m, box, r in zip(POSES, masks, boxes, residuals):
+    if len(residuals) != len(boxes):
+        residuals = [residuals[k % len(residuals)] for k in range(len(boxes))]
+    for (R, t), m, box, r in zip(poses, masks, boxes, residuals):
         roi = roi_from_box(box, pad)
         A = roi_matrix(roi, S)
         crop = crop_roi(image, roi, S)
@@ -119,14 +122,81 @@ def test_perfect_network_outputs_give_the_true_poses(obj):
         assert abs(np.linalg.det(pose.R) - 1) < 1e-9
         assert pose.mesh.shape == (obj.num_vertices, 3) and pose.mask.shape == (S, S)
         np.testing.assert_allclose(pose.mesh_camera(), obj.vertices @ R.T + t, atol=0.02 * np.linalg.norm(t))
-    # score = exp(-residual / (alpha * diameter)) * detection score
+    # reconstruction score = exp(-residual / (alpha * diameter)); the default score is the silhouette
+    # IoU, near 1 for the true masks (the rendered model against its own mask, cropped to the ROI)
     d = obj.diameter
-    assert poses[0].score == pytest.approx(math.exp(-1.0 / (SCORE_ALPHA * d)) * 0.9, rel=1e-6)
-    assert poses[1].score == pytest.approx(math.exp(-5.0 / (SCORE_ALPHA * d)), rel=1e-6)
+    assert poses[0].reconstruction_score == pytest.approx(math.exp(-1.0 / (SCORE_ALPHA * d)), rel=1e-6)
+    assert poses[1].reconstruction_score == pytest.approx(math.exp(-5.0 / (SCORE_ALPHA * d)), rel=1e-6)
+    for pose in poses:
+        assert pose.score == pose.silhouette_iou and pose.silhouette_iou > 0.95
+    # the paper's: the reconstruction score times the detection score
+    paper = PoseEstimator({1: net}, {1: obj}, score="reconstruction").predict(image, K, dets)
+    assert paper[0].score == pytest.approx(math.exp(-1.0 / (SCORE_ALPHA * d)) * 0.9, rel=1e-6)
+    assert paper[1].score == pytest.approx(math.exp(-5.0 / (SCORE_ALPHA * d)), rel=1e-6)
+    assert paper[0].silhouette_iou == poses[0].silhouette_iou
     assert set(est.last_timings) >= {"crop", "network", "lift", "total"}
     m = poses[0].image_mask(H, W)
     inter, union = (m & masks[0]).sum(), (m | masks[0]).sum()
     assert inter / union > 0.85
+
+
+def _framed(box, scales, shift):
+    """The framings PoseEstimator(roi_scales=scales, roi_shift=shift) tries of one box (its docstring)."""
+    c, half = 0.5 * (box[:2] + box[2:]), 0.5 * (box[2:] - box[:2])
+    side = 2 * half.max()
+    moves = [(0.0, 0.0)] + [(dx, dy) for dx in (-shift, shift) for dy in (-shift, shift)]
+    return [np.r_[c + np.array(m) * side - f * half, c + np.array(m) * side + f * half] for f in scales for m in moves]
+
+
+def test_each_detection_keeps_its_best_framing(obj):
+    image, masks, boxes = _scene(obj, POSES)
+    scales, shift = (0.9, 1.0, 1.2), 0.1
+    framed = [_framed(b, scales, shift) for b in boxes]
+    # a network right for every framing but one of each box's: its rotation there is off by 60 degrees,
+    # so its rendered silhouette leaves the predicted mask
+    net = _oracle(
+        obj, image, np.repeat(masks, 15, 0), np.concatenate(framed), poses=[p for p in POSES for _ in range(15)]
+    )
+    wrong = _rotation([0, 0, 1], math.pi / 3)
+    for box in boxes:
+        crop = crop_roi(image, roi_from_box(box, 1.5), S).tobytes()
+        mask, uv, R_a, r = net.targets[crop]
+        net.targets[crop] = (mask, uv, wrong @ R_a, r)
+    est = PoseEstimator({1: net}, {1: obj}, roi_scales=scales, roi_shift=shift)
+    dets = [{"obj_id": 1, "box": boxes[0], "score": 0.9}, {"obj_id": 1, "box": boxes[1]}]
+    poses = est.predict(image, K, dets)
+    assert net.calls == 1, "all framings of all boxes run as one batch"
+    assert len(poses) == 2
+    for pose, (R, t), box, rois in zip(poses, POSES, boxes, framed):
+        np.testing.assert_allclose(pose.R, R, atol=2e-3)
+        assert np.linalg.norm(pose.t - t) < 0.03 * np.linalg.norm(t)
+        np.testing.assert_allclose(pose.box, box)  # the detection's box, whichever framing won
+        assert not np.allclose(pose.roi, roi_from_box(box, 1.5))
+        assert any(np.allclose(pose.roi, roi_from_box(f, 1.5)) for f in rois)
+        assert pose.score == pose.silhouette_iou > 0.9
+    # one framing, the default: the wrong rotations are what comes out, with a low silhouette IoU
+    plain = PoseEstimator({1: net}, {1: obj}).predict(image, K, dets)
+    for pose, (R, _) in zip(plain, POSES):
+        assert np.degrees(np.arccos(np.clip((np.trace(pose.R.T @ R) - 1) / 2, -1, 1))) > 50
+        assert pose.silhouette_iou < poses[0].silhouette_iou - 0.1
+    # estimate() takes its boxes as they are
+    assert len(est.estimate(image, K, 1, boxes)) == 2 and net.calls == 3
+
+
+@pytest.mark.parametrize(
+    "options, match",
+    [
+        ({"roi_scales": ()}, "roi_scales: expected a non-empty sequence of finite factors > 0"),
+        ({"roi_scales": (1.0, -1.0)}, "roi_scales: expected a non-empty sequence"),
+        ({"roi_scales": 1.0}, "roi_scales: expected a sequence of factors > 0, got 1.0"),
+        ({"roi_shift": 1.5}, r"roi_shift: expected a fraction of the box side in \[0, 1\), got 1.5"),
+        ({"score": "iou"}, "score: expected one of silhouette, reconstruction, got 'iou'"),
+        ({"max_per_object": 0}, "max_per_object: expected None or an integer >= 1, got 0"),
+    ],
+)
+def test_bad_search_options_are_refused(obj, options, match):
+    with pytest.raises(ValueError, match=match):
+        PoseEstimator({1: OracleNet(torch.zeros(4, 3), {})}, {1: obj}, **options)
 
 
 def test_batched_equals_one_by_one(obj):

@@ -39,6 +39,20 @@ def test_lmo_detector_loads_offline_and_detects_on_a_real_image(shared_data):
     assert len(estimator.predict(image, K)) == len(own.boxes)
 
 
+def test_max_per_object_keeps_each_objects_best_detections(shared_data):
+    image = load_image(shared_data / "lmo" / "test" / "000002" / "rgb" / "000003.png")
+    every = pymeshpose.PoseEstimator.load([], detector="lmo", detector_threshold=0.02, max_detections=100).detect(image)
+    capped = pymeshpose.PoseEstimator.load(
+        [], detector="lmo", detector_threshold=0.02, max_detections=100, max_per_object=2
+    ).detect(image)
+    ids = every.obj_ids.tolist()
+    assert max(ids.count(i) for i in set(ids)) > 2, "the test needs an object detected more than twice"
+    expected = [k for k, i in enumerate(ids) if ids[:k].count(i) < 2]
+    assert capped.obj_ids.tolist() == [ids[k] for k in expected]
+    torch.testing.assert_close(capped.boxes, every.boxes[expected])
+    torch.testing.assert_close(capped.scores, every.scores[expected])
+
+
 @pytest.mark.slow
 def test_lmo_detector_keeps_its_recall_on_the_real_images(shared_data):
     detector = pymeshpose.PoseEstimator.load("lmo").detector
@@ -60,24 +74,40 @@ def test_a_shipped_sets_name_is_a_detector(tmp_path):
 #: The shipped LM-O pose networks on the 50 real images (their model cards): {obj_id: {boxes:
 #: (ADD(-S)-correct, 2D-projection-correct instances, mean rotation error in degrees)}}.
 LMO_POSE_FIGURES = {
-    1: {"gt": (1, 16, 28.6), "detector": (1, 10, 60.7)},
-    6: {"gt": (5, 12, 30.7), "detector": (0, 2, 70.5)},
+    1: {"gt": (1, 16, 28.6), "detector": (1, 10, 57.7), "search": (2, 15, 60.1)},
+    6: {"gt": (5, 12, 30.7), "detector": (0, 3, 67.1), "search": (2, 12, 57.4)},
 }
+
+#: The wider search of the model cards: detections down to 0.1, 5 per object, 15 ROI framings each.
+WIDE_SEARCH = {"detector_threshold": 0.1, "max_per_object": 5, "roi_shift": 0.08, "roi_scales": (0.9, 1.0, 1.15)}
 
 
 def _evaluate_shipped(shared_data, tmp_path, obj_id, boxes):
     from pymeshpose.cli.eval import evaluate_checkpoints
+    from pymeshpose.models.release import resolve_checkpoints
 
-    estimator = pymeshpose.PoseEstimator.load("lmo", models_dir=shared_data / "lmo" / "models")
+    # the object's network alone (and the set's detector): the other networks would run for nothing
+    (path,) = [p for p in resolve_checkpoints("lmo")[0] if p.name == f"obj_{obj_id:06d}.pt"]
+    options = WIDE_SEARCH if boxes == "search" else {}
+    estimator = pymeshpose.PoseEstimator.load(
+        [path], models_dir=shared_data / "lmo" / "models", detector="lmo", **options
+    )
     result = evaluate_checkpoints(
-        estimator, shared_data, "lmo", tmp_path / boxes, obj_ids=[obj_id], boxes=boxes, pictures=0, progress=False
+        estimator,
+        shared_data,
+        "lmo",
+        tmp_path / boxes,
+        obj_ids=[obj_id],
+        boxes="gt" if boxes == "gt" else "detector",
+        pictures=0,
+        progress=False,
     )
     return result["evaluation"].per_object[obj_id]
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("obj_id", sorted(LMO_POSE_FIGURES))
-@pytest.mark.parametrize("boxes", ["gt", "detector"])
+@pytest.mark.parametrize("boxes", ["gt", "detector", "search"])
 def test_lmo_pose_networks_keep_their_accuracy_on_the_real_images(shared_data, tmp_path, obj_id, boxes):
     add, proj, rot = LMO_POSE_FIGURES[obj_id][boxes]
     m = _evaluate_shipped(shared_data, tmp_path, obj_id, boxes)

@@ -89,7 +89,7 @@ class ScriptedEstimator:
             found.append({"obj_id": 1, "box": np.array(self.background["box"], float), "score": 0.9})
         return found
 
-    def _estimate_groups(self, image, K_, groups):
+    def _estimate_groups(self, image, K_, groups, framings=True):
         k = self._frame(image)
         out = []
         for obj_id, _, boxes, scores in groups:

@@ -2,6 +2,8 @@
 
     pymeshpose eval --checkpoint runs/lmo-1/best.pt --bop-root data --dataset lmo --out eval/lmo-1
     pymeshpose eval ... --gt-mask --gt-centroid          # the paper's Table 4 ablation
+    pymeshpose eval ... --boxes detector --detector-threshold 0.1 --max-per-object 5 \
+        --roi-shift 0.08 --roi-scales 0.9 1 1.15          # a wider search of each image
     pymeshpose eval --checkpoint lmo --bop-root data --dataset lmo --out eval/shipped   # the shipped models
     pymeshpose eval --detector runs/det/detector.pt --bop-root data --dataset lmo --out eval/det  # detector only
 
@@ -21,6 +23,8 @@ import argparse
 import json
 import sys
 from pathlib import Path
+
+from pymeshpose.cli._search import add_search_arguments, flag_message, search_options
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -77,6 +81,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--max-images", type=int, metavar="N", help="evaluate only the first N images")
     p.add_argument("--threads", type=int, metavar="N", help="torch and native-core threads")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
+    add_search_arguments(p)
     return p
 
 
@@ -178,6 +183,13 @@ def evaluate_checkpoints(
     box_text = {"gt": "ground-truth visible boxes", "detector": "the checkpoint's detector"}.get(
         str(boxes), f"detections {boxes}"
     )
+    if boxes == "detector":
+        per_object = "" if estimator.max_per_object is None else f", at most {estimator.max_per_object} per object"
+        box_text += f" (score >= {estimator.detector_threshold:g}{per_object})"
+    if boxes != "gt":
+        framings = len(estimator.roi_scales) * (5 if estimator.roi_shift > 0 else 1)
+        box_text += f", {framings} ROI framing{'s' if framings > 1 else ''} per detection"
+    box_text += f", pose score: {estimator.score}"
     text = (f"{notes}\n\n" if notes else "") + (
         f"Dataset `{dataset}`, split `{split}`, {timing['images']} images, ROIs from {box_text}"
         + (f", priors: {', '.join(priors)}" if priors else "")
@@ -282,7 +294,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"results in {args.out}")
             return 0
         estimator = pymeshpose.PoseEstimator.load(
-            args.checkpoint, models_dir=args.models_dir or root / "models", detector=args.detector
+            args.checkpoint,
+            models_dir=args.models_dir or root / "models",
+            detector=args.detector,
+            **search_options(args),
         )
         if not estimator.obj_ids:
             return _fail(f"--checkpoint: no pose network to evaluate in {' '.join(args.checkpoint)} (a detector only)")
@@ -304,7 +319,7 @@ def main(argv: list[str] | None = None) -> int:
             progress=args.progress,
         )
     except (CheckpointError, FileNotFoundError, ValueError, TypeError) as e:
-        return _fail(str(e))
+        return _fail(flag_message(str(e)))
     print(metrics_table(result["evaluation"]), end="")
     if result["bop19"] is not None:
         print((Path(args.out) / "scores_bop19.md").read_text(), end="")

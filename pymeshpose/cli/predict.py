@@ -6,7 +6,8 @@
     pymeshpose predict --checkpoint lmo --image im.png --camera camera.json   # the shipped LM-O models
 
 Output (stdout): a JSON list, one entry per pose: obj_id, R (9 numbers, row-major), t (mm), score,
-box, centroid (pixels), residual_mm, reconstruction_score, detection_score; plus ``time_s`` per image.
+box, centroid (pixels), residual_mm, reconstruction_score, detection_score, silhouette_iou; plus
+``time_s`` per image.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ import argparse
 import json
 import sys
 from pathlib import Path
+
+from pymeshpose.cli._search import add_search_arguments, flag_message, search_options
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -65,6 +68,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out-image", metavar="PNG", help="also write the image with the estimated contours (blue)")
     p.add_argument("--threads", type=int, metavar="N", help="torch and native-core threads")
+    add_search_arguments(p)
     return p
 
 
@@ -129,7 +133,9 @@ def main(argv: list[str] | None = None) -> int:
             if not isinstance(extra, list):
                 return _fail(f"--detections: {path}: expected a JSON list of detections")
             detections = (detections or []) + extra
-        estimator = pymeshpose.PoseEstimator.load(args.checkpoint, models_dir=args.models_dir, detector=args.detector)
+        estimator = pymeshpose.PoseEstimator.load(
+            args.checkpoint, models_dir=args.models_dir, detector=args.detector, **search_options(args)
+        )
         if not estimator.obj_ids:
             return _fail(f"--checkpoint: no pose network in {' '.join(args.checkpoint)} (a detector only)")
         if detections is None and estimator.detector is None:
@@ -139,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
             )
         poses = estimator.predict(image, K, detections)
     except (CheckpointError, FileNotFoundError, ValueError, TypeError) as e:
-        return _fail(str(e))
+        return _fail(flag_message(str(e)))
     timing = estimator.last_timings.get("total", float("nan"))
     out = [dict(p.to_dict(), time_s=timing) for p in poses]
     # one pose per line: readable, and still one JSON list

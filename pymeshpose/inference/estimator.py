@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
@@ -22,11 +23,41 @@ from pymeshpose.inference.loading import level0_faces, load_networks
 from pymeshpose.inference.pose import SCORE_ALPHA, Pose
 from pymeshpose.models.detections import parse_detections
 from pymeshpose.models.localizer import decode_centroid, gaussian_heatmap
+from pymeshpose.render import RenderObject, render
 
 __all__ = ["PoseEstimator"]
 
 #: The timed stages of :meth:`PoseEstimator.estimate` (``last_timings``), in order.
 _STAGES = ("crop", "network", "centroid", "lift", "output")
+
+#: What :attr:`Pose.score` can be (:class:`PoseEstimator`'s ``score``).
+SCORES = ("silhouette", "reconstruction")
+
+
+def _check_scales(scales) -> tuple[float, ...]:
+    try:
+        out = tuple(float(f) for f in scales)
+    except (TypeError, ValueError):
+        raise ValueError(f"roi_scales: expected a sequence of factors > 0, got {scales!r}") from None
+    if not out or any(isinstance(f, bool) or not (f > 0 and math.isfinite(f)) for f in scales):
+        raise ValueError(f"roi_scales: expected a non-empty sequence of finite factors > 0, got {scales!r}")
+    return out
+
+
+def _framings(boxes: np.ndarray, scales: Sequence[float], shift: float) -> tuple[np.ndarray, np.ndarray]:
+    """The ROI framings of each box (:class:`PoseEstimator`'s ``roi_scales``, ``roi_shift``):
+    (N * H, 4) boxes and the (N * H,) index of the box each one frames."""
+    offsets = [(0.0, 0.0)] + ([(dx, dy) for dx in (-shift, shift) for dy in (-shift, shift)] if shift > 0 else [])
+    centre = 0.5 * (boxes[:, :2] + boxes[:, 2:])
+    half = 0.5 * (boxes[:, 2:] - boxes[:, :2])
+    side = 2.0 * half.max(axis=1, keepdims=True)
+    out = [
+        np.concatenate([centre + np.array(o) * side - f * half, centre + np.array(o) * side + f * half], axis=1)
+        for f in scales
+        for o in offsets
+    ]
+    framed = np.stack(out, axis=1).reshape(-1, 4)
+    return framed, np.repeat(np.arange(len(boxes)), len(out))
 
 
 class _ObjectNet:
@@ -47,10 +78,22 @@ class _ObjectNet:
         except Exception:  # noqa: BLE001 - a degenerate (flat) model has no 3D hull; its vertices do the same job
             points = np.asarray(model.vertices, dtype=np.float64)
         self.hull = torch.from_numpy(np.ascontiguousarray(points))
+        self._silhouette_mesh = None
 
     @property
     def roi_size(self) -> int:
         return int(self.network.roi_size)
+
+    def silhouette_mesh(self) -> tuple[np.ndarray, np.ndarray]:
+        """(vertices, faces) rendered for the silhouette score: the network's output mesh (about
+        1000 vertices, ~0.2 ms a 128 px ROI) where its faces are known, else the object's model."""
+        if self._silhouette_mesh is None:
+            if self.faces is not None:
+                v = self.network.canonical.detach().cpu().double().numpy()
+                self._silhouette_mesh = (np.ascontiguousarray(v), self.faces)
+            else:
+                self._silhouette_mesh = (np.asarray(self.model.vertices, np.float64), np.asarray(self.model.faces))
+        return self._silhouette_mesh
 
 
 class PoseEstimator:
@@ -71,6 +114,19 @@ class PoseEstimator:
         reference_distance: mm, where the model is first placed to measure its projected box.
         mask_threshold: mask probability above which a pixel is the object (for the mask's box).
         detector_threshold, max_detections: the detector's score threshold and per-image cap.
+        max_per_object: optional cap on the detections of each object in an image (the best-scoring
+            ones), for a low ``detector_threshold``; None: only ``max_detections``.
+        score: what :attr:`Pose.score` is (module docstring): ``"silhouette"`` (default), the
+            pose's ``silhouette_iou``, the agreement of the predicted mask with the object rendered
+            in the estimated pose; or ``"reconstruction"``, the paper's self-validation, the
+            reconstruction score times the detection score. On the 50 real LM-O images the first
+            picks far better among an object's detections and framings (docs/benchmarks.md).
+        roi_scales, roi_shift: the ROI framings :meth:`predict` tries per detection (the pose
+            network is sensitive to how a detector's box frames the object): the box scaled by each
+            of ``roi_scales`` about its centre and, where ``roi_shift > 0``, also moved by
+            ``+-roi_shift`` times its longer side along both diagonals (so ``len(roi_scales) * 5``
+            framings); the pose that scores best is the detection's. The default, one framing, is
+            the box as it is.
         mesh_faces: optional {obj_id: (F, 3) int64} faces of each network's output mesh (level 0 of
             its mesh hierarchy), for pictures of the reconstruction.
         object_workers: how many objects' networks :meth:`predict` runs at once when an image holds
@@ -95,8 +151,12 @@ class PoseEstimator:
         mask_threshold: float = 0.5,
         detector_threshold: float = 0.3,
         max_detections: int = 20,
+        max_per_object: int | None = None,
         mesh_faces: Mapping[int, Any] | None = None,
         object_workers: int | None = None,
+        score: str = "silhouette",
+        roi_scales: Sequence[float] = (1.0,),
+        roi_shift: float = 0.0,
     ):
         missing = sorted(set(networks) - set(objects))
         if missing:
@@ -112,6 +172,21 @@ class PoseEstimator:
             isinstance(object_workers, int) and not isinstance(object_workers, bool) and object_workers >= 1
         ):
             raise ValueError(f"object_workers: expected None or an integer >= 1, got {object_workers!r}")
+        if isinstance(detector_threshold, bool) or not (
+            isinstance(detector_threshold, (int, float)) and 0 <= detector_threshold <= 1
+        ):
+            raise ValueError(f"detector_threshold: expected a score in [0, 1], got {detector_threshold!r}")
+        if isinstance(max_detections, bool) or not isinstance(max_detections, int) or max_detections < 1:
+            raise ValueError(f"max_detections: expected an integer >= 1, got {max_detections!r}")
+        if max_per_object is not None and (
+            isinstance(max_per_object, bool) or not isinstance(max_per_object, int) or max_per_object < 1
+        ):
+            raise ValueError(f"max_per_object: expected None or an integer >= 1, got {max_per_object!r}")
+        if score not in SCORES:
+            raise ValueError(f"score: expected one of {', '.join(SCORES)}, got {score!r}")
+        scales = _check_scales(roi_scales)
+        if isinstance(roi_shift, bool) or not isinstance(roi_shift, (int, float)) or not 0 <= roi_shift < 1:
+            raise ValueError(f"roi_shift: expected a fraction of the box side in [0, 1), got {roi_shift!r}")
         faces = mesh_faces or {}
         self._nets = {int(k): _ObjectNet(net.eval(), objects[k], faces.get(k), pads[k]) for k, net in networks.items()}
         self.detector = None if detector is None else detector.eval()
@@ -121,7 +196,11 @@ class PoseEstimator:
         self.mask_threshold = float(mask_threshold)
         self.detector_threshold = float(detector_threshold)
         self.max_detections = int(max_detections)
+        self.max_per_object = max_per_object
         self.object_workers = object_workers
+        self.score = score
+        self.roi_scales = scales
+        self.roi_shift = float(roi_shift)
         self._pools: dict[int, ThreadPoolExecutor] = {}
         self._pool_lock = threading.Lock()
         #: seconds spent in each stage by the last call: detect (the detector), crop (ROIs to a
@@ -317,19 +396,32 @@ class PoseEstimator:
         self.last_timings = timings
         return [p for p in poses if p is not None]
 
-    def _estimate_groups(self, image, K, groups) -> list:
+    @staticmethod
+    def _silhouette_iou(net: _ObjectNet, R, t, K_roi, mask: np.ndarray) -> float:
+        """IoU of ``mask`` (S, S) bool with the object's silhouette rendered in (R, t) through K_roi."""
+        vertices, faces = net.silhouette_mesh()
+        S = mask.shape[0]
+        if not (np.isfinite(R).all() and np.isfinite(t).all()):
+            return 0.0
+        ids = render(RenderObject(vertices, faces, R, t), K_roi, S, S, outputs=("ids",)).ids >= 0
+        union = int(np.count_nonzero(ids | mask))
+        return float(np.count_nonzero(ids & mask)) / union if union else 0.0
+
+    def _estimate_groups(self, image, K, groups, framings: bool = True) -> list:
         """``_estimate`` of each (obj_id, idx, boxes, scores) group: in the calling thread, or with
-        several objects, ``object_workers`` at a time in the estimator's thread pool."""
+        several objects, ``object_workers`` at a time in the estimator's thread pool. ``framings``:
+        try the ROI framings of each box (detections; not the boxes of a track)."""
         threads = torch.get_num_threads()
         workers = min(len(groups), threads if self.object_workers is None else self.object_workers)
         if workers <= 1:
             return [
-                self._estimate(image, K, obj_id, boxes, detection_scores=scores) for obj_id, _, boxes, scores in groups
+                self._estimate(image, K, obj_id, boxes, detection_scores=scores, framings=framings)
+                for obj_id, _, boxes, scores in groups
             ]
         per_worker = max(1, threads // workers)
         pool = self._thread_pool(workers)
         futures = [
-            pool.submit(self._estimate_on_threads, per_worker, image, K, obj_id, boxes, scores)
+            pool.submit(self._estimate_on_threads, per_worker, image, K, obj_id, boxes, scores, framings)
             for obj_id, _, boxes, scores in groups
         ]
         results = [f.result() for f in futures]
@@ -346,7 +438,7 @@ class PoseEstimator:
                 self._pools[workers] = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="pymeshpose-objects")
             return self._pools[workers]
 
-    def _estimate_on_threads(self, threads: int, image, K, obj_id, boxes, scores):
+    def _estimate_on_threads(self, threads: int, image, K, obj_id, boxes, scores, framings: bool):
         # intra-op thread counts are per thread (OpenMP's): set once per worker thread and setting
         changed = False
         if torch.get_num_threads() != threads:
@@ -354,7 +446,7 @@ class PoseEstimator:
             changed = True
         if _core.get_num_threads() != threads:
             _core.set_num_threads(threads)
-        return changed, self._estimate(image, K, obj_id, boxes, detection_scores=scores)
+        return changed, self._estimate(image, K, obj_id, boxes, detection_scores=scores, framings=framings)
 
     def track(self, frames, K, *, initial_poses: Mapping[int, tuple] | None = None, **settings):
         """Tracks the objects through a sequence of frames of one camera (:mod:`pymeshpose.tracking`).
@@ -404,12 +496,19 @@ class PoseEstimator:
         # only the objects this estimator has a network for (a detector may know more)
         known = self.detector.object_ids.tolist()
         wanted = [i for i in known if i in self._nets]
-        return self.detector.detect(
+        found = self.detector.detect(
             x,
             k=self.max_detections,
             score_threshold=self.detector_threshold,
             obj_ids=wanted if 0 < len(wanted) < len(known) else None,
         )[0]
+        if self.max_per_object is not None and len(found.obj_ids):
+            # the detections come sorted by score: keep each object's first max_per_object
+            ids = found.obj_ids.tolist()
+            rank = [ids[:k].count(i) for k, i in enumerate(ids)]
+            keep = torch.tensor([r < self.max_per_object for r in rank])
+            found = type(found)(found.boxes[keep], found.scores[keep], found.obj_ids[keep])
+        return found
 
     @torch.inference_mode()
     def estimate(
@@ -459,26 +558,38 @@ class PoseEstimator:
 
     @torch.inference_mode()  # thread-local: the pool's threads enter it here
     def _estimate(
-        self, image, K, obj_id, boxes=None, *, rois=None, detection_scores=None, gt_masks=None, gt_centroids=None
+        self,
+        image,
+        K,
+        obj_id,
+        boxes=None,
+        *,
+        rois=None,
+        detection_scores=None,
+        gt_masks=None,
+        gt_centroids=None,
+        framings: bool = False,
     ) -> tuple[list[Pose], dict[str, float]]:
+        # framings: try the estimator's ROI framings of each box and keep the best-scoring pose
         t_start = time.perf_counter()
         image = check_rgb_image(image)
         K = check_pinhole(K)
         net = self._net(obj_id)
         if (boxes is None) == (rois is None):
             raise ValueError("boxes, rois: expected exactly one of them")
-        if rois is None:
-            b = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
-            rois = np.stack([roi_from_box(x, net.pad) for x in b]) if len(b) else np.zeros((0, 4))
-        else:
-            rois = np.asarray(rois, dtype=np.float64).reshape(-1, 4)
-            b = rois
-        n = len(rois)
+        b = np.asarray(boxes if rois is None else rois, dtype=np.float64).reshape(-1, 4)
+        n = len(b)
         if n == 0:
             return [], dict.fromkeys(_STAGES + ("total",), 0.0)
         scores = [None] * n if detection_scores is None else list(detection_scores)
         if len(scores) != n:
             raise ValueError(f"detection_scores: expected {n} entries (one per box), got {len(scores)}")
+        boxes_given, owner = b, None
+        if framings and rois is None and (self.roi_scales != (1.0,) or self.roi_shift > 0):
+            b, owner = _framings(b, self.roi_scales, self.roi_shift)
+            scores = [scores[i] for i in owner]
+            n = len(b)
+        rois = np.stack([roi_from_box(x, net.pad) for x in b]) if rois is None else b
         S = net.roi_size
         A = np.stack([roi_matrix(r, S) for r in rois])
         crops = np.stack([crop_roi(image, r, S) for r in rois])
@@ -538,10 +649,15 @@ class PoseEstimator:
         heatmaps = heatmap[:, 0].float().cpu().numpy()
         meshes = out["mesh"].float().cpu().numpy()
         poses = []
+        tiny = np.finfo(np.float64).tiny
         for k in range(n):
             det = 1.0 if scores[k] is None else float(scores[k])
-            # exp underflows to 0 for absurd residuals; the score stays in (0, 1]
-            score = max(float(rec[k]) * det, np.finfo(np.float64).tiny) if det > 0 else np.finfo(np.float64).tiny
+            iou = self._silhouette_iou(net, R[k], t[k], A[k] @ K, masks[k] > self.mask_threshold)
+            if self.score == "silhouette":
+                score = max(iou, tiny)
+            else:
+                # exp underflows to 0 for absurd residuals; the score stays in (0, 1]
+                score = max(float(rec[k]) * det, tiny) if det > 0 else tiny
             poses.append(
                 Pose(
                     obj_id=int(obj_id),
@@ -559,8 +675,16 @@ class PoseEstimator:
                     reconstruction_score=float(rec[k]),
                     detection_score=det,
                     roi_image=crops[k],
+                    silhouette_iou=iou,
                 )
             )
+        if owner is not None:
+            # each box's best framing, as the box itself
+            best = {}
+            for k, i in enumerate(owner):
+                if i not in best or poses[k].score > poses[best[i]].score:
+                    best[i] = k
+            poses = [dataclasses.replace(poses[best[i]], box=boxes_given[i].copy()) for i in range(len(boxes_given))]
         timings = {
             "crop": t_crop - t_start,
             "network": t_net - t_crop,

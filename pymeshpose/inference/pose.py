@@ -25,7 +25,9 @@ class Pose:
         obj_id: the object.
         R: (3, 3) float64 rotation, model -> camera. t: (3,) float64, mm, camera frame;
             x_cam = R @ x_model + t.
-        score: in (0, 1], the self-validation score (module docstring), times the detection score.
+        score: in (0, 1], the pose's confidence (:class:`pymeshpose.PoseEstimator`'s ``score``,
+            module docstring): by default ``silhouette_iou``; the paper's is the reconstruction
+            score times the detection score.
         box: (4,) float64 (x0, y0, x1, y1), the detection box, image pixels.
         roi: (4,) float64 (x0, y0, x1, y1), the square ROI cropped around it, image pixels.
         centroid: (2,) float64 (u, v), the projected object centre, image pixels (sub-pixel).
@@ -38,6 +40,9 @@ class Pose:
         reconstruction_score: exp(-residual / (alpha * diameter)) in (0, 1].
         detection_score: the detection's score (1.0 when it had none).
         roi_image: (S, S, 3) uint8 RGB, the crop the network saw.
+        silhouette_iou: in [0, 1], the intersection over union, in the ROI, of the predicted mask
+            (``mask > mask_threshold``) and the silhouette of the object's mesh rendered in the
+            pose (R, t); None where it was not computed.
     """
 
     obj_id: int
@@ -55,6 +60,7 @@ class Pose:
     reconstruction_score: float
     detection_score: float
     roi_image: np.ndarray = field(repr=False)
+    silhouette_iou: float | None = None
 
     def mesh_camera(self) -> np.ndarray:
         """(V, 3) float64, mm: the reconstructed mesh in the camera frame, ``x = R_c x_allo + t``."""
@@ -77,7 +83,8 @@ class Pose:
         return warped > threshold
 
     def to_dict(self) -> dict:
-        """JSON-ready summary: obj_id, R (9, row-major), t (mm), score, box, centroid, residual."""
+        """JSON-ready summary: obj_id, R (9, row-major), t (mm), score, box, centroid, residual and
+        the scores it was made of."""
         return {
             "obj_id": int(self.obj_id),
             "R": [float(x) for x in self.R.reshape(-1)],
@@ -88,6 +95,7 @@ class Pose:
             "residual_mm": float(self.residual),
             "reconstruction_score": float(self.reconstruction_score),
             "detection_score": float(self.detection_score),
+            "silhouette_iou": None if self.silhouette_iou is None else float(self.silhouette_iou),
         }
 
 

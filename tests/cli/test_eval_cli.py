@@ -91,6 +91,9 @@ def test_eval_with_ground_truth_priors(tiny_dataset, tiny_checkpoint, tmp_path):
         ({"--checkpoint": "missing.pt"}, "missing.pt: no such checkpoint file"),
         ({"--targets": "missing.json"}, "--targets: missing.json: no such file"),
         ({"--boxes": "detector"}, "hold no detector"),
+        ({"--detector-threshold": "1.5"}, r"--detector-threshold: expected a score in \[0, 1\], got 1.5"),
+        ({"--max-per-object": "0"}, "--max-per-object: expected None or an integer >= 1, got 0"),
+        ({"--roi-scales": "0"}, "--roi-scales: expected a non-empty sequence of finite factors > 0"),
     ],
 )
 def test_bad_input_exits_2(tiny_dataset, tiny_checkpoint, tmp_path, capfd, change, match):

@@ -116,3 +116,35 @@ def test_predict_prints_poses(tiny_dataset, tiny_checkpoint, tmp_path, capfd):
         == 2
     )
     assert "no detections" in capfd.readouterr().err
+
+
+def test_search_flags_reach_the_estimator(tiny_dataset, tiny_checkpoint, capfd):
+    from pymeshpose.data.bop import BopDataset
+
+    inst = BopDataset(tiny_dataset, "demo", "test_synth")[0]
+    x, y, w, h = inst.bbox_visib
+    base = [
+        "--checkpoint",
+        str(tiny_checkpoint),
+        "--image",
+        str(inst.rgb_path),
+        "--camera",
+        str(tiny_dataset / "demo" / "camera.json"),
+        "--box",
+        "1",
+        str(x - 0.5),
+        str(y - 0.5),
+        str(x + w + 0.5),
+        str(y + h + 0.5),
+    ]
+    assert predict.main([*base, "--score", "reconstruction"]) == 0
+    paper = json.loads(capfd.readouterr().out)[0]
+    assert paper["score"] == pytest.approx(paper["reconstruction_score"] * paper["detection_score"])
+    assert predict.main([*base, "--roi-scales", "0.9", "1", "1.2", "--roi-shift", "0.1"]) == 0
+    framed = json.loads(capfd.readouterr().out)
+    assert len(framed) == 1 and framed[0]["score"] == framed[0]["silhouette_iou"]
+    assert framed[0]["score"] >= paper["silhouette_iou"]  # the plain box is one of the framings
+    assert predict.main([*base, "--roi-shift", "1.5"]) == 2
+    err = capfd.readouterr().err
+    assert "--roi-shift: expected a fraction of the box side in [0, 1), got 1.5" in err
+    assert "Traceback" not in err

@@ -291,7 +291,9 @@ class TestPoseRelease:
             # the network and R do not depend on the model; t is lifted with the level-0 mesh's hull
             for name in ("R", "R_allo", "mesh", "mask", "heatmap", "centroid"):
                 np.testing.assert_array_equal(getattr(b, name), getattr(a, name), err_msg=name)
-            assert a.residual == b.residual and a.score == b.score
+            assert a.residual == b.residual and a.reconstruction_score == b.reconstruction_score
+            # the silhouette score renders the pose, whose distance moves by that little
+            assert b.score == pytest.approx(a.score, abs=0.02)
             np.testing.assert_allclose(b.t / np.linalg.norm(b.t), a.t / np.linalg.norm(a.t), atol=1e-12)
             assert np.linalg.norm(b.t - a.t) < 0.02 * np.linalg.norm(a.t)
 
