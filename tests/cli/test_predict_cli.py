@@ -71,30 +71,23 @@ def test_missing_required_argument_exits_2(capfd):
     assert "required" in capfd.readouterr().err
 
 
-def test_predict_prints_poses(tiny_dataset, tiny_checkpoint, tmp_path, capfd):
+def _boxed(tiny_dataset, tiny_checkpoint):
+    """predict's arguments for the first test image of the tiny dataset, with its visible box."""
     from pymeshpose.data.bop import BopDataset
 
     inst = BopDataset(tiny_dataset, "demo", "test_synth")[0]
     x, y, w, h = inst.bbox_visib
+    box = [str(v) for v in (x - 0.5, y - 0.5, x + w + 0.5, y + h + 0.5)]
+    camera = str(tiny_dataset / "demo" / "camera.json")
+    return ["--checkpoint", str(tiny_checkpoint), "--image", str(inst.rgb_path), "--camera", camera, "--box", "1", *box]
+
+
+def test_predict_prints_poses(tiny_dataset, tiny_checkpoint, tmp_path, capfd):
+    from pymeshpose.data.bop import BopDataset
+
+    inst = BopDataset(tiny_dataset, "demo", "test_synth")[0]
     out_image = tmp_path / "drawn.png"
-    rc = predict.main(
-        [
-            "--checkpoint",
-            str(tiny_checkpoint),
-            "--image",
-            str(inst.rgb_path),
-            "--camera",
-            str(tiny_dataset / "demo" / "camera.json"),
-            "--box",
-            "1",
-            str(x - 0.5),
-            str(y - 0.5),
-            str(x + w + 0.5),
-            str(y + h + 0.5),
-            "--out-image",
-            str(out_image),
-        ]
-    )
+    rc = predict.main([*_boxed(tiny_dataset, tiny_checkpoint), "--out-image", str(out_image)])
     captured = capfd.readouterr()
     assert rc == 0, captured.err
     poses = json.loads(captured.out)
@@ -119,24 +112,7 @@ def test_predict_prints_poses(tiny_dataset, tiny_checkpoint, tmp_path, capfd):
 
 
 def test_search_flags_reach_the_estimator(tiny_dataset, tiny_checkpoint, capfd):
-    from pymeshpose.data.bop import BopDataset
-
-    inst = BopDataset(tiny_dataset, "demo", "test_synth")[0]
-    x, y, w, h = inst.bbox_visib
-    base = [
-        "--checkpoint",
-        str(tiny_checkpoint),
-        "--image",
-        str(inst.rgb_path),
-        "--camera",
-        str(tiny_dataset / "demo" / "camera.json"),
-        "--box",
-        "1",
-        str(x - 0.5),
-        str(y - 0.5),
-        str(x + w + 0.5),
-        str(y + h + 0.5),
-    ]
+    base = _boxed(tiny_dataset, tiny_checkpoint)
     assert predict.main([*base, "--score", "reconstruction"]) == 0
     paper = json.loads(capfd.readouterr().out)[0]
     assert paper["score"] == pytest.approx(paper["reconstruction_score"] * paper["detection_score"])
