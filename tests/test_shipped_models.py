@@ -76,6 +76,7 @@ def test_a_shipped_sets_name_is_a_detector(tmp_path):
 LMO_POSE_FIGURES = {
     1: {"gt": (1, 16, 28.6), "detector": (1, 10, 57.7), "search": (2, 15, 60.1)},
     6: {"gt": (5, 12, 30.7), "detector": (0, 3, 67.1), "search": (2, 12, 57.4)},
+    11: {"gt": (6, 3, 43.4), "detector": (2, 0, 51.1), "search": (2, 0, 53.6)},
 }
 
 #: The wider search of the model cards: detections down to 0.1, 5 per object, 15 ROI framings each.
