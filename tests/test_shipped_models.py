@@ -17,12 +17,16 @@ from pymeshpose.train.detector import evaluate_detector
 
 #: Correct detections per object of the shipped LM-O detector (IoU >= 0.5, score >= 0.3, BOP19
 #: targets of the 50 images), as its model card gives them.
-LMO_DETECTOR_CORRECT = {1: 22, 5: 0, 6: 7, 8: 7, 9: 43, 10: 3, 11: 3, 12: 41}
-LMO_DETECTOR_DETECTIONS = 495
+#: The shipped detectors on the 50 real images (their model cards): {set: (correct detections per
+#: object, detections at score 0.3)}.
+LMO_DETECTORS = {
+    "lmo": ({1: 22, 5: 0, 6: 7, 8: 7, 9: 43, 10: 3, 11: 3, 12: 41}, 495),
+    "lmo-large": ({1: 26, 5: 2, 6: 6, 8: 22, 9: 40, 10: 1, 11: 6, 12: 44}, 638),
+}
 
 
 def test_lmo_is_shipped():
-    assert "lmo" in shipped_sets()
+    assert {"lmo", "lmo-large"} <= set(shipped_sets())
 
 
 def test_lmo_detector_loads_offline_and_detects_on_a_real_image(shared_data):
@@ -54,14 +58,16 @@ def test_max_per_object_keeps_each_objects_best_detections(shared_data):
 
 
 @pytest.mark.slow
-def test_lmo_detector_keeps_its_recall_on_the_real_images(shared_data):
-    detector = pymeshpose.PoseEstimator.load("lmo").detector
+@pytest.mark.parametrize("name", sorted(LMO_DETECTORS))
+def test_lmo_detectors_keep_their_recall_on_the_real_images(shared_data, name):
+    correct, detections = LMO_DETECTORS[name]
+    detector = pymeshpose.PoseEstimator.load([], detector=name).detector
     result = evaluate_detector(detector, shared_data, "lmo", "test", targets="bop19")
     assert result["all"]["gt"] == 365
-    for obj_id, correct in LMO_DETECTOR_CORRECT.items():
-        assert abs(result["objects"][obj_id]["tp"] - correct) <= 2, (obj_id, result["objects"][obj_id])
-    assert abs(result["all"]["tp"] - sum(LMO_DETECTOR_CORRECT.values())) <= 4, result["all"]
-    assert abs(result["all"]["det"] - LMO_DETECTOR_DETECTIONS) <= 4, result["all"]
+    for obj_id, tp in correct.items():
+        assert abs(result["objects"][obj_id]["tp"] - tp) <= 2, (obj_id, result["objects"][obj_id])
+    assert abs(result["all"]["tp"] - sum(correct.values())) <= 4, result["all"]
+    assert abs(result["all"]["det"] - detections) <= 4, result["all"]
 
 
 def test_a_shipped_sets_name_is_a_detector(tmp_path):
@@ -71,10 +77,11 @@ def test_a_shipped_sets_name_is_a_detector(tmp_path):
         pymeshpose.PoseEstimator.load([], detector="nope")
 
 
-#: The shipped LM-O pose networks on the 50 real images (their model cards): {obj_id: {boxes:
-#: (ADD(-S)-correct, 2D-projection-correct instances, mean rotation error in degrees)}}.
+#: The shipped LM-O pose networks on the 50 real images (their model cards): {obj_id: {row:
+#: (ADD(-S)-correct, 2D-projection-correct instances, mean rotation error in degrees)}}; rows: GT
+#: boxes, the lmo detector, it searched wider, the lmo-large detector searched wider.
 LMO_POSE_FIGURES = {
-    1: {"gt": (1, 16, 28.6), "detector": (1, 10, 57.7), "search": (2, 15, 60.1)},
+    1: {"gt": (1, 16, 28.6), "detector": (1, 10, 57.7), "search": (2, 15, 60.1), "search-large": (4, 18, 43.1)},
     6: {"gt": (5, 12, 30.7), "detector": (0, 3, 67.1), "search": (2, 12, 57.4)},
     11: {"gt": (6, 3, 43.4), "detector": (2, 0, 51.1), "search": (2, 0, 53.6)},
 }
@@ -89,9 +96,10 @@ def _evaluate_shipped(shared_data, tmp_path, obj_id, boxes):
 
     # the object's network alone (and the set's detector): the other networks would run for nothing
     (path,) = [p for p in resolve_checkpoints("lmo")[0] if p.name == f"obj_{obj_id:06d}.pt"]
-    options = WIDE_SEARCH if boxes == "search" else {}
+    options = WIDE_SEARCH if boxes.startswith("search") else {}
+    detector = "lmo-large" if boxes == "search-large" else "lmo"
     estimator = pymeshpose.PoseEstimator.load(
-        [path], models_dir=shared_data / "lmo" / "models", detector="lmo", **options
+        [path], models_dir=shared_data / "lmo" / "models", detector=detector, **options
     )
     result = evaluate_checkpoints(
         estimator,
@@ -107,8 +115,7 @@ def _evaluate_shipped(shared_data, tmp_path, obj_id, boxes):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("obj_id", sorted(LMO_POSE_FIGURES))
-@pytest.mark.parametrize("boxes", ["gt", "detector", "search"])
+@pytest.mark.parametrize("obj_id, boxes", [(o, row) for o in sorted(LMO_POSE_FIGURES) for row in LMO_POSE_FIGURES[o]])
 def test_lmo_pose_networks_keep_their_accuracy_on_the_real_images(shared_data, tmp_path, obj_id, boxes):
     add, proj, rot = LMO_POSE_FIGURES[obj_id][boxes]
     m = _evaluate_shipped(shared_data, tmp_path, obj_id, boxes)
