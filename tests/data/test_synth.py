@@ -462,7 +462,8 @@ class TestSynthesize:
 
 class TestPaste:
     @pytest.fixture(scope="class")
-    def source(self, tiny_root, tmp_path_factory):
+    @classmethod
+    def source(cls, tiny_root, tmp_path_factory):
         out = tmp_path_factory.mktemp("paste_src")
         _synth(tiny_root, out, 4, workers=1, image_ext=".png", occlusion=Occlusion(objects=(1, 1), shapes=(0, 0)))
         return out

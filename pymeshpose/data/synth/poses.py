@@ -119,6 +119,6 @@ def sample_pose(
         torch.from_numpy(look_at_rotation(a, e, roll)),
         torch.tensor(uv, dtype=torch.float64),
         torch.tensor(d, dtype=torch.float64),
-        torch.as_tensor(np.asarray(K, dtype=np.float64)),
+        torch.tensor(np.asarray(K, dtype=np.float64)),  # a copy: K may be a read-only array
     )
     return R.numpy(), t.numpy()
