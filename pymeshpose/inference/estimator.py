@@ -114,8 +114,9 @@ class PoseEstimator:
         reference_distance: mm, where the model is first placed to measure its projected box.
         mask_threshold: mask probability above which a pixel is the object (for the mask's box).
         detector_threshold, max_detections: the detector's score threshold and per-image cap.
-        max_per_object: optional cap on the detections of each object in an image (the best-scoring
-            ones), for a low ``detector_threshold``; None: only ``max_detections``.
+        max_per_object: optional: each object's best ``max_per_object`` detections in an image,
+            whatever the other objects score (``max_detections`` then does not apply), for a low
+            ``detector_threshold``; None: the image's best ``max_detections``.
         score: what :attr:`Pose.score` is (module docstring): ``"silhouette"`` (default), the
             pose's ``silhouette_iou``, the agreement of the predicted mask with the object rendered
             in the estimated pose; or ``"reconstruction"``, the paper's self-validation, the
@@ -496,19 +497,17 @@ class PoseEstimator:
         # only the objects this estimator has a network for (a detector may know more)
         known = self.detector.object_ids.tolist()
         wanted = [i for i in known if i in self._nets]
-        found = self.detector.detect(
+        k = self.max_detections
+        if self.max_per_object is not None:
+            # each object its own best max_per_object, whatever the others score
+            k = self.max_per_object * (len(wanted) if 0 < len(wanted) < len(known) else len(known))
+        return self.detector.detect(
             x,
-            k=self.max_detections,
+            k=k,
             score_threshold=self.detector_threshold,
             obj_ids=wanted if 0 < len(wanted) < len(known) else None,
+            k_per_class=self.max_per_object,
         )[0]
-        if self.max_per_object is not None and len(found.obj_ids):
-            # the detections come sorted by score: keep each object's first max_per_object
-            ids = found.obj_ids.tolist()
-            rank = [ids[:k].count(i) for k, i in enumerate(ids)]
-            keep = torch.tensor([r < self.max_per_object for r in rank])
-            found = type(found)(found.boxes[keep], found.scores[keep], found.obj_ids[keep])
-        return found
 
     @torch.inference_mode()
     def estimate(

@@ -149,7 +149,12 @@ class CenterNetDetector(nn.Module):
 
     @torch.no_grad()
     def detect(
-        self, images: torch.Tensor, k: int = 20, score_threshold: float = 0.3, obj_ids: Sequence[int] | None = None
+        self,
+        images: torch.Tensor,
+        k: int = 20,
+        score_threshold: float = 0.3,
+        obj_ids: Sequence[int] | None = None,
+        k_per_class: int | None = None,
     ) -> list[Detections]:
         """Detects objects in full images of any size.
 
@@ -159,6 +164,7 @@ class CenterNetDetector(nn.Module):
             score_threshold: keep peaks with a score (sigmoid of the heatmap) >= this.
             obj_ids: detect only these objects (the others' heatmaps are left out before the top-k);
                 None: all of ``object_ids``.
+            k_per_class: at most this many detections of each object (:func:`decode_detections`).
 
         Returns:
             one :class:`Detections` per image, boxes in pixels of ``images``, clipped to the image.
@@ -184,7 +190,9 @@ class CenterNetDetector(nn.Module):
         heatmap, ids = out["heatmap"], self.object_ids
         if channels is not None:
             heatmap, ids = heatmap[:, channels], ids[channels]
-        return decode_detections(heatmap, out["size"], out["offset"], ids, stride, k, score_threshold, (width, height))
+        return decode_detections(
+            heatmap, out["size"], out["offset"], ids, stride, k, score_threshold, (width, height), k_per_class
+        )
 
     def fuse_batchnorm(self) -> CenterNetDetector:
         """Folds BatchNorm into the convolutions for inference (in place; see :func:`fuse_batchnorm`)."""
@@ -310,10 +318,13 @@ def decode_detections(
     k: int = 20,
     score_threshold: float = 0.3,
     image_size: tuple[int, int] | None = None,
+    k_per_class: int | None = None,
 ) -> list[Detections]:
     """Boxes from the head outputs: 3x3 max-pool peak suppression, top-k, score threshold.
 
     A cell is a peak when its score equals the maximum of its 3x3 neighbourhood in the same class.
+    With ``k_per_class``, each class keeps its own best ``k_per_class`` peaks before the top-k of
+    all (so a class with many strong peaks cannot crowd out another's).
 
     Args:
         heatmap: (B, C, h, w) float logits.
@@ -324,9 +335,10 @@ def decode_detections(
         k: at most this many detections per image.
         score_threshold: keep peaks whose score sigmoid(logit) >= this.
         image_size: (W, H); when given, boxes are clipped to [-0.5, W - 0.5] x [-0.5, H - 0.5].
+        k_per_class: at most this many detections of each class (None: no such cap).
 
     Returns:
-        one :class:`Detections` per image.
+        one :class:`Detections` per image, sorted by decreasing score.
     """
     check_tensor(heatmap, "heatmap", shape=("B", "C", "h", "w"))
     b, c, h, w = heatmap.shape
@@ -335,9 +347,17 @@ def decode_detections(
     check_tensor(object_ids, "object_ids", shape=(c,), dtypes=(torch.int64,))
     if k < 1:
         raise ValueError(f"k: expected >= 1, got {k}")
+    if k_per_class is not None and k_per_class < 1:
+        raise ValueError(f"k_per_class: expected None or >= 1, got {k_per_class}")
     scores = torch.sigmoid(heatmap)
     peaks = scores * (F.max_pool2d(scores, 3, 1, 1) == scores)
-    top, index = torch.topk(peaks.reshape(b, -1), min(k, c * h * w))
+    if k_per_class is None:
+        top, index = torch.topk(peaks.reshape(b, -1), min(k, c * h * w))
+    else:
+        per, at = torch.topk(peaks.reshape(b, c, h * w), min(k_per_class, h * w), dim=2)
+        at = at + (torch.arange(c, device=at.device) * (h * w))[None, :, None]
+        top, order = torch.sort(per.reshape(b, -1), dim=1, descending=True)
+        top, index = top[:, :k], torch.gather(at.reshape(b, -1), 1, order)[:, :k]
     label = index // (h * w)
     cell = index % (h * w)
     cy, cx = cell // w, cell % w

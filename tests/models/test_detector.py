@@ -113,6 +113,37 @@ def test_decode_threshold_k_and_clip():
         decode_detections(heat, size, offset, ids, (10.0, 10.0), k=0)
 
 
+def test_decode_keeps_each_class_its_own_best_peaks():
+    g = torch.Generator().manual_seed(3)
+    heat = torch.full((2, 3, 9, 9), -10.0)
+    # isolated peaks (every other cell, so none suppresses another): class 0 has 12 strong ones,
+    # class 1 three weak ones, class 2 none above the threshold
+    cells = [(r, c) for r in range(0, 9, 2) for c in range(0, 9, 2)]
+    for b in range(2):
+        for r, c in cells[:12]:
+            heat[b, 0, r, c] = 2.0 + torch.rand(1, generator=g).item()
+        for r, c in cells[12:15]:
+            heat[b, 1, r, c] = -0.5 - torch.rand(1, generator=g).item()
+    size, offset = torch.zeros(2, 2, 9, 9), torch.zeros(2, 2, 9, 9)
+    ids = torch.tensor([1, 5, 6])
+    every = decode_detections(heat, size, offset, ids, (8.0, 8.0), k=100, score_threshold=0.1)
+    capped = decode_detections(heat, size, offset, ids, (8.0, 8.0), k=100, score_threshold=0.1, k_per_class=4)
+    plain = decode_detections(heat, size, offset, ids, (8.0, 8.0), k=8, score_threshold=0.1)
+    for e, c, p in zip(every, capped, plain):
+        assert e.obj_ids.tolist().count(1) == 12 and e.obj_ids.tolist().count(5) == 3
+        # the best 4 of class 1 and all 3 of class 5, in decreasing score, as a filter of the full list
+        ranks = [e.obj_ids.tolist()[:k].count(i) for k, i in enumerate(e.obj_ids.tolist())]
+        keep = [k for k, r in enumerate(ranks) if r < 4]
+        assert c.obj_ids.tolist() == [e.obj_ids.tolist()[k] for k in keep]
+        torch.testing.assert_close(c.scores, e.scores[keep])
+        torch.testing.assert_close(c.boxes, e.boxes[keep])
+        assert p.obj_ids.tolist() == [1] * 8  # without it the strong class takes every slot
+    two = decode_detections(heat, size, offset, ids, (8.0, 8.0), k=2, score_threshold=0.1, k_per_class=4)
+    assert [d.obj_ids.tolist() for d in two] == [[1, 1], [1, 1]]  # k still caps the total
+    with pytest.raises(ValueError, match="k_per_class: expected None or >= 1, got 0"):
+        decode_detections(heat, size, offset, ids, (8.0, 8.0), k_per_class=0)
+
+
 def test_focal_loss_reference():
     g = torch.Generator().manual_seed(0)
     logits = torch.randn(1, 2, 5, 5, generator=g, dtype=torch.float64)
