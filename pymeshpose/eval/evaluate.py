@@ -294,6 +294,13 @@ def _summarise(rows: list[dict], obj: EvalObject, auc_max: float) -> dict:
     }
 
 
+def _nanmean(values) -> float:
+    """np.nanmean without its warning: NaN where every value is NaN (no object found anything)."""
+    v = np.asarray(values, dtype=np.float64)
+    v = v[~np.isnan(v)]
+    return float(v.mean()) if v.size else math.nan
+
+
 def evaluate_poses(
     predictions: Iterable[Mapping],
     ground_truth: Iterable[Mapping],
@@ -412,7 +419,7 @@ def evaluate_poses(
         "mean_add_mm",
         "mean_proj_px",
     )
-    mean = {k: float(np.nanmean([m[k] for m in per_object.values()])) if per_object else math.nan for k in keys}
+    mean = {k: _nanmean([m[k] for m in per_object.values()]) for k in keys}
     mean.update(count=len(rows), found=sum(r["found"] for r in rows), objects=len(per_object))
     return Evaluation(
         instances=rows,
