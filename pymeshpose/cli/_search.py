@@ -5,14 +5,9 @@ from __future__ import annotations
 
 import argparse
 
-#: flag -> PoseEstimator keyword
-_KEYWORDS = {
-    "--detector-threshold": "detector_threshold",
-    "--max-per-object": "max_per_object",
-    "--roi-shift": "roi_shift",
-    "--roi-scales": "roi_scales",
-    "--score": "score",
-}
+#: the PoseEstimator keywords of the flags (flag = "--" + keyword with "-" for "_"; argparse's dest
+#: is the keyword itself)
+_KEYWORDS = ("detector_threshold", "max_per_object", "roi_shift", "roi_scales", "score")
 
 
 def add_search_arguments(parser: argparse.ArgumentParser) -> None:
@@ -45,16 +40,12 @@ def add_search_arguments(parser: argparse.ArgumentParser) -> None:
 
 def search_options(args: argparse.Namespace) -> dict:
     """The PoseEstimator keywords of the flags given."""
-    return {
-        kw: getattr(args, flag[2:].replace("-", "_"))
-        for flag, kw in _KEYWORDS.items()
-        if getattr(args, flag[2:].replace("-", "_"), None) is not None
-    }
+    return {kw: getattr(args, kw) for kw in _KEYWORDS if getattr(args, kw, None) is not None}
 
 
 def flag_message(message: str) -> str:
     """An estimator's error message about one of these options, in the flag's name."""
-    for flag, kw in _KEYWORDS.items():
+    for kw in _KEYWORDS:
         if message.startswith(f"{kw}:"):
-            return flag + message[len(kw) :]
+            return "--" + kw.replace("_", "-") + message[len(kw) :]
     return message

@@ -187,7 +187,7 @@ def evaluate_checkpoints(
         per_object = "" if estimator.max_per_object is None else f", at most {estimator.max_per_object} per object"
         box_text += f" (score >= {estimator.detector_threshold:g}{per_object})"
     if boxes != "gt":
-        framings = len(estimator.roi_scales) * (5 if estimator.roi_shift > 0 else 1)
+        framings = estimator.framings_per_detection
         box_text += f", {framings} ROI framing{'s' if framings > 1 else ''} per detection"
     box_text += f", pose score: {estimator.score}"
     text = (f"{notes}\n\n" if notes else "") + (

@@ -44,10 +44,15 @@ def _check_scales(scales) -> tuple[float, ...]:
     return out
 
 
+def _offsets(shift: float) -> list[tuple[float, float]]:
+    """The centre moves of the framings, in box sides: none, and the four diagonals where shift > 0."""
+    return [(0.0, 0.0)] + ([(dx, dy) for dx in (-shift, shift) for dy in (-shift, shift)] if shift > 0 else [])
+
+
 def _framings(boxes: np.ndarray, scales: Sequence[float], shift: float) -> tuple[np.ndarray, np.ndarray]:
     """The ROI framings of each box (:class:`PoseEstimator`'s ``roi_scales``, ``roi_shift``):
     (N * H, 4) boxes and the (N * H,) index of the box each one frames."""
-    offsets = [(0.0, 0.0)] + ([(dx, dy) for dx in (-shift, shift) for dy in (-shift, shift)] if shift > 0 else [])
+    offsets = _offsets(shift)
     centre = 0.5 * (boxes[:, :2] + boxes[:, 2:])
     half = 0.5 * (boxes[:, 2:] - boxes[:, :2])
     side = 2.0 * half.max(axis=1, keepdims=True)
@@ -325,6 +330,11 @@ class PoseEstimator:
         return cls(networks, {int(k): v for k, v in objects.items()}, det, mesh_faces=faces, **options)
 
     @property
+    def framings_per_detection(self) -> int:
+        """How many ROI framings :meth:`predict` tries per detection (``roi_scales``, ``roi_shift``)."""
+        return len(self.roi_scales) * len(_offsets(self.roi_shift))
+
+    @property
     def obj_ids(self) -> tuple[int, ...]:
         """The objects this estimator has a network for."""
         return tuple(sorted(self._nets))
@@ -497,16 +507,13 @@ class PoseEstimator:
         # only the objects this estimator has a network for (a detector may know more)
         known = self.detector.object_ids.tolist()
         wanted = [i for i in known if i in self._nets]
+        subset = wanted if 0 < len(wanted) < len(known) else None
         k = self.max_detections
         if self.max_per_object is not None:
             # each object its own best max_per_object, whatever the others score
-            k = self.max_per_object * (len(wanted) if 0 < len(wanted) < len(known) else len(known))
+            k = self.max_per_object * len(subset or known)
         return self.detector.detect(
-            x,
-            k=k,
-            score_threshold=self.detector_threshold,
-            obj_ids=wanted if 0 < len(wanted) < len(known) else None,
-            k_per_class=self.max_per_object,
+            x, k=k, score_threshold=self.detector_threshold, obj_ids=subset, k_per_class=self.max_per_object
         )[0]
 
     @torch.inference_mode()
