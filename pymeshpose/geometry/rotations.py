@@ -1,4 +1,4 @@
-"""Rotation helpers: nearest rotation, geodesic angle, axis-angle conversions, uniform sampling.
+"""Rotation helpers: nearest rotation, geodesic angle, axis-angle and 6D conversions, sampling.
 
 Rotation matrices act on column vectors, x_cam = R @ x_model + t (BOP convention). Every function
 takes any leading batch shape ``(...)``, keeps the input's dtype and device and is differentiable.
@@ -213,3 +213,41 @@ def random_rotations(
     k = _skew(q[:, 1:])
     eye = torch.eye(3, dtype=q.dtype, device=device)
     return (eye + 2 * q[:, :1, None] * k + 2 * (k @ k)).to(dtype)
+
+
+def rotation_6d_to_matrix(x: torch.Tensor) -> torch.Tensor:
+    """Rotation matrix of a 6D vector: Gram-Schmidt on its two 3-vectors (Zhou et al., CVPR 2019).
+
+    ``x = (a1, a2)`` gives the columns b1 = a1 / |a1|, b2 = the unit part of a2 orthogonal to b1,
+    b3 = b1 x b2. The map is continuous and onto SO(3), which is why networks regress it more easily
+    than quaternions or angles; :func:`matrix_to_rotation_6d` is its right inverse.
+
+    Args:
+        x: (..., 6) float; a1 must be nonzero and a2 not parallel to it.
+
+    Returns:
+        (..., 3, 3) of the input's dtype.
+    """
+    check_tensor(x, "x", dtypes=FLOAT_DTYPES, finite=True)
+    if x.dim() < 1 or x.shape[-1] != 6:
+        raise ValueError(f"x: expected shape (..., 6), got {tuple(x.shape)}")
+    eps = torch.finfo(x.dtype).tiny
+    a1, a2 = x[..., :3], x[..., 3:]
+    b1 = a1 / a1.norm(dim=-1, keepdim=True).clamp_min(eps)
+    a2 = a2 - (b1 * a2).sum(-1, keepdim=True) * b1
+    b2 = a2 / a2.norm(dim=-1, keepdim=True).clamp_min(eps)
+    b3 = torch.linalg.cross(b1, b2, dim=-1)
+    return torch.stack([b1, b2, b3], dim=-1)
+
+
+def matrix_to_rotation_6d(R: torch.Tensor) -> torch.Tensor:
+    """The 6D vector of a rotation: its first two columns, ``(R[..., :, 0], R[..., :, 1])``.
+
+    Args:
+        R: (..., 3, 3) float rotation matrices.
+
+    Returns:
+        (..., 6), ``rotation_6d_to_matrix(matrix_to_rotation_6d(R)) == R``.
+    """
+    R = _check_matrices(R, "R")
+    return torch.cat([R[..., :, 0], R[..., :, 1]], dim=-1)

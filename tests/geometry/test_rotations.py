@@ -12,8 +12,10 @@ from torch.testing import assert_close
 from pymeshpose.geometry import (
     axis_angle_to_matrix,
     matrix_to_axis_angle,
+    matrix_to_rotation_6d,
     orthonormalize,
     random_rotations,
+    rotation_6d_to_matrix,
     rotation_angle,
     skew,
 )
@@ -227,3 +229,45 @@ class TestOrthonormalizeKernel:
         assert out.requires_grad
         with torch.no_grad():
             assert not orthonormalize(m).requires_grad
+
+
+class TestRotation6d:
+    def test_against_qr(self):
+        # independent reference: the QR factorisation of [a1 a2] gives the same two orthonormal
+        # columns up to sign (numpy's Householder QR), the third is their cross product
+        x = torch.randn(20, 6, generator=gen(4), dtype=F64)
+        R = rotation_6d_to_matrix(x)
+        a = np.stack([x[:, :3].numpy(), x[:, 3:].numpy()], axis=-1)  # (20, 3, 2)
+        for i in range(20):
+            q, r = np.linalg.qr(a[i])
+            q = q * np.sign(np.diag(r))
+            ref = np.concatenate([q, np.cross(q[:, 0], q[:, 1])[:, None]], axis=1)
+            np.testing.assert_allclose(R[i].numpy(), ref, atol=1e-12)
+
+    def test_is_a_rotation_and_round_trips(self):
+        x = torch.randn(3, 4, 6, generator=gen(5), dtype=F64)
+        R = rotation_6d_to_matrix(x)
+        assert R.shape == (3, 4, 3, 3)
+        assert_close(R @ R.mT, torch.eye(3, dtype=F64).expand(3, 4, 3, 3), atol=1e-12, rtol=0)
+        assert_close(torch.linalg.det(R), torch.ones(3, 4, dtype=F64))
+        Q = scipy_rotations(10, 6)
+        assert_close(rotation_6d_to_matrix(matrix_to_rotation_6d(Q)), Q)
+        # scale and the part of a2 along a1 do not matter
+        y = matrix_to_rotation_6d(Q)
+        y2 = torch.cat([3.0 * y[:, :3], 0.5 * y[:, 3:] + 2.0 * y[:, :3]], dim=-1)
+        assert_close(rotation_6d_to_matrix(y2), Q)
+
+    def test_float32_and_gradcheck(self):
+        assert rotation_6d_to_matrix(torch.randn(2, 6)).dtype == torch.float32
+        x = torch.randn(3, 6, generator=gen(7), dtype=F64, requires_grad=True)
+        assert gradcheck(rotation_6d_to_matrix, (x,))
+
+    def test_bad_input(self):
+        with pytest.raises(ValueError, match=r"x: expected shape \(\.\.\., 6\)"):
+            rotation_6d_to_matrix(torch.zeros(2, 5))
+        with pytest.raises(ValueError, match="x"):
+            rotation_6d_to_matrix(torch.full((6,), float("nan")))
+        with pytest.raises(TypeError, match="x"):
+            rotation_6d_to_matrix(torch.zeros(6, dtype=torch.int64))
+        with pytest.raises(ValueError, match=r"R: expected shape"):
+            matrix_to_rotation_6d(torch.zeros(3, 4))
