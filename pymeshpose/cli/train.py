@@ -38,6 +38,7 @@ _FIELDS = {
     "progress": "progress",
     "lambda_m": "lambda_m",
     "lambda_p": "lambda_p",
+    "lambda_r": "lambda_r",
     "pose_warmup": "pose_warmup",
     "lr_step": "lr_step",
     "lr_gamma": "lr_gamma",
@@ -119,6 +120,12 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--lambda-m", type=float, metavar="W", help="mask loss weight inside L_s (default 1000)")
     t.add_argument(
         "--lambda-p", type=float, metavar="W", help="rotation loss L_a weight (default 0.5; the paper's is 5)"
+    )
+    t.add_argument(
+        "--lambda-r",
+        type=float,
+        metavar="W",
+        help="weight of an auxiliary rotation head's loss L_r on the GraphCNN's latent vector (default 0: no head)",
     )
     t.add_argument(
         "--pose-warmup",
@@ -224,6 +231,7 @@ _POSE_ONLY = {
     "mesh_levels",
     "lambda_m",
     "lambda_p",
+    "lambda_r",
     "pose_warmup",
     "mask",
     "roi_shift",

@@ -32,6 +32,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from pymeshpose._checks import check_tensor
+from pymeshpose.geometry.rotations import rotation_6d_to_matrix
 from pymeshpose.graph.laplacian import csr_arrays
 from pymeshpose.models._blocks import conv_bn_relu, fuse_batchnorm
 from pymeshpose.nn import ChebConv
@@ -182,6 +183,11 @@ class GraphCNN(nn.Module):
         latent: size of the latent vector.
         hidden: GraphCNN channels per level, coarsest first.
         K: Chebyshev order.
+        rotation_head: add :attr:`rotation_head`, a linear map from the latent vector to a 6D
+            rotation (:func:`pymeshpose.geometry.rotation_6d_to_matrix`), for an auxiliary loss in
+            training (:class:`pymeshpose.models.losses.MeshPoseLoss`'s ``lambda_r``): it makes the
+            latent vector carry the rotation linearly, which the decoder's linear first layer needs
+            to leave the mean shape. The pose still comes from the mesh by Procrustes.
     """
 
     def __init__(
@@ -194,12 +200,14 @@ class GraphCNN(nn.Module):
         latent: int = 256,
         hidden: Sequence[int] = (64, 64, 32),
         K: int = 3,
+        rotation_head: bool = False,
     ):
         super().__init__()
         if not float(diameter) > 0:
             raise ValueError(f"diameter: expected > 0, got {diameter}")
         self.encoder = MeshEncoder(5, in_size, encoder_widths, latent)
         self.decoder = MeshDecoder(laplacians, upsample, latent, hidden, K)
+        self.rotation_head = nn.Linear(latent, 6) if rotation_head else None
         self.register_buffer("diameter", torch.tensor(float(diameter)))
 
     @property
@@ -217,12 +225,25 @@ class GraphCNN(nn.Module):
         Returns:
             (B, V_0, 3) float, mm, the reconstructed vertices in the allocentric frame.
         """
+        return self.decode(self.encode(images, masks, heatmaps))
+
+    def encode(self, images: torch.Tensor, masks: torch.Tensor, heatmaps: torch.Tensor) -> torch.Tensor:
+        """The latent vector z, (B, latent), of :meth:`forward`'s inputs."""
         s = self.encoder.in_size
         check_tensor(images, "images", shape=("B", 3, s, s))
         check_tensor(masks, "masks", shape=(images.shape[0], 1, s, s))
         check_tensor(heatmaps, "heatmaps", shape=(images.shape[0], 1, s, s))
-        x = torch.cat([images, masks, heatmaps], dim=1)
-        return self.decoder(self.encoder(x)) * self.diameter
+        return self.encoder(torch.cat([images, masks, heatmaps], dim=1))
+
+    def decode(self, z: torch.Tensor) -> torch.Tensor:
+        """(B, latent) -> (B, V_0, 3) mm, the allocentric mesh."""
+        return self.decoder(z) * self.diameter
+
+    def head_rotation(self, z: torch.Tensor) -> torch.Tensor:
+        """(B, latent) -> (B, 3, 3), the auxiliary head's allocentric rotation (needs ``rotation_head``)."""
+        if self.rotation_head is None:
+            raise RuntimeError("head_rotation: this GraphCNN was built without rotation_head")
+        return rotation_6d_to_matrix(self.rotation_head(z))
 
     def fuse_batchnorm(self) -> GraphCNN:
         """Folds the encoder's BatchNorm into its convolutions for inference (in place)."""

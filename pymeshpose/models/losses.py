@@ -1,9 +1,10 @@
 """Training losses of the pose network (paper sections 3.1-3.3).
 
-    L   = lambda_s L_s + lambda_g L_g + lambda_p L_a
+    L   = lambda_s L_s + lambda_g L_g + lambda_p L_a (+ lambda_r L_r)
     L_s = sum_i (lambda_m L_m^(i) + lambda_c L_c^(i)) / 2^i           (localizer, 3 scales)
     L_g = lambda_v L_v + lambda_e L_e + lambda_l L_l                   (mesh)
     L_a = arcsin(||R^_a - R_a||_F / (2 sqrt 2))                        (allocentric rotation)
+    L_r = the same of the GraphCNN's auxiliary rotation head, where it has one (not in the paper)
 
 Mesh losses are the paper's formulas (eqs. 4-6) averaged instead of summed and made unitless, so
 that their size depends neither on the object's size nor on the mesh's resolution, and so that the
@@ -322,6 +323,9 @@ class MeshPoseLoss(nn.Module):
         lambda_v, lambda_e, lambda_l: weights of L_v, L_e and L_l inside L_g.
         lambda_m, lambda_c: weights of L_m and L_c inside L_s.
         heatmap_reduction: "sum" (paper) or "mean" over the pixels in L_c.
+        lambda_r: weight of L_r, the rotation loss of the outputs' "R_head" (the auxiliary head of
+            :class:`pymeshpose.models.graphcnn.GraphCNN`), minimum over the symmetry set like L_a;
+            L_r is 0 where the outputs have no "R_head".
     """
 
     def __init__(
@@ -339,6 +343,7 @@ class MeshPoseLoss(nn.Module):
         lambda_m: float = 1.0,
         lambda_c: float = 1.0,
         heatmap_reduction: str = "sum",
+        lambda_r: float = 0.0,
     ):
         super().__init__()
         check_tensor(canonical, "canonical", shape=("V", 3), finite=True)
@@ -363,6 +368,7 @@ class MeshPoseLoss(nn.Module):
             "lambda_l": lambda_l,
             "lambda_m": lambda_m,
             "lambda_c": lambda_c,
+            "lambda_r": lambda_r,
         }
         self.heatmap_reduction = heatmap_reduction
 
@@ -375,14 +381,15 @@ class MeshPoseLoss(nn.Module):
 
         Args:
             outputs: :meth:`MeshPoseNet.forward`'s dict: "masks", "heatmaps" (lists of 3 tensors
-                (B, 1, S / 2^i, S / 2^i)), "mesh" (B, V, 3) mm allocentric, "R_a" (B, 3, 3).
+                (B, 1, S / 2^i, S / 2^i)), "mesh" (B, V, 3) mm allocentric, "R_a" (B, 3, 3),
+                optionally "R_head" (B, 3, 3).
             targets: "masks", "heatmaps" (same shapes, from
                 :func:`~pymeshpose.models.localizer.localizer_targets`) and "R_a" (B, 3, 3), the
                 ground-truth allocentric rotation R_c^T R.
 
         Returns:
             dict of () tensors, batch means: "loss" (L), "L_s", "L_m", "L_c", "L_g", "L_v", "L_e",
-            "L_l", "L_a"; and "symmetry" (B,) int64, the index of the ground truth L_v chose
+            "L_l", "L_a", "L_r"; and "symmetry" (B,) int64, the index of the ground truth L_v chose
             (0 = the annotated one, s = ``symmetries[s - 1]``). L_m and L_c are the scale-weighted
             sums sum_i L^(i) / 2^i, without lambda_m / lambda_c.
         """
@@ -404,13 +411,33 @@ class MeshPoseLoss(nn.Module):
             R_a.unsqueeze(1).expand(b, n, 3, 3).reshape(b * n, 3, 3), gt_rotations.reshape(b * n, 3, 3)
         ).reshape(b, n)
         l_a = per_sym_a.min(dim=1).values
+        if "R_head" in outputs:
+            R_h = outputs["R_head"]
+            check_tensor(R_h, "outputs['R_head']", shape=(b, 3, 3))
+            per_sym_r = rotation_loss(
+                R_h.unsqueeze(1).expand(b, n, 3, 3).reshape(b * n, 3, 3),
+                gt_rotations.reshape(b * n, 3, 3).to(R_h.dtype),
+            ).reshape(b, n)
+            l_r = per_sym_r.min(dim=1).values
+        else:
+            l_r = torch.zeros_like(l_a)
         l_m, l_c = _localizer_terms(
             outputs["masks"], outputs["heatmaps"], targets["masks"], targets["heatmaps"], self.heatmap_reduction
         )
         l_s = w["lambda_m"] * l_m + w["lambda_c"] * l_c
         l_g = w["lambda_v"] * l_v + w["lambda_e"] * l_e + w["lambda_l"] * l_l
-        loss = w["lambda_s"] * l_s + w["lambda_g"] * l_g + w["lambda_p"] * l_a
-        parts = {"L_s": l_s, "L_m": l_m, "L_c": l_c, "L_g": l_g, "L_v": l_v, "L_e": l_e, "L_l": l_l, "L_a": l_a}
+        loss = w["lambda_s"] * l_s + w["lambda_g"] * l_g + w["lambda_p"] * l_a + w["lambda_r"] * l_r
+        parts = {
+            "L_s": l_s,
+            "L_m": l_m,
+            "L_c": l_c,
+            "L_g": l_g,
+            "L_v": l_v,
+            "L_e": l_e,
+            "L_l": l_l,
+            "L_a": l_a,
+            "L_r": l_r,
+        }
         result = {"loss": loss.mean()}
         result.update({k: t.mean() for k, t in parts.items()})
         result["symmetry"] = choice

@@ -84,6 +84,7 @@ class MeshPoseNet(nn.Module):
         latent: int = 256,
         hidden: tuple[int, ...] | None = None,
         K: int = 3,
+        rotation_head: bool = False,
     ) -> MeshPoseNet:
         """Builds the network for an object from its mesh hierarchy.
 
@@ -95,13 +96,22 @@ class MeshPoseNet(nn.Module):
             localizer_widths: see :class:`Localizer`.
             encoder_widths, latent, hidden, K: see :class:`GraphCNN`; ``hidden`` None gives 64
                 channels on every level but the finest, 32 there.
+            rotation_head: see :class:`GraphCNN`.
         """
         levels = hierarchy.num_levels
         if hidden is None:
             hidden = (64,) * (levels - 1) + (32,)
         localizer = Localizer(roi_size, localizer_widths)
         graphcnn = GraphCNN(
-            hierarchy.laplacians, hierarchy.upsample, diameter, roi_size, encoder_widths, latent, hidden, K
+            hierarchy.laplacians,
+            hierarchy.upsample,
+            diameter,
+            roi_size,
+            encoder_widths,
+            latent,
+            hidden,
+            K,
+            rotation_head,
         )
         return cls(localizer, graphcnn, hierarchy.vertices[0])
 
@@ -127,14 +137,20 @@ class MeshPoseNet(nn.Module):
             "mesh": (B, V_0, 3) mm, the reconstructed mesh, allocentric frame;
             "R_a": (B, 3, 3), procrustes(V_can, mesh): R_a (V_can - c) ~ mesh - c';
             "residual": (B,) mm, mean over vertices of ||R_a (V_can,i - c) - (mesh_i - c')||, the
-            reconstruction's distance to a rigid copy of the canonical mesh (a self-check).
+            reconstruction's distance to a rigid copy of the canonical mesh (a self-check);
+            "R_head": (B, 3, 3), where the GraphCNN has a rotation head, its
+            auxiliary allocentric rotation.
         """
         loc = self.localizer(roi_images)
         mask = torch.sigmoid(loc["masks"][0]) if gt_mask is None else gt_mask
         heatmap = loc["heatmaps"][0] if gt_heatmap is None else gt_heatmap
-        mesh = self.graphcnn(roi_images, mask.to(roi_images.dtype), heatmap.to(roi_images.dtype))
+        z = self.graphcnn.encode(roi_images, mask.to(roi_images.dtype), heatmap.to(roi_images.dtype))
+        mesh = self.graphcnn.decode(z)
         R_a, residual = align_to_canonical(self.canonical.to(mesh.dtype), mesh)
-        return {"masks": loc["masks"], "heatmaps": loc["heatmaps"], "mesh": mesh, "R_a": R_a, "residual": residual}
+        out = {"masks": loc["masks"], "heatmaps": loc["heatmaps"], "mesh": mesh, "R_a": R_a, "residual": residual}
+        if self.graphcnn.rotation_head is not None:
+            out["R_head"] = self.graphcnn.head_rotation(z)
+        return out
 
     @torch.no_grad()
     def predict(self, roi_images: torch.Tensor) -> dict:

@@ -57,6 +57,9 @@ class TrainConfig:
             epochs, while the mesh losses alone bring it down within a few. 0: no ramp (paper).
         lambda_m, lambda_c: mask and centroid weights inside L_s.
         lambda_v, lambda_e, lambda_l: vertex, edge and Laplacian weights inside L_g.
+        lambda_r: weight of L_r, the rotation loss of an auxiliary linear head on the GraphCNN's
+            latent vector (:class:`pymeshpose.models.graphcnn.GraphCNN`, ``rotation_head``); > 0
+            adds the head to the network. Not ramped by ``pose_warmup``.
         roi_size: side of the square ROI crop fed to the network, pixels.
         mesh_vertices: vertices of the finest mesh-hierarchy level, the mesh the network
             reconstructs (:func:`pymeshpose.geometry.hierarchy.build_mesh_hierarchy`).
@@ -112,6 +115,7 @@ class TrainConfig:
     lambda_v: float = 1.0
     lambda_e: float = 1.0
     lambda_l: float = 1.0
+    lambda_r: float = 0.0
     roi_size: int = 128
     mesh_vertices: int = 1000
     mesh_levels: int = 3
@@ -152,6 +156,7 @@ class TrainConfig:
                 "lambda_v",
                 "lambda_e",
                 "lambda_l",
+                "lambda_r",
                 "pose_warmup",
                 "roi_shift",
                 "roi_scale",

@@ -28,7 +28,7 @@ from pymeshpose.train import distributed as D
 from pymeshpose.train.config import TrainConfig
 from pymeshpose.train.loop import FitResult, TrainTask, fit
 
-LOSS_NAMES = ("L_s", "L_m", "L_c", "L_g", "L_v", "L_e", "L_l", "L_a")
+LOSS_NAMES = ("L_s", "L_m", "L_c", "L_g", "L_v", "L_e", "L_l", "L_a", "L_r")
 
 
 class DatasetError(Exception):
@@ -269,6 +269,7 @@ def build_task(config: TrainConfig) -> TrainTask:
         lambda_l=config.lambda_l,
         lambda_m=config.lambda_m,
         lambda_c=config.lambda_c,
+        lambda_r=config.lambda_r,
     )
     evaluation = PoseEvaluation(
         torch.from_numpy(np.array(obj.vertices)),

@@ -3,7 +3,7 @@ import torch
 
 from pymeshpose.data.demo_object import make_demo_object
 from pymeshpose.geometry.boxes import ROI_PAD
-from pymeshpose.models.factory import NETWORK_FIELDS, build_hierarchy, build_network, roi_pad
+from pymeshpose.models.factory import NETWORK_FIELDS, build_hierarchy, build_network, has_rotation_head, roi_pad
 from pymeshpose.train import TrainConfig
 
 
@@ -29,3 +29,16 @@ def test_roi_pad_and_missing_fields():
         TrainConfig(roi_pad=float("inf"))
     with pytest.raises(ValueError, match="roi_pad"):
         TrainConfig(roi_pad=0.0)
+
+
+def test_rotation_head_follows_lambda_r():
+    obj = make_demo_object(subdivisions=1)
+    config = TrainConfig(roi_size=32, mesh_vertices=100, lambda_r=0.5)
+    net, _ = build_network(obj, config)
+    assert has_rotation_head(config) and net.graphcnn.rotation_head is not None
+    assert has_rotation_head(config.to_dict())
+    old = {k: v for k, v in config.to_dict().items() if k != "lambda_r"}  # a config from before the field
+    assert not has_rotation_head(old) and build_network(obj, old)[0].graphcnn.rotation_head is None
+    assert not has_rotation_head(TrainConfig())
+    with pytest.raises(ValueError, match="lambda_r"):
+        TrainConfig(lambda_r=-1.0)

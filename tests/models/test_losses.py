@@ -320,6 +320,26 @@ class TestMeshPoseLoss:
         torch.testing.assert_close(res["L_s"], 2.0 * res["L_m"] + 0.25 * res["L_c"])
         assert res["symmetry"].tolist() == [0, 0]
 
+    def test_auxiliary_rotation_head(self):
+        can, out, tgt = self._inputs()
+        R_head = torch.stack([axis_angle([0, 1.0, 0], 0.7), axis_angle([1.0, 1, 0], 2.0)]).float()
+        base = MeshPoseLoss(can, EDGES, 14.0)(out, tgt)
+        assert base["L_r"].item() == 0.0  # no head output
+        res = MeshPoseLoss(can, EDGES, 14.0, lambda_r=2.5)({**out, "R_head": R_head}, tgt)
+        l_r = rotation_loss(R_head, tgt["R_a"])
+        torch.testing.assert_close(res["L_r"], l_r.mean())
+        torch.testing.assert_close(res["loss"], base["loss"] + 2.5 * l_r.mean())
+        torch.testing.assert_close(res["L_a"], base["L_a"])
+        # with a symmetry, L_r takes the nearer ground truth, as L_a does
+        half = torch.eye(4, dtype=can.dtype)
+        half[:2, :2] = -half[:2, :2]  # a half turn about z
+        sym = MeshPoseLoss(can, EDGES, 14.0, symmetries=half[None], lambda_r=1.0)
+        turned = tgt["R_a"] @ half[:3, :3]
+        res = sym({**out, "R_head": turned}, tgt)
+        assert res["L_r"].item() < 1e-3
+        with pytest.raises(ValueError, match=r"outputs\['R_head'\]"):
+            sym({**out, "R_head": turned[:1]}, tgt)
+
     def test_paper_defaults(self):
         can = self._inputs()[0]
         w = MeshPoseLoss(can, EDGES, 14.0).weights
@@ -332,6 +352,7 @@ class TestMeshPoseLoss:
             "lambda_l": 1.0,
             "lambda_m": 1.0,
             "lambda_c": 1.0,
+            "lambda_r": 0.0,
         }
 
     def test_bad_input(self):

@@ -68,6 +68,41 @@ def test_forward_shapes(hierarchy):
     assert net.roi_size == ROI
 
 
+def test_rotation_head(hierarchy):
+    plain = _net(hierarchy)
+    assert plain.graphcnn.rotation_head is None and "R_head" not in plain(_batch(2)[0])
+    with pytest.raises(RuntimeError, match="rotation_head"):
+        plain.graphcnn.head_rotation(torch.zeros(1, 32))
+    torch.manual_seed(0)
+    net = MeshPoseNet.from_hierarchy(
+        hierarchy,
+        diameter=120.0,
+        roi_size=ROI,
+        localizer_widths=(8, 8, 16, 16, 32),
+        encoder_widths=(8, 16, 32, 32),
+        latent=32,
+        hidden=(16, 16, 16),
+        rotation_head=True,
+    )
+    images, targets = _batch(2)
+    out = net(images)
+    R = out["R_head"]
+    assert R.shape == (2, 3, 3)
+    torch.testing.assert_close(R @ R.mT, torch.eye(3).expand(2, 3, 3), atol=1e-5, rtol=0)
+    assert set(net.state_dict()) - set(plain.state_dict()) == {
+        "graphcnn.rotation_head.weight",
+        "graphcnn.rotation_head.bias",
+    }
+    # L_r trains the encoder through the head, and nothing of the decoder
+    loss = MeshPoseLoss(net.canonical, mesh_edges(hierarchy.faces[0], hierarchy.num_vertices[0]), 120.0, lambda_r=1.0)
+    tgt = {**targets, "R_a": random_rotations(2, torch.Generator().manual_seed(1))}
+    res = loss(out, tgt)
+    res["L_r"].backward()
+    assert net.graphcnn.rotation_head.weight.grad.abs().sum() > 0
+    assert net.graphcnn.encoder.fc.weight.grad.abs().sum() > 0
+    assert net.graphcnn.decoder.fc.weight.grad is None
+
+
 def test_align_to_canonical():
     g = torch.Generator().manual_seed(3)
     can = torch.randn(50, 3, generator=g, dtype=torch.float64) * 30

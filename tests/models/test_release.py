@@ -152,6 +152,17 @@ class TestPoseRelease:
             np.testing.assert_allclose(b.centroid, a.centroid, atol=0.05)
             assert b.residual == pytest.approx(a.residual, rel=1e-3)
 
+    def test_a_network_with_the_rotation_head_round_trips(self, dataset, image, tmp_path, fresh_checkpoint):
+        ckpt = fresh_checkpoint(tmp_path / "head.pt", dataset, "demo", 1, lambda_r=1.0)
+        path = export_pose_release(ckpt, tmp_path / "head_release.pt", half=False)
+        assert "graphcnn.rotation_head.weight" in torch.load(path, weights_only=True)["model"]
+        assert load_release(path).config["lambda_r"] == 1.0
+        expected = PoseEstimator.load(ckpt).predict(image, K, DETECTIONS)
+        got = PoseEstimator.load(path).predict(image, K, DETECTIONS)
+        for a, b in zip(expected, got, strict=True):
+            np.testing.assert_array_equal(b.R, a.R)
+            np.testing.assert_array_equal(b.t, a.t)
+
     def test_holds_no_training_state_and_is_smaller(self, checkpoint, releases):
         state = torch.load(releases[True], weights_only=True)
         assert set(state) == {

@@ -82,8 +82,10 @@ def test_build_task_then_a_few_dozen_steps_lower_every_loss(synth_root, tmp_path
     from pymeshpose.train import TrainConfig, fit
     from pymeshpose.train.task import LOSS_NAMES, build_task
 
-    config = TrainConfig(bop_root=str(synth_root), **{**SMALL, "epochs": 12, "val_every": 12})
+    # with the auxiliary rotation head, so that its loss L_r is trained (and must fall) too
+    config = TrainConfig(bop_root=str(synth_root), **{**SMALL, "epochs": 12, "val_every": 12, "lambda_r": 1.0})
     task = build_task(config)
+    assert task.model.graphcnn.rotation_head is not None
     keys = BopDataset(synth_root, "lmo", "train_synth", obj_ids=[1]).image_keys
     train = {(int(task.train_set[i]["scene_id"]), int(task.train_set[i]["im_id"])) for i in range(len(task.train_set))}
     val = {(int(task.val_set[i]["scene_id"]), int(task.val_set[i]["im_id"])) for i in range(len(task.val_set))}
@@ -124,7 +126,8 @@ def test_overfitting_four_samples_gets_the_rotation_within_5_degrees(synth_root,
     result = fit(task, config, tmp_path / "run")
     first, last = result.history[0], result.history[-1]
     assert last["step"] == 100
-    for name in ("total", *LOSS_NAMES):
+    assert first["train_L_r"] == last["train_L_r"] == 0.0  # no rotation head
+    for name in ("total", *(n for n in LOSS_NAMES if n != "L_r")):
         assert last[f"train_{name}"] < first[f"train_{name}"], name
     assert last["val_rot_err_deg"] < 5.0
 
@@ -283,7 +286,9 @@ def test_pose_warmup_is_a_config_field_and_a_train_flag():
             "0.3",
             "--grad-clip",
             "2000",
+            "--lambda-r",
+            "0.5",
         ]
     )
-    assert (args.pose_warmup, args.lambda_m, args.lambda_p) == (0.0, 1000.0, 2.0)
+    assert (args.pose_warmup, args.lambda_m, args.lambda_p, args.lambda_r) == (0.0, 1000.0, 2.0, 0.5)
     assert (args.lr_step, args.lr_gamma, args.grad_clip) == (15, 0.3, 2000.0)
