@@ -40,6 +40,7 @@ _FIELDS = {
     "lambda_p": "lambda_p",
     "lambda_r": "lambda_r",
     "pose_warmup": "pose_warmup",
+    "teacher_forcing": "teacher_forcing",
     "lr_step": "lr_step",
     "lr_gamma": "lr_gamma",
     "grad_clip": "grad_clip",
@@ -132,6 +133,13 @@ def _parser() -> argparse.ArgumentParser:
         type=float,
         metavar="E",
         help="epochs over which L_a's weight ramps up from 0 (default 2; 0: none)",
+    )
+    t.add_argument(
+        "--teacher-forcing",
+        type=float,
+        metavar="E",
+        help="epochs over which the GraphCNN's input hands over from the ground-truth mask and heatmap to the "
+        "localizer's (default 0: the localizer's from the start)",
     )
     t.add_argument(
         "--checkpoint-every", type=int, metavar="N", help="also write last.pt every N steps (default 0: once per epoch)"
@@ -233,6 +241,7 @@ _POSE_ONLY = {
     "lambda_p",
     "lambda_r",
     "pose_warmup",
+    "teacher_forcing",
     "mask",
     "roi_shift",
     "roi_scale",

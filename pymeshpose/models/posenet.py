@@ -47,6 +47,14 @@ def align_to_canonical(canonical: torch.Tensor, mesh: torch.Tensor) -> tuple[tor
     return R_a, residual
 
 
+def _blend(predicted: torch.Tensor, gt: torch.Tensor | None, teacher: float) -> torch.Tensor:
+    if gt is None:
+        return predicted
+    if teacher == 1.0:
+        return gt
+    return teacher * gt.to(predicted.dtype) + (1.0 - teacher) * predicted
+
+
 class MeshPoseNet(nn.Module):
     """Localizer -> GraphCNN -> Procrustes, for one object.
 
@@ -120,7 +128,11 @@ class MeshPoseNet(nn.Module):
         return self.localizer.in_size
 
     def forward(
-        self, roi_images: torch.Tensor, gt_mask: torch.Tensor | None = None, gt_heatmap: torch.Tensor | None = None
+        self,
+        roi_images: torch.Tensor,
+        gt_mask: torch.Tensor | None = None,
+        gt_heatmap: torch.Tensor | None = None,
+        teacher: float = 1.0,
     ) -> dict:
         """Runs the three stages.
 
@@ -129,6 +141,10 @@ class MeshPoseNet(nn.Module):
             gt_mask: optional (B, 1, S, S) float in [0, 1]: fed to the GraphCNN instead of the
                 predicted mask (teacher forcing); the localizer still runs and is still supervised.
             gt_heatmap: optional (B, 1, S, S) float, likewise for the heatmap.
+            teacher: in [0, 1], the share of the given ground truth in what the GraphCNN sees:
+                ``teacher * gt + (1 - teacher) * predicted`` (1: the ground truth alone; a value
+                between lets a training schedule hand over from the ground truth to the localizer,
+                whose outputs then still get gradient from the mesh and rotation losses).
 
         Returns:
             dict with
@@ -142,8 +158,10 @@ class MeshPoseNet(nn.Module):
             auxiliary allocentric rotation.
         """
         loc = self.localizer(roi_images)
-        mask = torch.sigmoid(loc["masks"][0]) if gt_mask is None else gt_mask
-        heatmap = loc["heatmaps"][0] if gt_heatmap is None else gt_heatmap
+        if not 0.0 <= teacher <= 1.0:
+            raise ValueError(f"teacher: expected a share in [0, 1], got {teacher!r}")
+        mask = _blend(torch.sigmoid(loc["masks"][0]), gt_mask, teacher)
+        heatmap = _blend(loc["heatmaps"][0], gt_heatmap, teacher)
         z = self.graphcnn.encode(roi_images, mask.to(roi_images.dtype), heatmap.to(roi_images.dtype))
         mesh = self.graphcnn.decode(z)
         R_a, residual = align_to_canonical(self.canonical.to(mesh.dtype), mesh)

@@ -55,6 +55,11 @@ class TrainConfig:
             through Procrustes swamps the mesh losses' (15x at step 0): with the full weight from
             the first step the network on LM-O's ape stayed at ~95 degrees of rotation error for 12
             epochs, while the mesh losses alone bring it down within a few. 0: no ramp (paper).
+        teacher_forcing: epochs over which the GraphCNN's mask and heatmap input hands over
+            linearly (per step) from the ground truth to the localizer's predictions: at progress p
+            epochs it sees ``a * gt + (1 - a) * predicted`` with a = max(0, 1 - p / teacher_forcing).
+            From random weights the localizer's outputs are noise, and the GraphCNN has to learn
+            the rotation from them. 0: the predictions from the start (paper).
         lambda_m, lambda_c: mask and centroid weights inside L_s.
         lambda_v, lambda_e, lambda_l: vertex, edge and Laplacian weights inside L_g.
         lambda_r: weight of L_r, the rotation loss of an auxiliary linear head on the GraphCNN's
@@ -112,6 +117,7 @@ class TrainConfig:
     lambda_m: float = 1000.0
     lambda_c: float = 1.0
     pose_warmup: float = 2.0
+    teacher_forcing: float = 0.0
     lambda_v: float = 1.0
     lambda_e: float = 1.0
     lambda_l: float = 1.0
@@ -158,6 +164,7 @@ class TrainConfig:
                 "lambda_l",
                 "lambda_r",
                 "pose_warmup",
+                "teacher_forcing",
                 "roi_shift",
                 "roi_scale",
                 "add_threshold",

@@ -111,14 +111,19 @@ class PoseLosses(nn.Module):
         criterion: the :class:`~pymeshpose.models.losses.MeshPoseLoss`.
         pose_warmup: epochs over which L_a's weight ramps from 0 to the criterion's lambda_p
             (:attr:`TrainConfig.pose_warmup`); the loop reports progress by :meth:`set_progress`.
+        teacher_forcing: epochs over which the GraphCNN's input hands over from the ground-truth
+            mask and heatmap to the localizer's (:attr:`TrainConfig.teacher_forcing`).
     """
 
-    def __init__(self, criterion: nn.Module, pose_warmup: float = 0.0) -> None:
+    def __init__(self, criterion: nn.Module, pose_warmup: float = 0.0, teacher_forcing: float = 0.0) -> None:
         super().__init__()
         if not pose_warmup >= 0:
             raise ValueError(f"pose_warmup: expected epochs >= 0, got {pose_warmup!r}")
+        if not teacher_forcing >= 0:
+            raise ValueError(f"teacher_forcing: expected epochs >= 0, got {teacher_forcing!r}")
         self.criterion = criterion
         self.pose_warmup = float(pose_warmup)
+        self.teacher_forcing = float(teacher_forcing)
         self.progress = math.inf  # outside a training loop: the full weight
 
     def set_progress(self, epochs: float) -> None:
@@ -130,8 +135,18 @@ class PoseLosses(nn.Module):
         """The fraction of lambda_p that L_a has now: min(1, progress / pose_warmup)."""
         return 1.0 if self.pose_warmup == 0 else min(1.0, self.progress / self.pose_warmup)
 
+    @property
+    def teacher_share(self) -> float:
+        """The share of the ground-truth mask and heatmap in the GraphCNN's input now:
+        max(0, 1 - progress / teacher_forcing) (0 where teacher_forcing is 0)."""
+        return 0.0 if self.teacher_forcing == 0 else max(0.0, 1.0 - self.progress / self.teacher_forcing)
+
     def forward(self, model: nn.Module, batch: dict) -> dict[str, torch.Tensor]:
-        out = model(batch["image"])
+        share = self.teacher_share
+        if share > 0:
+            out = model(batch["image"], batch["masks"][0], batch["heatmaps"][0], teacher=share)
+        else:
+            out = model(batch["image"])
         parts = self.criterion(out, {"masks": batch["masks"], "heatmaps": batch["heatmaps"], "R_a": batch["R_allo"]})
         total = parts["loss"]
         scale = self.pose_scale
@@ -281,7 +296,7 @@ def build_task(config: TrainConfig) -> TrainTask:
     return TrainTask(
         model=model,
         train_set=train_set,
-        losses=PoseLosses(criterion, config.pose_warmup),
+        losses=PoseLosses(criterion, config.pose_warmup, config.teacher_forcing),
         val_set=val_set,
         evaluate=evaluation,
         obj_id=config.obj_id,

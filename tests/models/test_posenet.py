@@ -103,6 +103,24 @@ def test_rotation_head(hierarchy):
     assert net.graphcnn.decoder.fc.weight.grad is None
 
 
+def test_teacher_blends_the_ground_truth_into_the_graphcnns_input(hierarchy):
+    torch.manual_seed(0)
+    net = _net(hierarchy).eval()
+    images, targets = _batch(2)
+    gt_mask, gt_heat = targets["masks"][0], targets["heatmaps"][0]
+    loc = net.localizer(images)
+    pred_mask, pred_heat = torch.sigmoid(loc["masks"][0]), loc["heatmaps"][0]
+    for share in (0.0, 0.3, 1.0):
+        got = net(images, gt_mask, gt_heat, teacher=share)["mesh"]
+        mask = share * gt_mask + (1 - share) * pred_mask
+        heat = share * gt_heat + (1 - share) * pred_heat
+        torch.testing.assert_close(got, net.graphcnn(images, mask, heat))
+    torch.testing.assert_close(net(images, gt_mask, gt_heat)["mesh"], net.graphcnn(images, gt_mask, gt_heat))
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="teacher: expected a share in"):
+            net(images, gt_mask, gt_heat, teacher=bad)
+
+
 def test_align_to_canonical():
     g = torch.Generator().manual_seed(3)
     can = torch.randn(50, 3, generator=g, dtype=torch.float64) * 30

@@ -263,6 +263,38 @@ def test_pose_warmup_ramps_the_rotation_loss_weight_linearly():
         PoseLosses(_FixedParts(), pose_warmup=-1.0)
 
 
+def test_teacher_forcing_hands_the_graphcnns_input_over_linearly():
+    from pymeshpose.train import TrainConfig
+    from pymeshpose.train.task import PoseLosses
+
+    gt_mask, gt_heat = torch.ones(1, 1, 2, 2), torch.full((1, 1, 2, 2), 3.0)
+    batch = {"image": torch.zeros(1), "masks": [gt_mask], "heatmaps": [gt_heat], "R_allo": None}
+    calls = []
+
+    def model(x, *given, teacher=None):
+        calls.append((given, teacher))
+        return {}
+
+    losses = PoseLosses(_FixedParts(), teacher_forcing=4.0)
+    for progress, share in {0.0: 1.0, 1.0: 0.75, 3.0: 0.25, 4.0: 0.0, 9.0: 0.0}.items():
+        losses.set_progress(progress)
+        assert losses.teacher_share == pytest.approx(share)
+        calls.clear()
+        losses(model, batch)
+        ((given, teacher),) = calls
+        if share > 0:
+            assert given[0] is gt_mask and given[1] is gt_heat and teacher == pytest.approx(share)
+        else:
+            assert given == () and teacher is None  # the localizer's outputs alone
+    assert PoseLosses(_FixedParts()).teacher_share == 0.0
+    assert PoseLosses(_FixedParts(), teacher_forcing=4.0).teacher_share == 0.0  # outside fit
+    with pytest.raises(ValueError, match="teacher_forcing"):
+        PoseLosses(_FixedParts(), teacher_forcing=-1.0)
+    assert TrainConfig().teacher_forcing == 0.0
+    with pytest.raises(ValueError, match="teacher_forcing"):
+        TrainConfig(teacher_forcing=-2.0)
+
+
 def test_pose_warmup_is_a_config_field_and_a_train_flag():
     from pymeshpose.cli.train import _parser
     from pymeshpose.train import TrainConfig
@@ -288,7 +320,10 @@ def test_pose_warmup_is_a_config_field_and_a_train_flag():
             "2000",
             "--lambda-r",
             "0.5",
+            "--teacher-forcing",
+            "8",
         ]
     )
+    assert args.teacher_forcing == 8.0
     assert (args.pose_warmup, args.lambda_m, args.lambda_p, args.lambda_r) == (0.0, 1000.0, 2.0, 0.5)
     assert (args.lr_step, args.lr_gamma, args.grad_clip) == (15, 0.3, 2000.0)
