@@ -83,6 +83,7 @@ def test_a_shipped_sets_name_is_a_detector(tmp_path):
 LMO_POSE_FIGURES = {
     1: {"gt": (1, 16, 28.6), "detector": (1, 10, 57.7), "search": (2, 15, 60.1), "search-large": (4, 18, 43.1)},
     6: {"gt": (5, 12, 30.7), "detector": (0, 3, 67.1), "search": (2, 12, 57.4)},
+    9: {"gt": (3, 8, 65.3), "detector": (4, 6, 66.6), "search": (4, 9, 70.0), "search-large": (5, 11, 67.3)},
     11: {"gt": (6, 3, 43.4), "detector": (2, 0, 51.1), "search": (2, 0, 53.6)},
 }
 
