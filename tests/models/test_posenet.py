@@ -23,7 +23,7 @@ def hierarchy():
     )
 
 
-def _net(h):
+def _net(h, **kw):
     return MeshPoseNet.from_hierarchy(
         h,
         diameter=120.0,
@@ -32,6 +32,7 @@ def _net(h):
         encoder_widths=(8, 16, 32, 32),
         latent=32,
         hidden=(16, 16, 16),
+        **kw,
     )
 
 
@@ -74,16 +75,7 @@ def test_rotation_head(hierarchy):
     with pytest.raises(RuntimeError, match="rotation_head"):
         plain.graphcnn.head_rotation(torch.zeros(1, 32))
     torch.manual_seed(0)
-    net = MeshPoseNet.from_hierarchy(
-        hierarchy,
-        diameter=120.0,
-        roi_size=ROI,
-        localizer_widths=(8, 8, 16, 16, 32),
-        encoder_widths=(8, 16, 32, 32),
-        latent=32,
-        hidden=(16, 16, 16),
-        rotation_head=True,
-    )
+    net = _net(hierarchy, rotation_head=True)
     images, targets = _batch(2)
     out = net(images)
     R = out["R_head"]
