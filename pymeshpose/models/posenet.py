@@ -154,7 +154,7 @@ class MeshPoseNet(nn.Module):
             "R_a": (B, 3, 3), procrustes(V_can, mesh): R_a (V_can - c) ~ mesh - c';
             "residual": (B,) mm, mean over vertices of ||R_a (V_can,i - c) - (mesh_i - c')||, the
             reconstruction's distance to a rigid copy of the canonical mesh (a self-check);
-            "R_head": (B, 3, 3), where the GraphCNN has a rotation head, its
+            "R_head": (B, 3, 3), in training mode where the GraphCNN has a rotation head, its
             auxiliary allocentric rotation.
         """
         loc = self.localizer(roi_images)
@@ -166,7 +166,7 @@ class MeshPoseNet(nn.Module):
         mesh = self.graphcnn.decode(z)
         R_a, residual = align_to_canonical(self.canonical.to(mesh.dtype), mesh)
         out = {"masks": loc["masks"], "heatmaps": loc["heatmaps"], "mesh": mesh, "R_a": R_a, "residual": residual}
-        if self.graphcnn.rotation_head is not None:
+        if self.graphcnn.rotation_head is not None and self.training:  # a training signal only
             out["R_head"] = self.graphcnn.head_rotation(z)
         return out
 

@@ -80,6 +80,8 @@ def test_rotation_head(hierarchy):
     out = net(images)
     R = out["R_head"]
     assert R.shape == (2, 3, 3)
+    assert "R_head" not in net.eval()(images)  # inference does not evaluate the head
+    net.train()
     torch.testing.assert_close(R @ R.mT, torch.eye(3).expand(2, 3, 3), atol=1e-5, rtol=0)
     assert set(net.state_dict()) - set(plain.state_dict()) == {
         "graphcnn.rotation_head.weight",
