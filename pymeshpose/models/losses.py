@@ -307,6 +307,16 @@ def closest_symmetry(
     return cost.argmin(dim=1)
 
 
+def _nearest_rotation_loss(R_pred: torch.Tensor, gt_rotations: torch.Tensor) -> torch.Tensor:
+    """(B, 3, 3) predictions, (B, S, 3, 3) equivalent ground truths -> (B,) the smallest rotation_loss."""
+    b, n = gt_rotations.shape[:2]
+    per = rotation_loss(
+        R_pred.unsqueeze(1).expand(b, n, 3, 3).reshape(b * n, 3, 3),
+        gt_rotations.to(R_pred.dtype).reshape(b * n, 3, 3),
+    )
+    return per.reshape(b, n).min(dim=1).values
+
+
 class MeshPoseLoss(nn.Module):
     """The total training loss L of :class:`pymeshpose.models.posenet.MeshPoseNet` (paper eq. 9).
 
@@ -405,20 +415,11 @@ class MeshPoseLoss(nn.Module):
         l_v = vertex_loss(mesh, chosen, self.diameter)
         l_e = edge_loss(mesh, chosen, self.edges, self.diameter)
         l_l = laplacian_loss(mesh, chosen, self.edges, self.diameter)
-        b, n = R_a.shape[0], sym.shape[0]
-        gt_rotations = (R_gt.to(sym.dtype).unsqueeze(1) @ sym[:, :3, :3].unsqueeze(0)).to(R_a.dtype)
-        per_sym_a = rotation_loss(
-            R_a.unsqueeze(1).expand(b, n, 3, 3).reshape(b * n, 3, 3), gt_rotations.reshape(b * n, 3, 3)
-        ).reshape(b, n)
-        l_a = per_sym_a.min(dim=1).values
+        gt_rotations = R_gt.to(sym.dtype).unsqueeze(1) @ sym[:, :3, :3].unsqueeze(0)  # (B, S + 1, 3, 3)
+        l_a = _nearest_rotation_loss(R_a, gt_rotations)
         if "R_head" in outputs:
-            R_h = outputs["R_head"]
-            check_tensor(R_h, "outputs['R_head']", shape=(b, 3, 3))
-            per_sym_r = rotation_loss(
-                R_h.unsqueeze(1).expand(b, n, 3, 3).reshape(b * n, 3, 3),
-                gt_rotations.reshape(b * n, 3, 3).to(R_h.dtype),
-            ).reshape(b, n)
-            l_r = per_sym_r.min(dim=1).values
+            check_tensor(outputs["R_head"], "outputs['R_head']", shape=(R_a.shape[0], 3, 3))
+            l_r = _nearest_rotation_loss(outputs["R_head"], gt_rotations)
         else:
             l_r = torch.zeros_like(l_a)
         l_m, l_c = _localizer_terms(
