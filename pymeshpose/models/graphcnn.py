@@ -185,9 +185,10 @@ class GraphCNN(nn.Module):
         K: Chebyshev order.
         rotation_head: add :attr:`rotation_head`, a linear map from the latent vector to a 6D
             rotation (:func:`pymeshpose.geometry.rotation_6d_to_matrix`), for an auxiliary loss in
-            training (:class:`pymeshpose.models.losses.MeshPoseLoss`'s ``lambda_r``): it makes the
-            latent vector carry the rotation linearly, which the decoder's linear first layer needs
-            to leave the mean shape. The pose still comes from the mesh by Procrustes.
+            training (:class:`pymeshpose.models.losses.MeshPoseLoss`'s ``lambda_r``), a direct
+            rotation signal to the encoder meant to help the network leave the mean shape (its
+            share on the duck was not separated from the learning rate's; docs/usage.md). The pose
+            still comes from the mesh by Procrustes.
     """
 
     def __init__(
