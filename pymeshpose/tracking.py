@@ -314,7 +314,7 @@ class PoseTracker:
             return {}
         results = self.estimator._estimate_groups(image, self.K, groups)
         # the criterion the tracking figures of docs/usage.md were measured with, whatever the
-        # estimator's Pose.score is
+        # estimator's Pose.score is (the silhouette score chose no better there)
         return {
             obj_id: max(poses, key=lambda p: p.detection_score * p.reconstruction_score)
             for (obj_id, _, _, _), (poses, _) in zip(groups, results)
