@@ -365,7 +365,7 @@ def test_from_config_builds_the_training_architecture_with_fresh_weights(obj):
     assert est.obj_ids == (2,) and est.detector.object_ids.tolist() == [2]
     hierarchy = build_mesh_hierarchy(obj.vertices, obj.faces, 100, config.mesh_levels, config.mesh_factor)
     torch.manual_seed(3)
-    expected = MeshPoseNet.from_hierarchy(hierarchy, obj.diameter, roi_size=32).state_dict()
+    expected = MeshPoseNet.from_hierarchy(hierarchy, obj.diameter, roi_size=32, rotation_head=True).state_dict()
     got = est._net(2).network.state_dict()
     assert got.keys() == expected.keys()
     assert all(torch.equal(got[k], expected[k]) for k in expected)

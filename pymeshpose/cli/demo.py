@@ -356,10 +356,13 @@ def _demo_config(
         mesh_vertices=mesh_vertices,
         val_fraction=0.0,
         lambda_m=DEMO_LAMBDA_M,
-        # A few minutes of training: the settings its figures were measured with (constant rate, the
-        # paper's lambda_p).
+        # A few minutes of training: the settings its figures were measured with (a constant rate of
+        # 1e-3, the paper's lambda_p, no rotation head or teacher forcing).
         lambda_p=5.0,
+        lr=1e-3,
         lr_step=0,
+        lambda_r=0.0,
+        teacher_forcing=0.0,
         seed=seed,
         workers=0,
         progress=progress,

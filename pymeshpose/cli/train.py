@@ -100,7 +100,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     t.add_argument("--epochs", type=int, help="epochs (default 75; detector 30)")
     t.add_argument("--batch-size", type=int, metavar="B", help="batch size over all processes (default 8)")
-    t.add_argument("--lr", type=float, help="Adam learning rate (default 1e-3)")
+    t.add_argument("--lr", type=float, help="Adam learning rate (default 3e-4; detector 1e-3)")
     t.add_argument("--seed", type=int, help="random seed (default 0)")
     t.add_argument("--roi-size", type=int, metavar="S", help="ROI crop side in pixels (default 128)")
     t.add_argument(
@@ -126,7 +126,7 @@ def _parser() -> argparse.ArgumentParser:
         "--lambda-r",
         type=float,
         metavar="W",
-        help="weight of an auxiliary rotation head's loss L_r on the GraphCNN's latent vector (default 0: no head)",
+        help="weight of an auxiliary rotation head's loss L_r on the GraphCNN's latent vector (default 1; 0: no head)",
     )
     t.add_argument(
         "--pose-warmup",
@@ -139,7 +139,7 @@ def _parser() -> argparse.ArgumentParser:
         type=float,
         metavar="E",
         help="epochs over which the GraphCNN's input hands over from the ground-truth mask and heatmap to the "
-        "localizer's (default 0: the localizer's from the start)",
+        "localizer's (default 10; 0: the localizer's from the start)",
     )
     t.add_argument(
         "--checkpoint-every", type=int, metavar="N", help="also write last.pt every N steps (default 0: once per epoch)"

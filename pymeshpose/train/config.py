@@ -4,11 +4,13 @@ The paper (section 4, implementation details) gives Adam, learning rate 1e-3, ba
 loss weights lambda_s = lambda_g = 1 and 5 for the allocentric-rotation loss (it prints it as
 "lambda_l = 5.0"; the only weight left in L = lambda_s L_s + lambda_g L_g + lambda_p L_a is
 lambda_p), lambda_v = lambda_e = lambda_l = 1 inside L_g. On CPU training from synthetic images
-those settings fail (docs/usage.md, training notes): the defaults here are the recipe that trained
-LM-O's ape to the paper's 2D-projection recall on the real test images: Adam at 1e-3 for 25 epochs,
-then x0.3 every 25 (75 epochs), lambda_m = 1000 (the mask BCE is a per-pixel mean, the centroid
-loss a per-pixel sum), lambda_p = 0.5 ramped in over 2 epochs, and the basic photometric
-augmentation that run had.
+those settings fail (docs/usage.md, training notes). The defaults here are the recipe measured on
+five LM-O objects from 1600 synthetic images each: Adam at 3e-4, x0.3 every 25 epochs (75 epochs),
+lambda_m = 1000 (the mask BCE is a per-pixel mean, the centroid loss a per-pixel sum),
+lambda_p = 0.5 ramped in over 2 epochs, an auxiliary rotation head on the GraphCNN's latent vector
+(lambda_r = 1), the ground-truth mask and heatmap handed over to the localizer's over the first 10
+epochs (teacher forcing), and the strong sim-to-real augmentation. At 1e-3 without the head and
+teacher forcing the ape trained about as well, the duck stayed at the mean shape.
 """
 
 from __future__ import annotations
@@ -106,7 +108,7 @@ class TrainConfig:
     val_fraction: float = 0.1
     epochs: int = 75
     batch_size: int = 8
-    lr: float = 1e-3
+    lr: float = 3e-4
     weight_decay: float = 0.0
     lr_step: int = 25
     lr_gamma: float = 0.3
@@ -117,11 +119,11 @@ class TrainConfig:
     lambda_m: float = 1000.0
     lambda_c: float = 1.0
     pose_warmup: float = 2.0
-    teacher_forcing: float = 0.0
+    teacher_forcing: float = 10.0
     lambda_v: float = 1.0
     lambda_e: float = 1.0
     lambda_l: float = 1.0
-    lambda_r: float = 0.0
+    lambda_r: float = 1.0
     roi_size: int = 128
     mesh_vertices: int = 1000
     mesh_levels: int = 3
@@ -203,6 +205,9 @@ class TrainConfig:
             raise ValueError(f"config: unknown field(s) {', '.join(unknown)}")
         d = dict(d)
         d.setdefault("augment_recipe", "basic")  # the only recipe of the configs that lack the field
+        # configs from before these fields trained without the head and without teacher forcing
+        d.setdefault("lambda_r", 0.0)
+        d.setdefault("teacher_forcing", 0.0)
         return cls(**d)
 
     def replace(self, **changes: Any) -> "TrainConfig":

@@ -39,6 +39,6 @@ def test_rotation_head_follows_lambda_r():
     assert has_rotation_head(config.to_dict())
     old = {k: v for k, v in config.to_dict().items() if k != "lambda_r"}  # a config from before the field
     assert not has_rotation_head(old) and build_network(obj, old)[0].graphcnn.rotation_head is None
-    assert not has_rotation_head(TrainConfig())
+    assert has_rotation_head(TrainConfig()) and not has_rotation_head(TrainConfig(lambda_r=0.0))
     with pytest.raises(ValueError, match="lambda_r"):
         TrainConfig(lambda_r=-1.0)

@@ -31,8 +31,9 @@ def test_split_by_image_bounds():
 # -- the real task on a small synthetic LM-O set -------------------------------------------------
 
 # The loss weights, schedule and augmentation these short runs were tuned with (the paper's lambda_p
-# and lambda_m, a constant rate, the basic augmentation): the defaults are the recipe for full-length
-# runs (with the strong augmentation, a dozen epochs on six images need not lower the mask loss).
+# and lambda_m, a constant rate of 1e-3, no rotation head or teacher forcing, the basic
+# augmentation): the defaults are the recipe for full-length runs (with the strong augmentation, a
+# dozen epochs on six images need not lower the mask loss).
 SMALL = dict(
     dataset="lmo",
     obj_id=1,
@@ -44,7 +45,10 @@ SMALL = dict(
     progress=False,
     lambda_p=5.0,
     lambda_m=1.0,
+    lr=1e-3,
     lr_step=0,
+    lambda_r=0.0,
+    teacher_forcing=0.0,
     augment_recipe="basic",
 )
 
@@ -290,7 +294,7 @@ def test_teacher_forcing_hands_the_graphcnns_input_over_linearly():
     assert PoseLosses(_FixedParts(), teacher_forcing=4.0).teacher_share == 0.0  # outside fit
     with pytest.raises(ValueError, match="teacher_forcing"):
         PoseLosses(_FixedParts(), teacher_forcing=-1.0)
-    assert TrainConfig().teacher_forcing == 0.0
+    assert TrainConfig().teacher_forcing == 10.0
     with pytest.raises(ValueError, match="teacher_forcing"):
         TrainConfig(teacher_forcing=-2.0)
 

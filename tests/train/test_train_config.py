@@ -8,7 +8,8 @@ from pymeshpose.train.config import RUNTIME_FIELDS
 
 def test_defaults_are_the_recipe_that_trains_on_synthetic_images():
     c = TrainConfig()
-    assert (c.lr, c.batch_size, c.epochs, c.lr_step, c.lr_gamma) == (1e-3, 8, 75, 25, 0.3)
+    assert (c.lr, c.batch_size, c.epochs, c.lr_step, c.lr_gamma) == (3e-4, 8, 75, 25, 0.3)
+    assert (c.lambda_r, c.teacher_forcing, c.pose_warmup) == (1.0, 10.0, 2.0)
     assert (c.lambda_s, c.lambda_g, c.lambda_p, c.lambda_m) == (1.0, 1.0, 0.5, 1000.0)
     assert (c.lambda_v, c.lambda_e, c.lambda_l) == (1.0, 1.0, 1.0)
     assert c.augment and c.augment_recipe == "strong"
@@ -21,6 +22,14 @@ def test_a_saved_config_from_before_the_recipe_choice_reads_as_basic():
     del d["augment_recipe"]
     assert TrainConfig.from_dict(d).augment_recipe == "basic"
     assert TrainConfig.from_dict({**d, "augment_recipe": "strong"}).augment_recipe == "strong"
+
+
+def test_a_saved_config_from_before_the_head_and_teacher_forcing_reads_without_them():
+    d = TrainConfig().to_dict()
+    del d["lambda_r"], d["teacher_forcing"]
+    old = TrainConfig.from_dict(d)
+    assert (old.lambda_r, old.teacher_forcing) == (0.0, 0.0)
+    assert TrainConfig.from_dict({**d, "lambda_r": 0.5}).lambda_r == 0.5
 
 
 def test_unknown_augment_recipe_is_refused():
