@@ -157,18 +157,23 @@ def synthetic_scenes(count: int = 16, seed: int = 0) -> tuple[list[dict], dict]:
 # -- stage timing ------------------------------------------------------------------------------
 
 
+#: The modules each timed stage runs, as MeshPoseNet calls them: its forward runs the GraphCNN's
+#: encoder and decoder itself (the latent vector also feeds the rotation head), not GraphCNN.forward.
+STAGE_MODULES = {"localizer": ("localizer",), "graphcnn": ("graphcnn.encoder", "graphcnn.decoder")}
+
+
 class StageHooks:
-    """Forward hooks on every network's localizer and GraphCNN, summing their wall time per frame
+    """Forward hooks on every network's localizer and GraphCNN parts, summing their wall time per frame
     (over the objects: with objects run in parallel, ``predict``'s worker threads each time their own)."""
 
     def __init__(self, estimator: PoseEstimator):
-        self.times = {"localizer": 0.0, "graphcnn": 0.0}
+        self.times = {name: 0.0 for name in STAGE_MODULES}
         self._handles = []
         for obj_id in estimator.obj_ids:
             net = estimator._net(obj_id).network
-            for name in self.times:
-                module = getattr(net, name, None)
-                if module is not None:
+            for name, paths in STAGE_MODULES.items():
+                for path in paths:
+                    module = net.get_submodule(path)
                     self._handles.append(module.register_forward_pre_hook(self._start))
                     self._handles.append(module.register_forward_hook(self._stop(name)))
         self._local = threading.local()

@@ -48,6 +48,8 @@ def _check_result(result, stdout):
     assert result["threads"] == 1
     assert set(result["stages_ms"]) == STAGES and set(result["parts_ms"]) == PARTS
     assert all(v >= 0 for v in result["stages_ms"].values())
+    # the hooks time the networks' parts (a module called other than through __call__ would read 0)
+    assert result["parts_ms"]["localizer"] > 0 and result["parts_ms"]["graphcnn"] > 0
     assert result["paper_ms"]["total"] == 59.0
     cases = {c["case"]: c for c in result["cases"]}
     assert set(cases) == {"one", "all", "all_sequential", "track"}
